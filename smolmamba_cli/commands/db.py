@@ -1,0 +1,30 @@
+"""`smva db upgrade|current`: the database schema (Alembic)."""
+
+from __future__ import annotations
+
+import typer
+
+from .common import DbOption, console
+
+
+def register(app: typer.Typer) -> None:
+    db_app = typer.Typer(help="Schema of the results database (Alembic migrations).", no_args_is_help=True)
+    app.add_typer(db_app, name="db")
+
+    @db_app.command("upgrade")
+    def upgrade_cmd(db: DbOption = None, revision: str = typer.Option("head", help="Target revision.")):
+        """Upgrade the database to a revision (default: the newest). Opening a database does this too."""
+        from ..store import Store, current_revision, upgrade
+
+        store = Store(db, migrate=False)
+        upgrade(store.engine, revision)
+        console.print(f"{store.url}: at revision {current_revision(store.engine)}")
+
+    @db_app.command("current")
+    def current_cmd(db: DbOption = None):
+        """Print the database's revision and the newest one this smva knows."""
+        from ..store import Store, current_revision, head_revision
+
+        store = Store(db, migrate=False)
+        console.print(f"{store.url}: revision {current_revision(store.engine) or '(empty)'}, "
+                      f"newest {head_revision()}")

@@ -1,0 +1,99 @@
+"""ORM tables of the results database at the newest Alembic revision (migrations/ builds them)."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Integer, String, Text
+from sqlalchemy import TypeDecorator, UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+
+
+def utcnow() -> dt.datetime:
+    return dt.datetime.now(dt.timezone.utc)
+
+
+class UTCDateTime(TypeDecorator):
+    """Timezone-aware UTC datetimes on every backend (SQLite hands back naive ones)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value, dialect):
+        if value is not None and value.tzinfo is None:
+            value = value.replace(tzinfo=dt.timezone.utc)
+        return value
+
+    def process_result_value(self, value, dialect):
+        if value is not None and value.tzinfo is None:
+            value = value.replace(tzinfo=dt.timezone.utc)
+        return value
+
+
+class Base(DeclarativeBase):
+    pass
+
+
+class Run(Base):
+    """A trained policy: one model label (B0, M1, ...) at one training seed."""
+
+    __tablename__ = "runs"
+    __table_args__ = (UniqueConstraint("label", "seed", name="uq_runs_label_seed"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    label: Mapped[str] = mapped_column(String(64))
+    mixer: Mapped[str | None] = mapped_column(String(16))
+    seed: Mapped[int] = mapped_column(Integer)
+    checkpoint: Mapped[str | None] = mapped_column(Text)
+    config: Mapped[dict | None] = mapped_column(JSON)
+    trainable_params: Mapped[int | None] = mapped_column(BigInteger)
+    total_params: Mapped[int | None] = mapped_column(BigInteger)
+    versions: Mapped[dict | None] = mapped_column(JSON)
+    dataset: Mapped[str | None] = mapped_column(Text)
+    dataset_revision: Mapped[str | None] = mapped_column(String(128))
+    steps: Mapped[int | None] = mapped_column(Integer)
+    status: Mapped[str] = mapped_column(String(16), default="imported", server_default="imported")
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    updated_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, onupdate=utcnow)
+
+    rollouts: Mapped[list[Rollout]] = relationship(back_populates="run", cascade="all, delete-orphan")
+
+
+class Rollout(Base):
+    """One LIBERO episode of a run at execution horizon N."""
+
+    __tablename__ = "rollouts"
+    __table_args__ = (
+        UniqueConstraint("run_id", "suite", "task_id", "horizon", "trial", name="uq_rollouts_key"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    suite: Mapped[str] = mapped_column(String(32))
+    task_id: Mapped[int] = mapped_column(Integer)
+    task_name: Mapped[str | None] = mapped_column(Text)
+    horizon: Mapped[int] = mapped_column(Integer)
+    trial: Mapped[int] = mapped_column(Integer)
+    init_state: Mapped[int | None] = mapped_column(Integer)
+    success: Mapped[bool] = mapped_column(Boolean)
+    steps: Mapped[int | None] = mapped_column(Integer)
+    policy_calls: Mapped[int | None] = mapped_column(Integer)
+    wall_seconds: Mapped[float | None] = mapped_column(Float)
+    error: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+    run: Mapped[Run] = relationship(back_populates="rollouts")
+
+
+class Info(Base):
+    """Key/value facts about the database itself, e.g. where its rows came from."""
+
+    __tablename__ = "info"
+
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[str] = mapped_column(Text)
+
+
+metadata = Base.metadata

@@ -1,0 +1,279 @@
+"""The results database: one small layer over SQLAlchemy that every command reads and writes through.
+
+`--db` / `SMVA_DB` take a file path (SQLite, the default `results.db`) or any SQLAlchemy URL.
+Opening a database upgrades it to the newest Alembic revision. Every write is one transaction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from sqlalchemy import Engine, create_engine, delete, event, inspect, select, tuple_
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+
+from .errors import UserError
+from .schema import SUITES, Info, Rollout, Run
+
+DEFAULT_DB = "results.db"
+MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
+SQLITE_BUSY_TIMEOUT_MS = 60_000
+
+
+class StoreError(UserError):
+    """A database problem worth one clear line to the user."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutRecord:
+    """A rollout as users see it: keyed by model label and seed rather than by internal run id."""
+
+    model: str
+    seed: int
+    suite: str
+    task_id: int
+    horizon: int
+    trial: int
+    success: bool
+    task_name: str | None = None
+    init_state: int | None = None
+    steps: int | None = None
+    policy_calls: int | None = None
+    wall_seconds: float | None = None
+    error: str | None = None
+    created_at: object | None = None
+
+    @property
+    def key(self) -> tuple:
+        return (self.model, self.seed, self.suite, self.task_id, self.horizon, self.trial)
+
+
+RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(RolloutRecord))
+ROLLOUT_COLUMNS = RECORD_FIELDS[2:]  # the columns that live on the rollouts table
+
+
+def resolve_url(db: str | os.PathLike | None = None) -> str:
+    """A path becomes an absolute SQLite URL; anything with '://' is taken as an SQLAlchemy URL."""
+    db = str(db or os.environ.get("SMVA_DB") or DEFAULT_DB)
+    if "://" in db:
+        return db
+    return f"sqlite:///{Path(db).expanduser().resolve()}"
+
+
+def make_engine(url: str) -> Engine:
+    if not url.startswith("sqlite"):
+        return create_engine(url, pool_pre_ping=True)
+    engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000})
+
+    @event.listens_for(engine, "connect")
+    def _sqlite_pragmas(dbapi_conn, _record):
+        dbapi_conn.isolation_level = None  # we issue BEGIN ourselves, below
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _begin_immediate(conn):
+        # Take the write lock up front: a deferred transaction that upgrades from read to write
+        # fails at once with SQLITE_BUSY under concurrent writers instead of waiting its turn.
+        conn.exec_driver_sql("BEGIN IMMEDIATE")
+
+    return engine
+
+
+def _alembic_config(connection=None):
+    from alembic.config import Config
+
+    if not (MIGRATIONS / "env.py").exists():
+        raise StoreError(f"Alembic migrations not found at {MIGRATIONS}")
+    cfg = Config()
+    cfg.set_main_option("script_location", str(MIGRATIONS))
+    cfg.attributes["connection"] = connection
+    return cfg
+
+
+def head_revision() -> str:
+    from alembic.script import ScriptDirectory
+
+    return ScriptDirectory.from_config(_alembic_config()).get_current_head()
+
+
+def current_revision(engine: Engine) -> str | None:
+    from alembic.runtime.migration import MigrationContext
+
+    with engine.connect() as conn:
+        return MigrationContext.configure(conn).get_current_revision()
+
+
+def upgrade(engine: Engine, revision: str = "head") -> None:
+    from alembic import command
+
+    # One transaction (BEGIN IMMEDIATE on SQLite), so processes opening a new file at once
+    # upgrade it one after the other and the later ones find nothing left to do.
+    with engine.begin() as conn:
+        command.upgrade(_alembic_config(conn), revision)
+
+
+class Store:
+    """Runs and rollouts in one database. `Store(db)` opens (and upgrades) it."""
+
+    def __init__(self, db: str | os.PathLike | None = None, *, migrate: bool = True):
+        self.url = resolve_url(db)
+        if self.url.startswith("sqlite:///"):
+            parent = Path(self.url.removeprefix("sqlite:///")).parent
+            if not parent.is_dir():
+                raise StoreError(f"cannot create database: directory {parent} does not exist")
+        self.engine = make_engine(self.url)
+        if migrate and current_revision(self.engine) != head_revision():
+            upgrade(self.engine)
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @contextmanager
+    def transaction(self) -> Iterator[Session]:
+        with self._sessions.begin() as session:
+            yield session
+
+    # --- runs -------------------------------------------------------------------------------
+
+    def find_run(self, label: str, seed: int) -> Run | None:
+        with self.transaction() as s:
+            return s.scalar(select(Run).where(Run.label == label, Run.seed == seed))
+
+    def ensure_run(self, label: str, seed: int, **fields) -> Run:
+        """The run for (label, seed), created if new; given fields that are not None are updated."""
+        fields = {k: v for k, v in fields.items() if v is not None}
+        for attempt in range(2):
+            try:
+                with self.transaction() as s:
+                    run = s.scalar(select(Run).where(Run.label == label, Run.seed == seed))
+                    if run is None:
+                        run = Run(label=label, seed=seed, **fields)
+                        s.add(run)
+                    else:
+                        for k, v in fields.items():
+                            setattr(run, k, v)
+                    s.flush()
+                    return run
+            except IntegrityError:
+                if attempt:  # another process created it between our read and insert
+                    raise
+        raise AssertionError("unreachable")
+
+    def update_run(self, run_id: int, **fields) -> Run:
+        with self.transaction() as s:
+            run = s.get(Run, run_id)
+            if run is None:
+                raise StoreError(f"no run with id {run_id}")
+            for k, v in fields.items():
+                setattr(run, k, v)
+            return run
+
+    def runs(self) -> list[Run]:
+        with self.transaction() as s:
+            return list(s.scalars(select(Run).order_by(Run.label, Run.seed)))
+
+    # --- rollouts ---------------------------------------------------------------------------
+
+    def add_rollout(self, run_id: int, *, replace_error: bool = False, **fields) -> bool:
+        """Store one rollout in its own transaction. False if its key is already stored.
+
+        With `replace_error`, a stored error row with the same key is replaced (a retry)."""
+        try:
+            with self.transaction() as s:
+                if replace_error:
+                    s.execute(delete(Rollout).where(*self._key_clause(run_id, fields), Rollout.error.is_not(None)))
+                s.add(Rollout(run_id=run_id, **fields))
+            return True
+        except IntegrityError:
+            return False
+
+    @staticmethod
+    def _key_clause(run_id: int, f: dict):
+        return (Rollout.run_id == run_id, Rollout.suite == f["suite"], Rollout.task_id == f["task_id"],
+                Rollout.horizon == f["horizon"], Rollout.trial == f["trial"])
+
+    def done_keys(self, run_id: int, *, include_errors: bool = True) -> set[tuple[str, int, int, int]]:
+        """(suite, task_id, horizon, trial) of every rollout stored for the run."""
+        q = select(Rollout.suite, Rollout.task_id, Rollout.horizon, Rollout.trial).where(Rollout.run_id == run_id)
+        if not include_errors:
+            q = q.where(Rollout.error.is_(None))
+        with self.transaction() as s:
+            return {tuple(row) for row in s.execute(q)}
+
+    def existing_keys(self, keys: Iterable[tuple]) -> set[tuple]:
+        """Which of these (model, seed, suite, task_id, horizon, trial) keys are already stored."""
+        wanted = set(keys)
+        found: set[tuple] = set()
+        if not wanted:
+            return found
+        with self.transaction() as s:
+            pairs = {(k[0], k[1]) for k in wanted}
+            runs = s.execute(select(Run.id, Run.label, Run.seed).where(tuple_(Run.label, Run.seed).in_(pairs)))
+            for run_id, label, seed in runs:
+                q = select(Rollout.suite, Rollout.task_id, Rollout.horizon, Rollout.trial).where(Rollout.run_id == run_id)
+                found |= {(label, seed, *row) for row in s.execute(q)} & wanted
+        return found
+
+    def add_records(self, records: Iterable[RolloutRecord], run_fields: dict | None = None) -> int:
+        """Store many rollouts in ONE transaction (all or nothing); runs are created as needed."""
+        count = 0
+        with self.transaction() as s:
+            run_ids = {(r.label, r.seed): r.id for r in s.scalars(select(Run))}
+            for rec in records:
+                run_id = run_ids.get((rec.model, rec.seed))
+                if run_id is None:
+                    run = Run(label=rec.model, seed=rec.seed, **(run_fields or {}).get(rec.model, {}))
+                    s.add(run)
+                    s.flush()
+                    run_id = run_ids[(rec.model, rec.seed)] = run.id
+                values = {k: getattr(rec, k) for k in ROLLOUT_COLUMNS if getattr(rec, k) is not None}
+                s.add(Rollout(run_id=run_id, **values))
+                count += 1
+        return count
+
+    def records(self, models: Iterable[str] | None = None, suites: Iterable[str] | None = None,
+                horizons: Iterable[int] | None = None) -> list[RolloutRecord]:
+        """Rollouts as records, ordered by their key; filters are optional."""
+        q = select(Run.label, Run.seed, *(getattr(Rollout, c) for c in ROLLOUT_COLUMNS)).join(Run)
+        if models is not None:
+            q = q.where(Run.label.in_(list(models)))
+        if suites is not None:
+            q = q.where(Rollout.suite.in_(list(suites)))
+        if horizons is not None:
+            q = q.where(Rollout.horizon.in_(list(horizons)))
+        q = q.order_by(Run.label, Run.seed, Rollout.suite, Rollout.task_id, Rollout.horizon, Rollout.trial)
+        with self.transaction() as s:
+            return [RolloutRecord(*row) for row in s.execute(q)]
+
+    # --- provenance -------------------------------------------------------------------------
+
+    def set_info(self, **values: str) -> None:
+        with self.transaction() as s:
+            for k, v in values.items():
+                s.merge(Info(key=k, value=str(v)))
+
+    def info(self) -> dict[str, str]:
+        with self.transaction() as s:
+            return {i.key: i.value for i in s.scalars(select(Info).order_by(Info.key))}
+
+    def tables(self) -> list[str]:
+        return inspect(self.engine).get_table_names()
+
+
+__all__ = ["DEFAULT_DB", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "SUITES", "RolloutRecord", "Store", "StoreError",
+           "current_revision", "head_revision", "resolve_url", "upgrade"]

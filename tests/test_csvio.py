@@ -1,0 +1,109 @@
+"""`smva import csv` / `smva export csv`: validation, all-or-nothing, round trip."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import make_records
+from smolmamba_cli.csvio import ImportErrors, import_csv, read_records, write_csv
+from smolmamba_cli.errors import UserError
+from smolmamba_cli.store import Store
+
+SMVA = [sys.executable, "-m", "smolmamba_cli"]
+HEADER = "model,seed,suite,task_id,horizon,trial,success\n"
+
+
+def smva(*args, cwd=None):
+    return subprocess.run([*SMVA, *args], capture_output=True, text=True, cwd=cwd)
+
+
+def write(path: Path, body: str, header: str = HEADER) -> Path:
+    path.write_text(header + body)
+    return path
+
+
+def test_round_trip_reproduces_every_column(tmp_path):
+    src = Store(tmp_path / "a.db")
+    run = src.ensure_run("M1", 1, mixer="mamba")
+    src.add_rollout(run.id, suite="libero_10", task_id=9, task_name="put both moka pots on the stove",
+                    horizon=50, trial=3, init_state=3, success=False, steps=520, policy_calls=11,
+                    wall_seconds=61.25, error="RuntimeError: boom")
+    src.add_records(make_records(models=("B0",), horizons=(1, 25)))
+    out = tmp_path / "rollouts.csv"
+    r = smva("export", "csv", "--out", str(out), "--db", str(tmp_path / "a.db"))
+    assert r.returncode == 0, r.stderr
+    r = smva("import", "csv", str(out), "--db", str(tmp_path / "b.db"))
+    assert r.returncode == 0, r.stderr
+    assert "imported 9 rollouts" in r.stdout
+    assert Store(tmp_path / "b.db").records() == src.records()
+
+
+def test_optional_columns_may_be_absent_or_in_any_order(tmp_path):
+    path = write(tmp_path / "x.csv", "1,libero_goal,B0,0,1,0,2,300\n",
+                 header="success,suite,model,seed,trial,task_id,horizon,steps\n")
+    ((line, rec),) = read_records(path).values()
+    assert line == 2
+    assert (rec.model, rec.seed, rec.suite, rec.task_id, rec.horizon, rec.trial, rec.success, rec.steps) == \
+        ("B0", 0, "libero_goal", 0, 2, 1, True, 300)
+    assert rec.error is None and rec.task_name is None
+
+
+@pytest.mark.parametrize("row, problem", [
+    ("B0,0,libero_gol,0,1,0,1", "line 3: unknown suite 'libero_gol'"),
+    ("B0,0,libero_goal,0,0,0,1", "line 3: horizon must be >= 1, got 0"),
+    ("B0,0,libero_goal,0,1,0,yes", "line 3: success must be 0 or 1, got 'yes'"),
+    ("B0,0,libero_goal,0.5,1,0,1", "line 3: task_id must be an integer, got '0.5'"),
+    ("B0,zero,libero_goal,0,1,0,1", "line 3: seed must be an integer, got 'zero'"),
+    ("B0,0,libero_goal,0,1,,1", "line 3: missing trial"),
+    ("B0,0,libero_goal,0,1,0,1", "line 3: duplicate key model=B0 seed=0 suite=libero_goal task_id=0 "
+                                 "horizon=1 trial=0 (first on line 2)"),
+])
+def test_bad_rows_are_reported_by_line_and_nothing_is_written(tmp_path, row, problem):
+    db = tmp_path / "r.db"
+    path = write(tmp_path / "bad.csv", f"B0,0,libero_goal,0,1,0,1\n{row}\nB0,0,libero_goal,1,1,0,1\n")
+    r = smva("import", "csv", str(path), "--db", str(db))
+    assert r.returncode == 2
+    assert problem in r.stderr and "nothing imported" in r.stderr
+    assert Store(db).records() == []
+
+
+def test_every_problem_is_listed(tmp_path):
+    path = write(tmp_path / "bad.csv", "B0,0,nope,0,1,0,1\nB0,0,libero_goal,0,-1,0,3\n")
+    with pytest.raises(ImportErrors) as exc:
+        read_records(path)
+    assert [p.split(":")[0] for p in exc.value.problems] == ["line 2", "line 3", "line 3"]
+
+
+def test_rows_already_in_the_database_are_refused_whole(tmp_path):
+    store = Store(tmp_path / "r.db")
+    store.add_records(make_records(tasks=(0,), trials=(0,)))
+    path = write(tmp_path / "more.csv", "B0,0,libero_goal,5,1,0,1\nB0,0,libero_goal,0,1,0,0\n")
+    with pytest.raises(ImportErrors, match="line 3: .* is already in the database"):
+        import_csv(store, path)
+    assert len(store.records()) == 1
+
+
+def test_header_and_file_problems(tmp_path):
+    with pytest.raises(UserError, match="lacks required column.*success"):
+        read_records(write(tmp_path / "h.csv", "", header="model,seed,suite,task_id,horizon,trial\n"))
+    r = smva("import", "csv", str(tmp_path / "missing.csv"), "--db", str(tmp_path / "r.db"))
+    assert r.returncode == 2 and "cannot read" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_export_to_a_missing_directory_fails_cleanly(tmp_path):
+    r = smva("export", "csv", "--out", str(tmp_path / "no" / "x.csv"), "--db", str(tmp_path / "r.db"))
+    assert r.returncode == 2 and "does not exist" in r.stderr
+
+
+def test_export_to_stdout(tmp_path):
+    store = Store(tmp_path / "r.db")
+    store.add_records(make_records(trials=(0,)))
+    import io
+
+    buf = io.StringIO()
+    assert write_csv(store.records(), buf) == 2
+    r = smva("export", "csv", "--db", str(tmp_path / "r.db"))
+    assert r.stdout.splitlines()[0] == buf.getvalue().splitlines()[0]
+    assert len(r.stdout.splitlines()) == 3

@@ -1,0 +1,59 @@
+"""Alembic: a database made at the first revision, holding data, upgrades with nothing lost."""
+
+import subprocess
+import sys
+
+from sqlalchemy import text
+
+from smolmamba_cli.store import Store, current_revision, head_revision, make_engine, resolve_url, upgrade
+
+
+def test_upgrade_from_first_revision_keeps_data(tmp_path):
+    db = tmp_path / "old.db"
+    engine = make_engine(resolve_url(db))
+    upgrade(engine, "0001")
+    assert current_revision(engine) == "0001"
+    with engine.begin() as c:
+        c.execute(text("INSERT INTO runs (id, label, mixer, seed, trainable_params, created_at) "
+                       "VALUES (1, 'B0', 'attention', 0, 99880992, '2026-01-01 00:00:00')"))
+        for trial in range(3):
+            c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, task_name, horizon, trial, success, "
+                           "steps, created_at) VALUES (1, 'libero_goal', 4, 'open the drawer', 25, :t, :s, 99, "
+                           "'2026-01-01 00:00:00')"), {"t": trial, "s": trial % 2})
+    engine.dispose()
+
+    store = Store(db)  # opening upgrades
+    assert current_revision(store.engine) == head_revision() != "0001"
+    (run,) = store.runs()
+    assert (run.label, run.mixer, run.seed, run.trainable_params, run.status) == \
+        ("B0", "attention", 0, 99_880_992, "imported")
+    recs = store.records()
+    assert [(r.trial, r.success, r.steps, r.task_name) for r in recs] == \
+        [(0, False, 99, "open the drawer"), (1, True, 99, "open the drawer"), (2, False, 99, "open the drawer")]
+    assert store.info() == {}
+
+
+def test_db_commands(tmp_path):
+    db = str(tmp_path / "c.db")
+    smva = [sys.executable, "-m", "smolmamba_cli"]
+    r = subprocess.run([*smva, "db", "upgrade", "--db", db, "--revision", "0001"], capture_output=True, text=True)
+    assert r.returncode == 0 and "revision 0001" in r.stdout, r.stderr
+    r = subprocess.run([*smva, "db", "current", "--db", db], capture_output=True, text=True)
+    assert f"revision 0001, newest {head_revision()}" in r.stdout
+    r = subprocess.run([*smva, "db", "upgrade", "--db", db], capture_output=True, text=True)
+    assert f"revision {head_revision()}" in r.stdout
+
+
+def test_downgrade_to_first_and_back(tmp_path):
+    store = Store(tmp_path / "d.db")
+    store.set_info(provenance="x")
+    upgrade(store.engine, "head")
+    from alembic import command
+
+    from smolmamba_cli.store import _alembic_config
+
+    with store.engine.begin() as c:
+        command.downgrade(_alembic_config(c), "0001")
+    assert current_revision(store.engine) == "0001"
+    upgrade(store.engine)
+    assert current_revision(store.engine) == head_revision()

@@ -1,0 +1,112 @@
+"""The store: opening, runs, rollouts, uniqueness, transactions."""
+
+import datetime as dt
+
+import pytest
+from sqlalchemy import text
+
+from conftest import make_records
+from smolmamba_cli.store import Store, StoreError, current_revision, head_revision, resolve_url
+
+
+@pytest.fixture
+def store(tmp_path):
+    with Store(tmp_path / "r.db") as s:
+        yield s
+
+
+def test_path_and_url_resolution(tmp_path, monkeypatch):
+    assert resolve_url(tmp_path / "x.db") == f"sqlite:///{tmp_path / 'x.db'}"
+    assert resolve_url("postgresql+psycopg://u@h/db") == "postgresql+psycopg://u@h/db"
+    monkeypatch.setenv("SMVA_DB", str(tmp_path / "env.db"))
+    assert resolve_url(None).endswith("env.db")
+    monkeypatch.delenv("SMVA_DB")
+    monkeypatch.chdir(tmp_path)
+    assert resolve_url(None) == f"sqlite:///{tmp_path / 'results.db'}"
+
+
+def test_open_upgrades_to_head_with_sqlite_pragmas(store):
+    assert current_revision(store.engine) == head_revision()
+    assert {"runs", "rollouts", "info", "alembic_version"} <= set(store.tables())
+    with store.engine.connect() as c:
+        assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        assert c.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+        assert c.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 10_000
+
+
+def test_missing_directory_is_a_clear_error(tmp_path):
+    with pytest.raises(StoreError, match="does not exist"):
+        Store(tmp_path / "nope" / "r.db")
+
+
+def test_run_is_unique_on_label_and_seed_and_updates(store):
+    run = store.ensure_run("M1", 2, mixer="mamba", trainable_params=76_293_792, config={"a": 1})
+    again = store.ensure_run("M1", 2, checkpoint="/ckpt", status="done")
+    assert again.id == run.id
+    got = store.find_run("M1", 2)
+    assert (got.mixer, got.checkpoint, got.trainable_params, got.config, got.status) == \
+        ("mamba", "/ckpt", 76_293_792, {"a": 1}, "done")
+    assert got.created_at.tzinfo is not None
+    assert store.ensure_run("M1", 3).id != run.id
+    assert [(r.label, r.seed) for r in store.runs()] == [("M1", 2), ("M1", 3)]
+    store.update_run(run.id, steps=30_000)
+    assert store.find_run("M1", 2).steps == 30_000
+    with pytest.raises(StoreError):
+        store.update_run(999, steps=1)
+
+
+def test_a_duplicate_rollout_is_never_stored(store):
+    run = store.ensure_run("B0", 0)
+    key = dict(suite="libero_10", task_id=3, horizon=25, trial=7)
+    assert store.add_rollout(run.id, **key, success=True, steps=120, policy_calls=5)
+    assert not store.add_rollout(run.id, **key, success=False)
+    (rec,) = store.records()
+    assert rec.success and rec.steps == 120 and rec.policy_calls == 5
+    assert store.done_keys(run.id) == {("libero_10", 3, 25, 7)}
+
+
+def test_error_rows_are_kept_apart_and_can_be_retried(store):
+    run = store.ensure_run("B0", 0)
+    key = dict(suite="libero_goal", task_id=0, horizon=1, trial=0)
+    assert store.add_rollout(run.id, **key, success=False, error="MujocoException: unstable")
+    assert store.done_keys(run.id, include_errors=False) == set()
+    assert store.done_keys(run.id) == {("libero_goal", 0, 1, 0)}
+    assert not store.add_rollout(run.id, **key, success=True)  # a plain rerun does not overwrite
+    assert store.add_rollout(run.id, **key, success=True, replace_error=True)
+    (rec,) = store.records()
+    assert rec.success and rec.error is None
+    # A good row is never replaced, even when asked to retry errors.
+    assert not store.add_rollout(run.id, **key, success=False, replace_error=True)
+
+
+def test_add_records_is_all_or_nothing(store):
+    recs = make_records(trials=(0, 1, 2))
+    assert store.add_records(recs) == 6
+    assert len(store.records()) == 6
+    with pytest.raises(Exception):
+        store.add_records(make_records(tasks=(5,)) + make_records(trials=(2,)))  # the second clashes
+    assert len(store.records()) == 6, "the failed batch left rows behind"
+
+
+def test_records_filter_and_order(store):
+    store.add_records(make_records(models=("M1", "B0"), horizons=(50, 1), suites=("libero_object", "libero_10")))
+    recs = store.records()
+    assert [r.key for r in recs] == sorted(r.key for r in recs)
+    assert {r.model for r in store.records(models=["M1"])} == {"M1"}
+    assert {r.horizon for r in store.records(horizons=[50])} == {50}
+    assert {r.suite for r in store.records(suites=["libero_10"])} == {"libero_10"}
+    assert store.existing_keys([("M1", 0, "libero_10", 0, 1, 0), ("M1", 9, "libero_10", 0, 1, 0)]) == \
+        {("M1", 0, "libero_10", 0, 1, 0)}
+
+
+def test_deleting_a_run_cascades_to_its_rollouts(store):
+    store.add_records(make_records())
+    with store.engine.begin() as c:
+        c.execute(text("DELETE FROM runs"))
+        assert c.execute(text("SELECT COUNT(*) FROM rollouts")).scalar() == 0
+
+
+def test_info_holds_provenance(store):
+    store.set_info(provenance="synthetic", built=dt.date(2026, 1, 2))
+    store.set_info(provenance="real")
+    assert store.info() == {"built": "2026-01-02", "provenance": "real"}

@@ -1,4 +1,4 @@
-"""Rollout CSV import (validated, all or nothing) and export (every column)."""
+"""Rollout files: CSV import (validated, all or nothing) and export as CSV, JSON Lines or Parquet."""
 
 from __future__ import annotations
 
@@ -110,20 +110,67 @@ def import_csv(store: Store, path: str | Path) -> int:
     return store.add_records(rec for _, rec in records.values())
 
 
+def _plain(value):
+    """A JSON/CSV-friendly value: times as ISO strings, everything else unchanged."""
+    return value.isoformat() if isinstance(value, dt.datetime) else value
+
+
 def write_csv(records: Iterable[RolloutRecord], out) -> int:
     """Write records with every column; `out` is a text stream."""
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(RECORD_FIELDS)
     n = 0
     for rec in records:
-        row = []
-        for name in RECORD_FIELDS:
-            v = getattr(rec, name)
-            if isinstance(v, bool):
-                v = int(v)
-            elif isinstance(v, dt.datetime):
-                v = v.isoformat()
-            row.append("" if v is None else v)
-        writer.writerow(row)
+        values = (_plain(getattr(rec, name)) for name in RECORD_FIELDS)
+        writer.writerow(["" if v is None else int(v) if isinstance(v, bool) else v for v in values])
         n += 1
     return n
+
+
+def write_jsonl(records: Iterable[RolloutRecord], out) -> int:
+    """One JSON object per rollout, every column, `success` as true/false."""
+    import json
+
+    n = 0
+    for rec in records:
+        out.write(json.dumps({name: _plain(getattr(rec, name)) for name in RECORD_FIELDS}) + "\n")
+        n += 1
+    return n
+
+
+def write_parquet(records: list[RolloutRecord], path: str | Path) -> int:
+    """A typed Parquet table (pyarrow comes with lerobot's dataset stack)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    int_type = pa.int64()
+    types = {name: int_type for name in INT_FIELDS} | {
+        "model": pa.string(), "suite": pa.string(), "task_name": pa.string(), "error": pa.string(),
+        "success": pa.bool_(), "wall_seconds": pa.float64(), "created_at": pa.timestamp("us", tz="UTC")}
+    schema = pa.schema([(name, types[name]) for name in RECORD_FIELDS])
+    columns = {name: [getattr(r, name) for r in records] for name in RECORD_FIELDS}
+    pq.write_table(pa.table(columns, schema=schema), path)
+    return len(records)
+
+
+EXPORT_FORMATS = ("csv", "jsonl", "parquet")
+
+
+def export_records(records: list[RolloutRecord], fmt: str, out: str | Path | None) -> int:
+    """Write records in a format to a file (atomically) or, for text formats, to stdout."""
+    import sys
+
+    from .fileio import atomic_path, atomic_text
+
+    if fmt not in EXPORT_FORMATS:
+        raise UserError(f"unknown format {fmt!r} (known: {', '.join(EXPORT_FORMATS)})")
+    if fmt == "parquet":
+        if out is None:
+            raise UserError("parquet needs --out FILE")
+        with atomic_path(out) as tmp:
+            return write_parquet(records, tmp)
+    writer = write_csv if fmt == "csv" else write_jsonl
+    if out is None:
+        return writer(records, sys.stdout)
+    with atomic_text(out) as f:
+        return writer(records, f)

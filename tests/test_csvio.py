@@ -107,3 +107,26 @@ def test_export_to_stdout(tmp_path):
     r = smva("export", "csv", "--db", str(tmp_path / "r.db"))
     assert r.stdout.splitlines()[0] == buf.getvalue().splitlines()[0]
     assert len(r.stdout.splitlines()) == 3
+
+
+def test_jsonl_and_parquet_exports_hold_every_row_and_column(tmp_path):
+    import json
+
+    import pyarrow.parquet as pq
+
+    db = str(tmp_path / "r.db")
+    store = Store(db)
+    store.add_records(make_records(tasks=(0, 1, 2), success=lambda *k: k[3] != 1))
+    r = smva("export", "rollouts", "--format", "jsonl", "--out", str(tmp_path / "r.jsonl"), "--db", db)
+    assert r.returncode == 0, r.stderr
+    rows = [json.loads(line) for line in (tmp_path / "r.jsonl").read_text().splitlines()]
+    assert [row["success"] for row in rows] == [True, True, False, False, True, True]
+    assert set(rows[0]) >= {"model", "seed", "suite", "task_id", "horizon", "trial", "error", "created_at"}
+    r = smva("export", "rollouts", "-f", "parquet", "-o", str(tmp_path / "r.parquet"), "--db", db)
+    assert r.returncode == 0, r.stderr
+    table = pq.read_table(tmp_path / "r.parquet").to_pydict()
+    assert table["success"] == [row["success"] for row in rows]
+    assert table["task_id"] == [0, 0, 1, 1, 2, 2] and table["model"] == ["B0"] * 6
+    for bad, msg in ((["-f", "xml"], "unknown format 'xml'"), (["-f", "parquet"], "parquet needs --out")):
+        r = smva("export", "rollouts", *bad, "--db", db)
+        assert r.returncode == 2 and msg in r.stderr

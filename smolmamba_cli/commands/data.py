@@ -26,18 +26,24 @@ def register(app: typer.Typer) -> None:
         n = import_csv(open_store(db), file)
         console.print(f"imported {n} rollouts from {file}")
 
+    @export_app.command("rollouts")
+    def export_rollouts_cmd(fmt: str = typer.Option("csv", "--format", "-f", help="csv, jsonl or parquet."),
+                            out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout; "
+                                                     "parquet needs a file)."),
+                            db: DbOption = None):
+        """Export every rollout with all its columns as CSV, JSON Lines or Parquet."""
+        _export(db, fmt, out)
+
     @export_app.command("csv")
     def export_csv_cmd(out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout)."),
                        db: DbOption = None):
-        """Export every rollout with all its columns; importing the file reproduces the rows."""
-        from ..csvio import write_csv
-        from ..fileio import atomic_text
+        """Export every rollout as CSV; `smva import csv` of the file reproduces the rows."""
+        _export(db, "csv", out)
 
-        records = open_store(db).records()
-        if out is None:
-            write_csv(records, sys.stdout)
-            return
-        with atomic_text(out) as f:
-            n = write_csv(records, f)
+
+def _export(db: str | None, fmt: str, out: Path | None) -> None:
+    from ..csvio import export_records
+
+    n = export_records(open_store(db).records(), fmt, out)
+    if out is not None:
         console.print(f"wrote {n} rollouts to {out}")
-

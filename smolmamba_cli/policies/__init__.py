@@ -1,0 +1,1 @@
+"""Policies of smva, laid out like lerobot's `lerobot.policies`."""

@@ -1,0 +1,41 @@
+"""Configuration of SmolMamba: SmolVLA's configuration plus the choice of temporal mixer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+
+MIXERS = ("attention", "mamba")
+
+
+@PreTrainedConfig.register_subclass("smolmamba")
+@dataclass
+class SmolMambaConfig(SmolVLAConfig):
+    """SmolVLA with a choice of temporal mixer for the action expert's self-attention layers.
+
+    temporal_mixer="attention" is exactly lerobot's SmolVLA (model B0). With "mamba" (model M1) every
+    self-attention decoder layer of the expert (expert layer i with i % self_attn_every_n_layers == 0)
+    becomes a pre-norm residual Mamba-1 block `x + Mamba(RMSNorm(x))` over the action positions; the
+    cross-attention layers, the frozen VLM, the projections, the loss and the sampler are unchanged.
+    """
+
+    temporal_mixer: str = "attention"
+    mamba_d_state: int = 16
+    mamba_d_conv: int = 4
+    mamba_expand: int = 2
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.temporal_mixer not in MIXERS:
+            raise ValueError(f"temporal_mixer must be one of {MIXERS}, got {self.temporal_mixer!r}")
+        if self.temporal_mixer == "mamba":
+            if "cross" not in self.attention_mode or self.self_attn_every_n_layers <= 0:
+                raise ValueError(
+                    "temporal_mixer='mamba' replaces the expert's interleaved self-attention layers: it needs "
+                    "attention_mode='cross_attn' and self_attn_every_n_layers > 0"
+                )
+            for name in ("mamba_d_state", "mamba_d_conv", "mamba_expand"):
+                if int(getattr(self, name)) <= 0:
+                    raise ValueError(f"{name} must be positive")

@@ -1,0 +1,168 @@
+"""SmolMamba policy: lerobot's SmolVLAPolicy whose action expert can mix time with Mamba-1 (model M1).
+
+Nothing of lerobot is copied: `SmolMambaPolicy` subclasses `SmolVLAPolicy`, and for the Mamba mixer it
+turns the policy's `SmolVLMWithExpertModel` into a `SmolVLMWithMambaExpertModel` (same object, new
+class) whose two overridden hooks make lerobot's unchanged `forward` loop run a Mamba block on the
+expert stream at the self-attention layer indices:
+
+- `get_model_layers` reports no expert layer at those indices, so lerobot's loop passes the expert
+  stream through untouched there (it only runs the VLM layer's o_proj/MLP for the prefix), and
+  `forward_attn_layer` computes attention over the prefix only;
+- `forward_attn_layer` applies the Mamba block to the expert stream first (in the list that lerobot's
+  loop reads back), then lets lerobot run the frozen VLM layer over the prefix, which fills the prefix
+  KV cache exactly as for B0 (the cross-attention layers read those keys/values).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+from lerobot.policies.smolvla.smolvlm_with_expert import SmolVLMWithExpertModel
+
+from .configuration_smolmamba import SmolMambaConfig
+
+
+def _rms_norm(d_model: int, eps: float) -> nn.Module:
+    """RMSNorm with a weight only, computed in float32 like the expert's own norms."""
+    from transformers.models.llama.modeling_llama import LlamaRMSNorm
+
+    return LlamaRMSNorm(d_model, eps=eps)
+
+
+class MambaMixerLayer(nn.Module):
+    """Pre-norm residual Mamba-1 block `x + Mamba(RMSNorm(x))` over the sequence (action) dimension.
+
+    It replaces a whole expert self-attention decoder layer (attention, MLP and both norms).
+    """
+
+    def __init__(self, d_model: int, d_state: int = 16, d_conv: int = 4, expand: int = 2, eps: float = 1e-5,
+                 device=None, dtype=None):
+        super().__init__()
+        from smolmamba_cli.mamba import Mamba
+
+        self.d_model = d_model
+        self.norm = _rms_norm(d_model, eps).to(device=device, dtype=dtype)
+        # Mamba keeps A_log and D in float32 whatever `dtype` is (as mamba_ssm does).
+        self.mixer = Mamba(d_model, d_state=d_state, d_conv=d_conv, expand=expand, device=device, dtype=dtype)
+
+    def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
+        hidden_states = hidden_states.to(self.norm.weight.dtype)
+        return hidden_states + self.mixer(self.norm(hidden_states))
+
+
+class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
+    """lerobot's VLM + action expert with Mamba blocks in place of the expert's self-attention layers.
+
+    Build it with `convert(model, ...)` from an existing `SmolVLMWithExpertModel`.
+    """
+
+    # VLM layer index -> index in lm_expert.layers of the MambaMixerLayer used there (set by convert).
+    mamba_layers: dict[int, int]
+
+    @classmethod
+    def convert(
+        cls,
+        model: SmolVLMWithExpertModel,
+        d_state: int = 16,
+        d_conv: int = 4,
+        expand: int = 2,
+    ) -> SmolVLMWithMambaExpertModel:
+        """Turn `model` (in place) into this class, replacing every expert self-attention decoder layer."""
+        if isinstance(model, cls):
+            return model
+        n = model.self_attn_every_n_layers
+        if "cross" not in model.attention_mode or n <= 0:
+            raise ValueError("the Mamba mixer needs attention_mode 'cross_attn' and self_attn_every_n_layers > 0")
+        # Which expert layer lerobot's forward uses at each VLM layer index (None: none there).
+        expert_at = SmolVLMWithExpertModel.get_model_layers(
+            model, [model.get_vlm_model().text_model, model.lm_expert]
+        )[1]
+        index_of = {id(layer): k for k, layer in enumerate(model.lm_expert.layers)}
+        eps = model.lm_expert.config.rms_norm_eps
+        mamba_layers: dict[int, int] = {}
+        for k, layer in enumerate(list(model.lm_expert.layers)):
+            if k % n != 0:  # a cross-attention layer (lerobot reshaped its k/v projections): kept
+                continue
+            vlm_indices = [i for i, e in enumerate(expert_at) if e is not None and index_of[id(e)] == k]
+            for i in vlm_indices:
+                if i % n != 0:
+                    raise ValueError(
+                        f"expert layer {k} is a self-attention layer but runs at VLM layer {i}, which lerobot "
+                        "treats as cross-attention; use num_expert_layers = num_vlm_layers (the default)"
+                    )
+            ref = next(layer.parameters())
+            model.lm_expert.layers[k] = MambaMixerLayer(
+                model.expert_hidden_size, d_state, d_conv, expand, eps, device=ref.device, dtype=ref.dtype
+            )
+            for i in vlm_indices:
+                mamba_layers[i] = k
+        model.__class__ = cls
+        model.mamba_layers = mamba_layers
+        return model
+
+    def get_model_layers(self, models: list) -> list:
+        vlm_layers, expert_layers = super().get_model_layers(models)
+        # No expert layer at the Mamba indices: lerobot's loop then leaves the expert stream as it is
+        # (our forward_attn_layer has already mixed it) and attends over the prefix only.
+        expert_layers = [None if i in self.mamba_layers else layer for i, layer in enumerate(expert_layers)]
+        return [vlm_layers, expert_layers]
+
+    def forward(self, attention_mask=None, position_ids=None, past_key_values=None, inputs_embeds=None,
+                use_cache=None):
+        # forward_attn_layer replaces the expert stream inside the list; work on a copy of the caller's.
+        return super().forward(
+            attention_mask=attention_mask,
+            position_ids=position_ids,
+            past_key_values=past_key_values,
+            inputs_embeds=list(inputs_embeds),
+            use_cache=use_cache,
+        )
+
+    def forward_attn_layer(
+        self,
+        model_layers,
+        inputs_embeds,
+        layer_idx,
+        position_ids,
+        attention_mask,
+        batch_size,
+        head_dim,
+        use_cache: bool = True,
+        past_key_values=None,
+    ):
+        k = self.mamba_layers.get(layer_idx)
+        if k is None:
+            return super().forward_attn_layer(
+                model_layers, inputs_embeds, layer_idx, position_ids, attention_mask, batch_size, head_dim,
+                use_cache=use_cache, past_key_values=past_key_values,
+            )
+        if inputs_embeds[1] is not None:
+            # lerobot's forward loop reads the expert stream back from this same list object after this
+            # call; with no expert layer at this index it passes the stream on unchanged, i.e. as mixed here.
+            inputs_embeds[1] = self.lm_expert.layers[k](inputs_embeds[1])
+        if inputs_embeds[0] is None:  # denoising with a filled prefix cache: nothing to attend over
+            return [None], past_key_values
+        # The frozen VLM layer still runs over the prefix (and fills the same KV cache as B0 at prefill).
+        return super().forward_attn_layer(
+            model_layers, inputs_embeds, layer_idx, position_ids, attention_mask, batch_size, head_dim,
+            use_cache=use_cache, past_key_values=past_key_values,
+        )
+
+
+class SmolMambaPolicy(SmolVLAPolicy):
+    """SmolVLA (temporal_mixer="attention", B0) or SmolVLA with a Mamba-1 action expert ("mamba", M1)."""
+
+    config_class = SmolMambaConfig
+    name = "smolmamba"
+
+    def __init__(self, config: SmolMambaConfig, **kwargs):
+        super().__init__(config, **kwargs)
+        if config.temporal_mixer == "mamba":
+            SmolVLMWithMambaExpertModel.convert(
+                self.model.vlm_with_expert,
+                d_state=config.mamba_d_state,
+                d_conv=config.mamba_d_conv,
+                expand=config.mamba_expand,
+            )

@@ -1,0 +1,95 @@
+"""The paper's figures: success rate vs execution horizon, mean over seeds with ±1 std bands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
+
+from .fileio import atomic_path
+from .report import SUITE_LABELS, scope
+from .stats import CellStats, Summary
+
+OVERALL_FILE = "success_vs_horizon.png"
+SUITES_FILE = "success_vs_horizon_per_suite.png"
+DPI = 150
+
+
+def _draw(ax, cells: dict[str, dict[int, CellStats]], models: list[str], pair: tuple[str, str] | None) -> None:
+    """One axes: a line per model with its std band, and the candidate - baseline gap at each horizon."""
+    colors = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, m in enumerate(models):
+        if not cells.get(m):
+            continue
+        hs = sorted(cells[m])
+        mean = np.array([cells[m][h].mean for h in hs])
+        std = np.array([cells[m][h].std for h in hs])
+        color = colors[i % len(colors)]
+        ax.plot(hs, mean, marker="o", color=color, label=m)
+        ax.fill_between(hs, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
+    if pair is not None:
+        base, cand = (cells.get(m, {}) for m in pair)
+        for h in sorted(base.keys() & cand.keys()):
+            low, high = sorted((base[h].mean, cand[h].mean))
+            ax.vlines(h, low, high, colors="0.4", linestyles=":", linewidth=1)
+            gap = f"{cand[h].mean - base[h].mean:+.1f}".replace("-", "−")  # a typographic minus
+            ax.annotate(gap, (h, high), xytext=(0, 8), textcoords="offset points", ha="center", fontsize=9,
+                        color="0.2", bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
+    horizons = sorted({h for m in models for h in cells.get(m, {})})
+    ax.set_xticks(horizons)
+    ax.set_xticklabels([f"N={h}" for h in horizons])
+    pad = max(1.0, 0.06 * (horizons[-1] - horizons[0]))
+    ax.set_xlim(horizons[0] - pad, horizons[-1] + pad)
+    ax.set_ylim(0, 105)
+    ax.grid(True, alpha=0.3)
+
+
+def _gap_note(pair: tuple[str, str] | None) -> str:
+    return f"; labels: {pair[1]}−{pair[0]} gap" if pair else ""
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=DPI)
+    return path
+
+
+def plot_overall(summary: Summary, path: Path, pair: tuple[str, str] | None = None) -> Path:
+    fig = Figure(figsize=(6, 4.2), layout="constrained")
+    ax = fig.subplots()
+    _draw(ax, summary.overall, summary.models, pair)
+    ax.set_title(f"Mean success rate over {scope(summary)}\nbands: ±1 std over seeds{_gap_note(pair)}",
+                 fontsize=10)
+    ax.set_xlabel("execution horizon N (actions executed per chunk)")
+    ax.set_ylabel("success rate (%)")
+    ax.legend(loc="lower left")
+    return _save(fig, path)
+
+
+def plot_suites(summary: Summary, path: Path, pair: tuple[str, str] | None = None) -> Path:
+    suites = list(summary.suites)
+    cols = 2 if len(suites) > 1 else 1
+    rows = -(-len(suites) // cols)
+    fig = Figure(figsize=(5 * cols, 3.6 * rows), layout="constrained")
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False)
+    for ax, suite in zip(axes.flat, suites):
+        _draw(ax, summary.suites[suite], summary.models, pair)
+        ax.set_title(SUITE_LABELS.get(suite, suite))
+    for ax in axes.flat[len(suites):]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("success rate (%)")
+    for column in axes.T:
+        bottom = [ax for ax in column if ax.get_visible()][-1]
+        bottom.set_xlabel("execution horizon N")
+        bottom.tick_params(labelbottom=True)  # sharex hid them if the panel below is an empty slot
+    axes.flat[0].legend(loc="lower left")
+    fig.suptitle(f"LIBERO success rate vs execution horizon (bands: ±1 std over seeds{_gap_note(pair)})")
+    return _save(fig, path)
+
+
+def write_figures(summary: Summary, out_dir: Path, pair: tuple[str, str] | None = None) -> list[Path]:
+    """Both figures into out_dir; returns the paths written."""
+    return [plot_overall(summary, out_dir / OVERALL_FILE, pair), plot_suites(summary, out_dir / SUITES_FILE, pair)]

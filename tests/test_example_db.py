@@ -1,0 +1,73 @@
+"""The shipped results.db.example: opens, is the paper-sized grid, says it is synthetic, rebuilds identically."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import shutil
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from smolmamba_cli.stats import summarize
+from smolmamba_cli.store import Store
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIPPED = ROOT / "results.db.example"
+
+
+def load_builder():
+    spec = importlib.util.spec_from_file_location("build_example_db", ROOT / "scripts" / "build_example_db.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def copy(tmp_path_factory) -> Path:
+    # Opening a database switches it to WAL and may migrate it: never touch the shipped file itself.
+    path = tmp_path_factory.mktemp("example") / "results.db"
+    shutil.copyfile(SHIPPED, path)
+    return path
+
+
+def test_shipped_file_is_one_self_contained_file():
+    assert not list(ROOT.glob("results.db.example-*"))
+    header = SHIPPED.read_bytes()[:100]
+    assert header.startswith(b"SQLite format 3\x00")
+    assert header[18:20] == b"\x01\x01"  # rollback journal, not WAL: no -wal file is needed
+
+
+def test_shipped_file_opens_and_has_the_grid(copy):
+    with Store(copy) as store:
+        records = store.records()
+        info = store.info()
+    assert len(records) == 7_200 and not any(r.error for r in records)
+    assert {r.model for r in records} == {"B0", "M1"} and {r.seed for r in records} == {0, 1, 2}
+    assert {r.horizon for r in records} == {1, 25, 50} and {r.trial for r in records} == set(range(10))
+    assert info["synthetic"] == "true" and info["generator"] == "scripts/build_example_db.py"
+    assert "SYNTHETIC" in info["provenance"] and "NOT real" in info["provenance"]
+    assert all(r.task_name for r in records)
+
+
+def test_suite_means_land_near_the_papers_table2(copy):
+    with Store(copy) as store:
+        summary = summarize(store.records())
+    assert summary.warnings == []
+    for suite, by_h in load_builder().TABLE2.items():
+        for h, by_model in by_h.items():
+            for model, (mean, _std) in by_model.items():
+                assert summary.suites[suite][model][h].mean == pytest.approx(mean, abs=3.0)
+
+
+def _rows(path: Path) -> dict[str, list[tuple]]:
+    with contextlib.closing(sqlite3.connect(f"file:{path}?mode=ro", uri=True)) as conn:
+        return {t: conn.execute(f"SELECT * FROM {t} ORDER BY 1").fetchall() for t in ("runs", "rollouts", "info")}
+
+
+def test_rebuilding_gives_identical_rows(tmp_path):
+    rebuilt = tmp_path / "rebuilt.db"
+    assert load_builder().build(rebuilt) == 7_200
+    assert not list(tmp_path.glob("*-wal"))
+    assert _rows(rebuilt) == _rows(SHIPPED)

@@ -1,0 +1,43 @@
+"""`smva params`: the paper's parameter counts, from the architecture alone (meta device, offline)."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from smolmamba_cli.cli import app
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("SMVA_CACHE", str(tmp_path_factory.getbasetemp() / "smva-cache"))
+
+
+def test_paper_counts_json():
+    res = CliRunner().invoke(app, ["params", "--preset", "paper", "--json"])
+    assert res.exit_code == 0, res.output
+    counts = json.loads(res.stdout)
+    assert counts["B0"] == {"trainable": 99_880_992, "total": 450_046_176}
+    assert counts["M1"]["trainable"] == 76_293_792
+    assert counts["M1"]["total"] == 450_046_176 - (99_880_992 - 76_293_792)
+
+
+def test_paper_components():
+    from smolmamba_cli.params import expert_counts
+
+    c = expert_counts("paper")
+    b0, m1 = c["B0"]["components"], c["M1"]["components"]
+    assert b0["self_attn"]["total"] == 8 * 6_268_320 and b0["self_attn"]["layers"] == 8
+    assert m1["mamba"]["total"] == 8 * 3_319_920 and m1["mamba"]["layers"] == 8
+    assert b0["cross_attn"]["total"] == m1["cross_attn"]["total"] == 8 * 6_012_320
+    assert b0["vlm"]["trainable"] == 0 and b0["vlm"]["total"] == m1["vlm"]["total"]
+
+
+def test_table_and_errors():
+    runner = CliRunner()
+    res = runner.invoke(app, ["params", "--preset", "tiny"])
+    assert res.exit_code == 0, res.output
+    for word in ("B0", "M1", "trainable", "total", "mamba", "cross_attn"):
+        assert word in res.stdout
+    res = runner.invoke(app, ["params", "--preset", "huge"])
+    assert res.exit_code != 0

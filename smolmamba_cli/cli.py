@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from .commands import analysis, common, db, data, params, eval, train
+from .commands import analysis, common, db, data, params
 
 app = typer.Typer(
     name="smva",
@@ -16,7 +16,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for module in (db, data, analysis, params, eval, train):
+for module in (db, data, analysis, params):
     module.register(app)
 
 

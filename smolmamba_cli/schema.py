@@ -87,6 +87,29 @@ class Rollout(Base):
     run: Mapped[Run] = relationship(back_populates="rollouts")
 
 
+class ProbeError(Base):
+    """One point of a run's chunk-error curve: a metric at one chunk position, over dataset frames."""
+
+    __tablename__ = "probe_errors"
+    __table_args__ = (
+        UniqueConstraint("run_id", "dataset", "split", "position", "metric", name="uq_probe_errors_key"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    dataset: Mapped[str] = mapped_column(String(512))
+    split: Mapped[str] = mapped_column(String(128))  # the episode selection, e.g. "40-49" or "last:10"
+    position: Mapped[int] = mapped_column(Integer)  # 0-based index in the chunk
+    metric: Mapped[str] = mapped_column(String(32))
+    value: Mapped[float] = mapped_column(Float)
+    ci_low: Mapped[float | None] = mapped_column(Float)
+    ci_high: Mapped[float | None] = mapped_column(Float)
+    frames: Mapped[int] = mapped_column(Integer)
+    samples: Mapped[int] = mapped_column(Integer)
+    probe_seed: Mapped[int | None] = mapped_column(Integer)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
 class Info(Base):
     """Key/value facts about the database itself, e.g. where its rows came from."""
 

@@ -17,7 +17,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from .errors import UserError
-from .schema import SUITES, Info, Rollout, Run
+from .schema import SUITES, Info, ProbeError, Rollout, Run
 
 DEFAULT_DB = "results.db"
 MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
@@ -52,7 +52,26 @@ class RolloutRecord:
         return (self.model, self.seed, self.suite, self.task_id, self.horizon, self.trial)
 
 
+@dataclasses.dataclass(frozen=True)
+class ProbeRecord:
+    """A point of a run's chunk-error curve (see smolmamba_cli.probe), keyed by model label and seed."""
+
+    model: str
+    seed: int
+    dataset: str
+    split: str
+    position: int
+    metric: str
+    value: float
+    ci_low: float | None
+    ci_high: float | None
+    frames: int
+    samples: int
+    probe_seed: int | None
+
+
 RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(RolloutRecord))
+PROBE_COLUMNS = tuple(f.name for f in dataclasses.fields(ProbeRecord))[2:]  # those on probe_errors
 ROLLOUT_COLUMNS = RECORD_FIELDS[2:]  # the columns that live on the rollouts table
 
 
@@ -260,6 +279,42 @@ class Store:
         with self.transaction() as s:
             return [RolloutRecord(*row) for row in s.execute(q)]
 
+    def task_names(self) -> dict[tuple[str, int], str]:
+        """(suite, task_id) -> the task's instruction, for tasks whose rollouts recorded one."""
+        q = select(Rollout.suite, Rollout.task_id, Rollout.task_name).where(Rollout.task_name.is_not(None)).distinct()
+        with self.transaction() as s:
+            return {(suite, task): name for suite, task, name in s.execute(q.order_by(Rollout.suite, Rollout.task_id))}
+
+    # --- chunk-error probe ------------------------------------------------------------------
+
+    def replace_probe(self, run_id: int, dataset: str, split: str, rows: Iterable[dict]) -> int:
+        """Replace the run's probe curve on (dataset, split) by `rows` in ONE transaction.
+
+        Each row holds the ProbeRecord fields from position on; a re-run never mixes with an old one."""
+        count = 0
+        with self.transaction() as s:
+            s.execute(delete(ProbeError).where(ProbeError.run_id == run_id, ProbeError.dataset == dataset,
+                                               ProbeError.split == split))
+            for row in rows:
+                s.add(ProbeError(run_id=run_id, dataset=dataset, split=split, **row))
+                count += 1
+        return count
+
+    def probe_rows(self, models: Iterable[str] | None = None, dataset: str | None = None,
+                   split: str | None = None) -> list[ProbeRecord]:
+        """Stored probe points, ordered by model, seed, dataset, split, metric, position; filters optional."""
+        q = select(Run.label, Run.seed, *(getattr(ProbeError, c) for c in PROBE_COLUMNS)).join(Run)
+        if models is not None:
+            q = q.where(Run.label.in_(list(models)))
+        if dataset is not None:
+            q = q.where(ProbeError.dataset == dataset)
+        if split is not None:
+            q = q.where(ProbeError.split == split)
+        q = q.order_by(Run.label, Run.seed, ProbeError.dataset, ProbeError.split, ProbeError.metric,
+                       ProbeError.position)
+        with self.transaction() as s:
+            return [ProbeRecord(*row) for row in s.execute(q)]
+
     # --- provenance -------------------------------------------------------------------------
 
     def set_info(self, **values: str) -> None:
@@ -275,5 +330,5 @@ class Store:
         return inspect(self.engine).get_table_names()
 
 
-__all__ = ["DEFAULT_DB", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "SUITES", "RolloutRecord", "Store", "StoreError",
-           "current_revision", "head_revision", "resolve_url", "upgrade"]
+__all__ = ["DEFAULT_DB", "PROBE_COLUMNS", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "SUITES", "ProbeRecord", "RolloutRecord",
+           "Store", "StoreError", "current_revision", "head_revision", "resolve_url", "upgrade"]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -13,6 +12,15 @@ from .common import DbOption, JsonOption, console, csv_list, err_console, open_s
 ModelsOption = Annotated[str | None, typer.Option("--models", help="Comma-separated model labels (default: all).")]
 SuitesOption = Annotated[str | None, typer.Option("--suites", help="Comma-separated suites (default: all).")]
 HorizonsOption = Annotated[str | None, typer.Option("--horizons", help="Comma-separated horizons N, e.g. 1,25,50.")]
+# The options of a summary, shared with `smva export stats`.
+PairedOption = Annotated[bool, typer.Option("--paired", help="Add candidate - baseline per horizon, paired by task "
+                                            "(each task averaged over seeds), with a bootstrap CI over tasks.")]
+BaselineOption = Annotated[str, typer.Option("--baseline", help="Baseline model of --paired.")]
+CandidateOption = Annotated[str, typer.Option("--candidate", help="Candidate model of --paired.")]
+ResamplesOption = Annotated[int, typer.Option("--resamples", help="Bootstrap resamples of the tasks.")]
+CiOption = Annotated[float, typer.Option("--ci", help="Confidence level of the bootstrap interval.")]
+SeedOption = Annotated[int | None, typer.Option("--seed", help="Seed of the bootstrap, for a reproducible CI.")]
+OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output file (default: stdout).")]
 
 
 def _summarize(db, models, suites, horizons, **kwargs):
@@ -52,23 +60,39 @@ def register(app: typer.Typer) -> None:
         models: ModelsOption = None,
         suites: SuitesOption = None,
         horizons: HorizonsOption = None,
-        paired: bool = typer.Option(False, "--paired", help="Add candidate - baseline per horizon, paired by "
-                                    "task (each task averaged over seeds), with a bootstrap CI over tasks."),
-        baseline: str = typer.Option("B0", help="Baseline model of --paired."),
-        candidate: str = typer.Option("M1", help="Candidate model of --paired."),
-        resamples: int = typer.Option(10_000, help="Bootstrap resamples of the tasks."),
-        ci: float = typer.Option(0.95, help="Confidence level of the bootstrap interval."),
-        seed: int | None = typer.Option(None, help="Seed of the bootstrap, for a reproducible CI."),
+        paired: PairedOption = False,
+        baseline: BaselineOption = "B0",
+        candidate: CandidateOption = "M1",
+        resamples: ResamplesOption = 10_000,
+        ci: CiOption = 0.95,
+        seed: SeedOption = None,
+        fmt: str = typer.Option("table", "--format", "-f", help="table, json, csv or latex (the paper's two "
+                                "booktabs tables, ready to \\input; --paired adds the difference and gap)."),
+        out: OutFileOption = None,
     ):
         """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
-        from ..report import print_tables, to_json
+        from ..errors import UserError
+        from ..fileio import atomic_text
+        from ..report import print_tables, render_plain
+        from ..tables import FORMATS, write
 
+        if json_out:
+            if fmt not in ("table", "json"):
+                raise UserError(f"--json contradicts --format {fmt}")
+            fmt = "json"
+        if fmt != "table" and fmt not in FORMATS:
+            raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
         summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
                              resamples=resamples, level=ci, seed=seed)
-        if json_out:
-            typer.echo(json.dumps(to_json(summary), indent=2))
-            return
-        print_tables(console, summary)
+        if fmt != "table":
+            write(summary, fmt, out)
+        elif out is None:
+            print_tables(console, summary)
+        else:
+            with atomic_text(out) as f:
+                f.write(render_plain(summary))
+        if out is not None:
+            console.print(f"wrote {out}")
 
     @app.command("plot")
     def plot_cmd(
@@ -77,9 +101,12 @@ def register(app: typer.Typer) -> None:
         models: ModelsOption = None,
         baseline: str | None = typer.Option(None, help="Baseline of the annotated gap (default B0 if present)."),
         candidate: str | None = typer.Option(None, help="Candidate of the annotated gap (default M1 if present)."),
+        per_task: bool = typer.Option(False, "--per-task", help="Also a heatmap of each task's success per model "
+                                      "and horizon (and the gap), rows labelled with the task instructions."),
     ):
         """Success rate vs execution horizon: four-suite mean, and one panel per suite."""
         from ..errors import UserError
+        from ..heatmap import PER_TASK_FILE, plot_per_task
         from ..plots import write_figures
 
         summary = _summarize(db, models, None, None)
@@ -95,5 +122,8 @@ def register(app: typer.Typer) -> None:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise UserError(f"cannot create {out}: {exc.strerror}") from None
-        for path in write_figures(summary, out, pair):
+        paths = write_figures(summary, out, pair)
+        if per_task:
+            paths.append(plot_per_task(summary, open_store(db).task_names(), out / PER_TASK_FILE, pair))
+        for path in paths:
             console.print(f"wrote {path}")

@@ -1,4 +1,5 @@
-"""`smva import csv` and `smva export csv`: move rollouts in and out of the database."""
+"""`smva import csv` and `smva export ...`: move rollouts in and out of the database, and export the
+aggregated tables."""
 
 from __future__ import annotations
 
@@ -7,12 +8,15 @@ from pathlib import Path
 
 import typer
 
+from .analysis import (BaselineOption, CandidateOption, CiOption, HorizonsOption, ModelsOption, OutFileOption,
+                       PairedOption, ResamplesOption, SeedOption, SuitesOption, _summarize)
 from .common import DbOption, console, open_store
 
 
 def register(app: typer.Typer) -> None:
     import_app = typer.Typer(help="Bring rollouts from any LIBERO harness into the database.", no_args_is_help=True)
-    export_app = typer.Typer(help="Write rollouts out of the database.", no_args_is_help=True)
+    export_app = typer.Typer(help="Write rollouts, or the tables aggregated from them, out of the database.",
+                             no_args_is_help=True)
     app.add_typer(import_app, name="import")
     app.add_typer(export_app, name="export")
 
@@ -39,6 +43,33 @@ def register(app: typer.Typer) -> None:
                        db: DbOption = None):
         """Export every rollout as CSV; `smva import csv` of the file reproduces the rows."""
         _export(db, "csv", out)
+
+    @export_app.command("stats")
+    def export_stats_cmd(
+        fmt: str = typer.Option("json", "--format", "-f", help="json, csv (one long table) or latex."),
+        out: OutFileOption = None,
+        db: DbOption = None,
+        models: ModelsOption = None,
+        suites: SuitesOption = None,
+        horizons: HorizonsOption = None,
+        paired: PairedOption = False,
+        baseline: BaselineOption = "B0",
+        candidate: CandidateOption = "M1",
+        resamples: ResamplesOption = 10_000,
+        ci: CiOption = 0.95,
+        seed: SeedOption = None,
+    ):
+        """Export the aggregated tables of `smva stats` (suite and overall cells, paired differences, drops)."""
+        from ..errors import UserError
+        from ..tables import FORMATS, write
+
+        if fmt not in FORMATS:
+            raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
+        summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
+                             resamples=resamples, level=ci, seed=seed)
+        write(summary, fmt, out)
+        if out is not None:
+            console.print(f"wrote {out}")
 
 
 def _export(db: str | None, fmt: str, out: Path | None) -> None:

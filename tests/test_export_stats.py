@@ -1,0 +1,65 @@
+"""`smva export stats`: the aggregated tables as JSON, CSV or LaTeX, the same numbers as `smva stats`."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+
+import pytest
+from test_stats import _smva, hand_records
+from typer.testing import CliRunner
+
+from smolmamba_cli.cli import app
+from smolmamba_cli.latex import render
+from smolmamba_cli.stats import summarize
+from smolmamba_cli.store import Store
+from smolmamba_cli.tables import CSV_FIELDS
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory):
+    path = tmp_path_factory.mktemp("export") / "hand.db"
+    with Store(path) as store:
+        store.add_records(hand_records())
+    return str(path)
+
+
+def _export(db, *args) -> str:
+    result = CliRunner().invoke(app, ["export", "stats", "--db", db, *args])
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
+def test_json_is_the_stats_json(db):
+    paired = ["--paired", "--seed", "7"]
+    stats = CliRunner().invoke(app, ["stats", "--db", db, "--json", *paired]).stdout
+    assert json.loads(_export(db, *paired)) == json.loads(stats)
+    assert json.loads(_export(db, "--format", "json", "--models", "M1"))["models"] == ["M1"]
+
+
+def test_csv_long_table(db):
+    rows = list(csv.DictReader(io.StringIO(_export(db, "--format", "csv", "--paired", "--seed", "7"))))
+    assert tuple(rows[0]) == CSV_FIELDS
+    by = {(r["table"], r["suite"], r["model"], r["horizon"]): r for r in rows}
+    cell = by[("suite", "libero_goal", "B0", "50")]
+    assert (float(cell["mean"]), float(cell["std"]), cell["seeds"], cell["ci_low"]) == (37.5, 0.0, "2", "")
+    assert float(by[("overall", "", "M1", "1")]["mean"]) == 78.125
+    paired = by[("paired", "", "M1-B0", "50")]
+    assert [float(paired[k]) for k in ("mean", "ci_low", "ci_high")] == [21.875, 15.625, 25.0]
+    assert paired["n_tasks"] == "4"
+    assert {r["model"]: float(r["mean"]) for r in rows if r["table"] == "drop"} == {"B0": 40.625, "M1": 15.625}
+    assert len(rows) == 2 * 2 * 2 + 2 * 2 + 2 + 2  # suite cells, overall cells, paired, drops
+
+
+def test_latex_to_a_file(db, tmp_path):
+    out = tmp_path / "t.tex"
+    result = CliRunner().invoke(app, ["export", "stats", "--db", db, "-f", "latex", "--out", str(out)])
+    assert result.exit_code == 0 and f"wrote {out}" in result.stdout
+    assert out.read_text() == render(summarize(hand_records()))
+    assert [p.name for p in tmp_path.iterdir()] == ["t.tex"]  # written whole, no temp file left
+
+
+def test_bad_format_is_one_line_exit_2(db):
+    proc = _smva("export", "stats", "--db", db, "--format", "xml")
+    assert proc.returncode == 2 and proc.stderr.strip() == "error: unknown format 'xml' (known: json, csv, latex)"

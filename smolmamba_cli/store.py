@@ -12,12 +12,12 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, delete, event, inspect, select, tuple_
+from sqlalchemy import Engine, create_engine, delete, event, insert, inspect, select, tuple_
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from .errors import UserError
-from .schema import SUITES, Info, ProbeError, Rollout, Run
+from .schema import SUITES, Info, ProbeError, Rollout, Run, utcnow
 
 DEFAULT_DB = "results.db"
 MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
@@ -250,7 +250,7 @@ class Store:
 
     def add_records(self, records: Iterable[RolloutRecord], run_fields: dict | None = None) -> int:
         """Store many rollouts in ONE transaction (all or nothing); runs are created as needed."""
-        count = 0
+        rows = []
         with self.transaction() as s:
             run_ids = {(r.label, r.seed): r.id for r in s.scalars(select(Run))}
             for rec in records:
@@ -260,10 +260,11 @@ class Store:
                     s.add(run)
                     s.flush()
                     run_id = run_ids[(rec.model, rec.seed)] = run.id
-                values = {k: getattr(rec, k) for k in ROLLOUT_COLUMNS if getattr(rec, k) is not None}
-                s.add(Rollout(run_id=run_id, **values))
-                count += 1
-        return count
+                rows.append({"run_id": run_id, "created_at": rec.created_at or utcnow(),
+                             **{k: getattr(rec, k) for k in ROLLOUT_COLUMNS if k != "created_at"}})
+            if rows:  # one executemany: ORM objects per row cost 4x more on a paper-sized import
+                s.execute(insert(Rollout), rows)
+        return len(rows)
 
     def records(self, models: Iterable[str] | None = None, suites: Iterable[str] | None = None,
                 horizons: Iterable[int] | None = None) -> list[RolloutRecord]:

@@ -83,7 +83,11 @@ def resolve_url(db: str | os.PathLike | None = None) -> str:
     return f"sqlite:///{Path(db).expanduser().resolve()}"
 
 
-def make_engine(url: str) -> Engine:
+def make_engine(url: str, *, wal: bool = True) -> Engine:
+    """An engine; for SQLite with the pragmas concurrent writers need.
+
+    `wal=False` leaves the journal mode alone, so reading a file (a shipped example, say) never
+    rewrites its header."""
     if not url.startswith("sqlite"):
         return create_engine(url, pool_pre_ping=True)
     engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000})
@@ -92,7 +96,8 @@ def make_engine(url: str) -> Engine:
     def _sqlite_pragmas(dbapi_conn, _record):
         dbapi_conn.isolation_level = None  # we issue BEGIN ourselves, below
         cur = dbapi_conn.cursor()
-        cur.execute("PRAGMA journal_mode=WAL")
+        if wal:
+            cur.execute("PRAGMA journal_mode=WAL")
         cur.execute("PRAGMA foreign_keys=ON")
         cur.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
         cur.close()
@@ -142,15 +147,15 @@ def upgrade(engine: Engine, revision: str = "head") -> None:
 class Store:
     """Runs and rollouts in one database. `Store(db)` opens (and upgrades) it."""
 
-    def __init__(self, db: str | os.PathLike | None = None, *, migrate: bool = True):
+    def __init__(self, db: str | os.PathLike | None = None, *, migrate: bool = True, read_only: bool = False):
         self.url = resolve_url(db)
         if self.url.startswith("sqlite:///"):
             parent = Path(self.url.removeprefix("sqlite:///")).parent
             if not parent.is_dir():
                 raise StoreError(f"cannot create database: directory {parent} does not exist")
-        self.engine = make_engine(self.url)
+        self.engine = make_engine(self.url, wal=not read_only)
         if migrate and current_revision(self.engine) != head_revision():
-            upgrade(self.engine)
+            upgrade(self.engine)  # also for readers: the queries expect the newest schema
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     def close(self) -> None:

@@ -71,3 +71,15 @@ def test_rebuilding_gives_identical_rows(tmp_path):
     assert load_builder().build(rebuilt) == 7_200
     assert not list(tmp_path.glob("*-wal"))
     assert _rows(rebuilt) == _rows(SHIPPED)
+
+
+def test_reading_commands_leave_a_database_file_unchanged(copy):
+    import subprocess
+    import sys
+
+    before = copy.read_bytes()
+    for args in (["stats", "--paired", "--json"], ["export", "csv"], ["db", "current"], ["runs"]):
+        r = subprocess.run([sys.executable, "-m", "smolmamba_cli", *args, "--db", str(copy)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+    assert copy.read_bytes() == before

@@ -36,7 +36,7 @@ def _summarize(db, models, suites, horizons, **kwargs):
     bad = [s for s in suite_list or [] if s not in SUITES]
     if bad:
         raise UserError(f"unknown suite(s) {', '.join(bad)} (known: {', '.join(SUITES)})")
-    store = open_store(db)
+    store = open_store(db, read_only=True)
     if model_list:
         known = {run.label for run in store.runs()}
         bad = [m for m in model_list if m not in known]
@@ -124,6 +124,6 @@ def register(app: typer.Typer) -> None:
             raise UserError(f"cannot create {out}: {exc.strerror}") from None
         paths = write_figures(summary, out, pair)
         if per_task:
-            paths.append(plot_per_task(summary, open_store(db).task_names(), out / PER_TASK_FILE, pair))
+            paths.append(plot_per_task(summary, open_store(db, read_only=True).task_names(), out / PER_TASK_FILE, pair))
         for path in paths:
             console.print(f"wrote {path}")

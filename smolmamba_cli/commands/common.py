@@ -18,10 +18,11 @@ DbOption = Annotated[
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]
 
 
-def open_store(db: str | None):
+def open_store(db: str | None, *, read_only: bool = False):
+    """The results database; commands that only read pass read_only (SQLite's journal mode is left alone)."""
     from ..store import Store
 
-    return Store(db)
+    return Store(db, read_only=read_only)
 
 
 def csv_list(value: str | None, cast=str) -> list | None:

@@ -75,6 +75,6 @@ def register(app: typer.Typer) -> None:
 def _export(db: str | None, fmt: str, out: Path | None) -> None:
     from ..csvio import export_records
 
-    n = export_records(open_store(db).records(), fmt, out)
+    n = export_records(open_store(db, read_only=True).records(), fmt, out)
     if out is not None:
         console.print(f"wrote {n} rollouts to {out}")

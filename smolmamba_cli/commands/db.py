@@ -25,6 +25,6 @@ def register(app: typer.Typer) -> None:
         """Print the database's revision and the newest one this smva knows."""
         from ..store import Store, current_revision, head_revision
 
-        store = Store(db, migrate=False)
+        store = Store(db, migrate=False, read_only=True)
         console.print(f"{store.url}: revision {current_revision(store.engine) or '(empty)'}, "
                       f"newest {head_revision()}")

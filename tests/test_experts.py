@@ -340,3 +340,25 @@ def test_make_config_errors_and_presets(backbone):
     assert set(E.LIBERO_FEATURES) == set(paper.input_features) | {"action"}
     with pytest.raises(ValueError):
         SmolMambaConfig(temporal_mixer="rnn")
+
+
+def test_load_keeps_saved_dtypes(configs, tmp_path):
+    """A checkpoint trained with a bf16 VLM and expert (what load_vlm_weights=True gives with
+    transformers 5) loads with the same dtypes, although loading builds the VLM without its weights."""
+    torch.manual_seed(0)
+    policy = E.make_policy(configs["mamba"]).eval()
+    vwe = policy.model.vlm_with_expert
+    vwe.vlm.to(torch.bfloat16)
+    for name, p in vwe.lm_expert.named_parameters():
+        if not name.endswith(("A_log", ".D")):
+            p.data = p.data.to(torch.bfloat16)
+    pre, post = E.make_processors(configs["mamba"], _stats())
+    E.save_pretrained(tmp_path / "ck", policy, pre, post, {})
+    policy2, pre2, post2, _ = E.load_pretrained(tmp_path / "ck")
+    dtypes = lambda p: {n: t.dtype for n, t in p.state_dict().items()}  # noqa: E731
+    assert dtypes(policy2) == dtypes(policy)
+    assert policy2.model.vlm_with_expert.lm_expert.layers[0].mixer.A_log.dtype == torch.float32
+    noise = torch.randn(B, CHUNK, 32, generator=torch.Generator().manual_seed(8))
+    raw = _raw_batch(seed=3, with_action=False)
+    assert torch.equal(post(policy.predict_action_chunk(pre(dict(raw)), noise=noise)),
+                       post2(policy2.predict_action_chunk(pre2(dict(raw)), noise=noise)))

@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from .commands import analysis, common, db, data, params, probe
+from .commands import analysis, common, db, data, params, probe, train
 
 app = typer.Typer(
     name="smva",
@@ -16,7 +16,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for module in (db, data, analysis, params, probe):
+for module in (db, data, analysis, params, probe, train):
     module.register(app)
 
 

@@ -1,0 +1,74 @@
+"""`smva train` (one expert on LIBERO, resumable, data parallel under `accelerate launch`) and `smva runs`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from .common import DbOption, JsonOption, console, err_console, open_store
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train")
+    def train_cmd(
+        mixer: str = typer.Option(..., "--mixer", help="Temporal mixer of the action expert: attention (B0) or "
+                                  "mamba (M1)."),
+        seed: int = typer.Option(..., "--seed", help="Fixes initialization, data order and noise/time sampling."),
+        name: str = typer.Option(None, "--name", help="Model label stored with the run (default B0 / M1)."),
+        dataset: str = typer.Option(None, "--dataset", help="LeRobot dataset: a local root or a hub id "
+                                    "(default lerobot/libero; the tiny preset records its own)."),
+        revision: str = typer.Option(None, "--revision", help="Hub revision (branch, tag or commit) of the dataset "
+                                     "(default: lerobot's dataset-format tag, v3.0)."),
+        steps: int = typer.Option(30_000, "--steps", help="Optimizer updates."),
+        batch_size: int = typer.Option(64, "--batch-size", help="Global batch, split over the processes."),
+        output: Path = typer.Option(None, "--output", help="Output dir (default outputs/train/LABEL_seedS)."),
+        resume: bool = typer.Option(False, "--resume", help="Continue from OUTPUT/checkpoints/last, exactly."),
+        preset: str = typer.Option("paper", "--preset", help="paper (SmolVLM2-500M, 512x512), paper-arch "
+                                   "(same architecture, random backbone) or tiny (CPU, seconds)."),
+        save_every: int = typer.Option(None, "--save-every", help="Checkpoint every K steps (default 5000; "
+                                       "always at the end and on Ctrl-C)."),
+        num_workers: int = typer.Option(None, "--num-workers", help="DataLoader workers per process."),
+        vlm: str = typer.Option(None, "--vlm", help="Backbone: a local SmolVLM2 dir or hub id (default: the "
+                                "preset's)."),
+        db: DbOption = None,
+    ):
+        """Train one action expert; the run is recorded in the database (running -> done | interrupted)."""
+        from ..train import TrainOptions, train
+
+        result = train(TrainOptions(
+            mixer=mixer, seed=seed, name=name, dataset=dataset, revision=revision, steps=steps,
+            batch_size=batch_size, output=output, resume=resume, preset=preset, save_every=save_every,
+            num_workers=num_workers, vlm=vlm, db=db,
+        ))
+        if result.run_id is None:  # a non-main process of `accelerate launch`
+            return
+        loss = f"{result.final_loss:.4f}" if result.final_loss is not None else "n/a"
+        if result.status == "interrupted":
+            err_console.print(f"interrupted at step {result.step}: checkpoint {result.checkpoint} "
+                              "(continue with --resume)", highlight=False)
+            raise typer.Exit(130)
+        console.print(f"run {result.run_id}: {result.step} steps, final loss {loss}, checkpoint "
+                      f"{result.checkpoint}", highlight=False)
+
+    @app.command("runs")
+    def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
+        """List the trained (or imported) runs: label, mixer, seed, status, steps, parameters, checkpoint."""
+        runs = open_store(db, read_only=True).runs()
+        if json_out:
+            rows = [{c: getattr(r, c) for c in ("id", "label", "mixer", "seed", "status", "steps",
+                                                "trainable_params", "total_params", "dataset", "dataset_revision",
+                                                "checkpoint", "versions", "config", "created_at", "updated_at")}
+                    for r in runs]
+            console.print_json(json.dumps(rows, default=str))
+            return
+        from rich.table import Column, Table
+
+        table = Table(*(Column(c, no_wrap=True) for c in ("label", "mixer", "seed", "status", "steps", "trainable")),
+                      Column("dataset", overflow="fold"), Column("checkpoint", overflow="fold"))
+        for r in runs:
+            table.add_row(r.label, r.mixer or "", str(r.seed), r.status, "" if r.steps is None else str(r.steps),
+                          "" if r.trainable_params is None else f"{r.trainable_params:,}", r.dataset or "",
+                          r.checkpoint or "")
+        console.print(table)

@@ -1,0 +1,174 @@
+"""LIBERO demonstrations as LeRobot datasets, mapped onto the policy's inputs.
+
+A dataset is named by a local directory (a LeRobot v3 dataset root) or a hub id with a revision.
+The three public forms of the same 1,693 episodes differ only in feature names:
+`lerobot/libero` (MP4) and `HuggingFaceVLA/libero` (images) already use the policy's keys;
+`physical-intelligence/libero` uses image, wrist_image, state, actions. Whatever the form, items
+come out with the policy's keys (two cameras, 8-dim state, 7-dim action window, task text), and the
+normalization statistics are renamed the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import torch
+
+from .errors import UserError
+
+IMAGE, IMAGE2 = "observation.images.image", "observation.images.image2"
+STATE, ACTION = "observation.state", "action"
+
+# For each policy key: the names it has in the known dataset forms, and the shape it must have
+# (None: any; cameras are resized by SmolVLA's own preprocessing).
+ALIASES: dict[str, tuple[str, ...]] = {
+    IMAGE: (IMAGE, "image"),
+    IMAGE2: (IMAGE2, "wrist_image"),
+    STATE: (STATE, "state"),
+    ACTION: (ACTION, "actions"),
+}
+SHAPES: dict[str, tuple[int, ...] | None] = {IMAGE: None, IMAGE2: None, STATE: (8,), ACTION: (7,)}
+PAD_SUFFIX = "_is_pad"
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetSource:
+    """Where a dataset comes from: a local root, or a hub id at a revision."""
+
+    repo_id: str
+    root: Path | None = None
+    revision: str | None = None
+
+    @property
+    def name(self) -> str:
+        """What the run records as its dataset."""
+        return str(self.root) if self.root is not None else self.repo_id
+
+
+def resolve_source(spec: str, revision: str | None = None) -> DatasetSource:
+    """A directory that exists is a local root; `owner/name` is a hub id; anything else is refused."""
+    path = Path(spec).expanduser()
+    if path.is_dir():
+        return DatasetSource(repo_id=f"local/{path.resolve().name}", root=path.resolve(), revision=revision)
+    looks_like_hub_id = spec.count("/") == 1 and not spec.startswith((".", "/", "~")) and not spec.endswith("/")
+    if not looks_like_hub_id:
+        raise UserError(f"dataset directory {spec} does not exist")
+    return DatasetSource(repo_id=spec, revision=revision)
+
+
+def open_metadata(source: DatasetSource):
+    """The dataset's LeRobot metadata; a missing or unreadable dataset is a UserError."""
+    from lerobot.datasets import LeRobotDatasetMetadata
+
+    if source.root is not None and not (source.root / "meta" / "info.json").is_file():
+        raise UserError(f"{source.root} is not a LeRobot dataset (no meta/info.json)")
+    try:
+        return LeRobotDatasetMetadata(source.repo_id, root=source.root, revision=source.revision)
+    except Exception as exc:  # hub errors, offline mode, version mismatches: all end the same way
+        where = source.root or f"{source.repo_id} (revision {source.revision or 'default'})"
+        hint = " (HF_HUB_OFFLINE is set: pass a local dataset directory)" if os.environ.get("HF_HUB_OFFLINE") else ""
+        raise UserError(f"cannot open dataset {where}: {type(exc).__name__}: {exc}{hint}".replace("\n", " ")) from None
+
+
+def key_map(features: dict, name: str) -> dict[str, str]:
+    """{dataset key: policy key}; a missing or misshapen feature is a UserError naming it."""
+    mapping = {}
+    for policy_key, aliases in ALIASES.items():
+        found = next((a for a in aliases if a in features), None)
+        if found is None:
+            others = ", ".join(repr(a) for a in aliases[1:])
+            raise UserError(f"dataset {name} has no {policy_key!r} feature (nor {others})")
+        shape, want = tuple(features[found]["shape"]), SHAPES[policy_key]
+        if want is not None and shape != want:
+            raise UserError(f"dataset {name}: feature {found!r} has shape {shape}, the policy needs {want}")
+        if want is None and features[found]["dtype"] not in ("video", "image"):
+            raise UserError(f"dataset {name}: feature {found!r} is not a camera ({features[found]['dtype']})")
+        mapping[found] = policy_key
+    return mapping
+
+
+def delta_timestamps(mapping: dict[str, str], config, fps: int) -> dict[str, list[float]]:
+    """Per dataset key, the time offsets the policy reads (a chunk_size window of actions), from its config."""
+    out = {}
+    for src, dst in mapping.items():
+        indices = config.action_delta_indices if dst == ACTION else config.observation_delta_indices
+        if indices is not None:
+            out[src] = [i / fps for i in indices]
+    return out
+
+
+def dataset_revision(source: DatasetSource, meta) -> str | None:
+    """The revision to record: a hub snapshot's commit when known, else the requested revision."""
+    if source.root is not None:
+        return source.revision
+    if meta.root.parent.name == "snapshots":  # huggingface_hub cache layout: .../snapshots/<commit>
+        return meta.root.name
+    return meta.revision
+
+
+class PolicyView(torch.utils.data.Dataset):
+    """A LeRobotDataset whose items carry the policy's keys (and only what training reads)."""
+
+    def __init__(self, dataset, mapping: dict[str, str]):
+        self.dataset = dataset
+        self.rename = {**mapping, **{s + PAD_SUFFIX: d + PAD_SUFFIX for s, d in mapping.items()}}
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, idx: int) -> dict:
+        item = self.dataset[idx]
+        out = {dst: item[src] for src, dst in self.rename.items() if src in item}
+        out["task"] = item["task"]
+        return out
+
+
+@dataclasses.dataclass
+class TrainingData:
+    source: DatasetSource
+    revision: str | None
+    dataset: PolicyView
+    stats: dict  # normalization statistics under the policy's keys
+    episode_from: list[int]
+    episode_to: list[int]
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.dataset)
+
+
+def check_dataset(source: DatasetSource):
+    """Open the metadata and check the features: fails fast, before anything is written."""
+    meta = open_metadata(source)
+    return meta, key_map(meta.features, source.name)
+
+
+def open_training_data(source: DatasetSource, config, video_backend: str | None = None) -> TrainingData:
+    """The dataset ready for training: policy keys, action windows of the config's chunk size, stats."""
+    from lerobot.datasets import LeRobotDataset
+
+    meta, mapping = check_dataset(source)
+    dataset = LeRobotDataset(
+        source.repo_id, root=source.root, revision=source.revision,
+        delta_timestamps=delta_timestamps(mapping, config, meta.fps),
+        video_backend=video_backend, return_uint8=True,  # uint8 crosses worker pipes 4x cheaper
+    )
+    stats = {mapping[k]: v for k, v in (dataset.meta.stats or {}).items() if k in mapping}
+    missing = [k for k in (STATE, ACTION) if k not in stats]
+    if missing:
+        raise UserError(f"dataset {source.name} has no normalization statistics for {', '.join(missing)}")
+    episodes = dataset.meta.episodes
+    return TrainingData(
+        source=source, revision=dataset_revision(source, dataset.meta), dataset=PolicyView(dataset, mapping),
+        stats=stats, episode_from=list(episodes["dataset_from_index"]), episode_to=list(episodes["dataset_to_index"]),
+    )
+
+
+def forget_inherited_decoders() -> None:
+    """For forked DataLoader workers: torchcodec decoders opened by the parent share file offsets with
+    the worker and break its reads, so each worker opens its own."""
+    from lerobot.datasets import video_utils
+
+    video_utils._default_decoder_cache.clear()

@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from .commands import analysis, common, db, data, params, probe, train
+from .commands import analysis, common, db, data, eval, params, probe, train
 
 app = typer.Typer(
     name="smva",
@@ -16,7 +16,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for module in (db, data, analysis, params, probe, train):
+for module in (db, data, analysis, params, probe, train, eval):
     module.register(app)
 
 

@@ -1,0 +1,117 @@
+"""`smva eval` (one checkpoint, one suite, one horizon) and `smva sweep` (the whole grid) on LIBERO."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .common import DbOption, console, csv_list, open_store
+
+TasksOption = Annotated[str | None, typer.Option("--tasks", help="Task ids of each suite, e.g. 0-9 or 0,3,5 "
+                                                 "(default: all).")]
+TrialsOption = Annotated[int, typer.Option("--trials", help="Rollouts per task; trial k starts from init state k.")]
+MaxStepsOption = Annotated[int | None, typer.Option("--max-steps", help="Step limit per rollout (default: the "
+                                                    "suite's, 280/280/300/520).")]
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("eval")
+    def eval_cmd(checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
+                 suite: Annotated[str, typer.Option("--suite", help="LIBERO suite, e.g. libero_object.")],
+                 horizon: Annotated[int, typer.Option("--horizon", help="Execution horizon N: actions executed "
+                                                      "per predicted chunk before replanning.")],
+                 tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
+                 video: Annotated[Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent "
+                                                            "view | wrist) to this directory.")] = None,
+                 db: DbOption = None):
+        """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
+        _sweep(db, [str(checkpoint)], suite, tasks, str(horizon), trials, max_steps, video_dir=video)
+
+    @app.command("sweep")
+    def sweep_cmd(checkpoints: Annotated[str, typer.Option("--checkpoints", help="Checkpoint directories, "
+                                                           "comma-separated; each is one run (label + seed).")],
+                  horizons: Annotated[str, typer.Option("--horizons", help="Execution horizons, e.g. 1,25,50.")],
+                  suites: Annotated[str, typer.Option("--suites", help="Comma-separated suites or 'all'.")] = "all",
+                  tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
+                  shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, "
+                                                            "e.g. 2/4.")] = None,
+                  workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
+                  retry_errors: Annotated[bool, typer.Option("--retry-errors", help="Rerun rollouts stored "
+                                                             "with a simulator error.")] = False,
+                  db: DbOption = None):
+        """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
+        _sweep(db, csv_list(checkpoints), suites, tasks, horizons, trials, max_steps, shard=shard,
+               workers=workers, retry_errors=retry_errors)
+
+
+def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard=None, workers=1,
+           retry_errors=False, video_dir=None) -> None:
+    from ..errors import UserError
+    from ..libero_env import parse_ids, parse_suites
+    from ..sweep import parse_horizons, parse_shard, prepare, run_sweep
+
+    suite_list, task_ids = parse_suites(suites), parse_ids(tasks, "task")
+    horizon_list, shard_spec = parse_horizons(horizons), parse_shard(shard)
+    if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
+        raise UserError(f"--video {video_dir} is not a directory")
+    prepare(checkpoints, suite_list, task_ids, horizon_list, trials, max_steps, workers)  # before the database is touched
+    with SweepDisplay() as display:
+        summary = run_sweep(open_store(db), checkpoints, suite_list, task_ids, horizon_list, trials, max_steps,
+                            shard_spec=shard_spec, workers=workers, retry_errors=retry_errors,
+                            video_dir=video_dir, on_start=display.start, on_rollout=display.rollout)
+    console.print(f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "
+                  f"{summary.total} in the grid" + (f" (shard {shard})" if shard else ""))
+
+
+class SweepDisplay:
+    """Live view of a sweep: rollouts done / total with ETA, and success rates per model and horizon."""
+
+    def __init__(self):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import TimeRemainingColumn
+
+        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                                 TextColumn("ETA"), TimeRemainingColumn(), console=console)
+        self.task = None
+        self.counts: dict[tuple[str, int], list[int]] = {}  # (label, horizon) -> [successes, rollouts, errors]
+        self.live = None
+
+    def start(self, summary, _checkpoints) -> None:
+        from rich.live import Live
+
+        skipped = f" ({summary.skipped} already stored)" if summary.skipped else ""
+        self.task = self.progress.add_task(f"rollouts{skipped}", total=summary.total - summary.skipped)
+        self.live = Live(self._render(), console=console, refresh_per_second=2)
+        self.live.start()
+
+    def rollout(self, ev) -> None:
+        c = self.counts.setdefault((ev.label, ev.horizon), [0, 0, 0])
+        c[0] += ev.success
+        c[1] += 1
+        c[2] += ev.error is not None
+        self.progress.advance(self.task)
+        self.live.update(self._render())
+
+    def _render(self):
+        from rich.console import Group
+        from rich.table import Table
+
+        table = Table("model", *(f"N={h}" for h in sorted({h for _, h in self.counts})), title="success so far")
+        for label in sorted({m for m, _ in self.counts}):
+            cells = []
+            for h in sorted({h for _, h in self.counts}):
+                s, n, e = self.counts.get((label, h), (0, 0, 0))
+                cells.append(f"{100 * s / n:.1f}% ({s}/{n})" + (f", {e} err" if e else "") if n else "")
+            table.add_row(label, *cells)
+        return Group(self.progress, table) if self.counts else self.progress
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.live is not None:
+            self.live.stop()
+            if not console.is_terminal:  # rich's last non-terminal render ends without a newline
+                console.line()

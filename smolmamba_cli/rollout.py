@@ -1,0 +1,157 @@
+"""The trials of one task at one execution horizon N, run as a batch.
+
+All live episodes are observed together and the policy is called once per replanning step for the
+whole batch; each episode then executes the first N actions of its chunk (fewer if it ends). So every
+rollout has ceil(steps / N) policy calls. An exception from the simulator ends only its own rollout,
+as an error result; exceptions from the policy are bugs and propagate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from .libero_env import Task, policy_inputs, view_frame
+
+MAX_ERROR_CHARS = 500
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutResult:
+    trial: int  # also the init state it started from
+    success: bool
+    steps: int
+    policy_calls: int
+    wall_seconds: float  # its own resets and steps plus its share of the batched policy calls
+    error: str | None = None
+
+
+class ChunkPolicy:
+    """A loaded policy as a function: policy inputs for B envs -> (B, chunk_size, action_dim) env actions."""
+
+    def __init__(self, policy, preprocessor, postprocessor):
+        self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
+        self.chunk_size = policy.config.chunk_size
+
+    def __call__(self, batch: dict) -> np.ndarray:
+        import torch
+
+        with torch.inference_mode():
+            actions = self.postprocessor(self.policy.predict_action_chunk(self.preprocessor(batch)))
+        return actions.float().cpu().numpy()
+
+
+@dataclasses.dataclass(eq=False)
+class _Episode:
+    env: object
+    trial: int
+    video: object | None
+    obs: dict | None = None
+    steps: int = 0
+    calls: int = 0
+    wall: float = 0.0
+    done: bool = False
+
+
+def error_message(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}".strip()[:MAX_ERROR_CHARS]
+
+
+def run_trials(
+    envs: Sequence,
+    policy: Callable[[dict], np.ndarray],
+    task: Task,
+    trials: Sequence[int],
+    horizon: int,
+    max_steps: int,
+    *,
+    on_done: Callable[[RolloutResult], None] | None = None,
+    videos: dict | None = None,
+    timings: Counter | None = None,
+) -> list[RolloutResult]:
+    """Run trial k from init state k in envs[i] for each (i, k); return the results in trial order.
+
+    `on_done` gets each result as its rollout ends (to store it at once); `videos` maps a trial to a
+    `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs" and "policy".
+    """
+    if len(envs) < len(trials):
+        raise ValueError(f"{len(trials)} trials need as many envs, got {len(envs)}")
+    clock = timings if timings is not None else Counter()
+    results: dict[int, RolloutResult] = {}
+
+    def finish(ep: _Episode, success: bool, error: BaseException | None = None) -> None:
+        ep.done = True
+        if ep.video is not None:
+            ep.video.close()
+        if error is not None:
+            try:  # a failed simulator is not reused: LiberoEnv rebuilds it on the next reset
+                ep.env.close()
+            except Exception:
+                pass
+        res = RolloutResult(ep.trial, success, ep.steps, ep.calls, round(ep.wall, 3),
+                            None if error is None else error_message(error))
+        results[ep.trial] = res
+        if on_done is not None:
+            on_done(res)
+
+    live: list[_Episode] = []
+    for env, trial in zip(envs, trials):
+        ep = _Episode(env, trial, (videos or {}).get(trial))
+        t0 = time.perf_counter()
+        try:
+            ep.obs = env.reset_to(trial)
+        except Exception as exc:  # noqa: BLE001 - the simulator's failure becomes this rollout's error row
+            ep.wall += time.perf_counter() - t0
+            finish(ep, False, exc)
+            continue
+        ep.wall += time.perf_counter() - t0
+        clock["reset"] += time.perf_counter() - t0
+        if ep.video is not None:
+            ep.video.add(view_frame(ep.obs))
+        live.append(ep)
+
+    while live:
+        t0 = time.perf_counter()
+        batch = policy_inputs([ep.obs for ep in live], task.language)
+        t1 = time.perf_counter()
+        chunk = policy(batch)
+        t2 = time.perf_counter()
+        clock["inputs"] += t1 - t0
+        clock["policy"] += t2 - t1
+        if chunk.shape[0] != len(live) or chunk.shape[1] < horizon:
+            raise ValueError(f"policy returned chunk {chunk.shape} for {len(live)} envs at N={horizon}")
+        for ep in live:
+            ep.calls += 1
+            ep.wall += (t2 - t0) / len(live)
+        for j in range(horizon):
+            for row, ep in enumerate(live):
+                if not ep.done:
+                    _step(ep, chunk[row, j], max_steps, finish, clock)
+        live = [ep for ep in live if not ep.done]
+    return [results[k] for k in sorted(results)]
+
+
+def _step(ep: _Episode, action: np.ndarray, max_steps: int, finish, clock: Counter) -> None:
+    t0 = time.perf_counter()
+    try:
+        obs, _reward, terminated, _truncated, info = ep.env.step(action)
+    except Exception as exc:  # noqa: BLE001 - see run_trials
+        ep.wall += time.perf_counter() - t0
+        finish(ep, False, exc)
+        return
+    dt = time.perf_counter() - t0
+    ep.wall += dt
+    clock["step"] += dt
+    ep.obs = obs
+    ep.steps += 1
+    if ep.video is not None:
+        ep.video.add(view_frame(obs))
+    if info["is_success"]:
+        finish(ep, True)
+    elif terminated or ep.steps >= max_steps:
+        finish(ep, False)

@@ -1,0 +1,369 @@
+"""The evaluation grid: checkpoints x suites x tasks x horizons x trials, run resumably.
+
+A job is one checkpoint on one task: all its horizons and trials, run with the same policy and the
+same environments. Jobs come in a fixed order; `--shard I/N` takes every N-th job from the I-th,
+and `workers` processes take jobs from a queue, each writing its own rows. Every rollout is stored
+in its own transaction as it ends, and a rerun skips the keys already stored, so an interrupted
+sweep loses at most the rollouts in flight and the table's unique key rules out duplicates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import queue
+import traceback
+import zlib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from .errors import UserError
+from .libero_env import EnvPool, Task, init_states, suite_max_steps, suite_tasks
+
+Key = tuple[str, int, int, int]  # (suite, task_id, horizon, trial), per run, as Store.done_keys
+
+
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    """What a sweep needs to know about a checkpoint before loading it."""
+
+    path: Path
+    label: str
+    seed: int
+    mixer: str | None
+    chunk_size: int
+    camera_size: tuple[int, int]
+
+
+def inspect_checkpoint(path: str | Path) -> Checkpoint:
+    """Read a checkpoint's smva_run.json and config.json (no weights); UserError if unusable."""
+    from .experts import label_of, read_run_info, resolve_checkpoint
+
+    ckpt = resolve_checkpoint(path)
+    info = read_run_info(ckpt)
+    try:
+        config = json.loads((ckpt / "config.json").read_text())
+        chunk_size = int(config["chunk_size"])
+        image = next(f for k, f in config["input_features"].items() if k.startswith("observation.images."))
+        camera_size = (int(image["shape"][1]), int(image["shape"][2]))
+    except (OSError, ValueError, KeyError, TypeError, StopIteration, IndexError) as exc:
+        raise UserError(f"unreadable checkpoint config {ckpt / 'config.json'}: {type(exc).__name__}: {exc}") from None
+    mixer = info.get("mixer") or config.get("temporal_mixer")
+    label = info.get("label") or (label_of(mixer) if mixer else None)
+    if label is None or "seed" not in info:
+        raise UserError(f"{ckpt / 'smva_run.json'} must name the model label and training seed")
+    return Checkpoint(ckpt.resolve(), str(label), int(info["seed"]), mixer, chunk_size, camera_size)
+
+
+def parse_horizons(spec: str) -> list[int]:
+    try:
+        horizons = [int(h) for h in spec.split(",")]
+    except ValueError:
+        raise UserError(f"malformed horizons {spec!r} (expected e.g. 1,25,50)") from None
+    if len(set(horizons)) != len(horizons):
+        raise UserError(f"repeated horizon in {spec!r}")
+    return horizons
+
+
+def parse_shard(spec: str | None) -> tuple[int, int]:
+    """'I/N' (1 <= I <= N) -> (I, N); None -> (1, 1)."""
+    if spec is None:
+        return 1, 1
+    try:
+        index, count = (int(x) for x in spec.split("/"))
+    except ValueError:
+        raise UserError(f"malformed shard {spec!r} (expected I/N, e.g. 2/4)") from None
+    if not 1 <= index <= count:
+        raise UserError(f"shard {spec!r}: need 1 <= I <= N")
+    return index, count
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    checkpoint: int  # index into the sweep's checkpoints
+    task: Task
+    trials: tuple[tuple[int, tuple[int, ...]], ...]  # (horizon, trials to run) pairs
+
+    @property
+    def size(self) -> int:
+        return sum(len(t) for _, t in self.trials)
+
+
+def plan(n_checkpoints: int, tasks: Sequence[Task], horizons: Sequence[int], trials: int) -> list[Job]:
+    """Every job of the grid, in the sweep's order."""
+    grid = tuple((h, tuple(range(trials))) for h in horizons)
+    return [Job(c, t, grid) for c in range(n_checkpoints) for t in tasks]
+
+
+def shard(jobs: Sequence[Job], index: int, count: int) -> list[Job]:
+    """The I-th of N disjoint parts of the grid (1-based), whole jobs each."""
+    return list(jobs[index - 1::count])
+
+
+def pending(job: Job, done: set[Key]) -> Job | None:
+    """The job without what is stored already; None if nothing is left."""
+    t = job.task
+    left = tuple((h, tuple(k for k in ks if (t.suite, t.task_id, h, k) not in done)) for h, ks in job.trials)
+    left = tuple((h, ks) for h, ks in left if ks)
+    return dataclasses.replace(job, trials=left) if left else None
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutEvent:
+    """A finished rollout, as reported to the progress display."""
+
+    label: str
+    seed: int
+    suite: str
+    task_id: int
+    horizon: int
+    trial: int
+    success: bool
+    error: str | None
+    stored: bool  # False if another process stored the same key first
+
+
+@dataclasses.dataclass
+class SweepSummary:
+    total: int = 0  # rollouts in this shard of the grid
+    skipped: int = 0  # already stored before this sweep
+    ran: int = 0
+    stored: int = 0
+    errors: int = 0
+    outcomes: dict = dataclasses.field(default_factory=dict)  # (label, seed, horizon) -> [successes, rollouts]
+
+    def add(self, ev: RolloutEvent) -> None:
+        self.ran += 1
+        self.stored += ev.stored
+        self.errors += ev.error is not None
+        counts = self.outcomes.setdefault((ev.label, ev.seed, ev.horizon), [0, 0])
+        counts[0] += ev.success
+        counts[1] += 1
+
+
+@dataclasses.dataclass(frozen=True)
+class _Settings:
+    url: str
+    checkpoints: tuple[Checkpoint, ...]
+    run_ids: tuple[int, ...]
+    max_steps: int | None
+    retry_errors: bool
+    video_dir: Path | None
+    device: str | None
+
+
+def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: list[int] | None,
+            horizons: Sequence[int], trials: int, max_steps: int | None,
+            workers: int = 1) -> tuple[list[Checkpoint], list[Task]]:
+    """Check every input (checkpoints, tasks, horizons vs chunk sizes, trials) before anything is written."""
+    if workers < 1:
+        raise UserError(f"--workers must be at least 1, got {workers}")
+    ckpts = [inspect_checkpoint(p) for p in checkpoints]
+    if not ckpts:
+        raise UserError("no checkpoint given")
+    seen: dict[tuple[str, int], Path] = {}
+    for c in ckpts:
+        if (c.label, c.seed) in seen:
+            raise UserError(f"checkpoints {seen[c.label, c.seed]} and {c.path} are both {c.label} seed {c.seed}")
+        seen[c.label, c.seed] = c.path
+    if not horizons:
+        raise UserError("no horizon given")
+    for c in ckpts:
+        for n in horizons:
+            if not 1 <= n <= c.chunk_size:
+                raise UserError(f"horizon N={n} is outside 1..{c.chunk_size} (chunk size of {c.path})")
+    tasks = [t for s in suites for t in suite_tasks(s, task_ids)]
+    if trials < 1:
+        raise UserError(f"--trials must be at least 1, got {trials}")
+    for t in tasks:
+        if trials > len(init_states(t)):
+            raise UserError(f"{t.suite} task {t.task_id} has {len(init_states(t))} init states, "
+                            f"fewer than {trials} trials")
+    if max_steps is not None and max_steps < 1:
+        raise UserError(f"--max-steps must be at least 1, got {max_steps}")
+    return ckpts, tasks
+
+
+def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: list[int] | None,
+              horizons: Sequence[int], trials: int = 10, max_steps: int | None = None, *,
+              shard_spec: tuple[int, int] = (1, 1), workers: int = 1, retry_errors: bool = False,
+              video_dir: str | Path | None = None, device: str | None = None, env_pool: EnvPool | None = None,
+              on_start: Callable[[SweepSummary, list[Checkpoint]], None] | None = None,
+              on_rollout: Callable[[RolloutEvent], None] | None = None) -> SweepSummary:
+    """Run what is not stored yet of the grid (or of one shard of it) and return what happened.
+
+    `max_steps` None means the suite's default; `device` None means CUDA when available. An `env_pool`
+    (single process only) is used and left open, so that consecutive sweeps share environments.
+    `on_start(summary, checkpoints)` is called once the plan is known, `on_rollout` per finished rollout.
+    """
+    ckpts, tasks = prepare(checkpoints, suites, task_ids, horizons, trials, max_steps, workers)
+    run_ids = [store.ensure_run(c.label, c.seed, mixer=c.mixer, checkpoint=str(c.path)).id for c in ckpts]
+    jobs = shard(plan(len(ckpts), tasks, horizons, trials), *shard_spec)
+    done = [store.done_keys(r, include_errors=not retry_errors) for r in run_ids]
+    summary = SweepSummary(total=sum(j.size for j in jobs))
+    todo = [p for j in jobs if (p := pending(j, done[j.checkpoint])) is not None]
+    summary.skipped = summary.total - sum(j.size for j in todo)
+    if on_start is not None:
+        on_start(summary, ckpts)
+    if video_dir is not None:
+        Path(video_dir).mkdir(parents=True, exist_ok=True)
+    settings = _Settings(store.url, tuple(ckpts), tuple(run_ids), max_steps, retry_errors,
+                         Path(video_dir) if video_dir is not None else None, device)
+
+    def report(ev: RolloutEvent) -> None:
+        summary.add(ev)
+        if on_rollout is not None:
+            on_rollout(ev)
+
+    workers = min(workers, len(todo))
+    if workers <= 1:
+        pool = env_pool or EnvPool()
+        runner = _Runner(settings, store, report, pool)
+        try:
+            for job in todo:
+                runner.run(job)
+        finally:
+            if env_pool is None:
+                pool.close()
+    else:
+        _run_in_processes(settings, todo, workers, report)
+    return summary
+
+
+class _Runner:
+    """Runs jobs one after another, keeping the last policy (and, in the pool, the last task's envs)."""
+
+    def __init__(self, settings: _Settings, store, emit: Callable[[RolloutEvent], None], pool: EnvPool):
+        self.s, self.store, self.emit, self.pool = settings, store, emit, pool
+        self._policy_key = self._policy = None
+
+    def policy(self, index: int):
+        if self._policy_key != index:
+            import torch
+
+            from .experts import load_pretrained, param_counts
+            from .rollout import ChunkPolicy
+
+            device = self.s.device or ("cuda" if torch.cuda.is_available() else "cpu")
+            self._policy = None  # free the previous one first: paper-size policies are large
+            policy, pre, post, _info = load_pretrained(self.s.checkpoints[index].path, device)
+            counts = param_counts(policy)
+            self.store.update_run(self.s.run_ids[index], trainable_params=counts["trainable"],
+                                  total_params=counts["total"])
+            self._policy, self._policy_key = ChunkPolicy(policy, pre, post), index
+        return self._policy
+
+    def run(self, job: Job) -> None:
+        import torch
+
+        from .rollout import run_trials
+        from .video import VideoWriter, video_name
+
+        ckpt, task = self.s.checkpoints[job.checkpoint], job.task
+        policy = self.policy(job.checkpoint)
+        max_steps = self.s.max_steps or suite_max_steps(task.suite)
+        for horizon, trials in job.trials:
+            envs = self.pool.get(task, ckpt.camera_size, len(trials))
+            # Same noise for the same batch on a rerun: seed from the batch's identity.
+            torch.manual_seed(zlib.crc32(f"{ckpt.label}/{ckpt.seed}/{task.suite}/{task.task_id}/{horizon}/"
+                                         f"{trials}".encode()))
+            videos = None if self.s.video_dir is None else {
+                k: VideoWriter(self.s.video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k,
+                                                             horizon)) for k in trials}
+            try:
+                run_trials(envs, policy, task, trials, horizon, max_steps, videos=videos,
+                           on_done=lambda r, h=horizon: self.store_result(job, h, r))
+            finally:  # interrupted: drop the unfinished videos (finished ones are already in place)
+                for v in (videos or {}).values():
+                    v.abort()
+
+    def store_result(self, job: Job, horizon: int, r) -> None:
+        ckpt, task = self.s.checkpoints[job.checkpoint], job.task
+        stored = self.store.add_rollout(
+            self.s.run_ids[job.checkpoint], replace_error=self.s.retry_errors, suite=task.suite,
+            task_id=task.task_id, task_name=task.name, horizon=horizon, trial=r.trial, init_state=r.trial,
+            success=r.success, steps=r.steps, policy_calls=r.policy_calls, wall_seconds=r.wall_seconds,
+            error=r.error)
+        self.emit(RolloutEvent(ckpt.label, ckpt.seed, task.suite, task.task_id, horizon, r.trial, r.success,
+                               r.error, stored))
+
+
+# ------------------------------------------------------------------------------ worker processes
+
+
+def _run_in_processes(settings: _Settings, jobs: list[Job], workers: int, report) -> None:
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # a fresh interpreter each: no inherited EGL contexts or torch threads
+    job_q, event_q = ctx.Queue(), ctx.Queue()
+    for job in jobs:
+        job_q.put(job)
+    for _ in range(workers):
+        job_q.put(None)
+    procs = [ctx.Process(target=_worker, args=(settings, workers, job_q, event_q), daemon=True)
+             for _ in range(workers)]
+    for p in procs:
+        p.start()
+    try:
+        running = workers
+        while running:
+            try:
+                kind, payload = event_q.get(timeout=2.0)
+            except queue.Empty:
+                dead = [p for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    raise RuntimeError(f"sweep worker died (exit code {dead[0].exitcode})") from None
+                continue
+            if kind == "rollout":
+                report(payload)
+            elif kind == "exit":
+                running -= 1
+            elif kind == "user_error":
+                raise UserError(payload)
+            else:
+                raise RuntimeError(f"sweep worker failed:\n{payload}")
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join()
+
+
+def _die_with_parent() -> None:
+    """Linux: get SIGKILL when the parent dies, so a killed sweep leaves no workers storing rows behind."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
+    import os
+
+    import torch
+
+    from .store import Store
+
+    _die_with_parent()
+    # Share the cores: W workers each running torch on all of them thrash (seconds per call on 2 busy cores).
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+    store, pool = Store(settings.url, migrate=False), EnvPool()
+    runner = _Runner(settings, store, lambda ev: event_q.put(("rollout", ev)), pool)
+    try:
+        for job in iter(job_q.get, None):
+            runner.run(job)
+        event_q.put(("exit", None))
+    except UserError as exc:
+        event_q.put(("user_error", str(exc)))
+    except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it
+        event_q.put(("failed", traceback.format_exc()))
+    finally:
+        pool.close()
+        store.close()
+
+
+__all__ = ["Checkpoint", "Job", "RolloutEvent", "SweepSummary", "inspect_checkpoint", "parse_horizons",
+           "parse_shard", "pending", "plan", "prepare", "run_sweep", "shard"]

@@ -1,0 +1,165 @@
+"""The sweep grid: order, shards, resuming (also after SIGKILL, with worker processes), PostgreSQL."""
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from sqlalchemy import text
+
+from smolmamba_cli.errors import UserError
+from smolmamba_cli.libero_env import EnvPool, suite_tasks
+from smolmamba_cli.store import Store
+from smolmamba_cli.sweep import inspect_checkpoint, parse_horizons, parse_shard, pending, plan, prepare, run_sweep
+from smolmamba_cli.sweep import shard
+from test_eval import build_tiny_checkpoint
+
+SMVA = Path(sys.executable).with_name("smva")
+
+
+def keys(jobs):
+    return [(j.checkpoint, j.task.suite, j.task.task_id, h, k) for j in jobs for h, ks in j.trials for k in ks]
+
+
+def test_grid_order_and_shards_partition_it():
+    tasks = suite_tasks("libero_goal") + suite_tasks("libero_spatial", [2, 7])
+    jobs = plan(3, tasks, [1, 25, 50], 10)
+    grid = keys(jobs)
+    assert len(grid) == len(set(grid)) == 3 * 12 * 3 * 10
+    suite_rank = {"libero_goal": 0, "libero_spatial": 1}
+    assert grid == sorted(grid, key=lambda k: (k[0], suite_rank[k[1]], *k[2:]))  # checkpoint-major, fixed
+    assert keys(plan(3, tasks, [1, 25, 50], 10)) == grid
+    for n in (1, 2, 5, 36, 40):
+        parts = [keys(shard(jobs, i, n)) for i in range(1, n + 1)]
+        assert sorted(k for p in parts for k in p) == sorted(grid)  # together: the grid, each key once
+        sizes = [len(p) for p in parts]
+        assert max(sizes) - min(sizes) <= 30  # balanced to within one job (3 horizons x 10 trials)
+
+
+def test_pending_drops_stored_keys():
+    job = plan(1, suite_tasks("libero_10", [4]), [1, 50], 3)[0]
+    left = pending(job, {("libero_10", 4, 1, 0), ("libero_10", 4, 1, 1), ("libero_10", 4, 1, 2),
+                         ("libero_10", 4, 50, 1), ("libero_10", 5, 50, 0)})
+    assert left.trials == ((50, (0, 2)),) and left.size == 2
+    assert pending(left, {("libero_10", 4, 50, 0), ("libero_10", 4, 50, 2)}) is None
+
+
+def test_parse_horizons_and_shard():
+    assert parse_horizons("1,25,50") == [1, 25, 50]
+    assert parse_shard("2/4") == (2, 4) and parse_shard(None) == (1, 1)
+    for bad in ("", "1,", "a", "1;25", "1,1"):
+        with pytest.raises(UserError):
+            parse_horizons(bad)
+    for bad in ("0/2", "3/2", "2", "1/2/3", "a/b", "-1/2"):
+        with pytest.raises(UserError):
+            parse_shard(bad)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ckpts")
+    return [build_tiny_checkpoint(root / "b0", "attention", seed=1), build_tiny_checkpoint(root / "m1", "mamba", 1)]
+
+
+def test_checkpoint_inspection(checkpoints, tmp_path):
+    b0 = inspect_checkpoint(checkpoints[0])
+    assert (b0.label, b0.seed, b0.mixer, b0.chunk_size, b0.camera_size) == ("B0", 1, "attention", 50, (256, 256))
+    with pytest.raises(UserError, match="both B0 seed 1"):
+        prepare([checkpoints[0], checkpoints[0]], ["libero_goal"], None, [1], 10, None)
+    (tmp_path / "x").mkdir()
+    with pytest.raises(UserError, match="no checkpoint"):
+        inspect_checkpoint(tmp_path / "x")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--horizons", "1,x"], "malformed horizons"),
+    (["--horizons", "1", "--shard", "5/4"], "need 1 <= I <= N"),
+    (["--horizons", "1", "--shard", "1-4"], "malformed shard"),
+    (["--horizons", "1", "--workers", "0"], "--workers must be at least 1"),
+    (["--horizons", "1", "--suites", "all,libero_90"], "unknown suite"),
+])
+def test_sweep_bad_input(checkpoints, tmp_path, monkeypatch, capsys, args, message):
+    from smolmamba_cli.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["smva", "sweep", "--checkpoints", ",".join(map(str, checkpoints)),
+                                      "--db", str(tmp_path / "r.db"), *args])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    err = capsys.readouterr().err.strip()
+    assert exc.value.code == 2 and message in err and len(err.splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def _rows(db: Path) -> list[tuple]:
+    try:
+        with sqlite3.connect(db, timeout=30) as c:
+            return c.execute("SELECT label, seed, suite, task_id, horizon, trial, rollouts.id, rollouts.created_at "
+                             "FROM rollouts JOIN runs ON runs.id = run_id").fetchall()
+    except sqlite3.OperationalError:  # not created yet
+        return []
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_sigkilled_sweep_completes_on_rerun_exactly_once(checkpoints, tmp_path):
+    db = tmp_path / "r.db"
+    cmd = [str(SMVA), "sweep", "--checkpoints", ",".join(map(str, checkpoints)), "--suites", "libero_object",
+           "--tasks", "0", "--horizons", "1,2", "--trials", "1", "--max-steps", "3", "--db", str(db)]
+    proc = subprocess.Popen([*cmd, "--workers", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 400
+        while not _rows(db) and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+        workers = _children(proc.pid)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    before = _rows(db)
+    assert 1 <= len(before) < 4, "the sweep should have been killed mid-way"
+    for _ in range(40):  # the workers die with their parent instead of storing more rows
+        if not any(Path(f"/proc/{w}").exists() for w in workers):
+            break
+        time.sleep(0.25)
+    assert workers and not any(Path(f"/proc/{w}").exists() for w in workers)
+
+    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"{4 - len(before)} rollouts run (0 errors), {len(before)} already stored" in rerun.stdout
+    after = _rows(db)
+    grid = {(label, 1, "libero_object", 0, h, 0) for label in ("B0", "M1") for h in (1, 2)}
+    assert len(after) == 4 and {r[:6] for r in after} == grid
+    assert set(before) <= set(after)  # stored rows were kept as they were, not redone
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_sweep_on_postgres(checkpoints, postgres_url):
+    store, pool = Store(postgres_url), EnvPool()
+    try:
+        args = (store, checkpoints[:1], ["libero_object"], [1], [2, 50])
+        summary = run_sweep(*args, trials=1, max_steps=3, env_pool=pool)
+        assert (summary.total, summary.ran, summary.stored, summary.errors) == (2, 2, 2, 0)
+        assert summary.outcomes == {("B0", 1, 2): [0, 1], ("B0", 1, 50): [0, 1]}
+        rows = store.records(models=["B0"])
+        assert [(r.suite, r.task_id, r.horizon, r.trial, r.steps, r.policy_calls) for r in rows] == [
+            ("libero_object", 1, 2, 0, 3, 2), ("libero_object", 1, 50, 0, 3, 1)]
+        assert run_sweep(*args, trials=1, max_steps=3, env_pool=pool).skipped == 2
+    finally:
+        pool.close()
+        with store.engine.begin() as c:
+            c.execute(text("TRUNCATE rollouts, runs, info RESTART IDENTITY CASCADE"))
+        store.close()

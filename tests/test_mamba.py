@@ -1,0 +1,246 @@
+"""Mamba-1 block and selective scan: float64 references, gradients, init, causality,
+autocast, CUDA dispatch and state-dict interchange with transformers' MambaMixer."""
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from smolmamba_cli import selective_scan as scan_mod
+from smolmamba_cli.mamba import Mamba
+from smolmamba_cli.selective_scan import CHUNK, selective_scan
+
+cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+
+
+def ref_scan(u, delta, A, B, C, D, z, delta_bias):
+    """Sequential float64 reference: one position at a time, straight from the recurrence."""
+    u, delta, A, B, C, D, z, delta_bias = (t.double() for t in (u, delta, A, B, C, D, z, delta_bias))
+    delta = F.softplus(delta + delta_bias)
+    h = u.new_zeros(u.shape[0], u.shape[2], A.shape[1])
+    ys = []
+    for t in range(u.shape[1]):
+        dt = delta[:, t, :, None]
+        h = torch.exp(dt * A) * h + dt * B[:, t, None, :] * u[:, t, :, None]
+        ys.append((h * C[:, t, None, :]).sum(-1))
+    return (torch.stack(ys, dim=1) + u * D) * F.silu(z)
+
+
+def ref_block(p, u, d_state, d_conv):
+    """Float64 Mamba block from a dict of parameters named as in the state dict."""
+    L = u.shape[1]
+    d_inner = p["D"].shape[0]
+    x, z = (u @ p["in_proj.weight"].T).chunk(2, dim=-1)
+    x = F.conv1d(x.transpose(1, 2), p["conv1d.weight"], p["conv1d.bias"], padding=d_conv - 1, groups=d_inner)
+    x = F.silu(x[..., :L].transpose(1, 2))
+    dt_rank = p["dt_proj.weight"].shape[1]
+    dt, B, C = (x @ p["x_proj.weight"].T).split([dt_rank, d_state, d_state], dim=-1)
+    y = ref_scan(x, dt @ p["dt_proj.weight"].T, -torch.exp(p["A_log"]), B, C, p["D"], z, p["dt_proj.bias"])
+    return y @ p["out_proj.weight"].T
+
+
+def assert_close(actual, expected, tol=1e-4):
+    """Max error relative to the reference's largest entry: robust for any random draw."""
+    err = (actual.double() - expected.double()).abs().max().item()
+    assert err <= tol * expected.abs().max().item() + 1e-7, f"max error {err:.3g}"
+
+
+def scan_inputs(b, L, d, n, device="cpu", dtype=torch.float32):
+    """Random scan inputs in realistic ranges (delta_bias ~ inverse softplus of 0.001..0.1)."""
+    kw = {"device": device, "dtype": dtype}
+    return {
+        "u": torch.randn(b, L, d, **kw),
+        "delta": 0.5 * torch.randn(b, L, d, **kw),
+        "A": -torch.rand(d, n, **kw) * n - 0.5,
+        "B": torch.randn(b, L, n, **kw),
+        "C": torch.randn(b, L, n, **kw),
+        "D": torch.randn(d, **kw),
+        "z": torch.randn(b, L, d, **kw),
+        "delta_bias": torch.empty(d, **kw).uniform_(-7.0, -2.0),
+    }
+
+
+def scan_grads(fn, inputs, grad_out):
+    inputs = {k: v.detach().clone().requires_grad_() for k, v in inputs.items()}
+    y = fn(**inputs)
+    y.backward(grad_out.to(y))
+    return y, {k: v.grad for k, v in inputs.items()}
+
+
+def ours(**kw):
+    return selective_scan(**kw, delta_softplus=True)
+
+
+@pytest.mark.parametrize("L", [1, CHUNK, 2 * CHUNK + 3])
+def test_scan_matches_float64_reference(L):
+    inputs = scan_inputs(2, L, 12, 5)
+    grad_out = torch.randn(2, L, 12)
+    y, grads = scan_grads(ours, inputs, grad_out)
+    y_ref, grads_ref = scan_grads(ref_scan, {k: v.double() for k, v in inputs.items()}, grad_out)
+    assert y.dtype == torch.float32
+    assert_close(y, y_ref)
+    for name in inputs:
+        assert_close(grads[name], grads_ref[name])
+
+
+def test_scan_gradcheck_float64():
+    inputs = scan_inputs(2, CHUNK + 3, 4, 3, dtype=torch.float64)
+    names = list(inputs)
+    fn = lambda *args: ours(**dict(zip(names, args)))
+    assert torch.autograd.gradcheck(fn, [inputs[k].requires_grad_() for k in names])
+
+
+def test_param_count_and_shapes():
+    m = Mamba(720)
+    assert m.dt_rank == 45 and m.d_inner == 1440
+    assert sum(p.numel() for p in m.parameters()) == 3_319_200
+    shapes = {k: tuple(v.shape) for k, v in m.state_dict().items()}
+    assert shapes == {
+        "A_log": (1440, 16), "D": (1440,),
+        "in_proj.weight": (2880, 720),
+        "conv1d.weight": (1440, 1, 4), "conv1d.bias": (1440,),
+        "x_proj.weight": (77, 1440),
+        "dt_proj.weight": (1440, 45), "dt_proj.bias": (1440,),
+        "out_proj.weight": (720, 1440),
+    }
+
+
+def test_init():
+    m = Mamba(64, dt_min=0.002, dt_max=0.05)
+    assert torch.equal(m.A_log, torch.log(torch.arange(1, 17.0)).repeat(128, 1))
+    assert torch.equal(m.D, torch.ones(128))
+    assert m.A_log._no_weight_decay and m.D._no_weight_decay
+    dt = F.softplus(m.dt_proj.bias)
+    assert dt.min() >= 0.002 * (1 - 1e-4) and dt.max() <= 0.05 * (1 + 1e-4)
+    assert m.dt_proj.weight.abs().max() <= m.dt_rank ** -0.5
+    const = Mamba(64, dt_init="constant", dt_scale=2.0)
+    assert torch.all(const.dt_proj.weight == 2.0 * const.dt_rank ** -0.5)
+
+
+@pytest.mark.parametrize("L", [3, 2 * CHUNK + 3])
+def test_block_matches_float64_reference(L):
+    m = Mamba(32, d_state=8)
+    with torch.no_grad():  # move D and A off their init so the test sees them
+        m.D.normal_()
+        m.A_log.add_(0.3 * torch.randn_like(m.A_log))
+    u = torch.randn(2, L, 32)
+    grad_out = torch.randn(2, L, 32)
+    m(u).backward(grad_out)
+    p = {k: v.detach().double().requires_grad_() for k, v in m.named_parameters()}
+    u64 = u.double().requires_grad_()
+    y_ref = ref_block(p, u64, m.d_state, m.d_conv)
+    y_ref.backward(grad_out.double())
+    assert_close(m(u), y_ref)
+    for name, param in m.named_parameters():
+        assert_close(param.grad, p[name].grad)
+
+
+def test_causality():
+    m = Mamba(32)
+    u = torch.randn(2, 17, 32)
+    j = 9
+    v = u.clone()
+    v[:, j] += torch.randn(2, 32)
+    with torch.no_grad():
+        y, w = m(u), m(v)
+    torch.testing.assert_close(w[:, :j], y[:, :j], rtol=0, atol=1e-6)
+    assert (w[:, j:] - y[:, j:]).abs().amax(dim=(0, 2)).min() > 1e-6
+
+
+def test_bf16_autocast_cpu():
+    m = Mamba(64)
+    u = torch.randn(2, 23, 64, requires_grad=True)
+    y32 = m(u)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y16 = m(u)
+    assert y16.dtype == torch.bfloat16
+    assert torch.isfinite(y16).all()
+    assert (y16.float() - y32).norm() <= 0.05 * y32.norm()
+    y16.float().square().mean().backward()
+    assert all(torch.isfinite(p.grad).all() for p in m.parameters())
+    assert torch.isfinite(u.grad).all()
+
+
+def test_bf16_parameters():
+    m = Mamba(64, dtype=torch.bfloat16)
+    assert m.in_proj.weight.dtype == torch.bfloat16
+    assert m.A_log.dtype == m.D.dtype == torch.float32
+    m32 = Mamba(64)
+    m32.load_state_dict(m.state_dict())
+    u = torch.randn(2, 23, 64)
+    with torch.no_grad():
+        y16, y32 = m(u.bfloat16()), m32(u)
+    assert y16.dtype == torch.bfloat16
+    assert (y16.float() - y32).norm() <= 0.05 * y32.norm()
+
+
+def test_scan_bf16_inputs_return_bf16():
+    inputs = {k: v.bfloat16() for k, v in scan_inputs(2, 13, 8, 4).items()}
+    y = ours(**inputs)
+    assert y.dtype == torch.bfloat16
+    assert_close(y, ref_scan(**inputs), tol=1e-2)
+
+
+def mixer_like(m):
+    from transformers import MambaConfig
+    from transformers.models.mamba.modeling_mamba import MambaMixer
+
+    cfg = MambaConfig(hidden_size=m.d_model, state_size=m.d_state, conv_kernel=m.d_conv, expand=m.expand,
+                      time_step_rank=m.dt_rank, use_bias=False, use_conv_bias=True, hidden_act="silu")
+    return MambaMixer(cfg, layer_idx=0)
+
+
+def test_state_dict_loads_into_transformers_mixer():
+    m = Mamba(48)
+    mixer = mixer_like(m)
+    mixer.load_state_dict(m.state_dict())  # strict: same names and shapes
+    u = torch.randn(2, 19, 48)
+    with torch.no_grad():
+        assert_close(m(u), mixer.slow_forward(u))
+
+
+def test_transformers_mixer_state_dict_loads_into_ours():
+    m = Mamba(48)
+    mixer = mixer_like(m)
+    with torch.no_grad():  # randomize everything, A_log and D included
+        for p in mixer.parameters():
+            p.copy_(p + 0.1 * torch.randn_like(p))
+    m.load_state_dict(mixer.state_dict())
+    u = torch.randn(2, 19, 48)
+    with torch.no_grad():
+        assert_close(m(u), mixer.slow_forward(u))
+
+
+@cuda
+@pytest.mark.parametrize("L", [1, 2 * CHUNK + 3])
+def test_plain_torch_scan_on_cuda_matches_cpu(L, monkeypatch):
+    monkeypatch.setattr(scan_mod, "_mamba_ssm_scan", None)  # test our own path, not mamba_ssm's
+    inputs = scan_inputs(2, L, 16, 4)
+    grad_out = torch.randn(2, L, 16)
+    y, grads = scan_grads(ours, inputs, grad_out)
+    y_gpu, grads_gpu = scan_grads(ours, {k: v.cuda() for k, v in inputs.items()}, grad_out)
+    assert_close(y_gpu.cpu(), y)
+    for name in inputs:
+        assert_close(grads_gpu[name].cpu(), grads[name])
+
+
+@cuda
+def test_block_bf16_autocast_cuda(monkeypatch):
+    monkeypatch.setattr(scan_mod, "_mamba_ssm_scan", None)
+    m = Mamba(64, device="cuda")
+    u = torch.randn(2, 23, 64, device="cuda")
+    with torch.autocast("cuda", dtype=torch.bfloat16):
+        y16 = m(u)
+    assert y16.dtype == torch.bfloat16
+    assert (y16.float() - m(u)).norm() <= 0.05 * m(u).norm()
+
+
+@cuda
+@pytest.mark.skipif(scan_mod._mamba_ssm_scan is None, reason="needs mamba_ssm")
+def test_mamba_ssm_dispatch_matches_plain_torch():
+    inputs = scan_inputs(2, 2 * CHUNK + 3, 16, 4)
+    grad_out = torch.randn(2, 2 * CHUNK + 3, 16)
+    y, grads = scan_grads(ours, inputs, grad_out)  # CPU: plain torch
+    y_gpu, grads_gpu = scan_grads(ours, {k: v.cuda() for k, v in inputs.items()}, grad_out)  # CUDA: mamba_ssm
+    assert_close(y_gpu.cpu(), y, tol=1e-3)
+    for name in inputs:
+        assert_close(grads_gpu[name].cpu(), grads[name], tol=1e-3)

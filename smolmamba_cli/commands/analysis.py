@@ -52,6 +52,18 @@ def _summarize(db, models, suites, horizons, **kwargs):
     return summary
 
 
+LOSS_FILE = "training_loss.png"
+
+
+def _make_dir(path: Path) -> None:
+    from ..errors import UserError
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create {path}: {exc.strerror}") from None
+
+
 def register(app: typer.Typer) -> None:
     @app.command("stats")
     def stats_cmd(
@@ -103,12 +115,21 @@ def register(app: typer.Typer) -> None:
         candidate: str | None = typer.Option(None, help="Candidate of the annotated gap (default M1 if present)."),
         per_task: bool = typer.Option(False, "--per-task", help="Also a heatmap of each task's success per model "
                                       "and horizon (and the gap), rows labelled with the task instructions."),
+        loss: str | None = typer.Option(None, "--loss", help="Instead: training loss curves of these training "
+                                        "output dirs (or train_log.jsonl files), comma-separated."),
+        smooth: int = typer.Option(50, "--smooth", help="Moving-average window of --loss curves (0: raw only)."),
     ):
-        """Success rate vs execution horizon: four-suite mean, and one panel per suite."""
+        """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
         from ..errors import UserError
         from ..heatmap import PER_TASK_FILE, plot_per_task
         from ..plots import write_figures
 
+        if loss is not None:
+            from ..training_log import plot_loss_curves
+
+            _make_dir(out)
+            console.print(f"wrote {plot_loss_curves(csv_list(loss), out / LOSS_FILE, smooth=smooth)}")
+            return
         summary = _summarize(db, models, None, None)
         if baseline is None and candidate is None:
             pair = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
@@ -118,10 +139,7 @@ def register(app: typer.Typer) -> None:
             if absent:
                 raise UserError(f"gap needs {' and '.join(absent)}, not in the selected data "
                                 f"(models: {', '.join(summary.models)})")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"cannot create {out}: {exc.strerror}") from None
+        _make_dir(out)
         paths = write_figures(summary, out, pair)
         if per_task:
             paths.append(plot_per_task(summary, open_store(db, read_only=True).task_names(), out / PER_TASK_FILE, pair))

@@ -1,0 +1,40 @@
+"""`smva quickstart`: the whole pipeline at toy scale (what `make demo` runs)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from .common import DbOption, console, csv_list
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("quickstart")
+    def quickstart_cmd(
+        db: DbOption = None,
+        output: Path = typer.Option(Path("outputs/quickstart"), "--output", help="Where the tiny checkpoints go."),
+        steps: int = typer.Option(30, "--steps", help="Training steps of each tiny policy."),
+        suite: str = typer.Option("libero_object", "--suite", help="LIBERO suite of the sweep."),
+        tasks: str = typer.Option("0,1", "--tasks", help="Task ids of the sweep."),
+        horizons: str = typer.Option("1,50", "--horizons", help="Execution horizons of the sweep."),
+        trials: int = typer.Option(2, "--trials", help="Rollouts per task and horizon."),
+        max_steps: int = typer.Option(30, "--max-steps", help="Step cap of each rollout (toy scale)."),
+    ):
+        """The whole pipeline at toy scale, offline on the CPU (what `make demo` runs).
+
+        Records a tiny dataset in LIBERO, trains tiny B0 and M1, sweeps real LIBERO rollouts into the
+        database and prints the tables. Toy-scale success rates mean nothing."""
+        from ..quickstart import REAL_EXPERIMENT, QuickstartOptions, run
+        from ..report import print_tables
+        from .eval import SweepDisplay
+
+        opts = QuickstartOptions(db=db, output=output, steps=steps, suite=suite, tasks=tuple(csv_list(tasks, int)),
+                                 horizons=tuple(csv_list(horizons, int)), trials=trials, max_steps=max_steps)
+        log = lambda msg: console.print(f"[bold]quickstart:[/] {msg}")  # noqa: E731
+        with SweepDisplay() as display:
+            summary = run(opts, log, on_start=display.start, on_rollout=display.rollout)
+        print_tables(console, summary)
+        console.print("[bold yellow]These are tiny random policies trained for seconds on a toy dataset, "
+                      f"with rollouts capped at {max_steps} steps: their success rates mean nothing.[/]\n"
+                      "They show that every piece runs end to end.\n\n" + REAL_EXPERIMENT, highlight=False)

@@ -1,0 +1,78 @@
+"""`smva quickstart`: the whole pipeline at toy scale, offline on the CPU, in a few minutes.
+
+Records a tiny LIBERO-shaped dataset in the real simulator (cached), trains tiny random B0 and M1
+policies briefly, sweeps a small grid of real LIBERO rollouts into the database and summarises it.
+Labels carry a `-tiny` suffix so a demo never mixes with the real experiment's B0/M1 runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from .train import TrainOptions, last_checkpoint, train
+
+MIXERS = {"B0-tiny": "attention", "M1-tiny": "mamba"}
+REAL_EXPERIMENT = """\
+The real experiment (GPU box; LIBERO datasets and SmolVLM2 weights from the hub):
+  for s in 0 1 2; do
+    smva train --mixer attention --seed $s --output runs/B0-s$s
+    smva train --mixer mamba     --seed $s --output runs/M1-s$s
+  done
+  smva sweep --checkpoints runs/B0-s0,runs/B0-s1,runs/B0-s2,runs/M1-s0,runs/M1-s1,runs/M1-s2 --horizons 1,25,50
+  smva stats --paired && smva plot --per-task"""
+
+
+@dataclasses.dataclass(frozen=True)
+class QuickstartOptions:
+    db: str | None = None
+    output: Path = Path("outputs/quickstart")
+    steps: int = 30
+    batch_size: int = 8
+    suite: str = "libero_object"
+    tasks: tuple[int, ...] = (0, 1)
+    horizons: tuple[int, ...] = (1, 50)
+    trials: int = 2
+    max_steps: int = 30
+
+
+def train_models(opts: QuickstartOptions, log=print) -> dict[str, Path]:
+    """Tiny B0 and M1 checkpoints; a finished one from an earlier quickstart is reused."""
+    checkpoints = {}
+    for label, mixer in MIXERS.items():
+        out = (opts.output / label).absolute()
+        done = last_checkpoint(out)
+        if done is None:
+            log(f"training {label} ({mixer} mixer): {opts.steps} steps of batch {opts.batch_size}")
+            result = train(TrainOptions(mixer=mixer, seed=0, name=label, steps=opts.steps,
+                                        batch_size=opts.batch_size, output=out, preset="tiny", db=opts.db))
+            log(f"  final loss {result.final_loss:.4f}")
+        else:
+            log(f"{label}: reusing {done}")
+        checkpoints[label] = out
+    return checkpoints
+
+
+def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None):
+    """Train, sweep, and return the summary of the quickstart's rollouts (stats.Summary)."""
+    from .stats import summarize
+    from .store import Store
+    from .sweep import prepare, run_sweep
+    from .tiny_dataset import build_tiny_dataset
+
+    # Cheap checks first: a bad suite or task fails before minutes of recording and training.
+    from .libero_env import suite_tasks
+
+    suite_tasks(opts.suite, list(opts.tasks))
+    log("recording the tiny LIBERO dataset (once; cached)")
+    build_tiny_dataset()
+    checkpoints = train_models(opts, log)
+    paths = list(checkpoints.values())
+    prepare(paths, [opts.suite], list(opts.tasks), opts.horizons, opts.trials, opts.max_steps)
+    store = Store(opts.db)
+    log(f"sweeping {opts.suite} tasks {list(opts.tasks)} at N={list(opts.horizons)}, {opts.trials} trials, "
+        f"at most {opts.max_steps} steps each")
+    run_sweep(store, paths, [opts.suite], list(opts.tasks), list(opts.horizons), opts.trials, opts.max_steps,
+              on_start=on_start, on_rollout=on_rollout)
+    return summarize(store.records(models=list(MIXERS)), models=list(MIXERS), pair=tuple(MIXERS),
+                     resamples=1000, seed=0)

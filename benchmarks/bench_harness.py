@@ -27,10 +27,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-from smolmamba_cli import sweep  # noqa: E402
-from smolmamba_cli.libero_env import CAMERAS, EnvPool, suite_max_steps, suite_tasks  # noqa: E402
-from smolmamba_cli.rollout import ChunkPolicy, run_trials  # noqa: E402
-from smolmamba_cli.store import Store  # noqa: E402
+from smolmamba_cli.evaluation import sweep  # noqa: E402
+from smolmamba_cli.evaluation.libero_env import CAMERAS, EnvPool, suite_max_steps, suite_tasks  # noqa: E402
+from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials  # noqa: E402
+from smolmamba_cli.results.store import Store  # noqa: E402
 
 
 class ZeroPolicy:

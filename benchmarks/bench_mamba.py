@@ -16,7 +16,7 @@ import transformers
 from transformers import MambaConfig
 from transformers.models.mamba.modeling_mamba import MambaMixer
 
-from smolmamba_cli.mamba import Mamba
+from smolmamba_cli.policies.smolmamba.mamba import Mamba
 
 
 def linear_layers_only(m):
@@ -66,7 +66,7 @@ def main():
     mixer = transformers_mixer(m)
     candidates = {
         "linear layers alone (floor)": linear_layers_only(m),
-        "ours (smolmamba_cli.mamba)": m,
+        "ours (smolmamba_cli.policies.smolmamba.mamba)": m,
         "transformers MambaMixer slow path": mixer.slow_forward,
     }
     u = torch.randn(args.batch, args.length, args.d_model, device=dev, requires_grad=True)

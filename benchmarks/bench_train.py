@@ -34,7 +34,7 @@ LEROBOT_STEP = re.compile(r"step:(\d+) .*?updt_s:([\d.]+) data_s:([\d.]+)")
 
 
 def run_smva(mixer: str, args, work: Path, dataset: Path) -> tuple[list[float], float]:
-    from smolmamba_cli.training_log import read_log
+    from smolmamba_cli.training.log import read_log
 
     out = work / f"smva-{mixer}-{time.monotonic_ns()}"
     t = time.perf_counter()
@@ -47,7 +47,7 @@ def run_smva(mixer: str, args, work: Path, dataset: Path) -> tuple[list[float], 
 
 
 def run_lerobot(args, work: Path, dataset: Path, vlm: Path, threads: int | None) -> tuple[list[float], float]:
-    from smolmamba_cli.train import PRESET_OVERRIDES
+    from smolmamba_cli.training.train import PRESET_OVERRIDES
 
     lr = PRESET_OVERRIDES["tiny"]
     t = time.perf_counter()
@@ -76,8 +76,8 @@ def main() -> None:
     args = ap.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-    from smolmamba_cli.tiny_backbone import build_tiny_backbone
-    from smolmamba_cli.tiny_dataset import build_tiny_dataset
+    from smolmamba_cli.experts.tiny_backbone import build_tiny_backbone
+    from smolmamba_cli.data.tiny_dataset import build_tiny_dataset
 
     dataset, vlm = build_tiny_dataset(), build_tiny_backbone()
     rates: dict[str, list[float]] = {"smva B0": [], LEROBOT: [], LEROBOT_1: [], "smva M1": []}

@@ -18,8 +18,8 @@ from collections import Counter
 import torch
 
 from smolmamba_cli import experts
-from smolmamba_cli.libero_env import EnvPool, policy_inputs, suite_max_steps, suite_tasks
-from smolmamba_cli.rollout import ChunkPolicy, run_trials
+from smolmamba_cli.evaluation.libero_env import EnvPool, policy_inputs, suite_max_steps, suite_tasks
+from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials
 
 
 def build(mixer: str, preset: str, device: str) -> ChunkPolicy:

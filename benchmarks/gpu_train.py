@@ -2,7 +2,7 @@
 
 B0 and M1 on the SmolVLM2-500M architecture (16 VLM layers, random backbone weights: load_vlm_weights
 False, so no hub), batch 64, 512x512 inputs (SmolVLA resizes the 256x256 LIBERO cameras), bf16
-autocast, smva's own training step (`smolmamba_cli.train.update`: forward with SmolVLA's flow-matching
+autocast, smva's own training step (`smolmamba_cli.training.train.update`: forward with SmolVLA's flow-matching
 noise/time sampling, backward, clip 10, AdamW, cosine schedule). Batches are synthetic LIBERO-shaped
 tensors, so the numbers exclude data loading. `--tiny` runs the same on the CPU at the tiny preset
 as a smoke check.
@@ -37,7 +37,7 @@ def bench(mixer: str, args) -> dict:
     from lerobot.utils.random_utils import set_seed
 
     from smolmamba_cli import experts
-    from smolmamba_cli.train import PRESET_OVERRIDES, make_accelerator, to_policy_batch, update
+    from smolmamba_cli.training.train import PRESET_OVERRIDES, make_accelerator, to_policy_batch, update
 
     accelerator = make_accelerator()
     device = str(accelerator.device)

@@ -1,12 +1,12 @@
-"""Alembic environment: smva always hands in an open connection (see smolmamba_cli.store)."""
+"""Alembic environment: smva always hands in an open connection (see smolmamba_cli.results.store)."""
 
 from alembic import context
 
-from smolmamba_cli.schema import metadata
+from smolmamba_cli.results.schema import metadata
 
 connection = context.config.attributes.get("connection")
 if connection is None:
-    raise RuntimeError("run migrations through `smva db upgrade` (smolmamba_cli.store.upgrade)")
+    raise RuntimeError("run migrations through `smva db upgrade` (smolmamba_cli.results.store.upgrade)")
 
 context.configure(
     connection=connection,

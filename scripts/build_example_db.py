@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from smolmamba_cli.fileio import atomic_path
-from smolmamba_cli.schema import SUITES
-from smolmamba_cli.store import RolloutRecord, Store
+from smolmamba_cli.results.schema import SUITES
+from smolmamba_cli.results.store import RolloutRecord, Store
 
 SEED = 20250101
 ROOT = Path(__file__).resolve().parent.parent

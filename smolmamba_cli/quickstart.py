@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from .train import TrainOptions, last_checkpoint, train
+from .training.train import TrainOptions, last_checkpoint, train
 
 MIXERS = {"B0-tiny": "attention", "M1-tiny": "mamba"}
 REAL_EXPERIMENT = """\
@@ -55,13 +55,13 @@ def train_models(opts: QuickstartOptions, log=print) -> dict[str, Path]:
 
 def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None):
     """Train, sweep, and return the summary of the quickstart's rollouts (stats.Summary)."""
-    from .stats import summarize
-    from .store import Store
-    from .sweep import prepare, run_sweep
-    from .tiny_dataset import build_tiny_dataset
+    from .analysis.stats import summarize
+    from .results.store import Store
+    from .evaluation.sweep import prepare, run_sweep
+    from .data.tiny_dataset import build_tiny_dataset
 
     # Cheap checks first: a bad suite or task fails before minutes of recording and training.
-    from .libero_env import suite_tasks
+    from .evaluation.libero_env import suite_tasks
 
     suite_tasks(opts.suite, list(opts.tasks))
     log("recording the tiny LIBERO dataset (once; cached)")

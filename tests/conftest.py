@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from smolmamba_cli.store import RolloutRecord
+from smolmamba_cli.results.store import RolloutRecord
 
 
 def _free_port() -> int:

@@ -3,11 +3,11 @@
 import subprocess
 import sys
 
-from smolmamba_cli.store import Store
+from smolmamba_cli.results.store import Store
 
 WRITER = """
 import sys
-from smolmamba_cli.store import Store
+from smolmamba_cli.results.store import Store
 db, worker, n = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 store = Store(db)                      # every writer also races to create and migrate the file
 run = store.ensure_run("B0", 0)        # ... and to create the same run

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from conftest import make_records
-from smolmamba_cli.csvio import ImportErrors, import_csv, read_records, write_csv
+from smolmamba_cli.results.csvio import ImportErrors, import_csv, read_records, write_csv
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.store import Store
+from smolmamba_cli.results.store import Store
 
 SMVA = [sys.executable, "-m", "smolmamba_cli"]
 HEADER = "model,seed,suite,task_id,horizon,trial,success\n"

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from smolmamba_cli import libero_env, rollout
-from smolmamba_cli.libero_env import EnvPool, Task
-from smolmamba_cli.store import Store
-from smolmamba_cli.sweep import run_sweep
+from smolmamba_cli.evaluation import libero_env, rollout
+from smolmamba_cli.evaluation.libero_env import EnvPool, Task
+from smolmamba_cli.results.store import Store
+from smolmamba_cli.evaluation.sweep import run_sweep
 
 SMVA = Path(sys.executable).with_name("smva")
 TASK = Task("libero_object", 0, "pick_up_the_alphabet_soup_and_place_it_in_the_basket",

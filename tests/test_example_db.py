@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from smolmamba_cli.stats import summarize
-from smolmamba_cli.store import Store
+from smolmamba_cli.analysis.stats import summarize
+from smolmamba_cli.results.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "results.db.example"

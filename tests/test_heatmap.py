@@ -1,4 +1,4 @@
-"""smolmamba_cli.heatmap and `smva plot --per-task`: the matrix behind the picture, and the PNG itself."""
+"""smolmamba_cli.report.heatmap and `smva plot --per-task`: the matrix behind the picture, and the PNG itself."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from test_stats import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app
-from smolmamba_cli.heatmap import PER_TASK_FILE, plot_per_task, success_matrix, task_label, task_order
-from smolmamba_cli.stats import summarize
-from smolmamba_cli.store import Store
+from smolmamba_cli.report.heatmap import PER_TASK_FILE, plot_per_task, success_matrix, task_label, task_order
+from smolmamba_cli.analysis.stats import summarize
+from smolmamba_cli.results.store import Store
 
 
 def test_matrix_rows_are_tasks_in_suite_order_and_columns_model_by_horizon():

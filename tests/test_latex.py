@@ -1,4 +1,4 @@
-"""smolmamba_cli.latex: the paper's two booktabs tables, checked cell by cell and compiled with pdflatex."""
+"""smolmamba_cli.report.latex: the paper's two booktabs tables, checked cell by cell and compiled with pdflatex."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from test_stats import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app
-from smolmamba_cli.latex import escape, render, signed
-from smolmamba_cli.stats import summarize
-from smolmamba_cli.store import Store
+from smolmamba_cli.report.latex import escape, render, signed
+from smolmamba_cli.analysis.stats import summarize
+from smolmamba_cli.results.store import Store
 
 
 @pytest.fixture(scope="module")

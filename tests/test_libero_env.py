@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from smolmamba_cli import libero_env
+from smolmamba_cli.evaluation import libero_env
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.schema import SUITES
+from smolmamba_cli.results.schema import SUITES
 
 
 def test_parse_ids_and_suites():

@@ -5,9 +5,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from smolmamba_cli import selective_scan as scan_mod
-from smolmamba_cli.mamba import Mamba
-from smolmamba_cli.selective_scan import CHUNK, selective_scan
+from smolmamba_cli.policies.smolmamba import selective_scan as scan_mod
+from smolmamba_cli.policies.smolmamba.mamba import Mamba
+from smolmamba_cli.policies.smolmamba.selective_scan import CHUNK, selective_scan
 
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 

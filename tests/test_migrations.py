@@ -5,7 +5,7 @@ import sys
 
 from sqlalchemy import text
 
-from smolmamba_cli.store import Store, current_revision, head_revision, make_engine, resolve_url, upgrade
+from smolmamba_cli.results.store import Store, current_revision, head_revision, make_engine, resolve_url, upgrade
 
 
 def test_upgrade_from_first_revision_keeps_data(tmp_path):
@@ -50,7 +50,7 @@ def test_downgrade_to_first_and_back(tmp_path):
     upgrade(store.engine, "head")
     from alembic import command
 
-    from smolmamba_cli.store import _alembic_config
+    from smolmamba_cli.results.store import _alembic_config
 
     with store.engine.begin() as c:
         command.downgrade(_alembic_config(c), "0001")

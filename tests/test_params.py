@@ -23,7 +23,7 @@ def test_paper_counts_json():
 
 
 def test_paper_components():
-    from smolmamba_cli.params import expert_counts
+    from smolmamba_cli.experts.params import expert_counts
 
     c = expert_counts("paper")
     b0, m1 = c["B0"]["components"], c["M1"]["components"]

@@ -1,4 +1,4 @@
-"""smolmamba_cli.plots and `smva plot`: the PNGs are written, whole and of a sensible size."""
+"""smolmamba_cli.report.figures and `smva plot`: the PNGs are written, whole and of a sensible size."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from test_stats import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app
-from smolmamba_cli.plots import OVERALL_FILE, SUITES_FILE, write_figures
-from smolmamba_cli.stats import summarize
-from smolmamba_cli.store import Store
+from smolmamba_cli.report.figures import OVERALL_FILE, SUITES_FILE, write_figures
+from smolmamba_cli.analysis.stats import summarize
+from smolmamba_cli.results.store import Store
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

@@ -1,4 +1,4 @@
-"""smolmamba_cli.probe on errors known by construction, and `smva probe` end to end at the tiny preset."""
+"""smolmamba_cli.analysis.probe on errors known by construction, and `smva probe` end to end at the tiny preset."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.probe import (METRICS, chunk_starts, curve_rows, curves_from_records, frame_errors,
+from smolmamba_cli.analysis.probe import (METRICS, chunk_starts, curve_rows, curves_from_records, frame_errors,
                                  parse_episodes, plot_curves, position_curves)
-from smolmamba_cli.stats import bootstrap_ci
-from smolmamba_cli.store import Store
+from smolmamba_cli.analysis.stats import bootstrap_ci
+from smolmamba_cli.results.store import Store
 
 H, D = 50, 7
 
@@ -162,8 +162,8 @@ def _action(episode: int, t: int) -> np.ndarray:
 def tiny(tmp_path_factory):
     """A LIBERO-shaped dataset whose actions name their episode and frame, and B0/M1 checkpoints on it."""
     from smolmamba_cli import experts as E
-    from smolmamba_cli.datasets import ACTION, IMAGE, IMAGE2, STATE, open_training_data, resolve_source
-    from smolmamba_cli.tiny_dataset import write_dataset
+    from smolmamba_cli.data.datasets import ACTION, IMAGE, IMAGE2, STATE, open_training_data, resolve_source
+    from smolmamba_cli.data.tiny_dataset import write_dataset
 
     root = tmp_path_factory.mktemp("probe")
     rng = np.random.default_rng(0)
@@ -185,7 +185,7 @@ def test_predict_chunks_targets_noise_and_units(tiny):
     import torch
 
     from smolmamba_cli.commands.probe import predict_chunks
-    from smolmamba_cli.datasets import open_training_data, resolve_source
+    from smolmamba_cli.data.datasets import open_training_data, resolve_source
     from smolmamba_cli.experts import load_pretrained
 
     _, ds, ckpts = tiny

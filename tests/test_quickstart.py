@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from smolmamba_cli.store import Store
+from smolmamba_cli.results.store import Store
 from test_datasets import tiny_root  # noqa: F401  (records the cached tiny dataset once per session)
 
 

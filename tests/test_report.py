@@ -1,4 +1,4 @@
-"""smolmamba_cli.report: the --json shape and the paper-style tables."""
+"""smolmamba_cli.report.terminal: the --json shape and the paper-style tables."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import json
 import pytest
 from test_stats import HAND_TABLE, hand_records
 
-from smolmamba_cli.report import render_plain, to_json
-from smolmamba_cli.stats import summarize
+from smolmamba_cli.report.terminal import render_plain, to_json
+from smolmamba_cli.analysis.stats import summarize
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""smolmamba_cli.stats and `smva stats`, checked against numbers worked out by hand below."""
+"""smolmamba_cli.analysis.stats and `smva stats`, checked against numbers worked out by hand below."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.stats import bootstrap_ci, summarize, task_rates
-from smolmamba_cli.store import RolloutRecord, Store
+from smolmamba_cli.analysis.stats import bootstrap_ci, summarize, task_rates
+from smolmamba_cli.results.store import RolloutRecord, Store
 
 TRIALS = 4
 # Successes out of TRIALS: (model, seed, suite, task_id) -> {horizon: successes}.

@@ -6,7 +6,7 @@ import pytest
 from sqlalchemy import text
 
 from conftest import make_records
-from smolmamba_cli.store import Store, StoreError, current_revision, head_revision, resolve_url
+from smolmamba_cli.results.store import Store, StoreError, current_revision, head_revision, resolve_url
 
 
 @pytest.fixture

@@ -4,8 +4,8 @@ import pytest
 from sqlalchemy import text
 
 from conftest import make_records
-from smolmamba_cli.csvio import import_csv, write_csv
-from smolmamba_cli.store import Store, current_revision, head_revision
+from smolmamba_cli.results.csvio import import_csv, write_csv
+from smolmamba_cli.results.store import Store, current_revision, head_revision
 
 
 @pytest.fixture

@@ -12,10 +12,10 @@ import pytest
 from sqlalchemy import text
 
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.libero_env import EnvPool, suite_tasks
-from smolmamba_cli.store import Store
-from smolmamba_cli.sweep import inspect_checkpoint, parse_horizons, parse_shard, pending, plan, prepare, run_sweep
-from smolmamba_cli.sweep import shard
+from smolmamba_cli.evaluation.libero_env import EnvPool, suite_tasks
+from smolmamba_cli.results.store import Store
+from smolmamba_cli.evaluation.sweep import inspect_checkpoint, parse_horizons, parse_shard, pending, plan, prepare, run_sweep
+from smolmamba_cli.evaluation.sweep import shard
 from test_eval import build_tiny_checkpoint
 
 SMVA = Path(sys.executable).with_name("smva")

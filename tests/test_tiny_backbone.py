@@ -5,7 +5,7 @@ import json
 import pytest
 
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.tiny_backbone import (
+from smolmamba_cli.experts.tiny_backbone import (
     REQUIRED_FILES,
     arch_spec,
     build_backbone_dir,

@@ -16,9 +16,9 @@ from test_datasets import tiny_root  # noqa: F401  (the session's recorded datas
 
 from smolmamba_cli import experts
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.store import Store
-from smolmamba_cli.train import TrainOptions, train
-from smolmamba_cli.training_log import read_log
+from smolmamba_cli.results.store import Store
+from smolmamba_cli.training.train import TrainOptions, train
+from smolmamba_cli.training.log import read_log
 
 SMVA = str(Path(sys.executable).with_name("smva"))
 pytestmark = pytest.mark.slow
@@ -181,7 +181,7 @@ def test_ctrl_c_saves_a_checkpoint_and_runs_lists_it(tmp_path, tiny_root):  # no
 
 
 def test_loss_curves_plot(trained, tmp_path):
-    from smolmamba_cli.training_log import plot_loss_curves
+    from smolmamba_cli.training.log import plot_loss_curves
 
     png = plot_loss_curves([trained[m][0].output_dir for m in ("attention", "mamba")], tmp_path / "loss.png",
                            labels=["B0", "M1"], smooth=5)

@@ -28,8 +28,8 @@ def _summarize(db, models, suites, horizons, **kwargs):
     from rich.markup import escape
 
     from ..errors import UserError
-    from ..schema import SUITES
-    from ..stats import summarize
+    from ..results.schema import SUITES
+    from ..analysis.stats import summarize
 
     model_list, suite_list = csv_list(models), csv_list(suites)
     horizon_list = csv_list(horizons, int)
@@ -85,8 +85,8 @@ def register(app: typer.Typer) -> None:
         """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
         from ..errors import UserError
         from ..fileio import atomic_text
-        from ..report import print_tables, render_plain
-        from ..tables import FORMATS, write
+        from ..report.terminal import print_tables, render_plain
+        from ..report.formats import FORMATS, write
 
         if json_out:
             if fmt not in ("table", "json"):
@@ -121,11 +121,11 @@ def register(app: typer.Typer) -> None:
     ):
         """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
         from ..errors import UserError
-        from ..heatmap import PER_TASK_FILE, plot_per_task
-        from ..plots import write_figures
+        from ..report.heatmap import PER_TASK_FILE, plot_per_task
+        from ..report.figures import write_figures
 
         if loss is not None:
-            from ..training_log import plot_loss_curves
+            from ..training.log import plot_loss_curves
 
             _make_dir(out)
             console.print(f"wrote {plot_loss_curves(csv_list(loss), out / LOSS_FILE, smooth=smooth)}")

@@ -20,7 +20,7 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of 
 
 def open_store(db: str | None, *, read_only: bool = False):
     """The results database; commands that only read pass read_only (SQLite's journal mode is left alone)."""
-    from ..store import Store
+    from ..results.store import Store
 
     return Store(db, read_only=read_only)
 

@@ -25,7 +25,7 @@ def register(app: typer.Typer) -> None:
                                                    "model, seed, suite, task_id, horizon, trial, success."),
                        db: DbOption = None):
         """Import a rollout CSV. Every row is checked first; on any problem nothing is written."""
-        from ..csvio import import_csv
+        from ..results.csvio import import_csv
 
         n = import_csv(open_store(db), file)
         console.print(f"imported {n} rollouts from {file}")
@@ -61,7 +61,7 @@ def register(app: typer.Typer) -> None:
     ):
         """Export the aggregated tables of `smva stats` (suite and overall cells, paired differences, drops)."""
         from ..errors import UserError
-        from ..tables import FORMATS, write
+        from ..report.formats import FORMATS, write
 
         if fmt not in FORMATS:
             raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
@@ -73,7 +73,7 @@ def register(app: typer.Typer) -> None:
 
 
 def _export(db: str | None, fmt: str, out: Path | None) -> None:
-    from ..csvio import export_records
+    from ..results.csvio import export_records
 
     n = export_records(open_store(db, read_only=True).records(), fmt, out)
     if out is not None:

@@ -14,7 +14,7 @@ def register(app: typer.Typer) -> None:
     @db_app.command("upgrade")
     def upgrade_cmd(db: DbOption = None, revision: str = typer.Option("head", help="Target revision.")):
         """Upgrade the database to a revision (default: the newest). Opening a database does this too."""
-        from ..store import Store, current_revision, upgrade
+        from ..results.store import Store, current_revision, upgrade
 
         store = Store(db, migrate=False)
         upgrade(store.engine, revision)
@@ -23,7 +23,7 @@ def register(app: typer.Typer) -> None:
     @db_app.command("current")
     def current_cmd(db: DbOption = None):
         """Print the database's revision and the newest one this smva knows."""
-        from ..store import Store, current_revision, head_revision
+        from ..results.store import Store, current_revision, head_revision
 
         store = Store(db, migrate=False, read_only=True)
         console.print(f"{store.url}: revision {current_revision(store.engine) or '(empty)'}, "

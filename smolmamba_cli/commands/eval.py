@@ -49,8 +49,8 @@ def register(app: typer.Typer) -> None:
 def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard=None, workers=1,
            retry_errors=False, video_dir=None) -> None:
     from ..errors import UserError
-    from ..libero_env import parse_ids, parse_suites
-    from ..sweep import parse_horizons, parse_shard, prepare, run_sweep
+    from ..evaluation.libero_env import parse_ids, parse_suites
+    from ..evaluation.sweep import parse_horizons, parse_shard, prepare, run_sweep
 
     suite_list, task_ids = parse_suites(suites), parse_ids(tasks, "task")
     horizon_list, shard_spec = parse_horizons(horizons), parse_shard(shard)

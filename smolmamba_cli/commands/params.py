@@ -20,7 +20,7 @@ def register(app: typer.Typer) -> None:
         """Count the parameters of both experts (built on the meta device: no weights, no download)."""
         from rich.table import Table
 
-        from ..params import expert_counts, reduction
+        from ..experts.params import expert_counts, reduction
 
         counts = expert_counts(preset)
         if json_out:

@@ -1,7 +1,7 @@
 """`smva probe`: per-position action error of predicted chunks on dataset frames, without the simulator.
 
 The model and dataset side lives here (loading through experts/datasets, batching, fixed noise); the
-statistics are smolmamba_cli.probe's pure functions.
+statistics are smolmamba_cli.analysis.probe's pure functions.
 """
 
 from __future__ import annotations
@@ -41,8 +41,8 @@ def predict_chunks(policy, preprocessor, postprocessor, dataset, starts: list[in
     import torch
     from torch.utils.data import default_collate
 
-    from ..datasets import ACTION
-    from ..train import to_policy_batch
+    from ..data.datasets import ACTION
+    from ..training.train import to_policy_batch
 
     cfg = policy.config
     noise = torch.randn((len(starts), samples, cfg.chunk_size, cfg.max_action_dim),
@@ -67,7 +67,7 @@ def predict_chunks(policy, preprocessor, postprocessor, dataset, starts: list[in
 def _summary_table(name: str, curves: dict, level: float):
     from rich.table import Table
 
-    from ..probe import METRIC_LABELS
+    from ..analysis.probe import METRIC_LABELS
 
     horizon = len(next(iter(curves.values())).value)
     shown = sorted({p for p in SHOWN_POSITIONS if p <= horizon} | {horizon})
@@ -106,10 +106,10 @@ def register(app: typer.Typer) -> None:
                                          "stored on this dataset and split."),
         db: DbOption = None,
     ):
-        from ..datasets import check_dataset, open_training_data, resolve_source
+        from ..data.datasets import check_dataset, open_training_data, resolve_source
         from ..errors import UserError
         from ..experts import load_pretrained, mixer_name, resolve_checkpoint
-        from ..probe import chunk_starts, curve_rows, curves_from_records, frame_errors, parse_episodes, \
+        from ..analysis.probe import chunk_starts, curve_rows, curves_from_records, frame_errors, parse_episodes, \
             plot_curves, position_curves
 
         for name, value in (("--samples", samples), ("--batch-size", batch_size)):

@@ -26,7 +26,7 @@ def register(app: typer.Typer) -> None:
         Records a tiny dataset in LIBERO, trains tiny B0 and M1, sweeps real LIBERO rollouts into the
         database and prints the tables. Toy-scale success rates mean nothing."""
         from ..quickstart import REAL_EXPERIMENT, QuickstartOptions, run
-        from ..report import print_tables
+        from ..report.terminal import print_tables
         from .eval import SweepDisplay
 
         opts = QuickstartOptions(db=db, output=output, steps=steps, suite=suite, tasks=tuple(csv_list(tasks, int)),

@@ -35,7 +35,7 @@ def register(app: typer.Typer) -> None:
         db: DbOption = None,
     ):
         """Train one action expert; the run is recorded in the database (running -> done | interrupted)."""
-        from ..train import TrainOptions, train
+        from ..training.train import TrainOptions, train
 
         result = train(TrainOptions(
             mixer=mixer, seed=seed, name=name, dataset=dataset, revision=revision, steps=steps,

@@ -40,7 +40,7 @@ class MambaMixerLayer(nn.Module):
     def __init__(self, d_model: int, d_state: int = 16, d_conv: int = 4, expand: int = 2, eps: float = 1e-5,
                  device=None, dtype=None):
         super().__init__()
-        from smolmamba_cli.mamba import Mamba
+        from .mamba import Mamba
 
         self.d_model = d_model
         self.norm = _rms_norm(d_model, eps).to(device=device, dtype=dtype)

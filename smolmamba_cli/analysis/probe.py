@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UserError
+from ..errors import UserError
 from .stats import bootstrap_ci
 
 # LIBERO's 7-dim action: delta EEF translation (0-2), rotation (3-5), gripper (6, -1 open / +1 closed).
@@ -152,7 +152,7 @@ def plot_curves(curves: dict[str, dict[str, Curve]], path: str | Path, title: st
     """Error vs chunk position: a panel per metric, a line per model, its bootstrap CI shaded."""
     from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
-    from .fileio import atomic_path
+    from ..fileio import atomic_path
 
     metrics = [m for m in METRICS if any(m in c for c in curves.values())]
     cols = 2 if len(metrics) > 1 else 1

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .datasets import ACTION, ALIASES, IMAGE, IMAGE2, STATE
-from .errors import UserError
+from ..errors import UserError
 
 FPS = 10
 CAMERA_SIZE = (64, 64)
@@ -36,7 +36,7 @@ LAYOUTS = {
 
 
 def default_tiny_dataset_dir() -> Path:
-    from .tiny_backbone import _cache_root
+    from ..experts.tiny_backbone import _cache_root
 
     return _cache_root() / f"tiny-libero-v{VERSION}"
 
@@ -54,7 +54,7 @@ def features(layout: str = "lerobot", camera_size: tuple[int, int] = CAMERA_SIZE
 
 def record_episodes(seed: int = 0) -> Iterator[list[dict]]:
     """Episodes of frames {policy key: array, "task": text}, cameras as HWC uint8, from the simulator."""
-    from . import libero_env
+    from ..evaluation import libero_env
 
     rng = np.random.default_rng(seed)
     env = task = None

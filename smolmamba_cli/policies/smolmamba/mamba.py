@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from smolmamba_cli.selective_scan import selective_scan
+from .selective_scan import selective_scan
 
 
 class Mamba(nn.Module):

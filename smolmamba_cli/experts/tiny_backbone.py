@@ -129,10 +129,10 @@ def arch_spec(arch: str) -> dict:
     if arch == "tiny":
         return json.loads(json.dumps(TINY_CONFIG))
     if arch == "smolvlm2_500m":
-        spec = json.loads(files("smolmamba_cli").joinpath("presets/smolvlm2_500m.json").read_text())
+        spec = json.loads(files("smolmamba_cli.experts").joinpath("presets/smolvlm2_500m.json").read_text())
         spec.pop("_comment", None)
         return spec
-    from .errors import UserError
+    from ..errors import UserError
 
     raise UserError(f"unknown backbone architecture {arch!r} (choose from {', '.join(ARCHS)})")
 

@@ -8,7 +8,7 @@ import io
 from collections.abc import Iterable
 from pathlib import Path
 
-from .errors import UserError
+from ..errors import UserError
 from .schema import SUITES
 from .store import RECORD_FIELDS, RolloutRecord, Store
 
@@ -160,7 +160,7 @@ def export_records(records: list[RolloutRecord], fmt: str, out: str | Path | Non
     """Write records in a format to a file (atomically) or, for text formats, to stdout."""
     import sys
 
-    from .fileio import atomic_path, atomic_text
+    from ..fileio import atomic_path, atomic_text
 
     if fmt not in EXPORT_FORMATS:
         raise UserError(f"unknown format {fmt!r} (known: {', '.join(EXPORT_FORMATS)})")

@@ -18,8 +18,8 @@ import os
 
 import numpy as np
 
-from .errors import UserError
-from .schema import SUITES
+from ..errors import UserError
+from ..results.schema import SUITES
 
 # Before the first MuJoCo import: render off-screen (EGL) unless the user chose otherwise.
 os.environ.setdefault("MUJOCO_GL", "egl")

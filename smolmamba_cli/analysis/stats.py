@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import UserError
-from .schema import SUITES
+from ..errors import UserError
+from ..results.schema import SUITES
 
 Task = tuple[str, int]  # (suite, task_id): the unit the paired comparison resamples
 MAX_EXAMPLES = 5

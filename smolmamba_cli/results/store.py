@@ -16,11 +16,11 @@ from sqlalchemy import Engine, create_engine, delete, event, insert, inspect, se
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
-from .errors import UserError
+from ..errors import UserError
 from .schema import SUITES, Info, ProbeError, Rollout, Run, utcnow
 
 DEFAULT_DB = "results.db"
-MIGRATIONS = Path(__file__).resolve().parent.parent / "migrations"
+MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
 SQLITE_BUSY_TIMEOUT_MS = 60_000
 
 
@@ -54,7 +54,7 @@ class RolloutRecord:
 
 @dataclasses.dataclass(frozen=True)
 class ProbeRecord:
-    """A point of a run's chunk-error curve (see smolmamba_cli.probe), keyed by model label and seed."""
+    """A point of a run's chunk-error curve (see smolmamba_cli.analysis.probe), keyed by model label and seed."""
 
     model: str
     seed: int

@@ -8,8 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import UserError
-from .stats import Summary
+from ..errors import UserError
+from ..analysis.stats import Summary
 
 FORMATS = ("json", "csv", "latex")
 CSV_FIELDS = ("table", "suite", "model", "horizon", "mean", "std", "seeds", "ci_low", "ci_high", "n_tasks")
@@ -37,7 +37,7 @@ def csv_rows(summary: Summary) -> list[dict]:
 
 
 def render(summary: Summary, fmt: str) -> str:
-    from . import latex, report
+    from . import latex, terminal as report
 
     if fmt == "json":
         return json.dumps(report.to_json(summary), indent=2) + "\n"
@@ -54,7 +54,7 @@ def render(summary: Summary, fmt: str) -> str:
 
 def write(summary: Summary, fmt: str, out: str | Path | None) -> None:
     """Render, then write `out` whole (atomically) or print to stdout when no file is given."""
-    from .fileio import atomic_text
+    from ..fileio import atomic_text
 
     text = render(summary, fmt)
     if out is None:

@@ -11,7 +11,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from .errors import UserError
+from ..errors import UserError
 
 LOG_NAME = "train_log.jsonl"
 
@@ -44,7 +44,7 @@ class TrainingLog:
         if not self.path.is_file():
             return
         kept = [r for r in read_log(self.path) if r.get("step", 0) <= step]
-        from .fileio import atomic_text
+        from ..fileio import atomic_text
 
         with atomic_text(self.path) as f:
             f.writelines(json.dumps(r) + "\n" for r in kept)
@@ -67,7 +67,7 @@ def plot_loss_curves(log_paths: Iterable[str | os.PathLike], out_png: str | os.P
     import numpy as np
     from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
-    from .fileio import atomic_path
+    from ..fileio import atomic_path
 
     log_paths = [Path(p) for p in log_paths]
     if not log_paths:

@@ -6,8 +6,8 @@ horizon within a row; the smallest drop), the rule the terminal tables use too (
 
 from __future__ import annotations
 
-from .report import SUITE_LABELS, _best, scope
-from .stats import CellStats, Summary
+from .terminal import SUITE_LABELS, _best, scope
+from ..analysis.stats import CellStats, Summary
 
 MISSING = "--"
 _SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",

@@ -17,7 +17,7 @@ import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from .errors import UserError
+from ..errors import UserError
 from .libero_env import EnvPool, Task, init_states, suite_max_steps, suite_tasks
 
 Key = tuple[str, int, int, int]  # (suite, task_id, horizon, trial), per run, as Store.done_keys
@@ -37,7 +37,7 @@ class Checkpoint:
 
 def inspect_checkpoint(path: str | Path) -> Checkpoint:
     """Read a checkpoint's smva_run.json and config.json (no weights); UserError if unusable."""
-    from .experts import label_of, read_run_info, resolve_checkpoint
+    from ..experts import label_of, read_run_info, resolve_checkpoint
 
     ckpt = resolve_checkpoint(path)
     info = read_run_info(ckpt)
@@ -241,7 +241,7 @@ class _Runner:
         if self._policy_key != index:
             import torch
 
-            from .experts import load_pretrained, param_counts
+            from ..experts import load_pretrained, param_counts
             from .rollout import ChunkPolicy
 
             device = self.s.device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -345,7 +345,7 @@ def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
 
     import torch
 
-    from .store import Store
+    from ..results.store import Store
 
     _die_with_parent()
     # Share the cores: W workers each running torch on all of them thrash (seconds per call on 2 busy cores).

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from .errors import UserError
+from ..errors import UserError
 
 IMAGE, IMAGE2 = "observation.images.image", "observation.images.image2"
 STATE, ACTION = "observation.state", "action"

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import experts
-from .errors import UserError
-from .training_log import TrainingLog
+from .. import experts
+from ..errors import UserError
+from .log import TrainingLog
 
 DEFAULT_DATASET = "lerobot/libero"  # MP4 form of the 1,693 LIBERO episodes, the one SmolVLA trained on
 DEFAULT_STEPS = 30_000
@@ -103,7 +103,7 @@ def last_checkpoint(output: Path) -> Path | None:
 
 def plan(opts: TrainOptions) -> _Plan:
     """Check every option (and the dataset's features) before anything is written; UserError if bad."""
-    from .datasets import check_dataset, resolve_source
+    from ..data.datasets import check_dataset, resolve_source
 
     mixer = experts.mixer_name(opts.mixer)
     if opts.preset not in experts.PRESETS:
@@ -131,7 +131,7 @@ def plan(opts: TrainOptions) -> _Plan:
 
     if opts.resume:
         _check_resumable(resume_from, mixer, label, opts)
-    elif opts.preset == "paper" and not experts._vlm_available(opts.vlm or experts.PAPER_VLM):
+    elif opts.preset == "paper" and not experts.vlm_available(opts.vlm or experts.PAPER_VLM):
         # (a resumed run needs no download: its checkpoint holds the backbone's weights)
         raise UserError(f"backbone {opts.vlm or experts.PAPER_VLM} is not available (not a local SmolVLM2 dir, "
                         "not in the hub cache, hub unreachable): pass --vlm DIR")
@@ -139,7 +139,7 @@ def plan(opts: TrainOptions) -> _Plan:
     if opts.dataset is not None or opts.preset != "tiny":
         source = resolve_source(opts.dataset or DEFAULT_DATASET, opts.revision)
     else:  # the tiny preset's own recording, made on first use (see `train`)
-        from .tiny_dataset import default_tiny_dataset_dir
+        from ..data.tiny_dataset import default_tiny_dataset_dir
 
         if default_tiny_dataset_dir().is_dir():
             source = resolve_source(str(default_tiny_dataset_dir()))
@@ -180,7 +180,7 @@ def versions() -> dict[str, str]:
     import lerobot
     import transformers
 
-    from . import __version__
+    from .. import __version__
 
     return {"python": platform.python_version(), "torch": torch.__version__, "lerobot": lerobot.__version__,
             "transformers": transformers.__version__, "accelerate": accelerate.__version__, "smva": __version__}
@@ -226,7 +226,7 @@ def _rank_seed(seed: int, rank: int, step: int) -> int:
 
 
 def _worker_init(_worker_id: int) -> None:
-    from .datasets import forget_inherited_decoders
+    from ..data.datasets import forget_inherited_decoders
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's: it saves, then stops us
     forget_inherited_decoders()
@@ -268,13 +268,13 @@ def train(opts: TrainOptions) -> TrainResult:
         torch.set_num_threads(1)
     try:
         if main:
-            from .store import Store
+            from ..results.store import Store
 
             store = Store(opts.db)
             _check_run_slot(store, p)
         if p.source is None:  # the tiny preset's default dataset, recorded once into the cache
-            from .datasets import resolve_source
-            from .tiny_dataset import build_tiny_dataset
+            from ..data.datasets import resolve_source
+            from ..data.tiny_dataset import build_tiny_dataset
 
             with accelerator.main_process_first():
                 p = dataclasses.replace(p, source=resolve_source(str(build_tiny_dataset())))
@@ -320,7 +320,7 @@ def _setup(p: _Plan, accelerator) -> _Session:
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR
     from lerobot.utils.random_utils import set_seed
 
-    from .datasets import open_training_data
+    from ..data.datasets import open_training_data
 
     opts, world, rank = p.opts, accelerator.num_processes, accelerator.process_index
     # "cuda:1" keeps each rank on its own GPU; lerobot's configs know only a bare "cpu".

@@ -1,0 +1,149 @@
+"""Checkpoints of either expert in lerobot's pretrained_model layout, plus smva_run.json and a copy of the
+VLM's config and tokenizer so that a checkpoint loads offline."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from ..errors import UserError
+from .factory import quiet, label_of
+
+RUN_INFO_FILE = "smva_run.json"
+BACKBONE_SUBDIR = "vlm_backbone"  # the VLM's config, processor and tokenizer (no weights), for offline loads
+PREPROCESSOR_FILE = "policy_preprocessor.json"
+POSTPROCESSOR_FILE = "policy_postprocessor.json"
+
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """A pretrained_model dir itself, or a training output dir / checkpoint dir that contains one."""
+    p = Path(path).expanduser()
+    for cand in (p, p / "pretrained_model", p / "checkpoints" / "last" / "pretrained_model"):
+        if (cand / "config.json").is_file() and (cand / "model.safetensors").is_file():
+            return cand
+    if not p.exists():
+        raise UserError(f"checkpoint {p} does not exist")
+    raise UserError(
+        f"no checkpoint in {p}: expected config.json + model.safetensors there, in pretrained_model/, "
+        "or in checkpoints/last/pretrained_model/"
+    )
+
+
+def save_pretrained(directory, policy, preprocessor, postprocessor, run_info: dict | None = None) -> Path:
+    """Write a lerobot pretrained_model dir: policy, both processors, the VLM's config/tokenizer, smva_run.json."""
+    from ..fileio import atomic_text
+
+    d = Path(directory).expanduser()
+    d.mkdir(parents=True, exist_ok=True)
+    policy.save_pretrained(d)
+    preprocessor.save_pretrained(d)
+    postprocessor.save_pretrained(d)
+    vwe = policy.model.vlm_with_expert
+    backbone = d / BACKBONE_SUBDIR
+    backbone.mkdir(exist_ok=True)
+    vwe.config.save_pretrained(backbone)
+    vwe.processor.save_pretrained(backbone)
+    info = dict(run_info or {})
+    info.setdefault("mixer", policy.config.temporal_mixer)
+    info.setdefault("label", label_of(policy.config))
+    info.setdefault("vlm_model_name", policy.config.vlm_model_name)
+    with atomic_text(d / RUN_INFO_FILE) as f:
+        json.dump(info, f, indent=2, sort_keys=True, default=str)
+        f.write("\n")
+    return d
+
+
+def read_run_info(directory) -> dict:
+    """smva_run.json of a checkpoint ({} when absent)."""
+    f = resolve_checkpoint(directory) / RUN_INFO_FILE
+    if not f.is_file():
+        return {}
+    try:
+        return json.loads(f.read_text())
+    except (OSError, ValueError) as exc:
+        raise UserError(f"unreadable {f}: {exc}") from None
+
+
+def vlm_available(name: str) -> bool:
+    if Path(name).expanduser().is_dir():
+        return (Path(name).expanduser() / "config.json").is_file()
+    if name.startswith((".", "/", "~")):
+        return False
+    try:  # a hub id: usable only if it is in the local cache (or the hub is reachable)
+        from transformers import AutoConfig
+
+        with quiet():
+            AutoConfig.from_pretrained(name)
+        return True
+    except Exception:
+        return False
+
+
+def load_pretrained(directory, device: str = "cpu"):
+    """(policy, preprocessor, postprocessor, run_info) from a checkpoint written by `save_pretrained`.
+
+    The VLM weights come from the checkpoint itself (never re-downloaded); its config/tokenizer come from
+    the original `vlm_model_name` when available, else from the copy kept in the checkpoint.
+    """
+    ckpt = resolve_checkpoint(directory)
+    try:
+        return _load(ckpt, device)
+    except UserError:
+        raise
+    except Exception as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise UserError(f"cannot load checkpoint {ckpt}: {type(exc).__name__}: {msg}") from exc
+
+
+def _load(ckpt: Path, device: str):
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+    from safetensors import safe_open
+
+    from ..policies.smolmamba import SmolMambaConfig, SmolMambaPolicy
+
+    run_info = read_run_info(ckpt)
+    with quiet():
+        config = PreTrainedConfig.from_pretrained(ckpt)
+    if not isinstance(config, SmolMambaConfig):
+        raise UserError(f"{ckpt} holds a {getattr(config, 'type', type(config).__name__)!r} policy, not smolmamba")
+    vlm = config.vlm_model_name
+    if not vlm_available(vlm):
+        copy = ckpt / BACKBONE_SUBDIR
+        if not (copy / "config.json").is_file():
+            raise UserError(f"VLM {vlm!r} of checkpoint {ckpt} is not available offline and no copy is kept")
+        vlm = str(copy)
+    config.vlm_model_name = vlm
+    config.load_vlm_weights = False  # the weights are in model.safetensors
+    config.device = device
+    with quiet():
+        policy = SmolMambaPolicy(config)
+    model_file = ckpt / "model.safetensors"
+    # Match each tensor's dtype to the saved one (e.g. a bf16 VLM), so loaded numerics equal trained ones.
+    with safe_open(str(model_file), framework="pt") as f:
+        saved = {k: f.get_slice(k).get_dtype() for k in f.keys()}
+    _match_dtypes(policy, saved)
+    SmolMambaPolicy._load_as_safetensor(policy, str(model_file), device, strict=True)
+    policy.to(device)
+    policy.eval()
+    preprocessor, postprocessor = make_pre_post_processors(
+        config,
+        pretrained_path=str(ckpt),
+        preprocessor_overrides={"device_processor": {"device": device}, "tokenizer_processor": {"tokenizer_name": vlm}},
+        postprocessor_overrides={},
+    )
+    return policy, preprocessor, postprocessor, run_info
+
+
+_SAFETENSORS_DTYPES = {"F32": "float32", "F16": "float16", "BF16": "bfloat16", "F64": "float64"}
+
+
+def _match_dtypes(policy, saved: dict[str, str]) -> None:
+    import torch
+
+    for name, t in [*policy.named_parameters(), *policy.named_buffers()]:
+        want = _SAFETENSORS_DTYPES.get(saved.get(name, ""))
+        if want is not None and t.is_floating_point() and str(t.dtype) != f"torch.{want}":
+            t.data = t.data.to(getattr(torch, want))

@@ -7,7 +7,8 @@ import json
 import pytest
 from test_stats import HAND_TABLE, hand_records
 
-from smolmamba_cli.report.terminal import render_plain, to_json
+from smolmamba_cli.report.formats import to_json
+from smolmamba_cli.report.terminal import render_plain
 from smolmamba_cli.analysis.stats import summarize
 
 

@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
 from ..fileio import atomic_path
-from .terminal import SUITE_LABELS, scope
+from .tables import SUITE_LABELS, scope
 from ..analysis.stats import CellStats, Summary
 
 OVERALL_FILE = "success_vs_horizon.png"

@@ -1,18 +1,40 @@
-"""The aggregated tables (a stats.Summary) as text files: JSON, CSV or LaTeX, to a file or stdout."""
+"""The aggregated tables (a stats.Summary) as text files: JSON, CSV or LaTeX, to a file or stdout.
+
+JSON and CSV are the unrounded numbers of the Summary, for other programs; LaTeX draws the paper's
+tables (report.tables), as the terminal does."""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import sys
 from pathlib import Path
 
 from ..errors import UserError
-from ..analysis.stats import Summary
+from ..analysis.stats import CellStats, Summary
 
 FORMATS = ("json", "csv", "latex")
 CSV_FIELDS = ("table", "suite", "model", "horizon", "mean", "std", "seeds", "ci_low", "ci_high", "n_tasks")
+
+
+def _cell_json(cells: dict[int, CellStats]) -> dict:
+    return {str(h): {"mean": c.mean, "std": c.std, "seeds": c.seeds} for h, c in cells.items()}
+
+
+def to_json(summary: Summary) -> dict:
+    """The `--json` form: percentages 0-100, unrounded; horizon keys are strings (JSON object keys)."""
+    out = {
+        "models": summary.models,
+        "horizons": summary.horizons,
+        "suites": {s: {m: _cell_json(cells) for m, cells in models.items()} for s, models in summary.suites.items()},
+        "overall": {m: _cell_json(cells) for m, cells in summary.overall.items()},
+        "drop": summary.drop,
+    }
+    if summary.paired is not None:
+        out["paired"] = {str(h): dataclasses.asdict(p) for h, p in summary.paired.items()}
+    return out
 
 
 def csv_rows(summary: Summary) -> list[dict]:
@@ -37,10 +59,10 @@ def csv_rows(summary: Summary) -> list[dict]:
 
 
 def render(summary: Summary, fmt: str) -> str:
-    from . import latex, terminal as report
+    from . import latex
 
     if fmt == "json":
-        return json.dumps(report.to_json(summary), indent=2) + "\n"
+        return json.dumps(to_json(summary), indent=2) + "\n"
     if fmt == "csv":
         buf = io.StringIO()
         writer = csv.DictWriter(buf, CSV_FIELDS, lineterminator="\n")

@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
 from ..fileio import atomic_path
-from .terminal import SUITE_LABELS
+from .tables import SUITE_LABELS
 from ..analysis.stats import Summary, Task, suite_order, task_means
 
 PER_TASK_FILE = "success_per_task.png"

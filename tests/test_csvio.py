@@ -93,6 +93,7 @@ def test_header_and_file_problems(tmp_path):
 
 
 def test_export_to_a_missing_directory_fails_cleanly(tmp_path):
+    Store(tmp_path / "r.db").close()
     r = smva("export", "csv", "--out", str(tmp_path / "no" / "x.csv"), "--db", str(tmp_path / "r.db"))
     assert r.returncode == 2 and "does not exist" in r.stderr
 

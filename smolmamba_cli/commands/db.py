@@ -23,8 +23,8 @@ def register(app: typer.Typer) -> None:
     @db_app.command("current")
     def current_cmd(db: DbOption = None):
         """Print the database's revision and the newest one this smva knows."""
-        from ..results.store import Store, current_revision, head_revision
+        from ..results.store import Store, head_revision, known_revisions
 
         store = Store(db, migrate=False, read_only=True)
-        console.print(f"{store.url}: revision {current_revision(store.engine) or '(empty)'}, "
-                      f"newest {head_revision()}")
+        newer = " (written by a newer smva)" if store.revision not in (None, *known_revisions()) else ""
+        console.print(f"{store.url}: revision {store.revision or '(empty)'}{newer}, newest {head_revision()}")

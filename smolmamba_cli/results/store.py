@@ -1,26 +1,32 @@
 """The results database: one small layer over SQLAlchemy that every command reads and writes through.
 
 `--db` / `SMVA_DB` take a file path (SQLite, the default `results.db`) or any SQLAlchemy URL.
-Opening a database upgrades it to the newest Alembic revision. Every write is one transaction.
+Opening a database for writing creates it and upgrades it to the newest Alembic revision; opening it
+read-only never creates or changes a file. Every write is one transaction.
 """
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import importlib.util
 import os
+import re
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, delete, event, insert, inspect, select, tuple_
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy import Engine, create_engine, delete, event, insert, inspect, make_url, select, text, tuple_
+from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from ..errors import UserError
 from .schema import SUITES, Info, ProbeError, Rollout, Run, utcnow
 
 DEFAULT_DB = "results.db"
-MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
+# The Alembic scripts: the top-level migrations/ of a checkout, shipped as this package in a wheel.
+CHECKOUT_MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
+MIGRATIONS_PACKAGE = "smolmamba_cli.migrations"
 SQLITE_BUSY_TIMEOUT_MS = 60_000
 
 
@@ -83,14 +89,14 @@ def resolve_url(db: str | os.PathLike | None = None) -> str:
     return f"sqlite:///{Path(db).expanduser().resolve()}"
 
 
-def make_engine(url: str, *, wal: bool = True) -> Engine:
+def make_engine(url: str, *, wal: bool = True, **engine_args) -> Engine:
     """An engine; for SQLite with the pragmas concurrent writers need.
 
     `wal=False` leaves the journal mode alone, so reading a file (a shipped example, say) never
     rewrites its header."""
     if not url.startswith("sqlite"):
         return create_engine(url, pool_pre_ping=True)
-    engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000})
+    engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, **engine_args)
 
     @event.listens_for(engine, "connect")
     def _sqlite_pragmas(dbapi_conn, _record):
@@ -111,51 +117,138 @@ def make_engine(url: str, *, wal: bool = True) -> Engine:
     return engine
 
 
+def migrations_dir() -> Path:
+    """Where the Alembic scripts are: inside the installed package, else the checkout's migrations/."""
+    spec = importlib.util.find_spec(MIGRATIONS_PACKAGE)
+    if spec is not None and spec.submodule_search_locations:
+        return Path(next(iter(spec.submodule_search_locations)))
+    return CHECKOUT_MIGRATIONS
+
+
+_REVISION_LINE = re.compile(r"^(revision|down_revision)\s*(?::[^=]*)?=\s*(.+?)\s*$", re.M)
+
+
+def known_revisions() -> dict[str, tuple[str, ...]]:
+    """Each revision of the scripts -> the revisions it follows, read from the files without Alembic.
+
+    Opening a database only compares its revision with the head: importing Alembic and building its
+    script directory would cost more than the query a reading command runs (see bench_startup.py)."""
+    versions = migrations_dir() / "versions"
+    if not versions.is_dir():
+        raise StoreError(f"Alembic migrations not found at {versions.parent}")
+    revisions = {}
+    for path in sorted(versions.glob("*.py")):
+        fields = {k: ast.literal_eval(v) for k, v in _REVISION_LINE.findall(path.read_text())}
+        if "revision" in fields:
+            down = fields.get("down_revision") or ()
+            revisions[fields["revision"]] = tuple(down) if isinstance(down, (tuple, list)) else (down,)
+    return revisions
+
+
+def head_revision() -> str:
+    """The newest revision: the one no other revision follows."""
+    revisions = known_revisions()
+    heads = set(revisions) - {down for downs in revisions.values() for down in downs}
+    if len(heads) != 1:
+        raise StoreError(f"the migrations in {migrations_dir()} have {len(heads)} heads, not one")
+    return heads.pop()
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The database's Alembic revision (None for an empty database), read without Alembic."""
+    with engine.connect() as conn:
+        if not inspect(conn).has_table("alembic_version"):
+            return None
+        return conn.execute(text("SELECT version_num FROM alembic_version")).scalar()
+
+
 def _alembic_config(connection=None):
     from alembic.config import Config
 
-    if not (MIGRATIONS / "env.py").exists():
-        raise StoreError(f"Alembic migrations not found at {MIGRATIONS}")
     cfg = Config()
-    cfg.set_main_option("script_location", str(MIGRATIONS))
+    cfg.set_main_option("script_location", str(migrations_dir()))
     cfg.attributes["connection"] = connection
     return cfg
 
 
-def head_revision() -> str:
-    from alembic.script import ScriptDirectory
-
-    return ScriptDirectory.from_config(_alembic_config()).get_current_head()
-
-
-def current_revision(engine: Engine) -> str | None:
-    from alembic.runtime.migration import MigrationContext
-
-    with engine.connect() as conn:
-        return MigrationContext.configure(conn).get_current_revision()
+def _check_known(revision: str | None, where: str) -> None:
+    if revision is not None and revision not in known_revisions():
+        raise StoreError(f"{where} was written by a newer smva (revision {revision}; this one knows up to "
+                         f"{head_revision()}): upgrade smva to use it")
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:
     from alembic import command
 
+    _check_known(current_revision(engine), _where(engine.url))
     # One transaction (BEGIN IMMEDIATE on SQLite), so processes opening a new file at once
     # upgrade it one after the other and the later ones find nothing left to do.
     with engine.begin() as conn:
         command.upgrade(_alembic_config(conn), revision)
 
 
+def _sqlite_path(url: str) -> Path | None:
+    return Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
+
+
+def _where(url) -> str:
+    """The database as the user named it, without a password."""
+    url = make_url(url)
+    path = _sqlite_path(str(url))
+    return f"the database {path if path is not None else url.render_as_string(hide_password=True)}"
+
+
+def _upgraded_copy(path: Path) -> Engine:
+    """An in-memory copy of an SQLite file, upgraded to the head: reading an older file never changes it."""
+    import sqlite3
+
+    from sqlalchemy.pool import StaticPool
+
+    memory = sqlite3.connect(":memory:", check_same_thread=False)
+    source = sqlite3.connect(path)
+    try:
+        source.backup(memory)
+    finally:
+        source.close()
+    engine = make_engine("sqlite://", wal=False, creator=lambda: memory, poolclass=StaticPool)
+    upgrade(engine)
+    return engine
+
+
 class Store:
-    """Runs and rollouts in one database. `Store(db)` opens (and upgrades) it."""
+    """Runs and rollouts in one database. `Store(db)` opens it, creating and upgrading it as needed.
+
+    `read_only=True` (the reading commands) never creates or changes a file: a missing database is an
+    error, and an SQLite file at an older revision is read through an upgraded in-memory copy."""
 
     def __init__(self, db: str | os.PathLike | None = None, *, migrate: bool = True, read_only: bool = False):
         self.url = resolve_url(db)
-        if self.url.startswith("sqlite:///"):
-            parent = Path(self.url.removeprefix("sqlite:///")).parent
-            if not parent.is_dir():
-                raise StoreError(f"cannot create database: directory {parent} does not exist")
+        path = _sqlite_path(self.url)
+        if path is not None:
+            if read_only and not path.is_file():
+                raise StoreError(f"no database at {path}")
+            if not path.parent.is_dir():
+                raise StoreError(f"cannot create database: directory {path.parent} does not exist")
+        where = _where(self.url)
         self.engine = make_engine(self.url, wal=not read_only)
-        if migrate and current_revision(self.engine) != head_revision():
-            upgrade(self.engine)  # also for readers: the queries expect the newest schema
+        try:
+            self.revision = current_revision(self.engine)
+        except DBAPIError as exc:
+            self.engine.dispose()
+            if path is not None and "not a database" in str(exc.orig):
+                raise StoreError(f"{path} is not an SQLite database") from None
+            raise StoreError(f"cannot open {where}: {str(exc.orig).strip().splitlines()[0]}") from None
+        if migrate:
+            _check_known(self.revision, where)
+            if self.revision != head_revision():  # also for readers: the queries expect the newest schema
+                if not read_only:
+                    upgrade(self.engine)
+                elif path is not None:
+                    self.engine.dispose()
+                    self.engine = _upgraded_copy(path)
+                else:
+                    raise StoreError(f"{where} is at revision {self.revision or '(empty)'}, older than this smva's "
+                                     f"{head_revision()}: run `smva db upgrade` first")
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     def close(self) -> None:
@@ -337,4 +430,5 @@ class Store:
 
 
 __all__ = ["DEFAULT_DB", "PROBE_COLUMNS", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "SUITES", "ProbeRecord", "RolloutRecord",
-           "Store", "StoreError", "current_revision", "head_revision", "resolve_url", "upgrade"]
+           "Store", "StoreError", "current_revision", "head_revision", "known_revisions", "migrations_dir", "resolve_url",
+           "upgrade"]

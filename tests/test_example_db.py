@@ -49,6 +49,10 @@ def test_shipped_file_opens_and_has_the_grid(copy):
     assert info["synthetic"] == "true" and info["generator"] == "scripts/build_example_db.py"
     assert "SYNTHETIC" in info["provenance"] and "NOT real" in info["provenance"]
     assert all(r.task_name for r in records)
+    with Store(copy) as store:
+        (protocol,) = [p for p in store.protocols() if p.fingerprint != "unknown"]
+        assert store.protocol_counts() == {protocol.id: 7_200}
+    assert protocol.sim_check == "synthetic: not simulated" and protocol.noise_scheme.startswith("synthetic")
 
 
 def test_suite_means_land_near_the_papers_table2(copy):

@@ -3,7 +3,9 @@
 import subprocess
 import sys
 
+import pytest
 from sqlalchemy import text
+from sqlalchemy.exc import IntegrityError
 
 from smolmamba_cli.results.store import Store, current_revision, head_revision, make_engine, resolve_url, upgrade
 
@@ -57,3 +59,30 @@ def test_downgrade_to_first_and_back(tmp_path):
     assert current_revision(store.engine) == "0001"
     upgrade(store.engine)
     assert current_revision(store.engine) == head_revision()
+
+
+def test_upgrade_from_0003_marks_every_rollout_unknown(tmp_path):
+    db = tmp_path / "v3.db"
+    engine = make_engine(resolve_url(db))
+    upgrade(engine, "0003")
+    with engine.begin() as c:
+        c.execute(text("INSERT INTO runs (id, label, seed, status, created_at) "
+                       "VALUES (1, 'M1', 2, 'done', '2026-01-01 00:00:00')"))
+        for trial in range(2):
+            c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
+                           "VALUES (1, 'libero_10', 3, 50, :t, 1, '2026-01-01 00:00:00')"), {"t": trial})
+    engine.dispose()
+
+    store = Store(db)
+    assert current_revision(store.engine) == head_revision()
+    (unknown,) = store.protocols()
+    assert unknown.fingerprint == "unknown" and unknown.versions is None and unknown.noise_seed is None
+    assert store.unknown_protocol_id() == unknown.id
+    assert [r.protocol_id for r in store.records()] == [unknown.id, unknown.id]
+    assert store.protocol_counts() == {unknown.id: 2}
+    (run,) = store.runs()
+    assert (run.label, run.precision, run.param_dtypes) == ("M1", None, None)
+    with store.engine.begin() as c:  # the column is required now and points at a protocol row
+        with pytest.raises(IntegrityError):
+            c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at, "
+                           "protocol_id) VALUES (1, 'libero_10', 3, 50, 9, 1, '2026-01-01', 999)"))

@@ -38,3 +38,43 @@ def test_postgres_import_is_one_transaction(pg, tmp_path):
         write_csv(make_records(trials=(1, 2)), f)
     assert import_csv(pg, path) == 4
     assert len(pg.records()) == 6
+
+
+def test_postgres_protocols(pg):
+    from smolmamba_cli.results.protocols import PROTOCOL_FIELDS
+
+    fields = dict.fromkeys(PROTOCOL_FIELDS) | {"versions": {"mujoco": "3.3.2"}, "max_steps": {"libero_10": 520},
+                                               "noise_seed": 0, "noise_scheme": "crn-v1"}
+    pid = pg.ensure_protocol(fields)
+    assert pg.ensure_protocol(dict(fields)) == pid != pg.unknown_protocol_id()
+    run = pg.ensure_run("B0", 0, precision="lerobot", param_dtypes={"float32": 10})
+    assert pg.add_rollout(run.id, suite="libero_10", task_id=0, horizon=1, trial=0, success=True, protocol_id=pid)
+    assert pg.add_rollout(run.id, suite="libero_10", task_id=0, horizon=1, trial=1, success=True)
+    assert pg.run_protocols(run.id) == {pid, pg.unknown_protocol_id()}
+    assert pg.protocol_fields()[pid] == fields and pg.find_run("B0", 0).param_dtypes == {"float32": 10}
+
+
+def test_postgres_upgrade_from_0003_with_data(postgres_url):
+    from sqlalchemy import create_engine
+
+    from smolmamba_cli.results.store import upgrade
+
+    base, _, _ = postgres_url.rpartition("/")
+    admin = create_engine(f"{base}/postgres", isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(text("DROP DATABASE IF EXISTS smva_v3"))
+        c.execute(text("CREATE DATABASE smva_v3"))
+    admin.dispose()
+    engine = create_engine(f"{base}/smva_v3")
+    upgrade(engine, "0003")
+    with engine.begin() as c:
+        c.execute(text("INSERT INTO runs (label, seed, status, created_at) VALUES ('B0', 0, 'done', now())"))
+        c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
+                       "VALUES (1, 'libero_goal', 0, 1, 0, true, now())"))
+    engine.dispose()
+    store = Store(f"{base}/smva_v3")
+    assert current_revision(store.engine) == head_revision()
+    (rec,) = store.records()
+    assert rec.protocol_id == store.unknown_protocol_id()
+    assert store.protocol_counts() == {rec.protocol_id: 1}
+    store.close()

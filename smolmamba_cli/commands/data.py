@@ -75,6 +75,7 @@ def register(app: typer.Typer) -> None:
 def _export(db: str | None, fmt: str, out: Path | None) -> None:
     from ..results.csvio import export_records
 
-    n = export_records(open_store(db, read_only=True).records(), fmt, out)
+    store = open_store(db, read_only=True)
+    n = export_records(store.records(), fmt, out, store.protocol_fields())
     if out is not None:
         console.print(f"wrote {n} rollouts to {out}")

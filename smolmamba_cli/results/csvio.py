@@ -5,16 +5,22 @@ from __future__ import annotations
 import csv
 import datetime as dt
 import io
+import json
 from collections.abc import Iterable
 from pathlib import Path
 
 from ..errors import UserError
+from .protocols import canonical_json
 from .schema import SUITES
 from .store import RECORD_FIELDS, RolloutRecord, Store
 
 REQUIRED = ("model", "seed", "suite", "task_id", "horizon", "trial", "success")
-INT_FIELDS = {"seed", "task_id", "horizon", "trial", "init_state", "steps", "policy_calls"}
+INT_FIELDS = {"seed", "task_id", "horizon", "trial", "init_state", "steps", "policy_calls", "protocol_id"}
 MAX_REPORTED = 20
+# Exports carry each rollout's protocol twice: its id in the source database, and its fields (canonical
+# JSON; empty for the unknown protocol), so an import into another database recreates it.
+EXPORT_FIELDS = (*RECORD_FIELDS, "protocol")
+Protocols = dict[int, dict | None]  # protocol id -> fields (Store.protocol_fields)
 
 
 class ImportErrors(UserError):
@@ -68,8 +74,26 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
     return (None if problems else RolloutRecord(**values)), problems
 
 
-def read_records(path: str | Path) -> dict[tuple, tuple[int, RolloutRecord]]:
-    """Parse and validate a rollout CSV into {key: (line, record)}; raise ImportErrors listing every bad line."""
+def _parse_protocol(row: dict[str, str], rec: RolloutRecord, protocols: Protocols) -> list[str]:
+    """Collect the row's protocol (an smva export's `protocol` column) into `protocols` by its id."""
+    raw = (row.get("protocol") or "").strip()
+    if rec.protocol_id is None or not raw:
+        return []
+    try:
+        fields = json.loads(raw)
+        canonical_json(fields)  # checks the field names
+    except (ValueError, TypeError) as exc:
+        return [f"protocol is not an smva protocol record: {exc}"]
+    if protocols.setdefault(rec.protocol_id, fields) != fields:
+        return [f"protocol_id {rec.protocol_id} has another protocol on an earlier line"]
+    return []
+
+
+def read_records(path: str | Path, protocols: Protocols | None = None) -> dict[tuple, tuple[int, RolloutRecord]]:
+    """Parse and validate a rollout CSV into {key: (line, record)}; raise ImportErrors listing every bad line.
+
+    The protocols of an smva export are collected into `protocols` (id in the file -> fields)."""
+    protocols = {} if protocols is None else protocols
     try:
         text = Path(path).read_text(encoding="utf-8-sig")
     except OSError as exc:
@@ -84,6 +108,8 @@ def read_records(path: str | Path) -> dict[tuple, tuple[int, RolloutRecord]]:
     for row in reader:
         line = reader.line_num
         rec, row_problems = _parse_row(row)
+        if rec is not None:
+            row_problems += _parse_protocol(row, rec, protocols)
         problems += [f"line {line}: {p}" for p in row_problems]
         if rec is None:
             continue
@@ -101,13 +127,17 @@ def _fmt_key(key: tuple) -> str:
 
 
 def import_csv(store: Store, path: str | Path) -> int:
-    """Validate the whole file, then store it in one transaction. Returns the number of rows."""
-    records = read_records(path)
+    """Validate the whole file, then store it in one transaction. Returns the number of rows.
+
+    Rows get the protocol of an smva export's `protocol` column (created here if new); other rows
+    get the unknown protocol."""
+    protocols: Protocols = {}
+    records = read_records(path, protocols)
     clash = sorted(records[key] for key in store.existing_keys(records))
     if clash:
         raise ImportErrors(str(path), [f"line {line}: {_fmt_key(rec.key)} is already in the database"
                                        for line, rec in clash])
-    return store.add_records(rec for _, rec in records.values())
+    return store.add_records((rec for _, rec in records.values()), protocols=protocols)
 
 
 def _plain(value):
@@ -115,40 +145,46 @@ def _plain(value):
     return value.isoformat() if isinstance(value, dt.datetime) else value
 
 
-def write_csv(records: Iterable[RolloutRecord], out) -> int:
-    """Write records with every column; `out` is a text stream."""
+def _protocol_text(rec: RolloutRecord, protocols: Protocols) -> str | None:
+    fields = protocols.get(rec.protocol_id)
+    return None if fields is None else canonical_json(fields)
+
+
+def write_csv(records: Iterable[RolloutRecord], out, protocols: Protocols | None = None) -> int:
+    """Write records with every column and their protocol; `out` is a text stream."""
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(RECORD_FIELDS)
+    writer.writerow(EXPORT_FIELDS)
     n = 0
     for rec in records:
-        values = (_plain(getattr(rec, name)) for name in RECORD_FIELDS)
+        values = [*(_plain(getattr(rec, name)) for name in RECORD_FIELDS), _protocol_text(rec, protocols or {})]
         writer.writerow(["" if v is None else int(v) if isinstance(v, bool) else v for v in values])
         n += 1
     return n
 
 
-def write_jsonl(records: Iterable[RolloutRecord], out) -> int:
-    """One JSON object per rollout, every column, `success` as true/false."""
-    import json
-
+def write_jsonl(records: Iterable[RolloutRecord], out, protocols: Protocols | None = None) -> int:
+    """One JSON object per rollout, every column, `success` as true/false, `protocol` as an object."""
     n = 0
     for rec in records:
-        out.write(json.dumps({name: _plain(getattr(rec, name)) for name in RECORD_FIELDS}) + "\n")
+        row = {name: _plain(getattr(rec, name)) for name in RECORD_FIELDS}
+        out.write(json.dumps(row | {"protocol": (protocols or {}).get(rec.protocol_id)}) + "\n")
         n += 1
     return n
 
 
-def write_parquet(records: list[RolloutRecord], path: str | Path) -> int:
-    """A typed Parquet table (pyarrow comes with lerobot's dataset stack)."""
+def write_parquet(records: list[RolloutRecord], path: str | Path, protocols: Protocols | None = None) -> int:
+    """A typed Parquet table (pyarrow comes with lerobot's dataset stack); `protocol` as JSON text."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     int_type = pa.int64()
     types = {name: int_type for name in INT_FIELDS} | {
         "model": pa.string(), "suite": pa.string(), "task_name": pa.string(), "error": pa.string(),
-        "success": pa.bool_(), "wall_seconds": pa.float64(), "created_at": pa.timestamp("us", tz="UTC")}
-    schema = pa.schema([(name, types[name]) for name in RECORD_FIELDS])
+        "success": pa.bool_(), "wall_seconds": pa.float64(), "created_at": pa.timestamp("us", tz="UTC"),
+        "protocol": pa.string()}
+    schema = pa.schema([(name, types[name]) for name in EXPORT_FIELDS])
     columns = {name: [getattr(r, name) for r in records] for name in RECORD_FIELDS}
+    columns["protocol"] = [_protocol_text(r, protocols or {}) for r in records]
     pq.write_table(pa.table(columns, schema=schema), path)
     return len(records)
 
@@ -156,8 +192,10 @@ def write_parquet(records: list[RolloutRecord], path: str | Path) -> int:
 EXPORT_FORMATS = ("csv", "jsonl", "parquet")
 
 
-def export_records(records: list[RolloutRecord], fmt: str, out: str | Path | None) -> int:
-    """Write records in a format to a file (atomically) or, for text formats, to stdout."""
+def export_records(records: list[RolloutRecord], fmt: str, out: str | Path | None,
+                   protocols: Protocols | None = None) -> int:
+    """Write records (with their protocols' fields) in a format to a file (atomically) or, for text
+    formats, to stdout."""
     import sys
 
     from ..fileio import atomic_path, atomic_text
@@ -168,9 +206,9 @@ def export_records(records: list[RolloutRecord], fmt: str, out: str | Path | Non
         if out is None:
             raise UserError("parquet needs --out FILE")
         with atomic_path(out) as tmp:
-            return write_parquet(records, tmp)
+            return write_parquet(records, tmp, protocols)
     writer = write_csv if fmt == "csv" else write_jsonl
     if out is None:
-        return writer(records, sys.stdout)
+        return writer(records, sys.stdout, protocols)
     with atomic_text(out) as f:
-        return writer(records, f)
+        return writer(records, f, protocols)

@@ -54,11 +54,32 @@ class Run(Base):
     dataset: Mapped[str | None] = mapped_column(Text)
     dataset_revision: Mapped[str | None] = mapped_column(String(128))
     steps: Mapped[int | None] = mapped_column(Integer)
+    precision: Mapped[str | None] = mapped_column(String(32))  # how it was trained, e.g. "lerobot", "bf16-mixed"
+    param_dtypes: Mapped[dict | None] = mapped_column(JSON)  # dtype -> parameter count
     status: Mapped[str] = mapped_column(String(16), default="imported", server_default="imported")
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     updated_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, onupdate=utcnow)
 
     rollouts: Mapped[list[Rollout]] = relationship(back_populates="run", cascade="all, delete-orphan")
+
+
+class Protocol(Base):
+    """One distinct evaluation protocol (see smolmamba_cli.results.protocols); rollouts point at it."""
+
+    __tablename__ = "protocols"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    fingerprint: Mapped[str] = mapped_column(String(64), unique=True)  # sha256 of the fields, or "unknown"
+    versions: Mapped[dict | None] = mapped_column(JSON)  # package -> version (mujoco, robosuite, lerobot, ...)
+    max_steps: Mapped[dict | None] = mapped_column(JSON)  # suite -> step limit
+    settle_steps: Mapped[int | None] = mapped_column(Integer)
+    camera_size: Mapped[str | None] = mapped_column(String(32))  # "HxW"
+    policy_dtype: Mapped[str | None] = mapped_column(String(32))
+    precision: Mapped[str | None] = mapped_column(String(32))
+    noise_scheme: Mapped[str | None] = mapped_column(String(64))
+    noise_seed: Mapped[int | None] = mapped_column(BigInteger)
+    sim_check: Mapped[str | None] = mapped_column(Text)  # the simulator check's verdict
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 class Rollout(Base):
@@ -83,6 +104,7 @@ class Rollout(Base):
     wall_seconds: Mapped[float | None] = mapped_column(Float)
     error: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    protocol_id: Mapped[int] = mapped_column(ForeignKey("protocols.id"), index=True)
 
     run: Mapped[Run] = relationship(back_populates="rollouts")
 

@@ -16,12 +16,13 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, delete, event, insert, inspect, make_url, select, text, tuple_
+from sqlalchemy import Engine, create_engine, delete, event, func, insert, inspect, make_url, select, text, tuple_
 from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from ..errors import UserError
-from .schema import SUITES, Info, ProbeError, Rollout, Run, utcnow
+from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint
+from .schema import SUITES, Info, ProbeError, Protocol, Rollout, Run, utcnow
 
 DEFAULT_DB = "results.db"
 # The Alembic scripts: the top-level migrations/ of a checkout, shipped as this package in a wheel.
@@ -52,6 +53,7 @@ class RolloutRecord:
     wall_seconds: float | None = None
     error: str | None = None
     created_at: object | None = None
+    protocol_id: int | None = None  # None when storing: the unknown protocol
 
     @property
     def key(self) -> tuple:
@@ -79,6 +81,24 @@ class ProbeRecord:
 RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(RolloutRecord))
 PROBE_COLUMNS = tuple(f.name for f in dataclasses.fields(ProbeRecord))[2:]  # those on probe_errors
 ROLLOUT_COLUMNS = RECORD_FIELDS[2:]  # the columns that live on the rollouts table
+
+
+def protocol_dict(row: Protocol) -> dict | None:
+    """A stored protocol's fields as a dict (results.protocols' form); None for the unknown protocol."""
+    if row.fingerprint == UNKNOWN_FINGERPRINT:
+        return None
+    return {f: getattr(row, f) for f in PROTOCOL_FIELDS}
+
+
+def _get_or_add_protocol(s: Session, fields: dict) -> int:
+    fp = fingerprint(fields)
+    found = s.scalar(select(Protocol.id).where(Protocol.fingerprint == fp))
+    if found is not None:
+        return found
+    row = Protocol(fingerprint=fp, **{f: fields[f] for f in PROTOCOL_FIELDS})
+    s.add(row)
+    s.flush()
+    return row.id
 
 
 def resolve_url(db: str | os.PathLike | None = None) -> str:
@@ -250,6 +270,7 @@ class Store:
                     raise StoreError(f"{where} is at revision {self.revision or '(empty)'}, older than this smva's "
                                      f"{head_revision()}: run `smva db upgrade` first")
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+        self._unknown_id: int | None = None
 
     def close(self) -> None:
         self.engine.dispose()
@@ -304,12 +325,54 @@ class Store:
         with self.transaction() as s:
             return list(s.scalars(select(Run).order_by(Run.label, Run.seed)))
 
+    # --- protocols --------------------------------------------------------------------------
+
+    def ensure_protocol(self, fields: dict) -> int:
+        """The id of the protocol with exactly these fields (see results.protocols), created if new."""
+        for attempt in range(2):
+            try:
+                with self.transaction() as s:
+                    return _get_or_add_protocol(s, fields)
+            except IntegrityError:
+                if attempt:  # another process created it between our read and insert
+                    raise
+        raise AssertionError("unreachable")
+
+    def unknown_protocol_id(self) -> int:
+        """The protocol of rollouts whose protocol was never recorded (made by migration 0004)."""
+        if self._unknown_id is None:
+            with self.transaction() as s:
+                self._unknown_id = s.scalar(select(Protocol.id).where(Protocol.fingerprint == UNKNOWN_FINGERPRINT))
+        return self._unknown_id
+
+    def protocols(self) -> list[Protocol]:
+        with self.transaction() as s:
+            return list(s.scalars(select(Protocol).order_by(Protocol.id)))
+
+    def protocol_fields(self) -> dict[int, dict | None]:
+        """protocol id -> its fields; None for the unknown protocol."""
+        return {p.id: protocol_dict(p) for p in self.protocols()}
+
+    def protocol_counts(self) -> dict[int, int]:
+        """protocol id -> number of rollouts stored under it."""
+        q = select(Rollout.protocol_id, func.count()).group_by(Rollout.protocol_id)
+        with self.transaction() as s:
+            return {pid: n for pid, n in s.execute(q)}
+
+    def run_protocols(self, run_id: int) -> set[int]:
+        """The protocols the run's stored rollouts were made under."""
+        with self.transaction() as s:
+            return set(s.scalars(select(Rollout.protocol_id).where(Rollout.run_id == run_id).distinct()))
+
     # --- rollouts ---------------------------------------------------------------------------
 
     def add_rollout(self, run_id: int, *, replace_error: bool = False, **fields) -> bool:
         """Store one rollout in its own transaction. False if its key is already stored.
 
-        With `replace_error`, a stored error row with the same key is replaced (a retry)."""
+        With `replace_error`, a stored error row with the same key is replaced (a retry).
+        Without a `protocol_id` the rollout gets the unknown protocol."""
+        if fields.get("protocol_id") is None:
+            fields["protocol_id"] = self.unknown_protocol_id()
         try:
             with self.transaction() as s:
                 if replace_error:
@@ -346,10 +409,18 @@ class Store:
                 found |= {(label, seed, *row) for row in s.execute(q)} & wanted
         return found
 
-    def add_records(self, records: Iterable[RolloutRecord], run_fields: dict | None = None) -> int:
-        """Store many rollouts in ONE transaction (all or nothing); runs are created as needed."""
-        rows = []
+    def add_records(self, records: Iterable[RolloutRecord], run_fields: dict | None = None,
+                    protocols: dict[int, dict | None] | None = None) -> int:
+        """Store many rollouts in ONE transaction (all or nothing); runs are created as needed.
+
+        A record without a protocol_id gets the unknown protocol. With `protocols` (the records'
+        protocol ids in another database -> fields, as in an export), each is found or created here
+        and a record whose id is not in it gets the unknown protocol."""
+        rows, unknown = [], self.unknown_protocol_id()
         with self.transaction() as s:
+            if protocols is not None:
+                mapped = {pid: unknown if f is None else _get_or_add_protocol(s, f) for pid, f in protocols.items()}
+                records = (dataclasses.replace(r, protocol_id=mapped.get(r.protocol_id, unknown)) for r in records)
             run_ids = {(r.label, r.seed): r.id for r in s.scalars(select(Run))}
             for rec in records:
                 run_id = run_ids.get((rec.model, rec.seed))
@@ -358,16 +429,18 @@ class Store:
                     s.add(run)
                     s.flush()
                     run_id = run_ids[(rec.model, rec.seed)] = run.id
-                rows.append({"run_id": run_id, "created_at": rec.created_at or utcnow(),
-                             **{k: getattr(rec, k) for k in ROLLOUT_COLUMNS if k != "created_at"}})
+                rows.append({**{k: getattr(rec, k) for k in ROLLOUT_COLUMNS}, "run_id": run_id,
+                         "created_at": rec.created_at or utcnow(), "protocol_id": rec.protocol_id or unknown})
             if rows:  # one executemany: ORM objects per row cost 4x more on a paper-sized import
                 s.execute(insert(Rollout), rows)
         return len(rows)
 
     def records(self, models: Iterable[str] | None = None, suites: Iterable[str] | None = None,
-                horizons: Iterable[int] | None = None) -> list[RolloutRecord]:
+                horizons: Iterable[int] | None = None, protocol: int | None = None) -> list[RolloutRecord]:
         """Rollouts as records, ordered by their key; filters are optional."""
         q = select(Run.label, Run.seed, *(getattr(Rollout, c) for c in ROLLOUT_COLUMNS)).join(Run)
+        if protocol is not None:
+            q = q.where(Rollout.protocol_id == protocol)
         if models is not None:
             q = q.where(Run.label.in_(list(models)))
         if suites is not None:
@@ -430,5 +503,5 @@ class Store:
 
 
 __all__ = ["DEFAULT_DB", "PROBE_COLUMNS", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "SUITES", "ProbeRecord", "RolloutRecord",
-           "Store", "StoreError", "current_revision", "head_revision", "known_revisions", "migrations_dir", "resolve_url",
-           "upgrade"]
+           "Store", "StoreError", "current_revision", "head_revision", "known_revisions", "migrations_dir",
+           "protocol_dict", "resolve_url", "upgrade"]

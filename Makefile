@@ -29,7 +29,7 @@ $(VENV)/bin/python:
 	$(PYTHON312) -m venv $(VENV)
 
 # Reinstall only when the project's requirements change; constraints.txt pins every resolved version.
-$(VENV)/.installed: $(VENV)/bin/python pyproject.toml constraints.txt
+$(VENV)/.installed: $(VENV)/bin/python pyproject.toml setup.py constraints.txt
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
 	touch $@

@@ -15,6 +15,9 @@ import numpy as np
 
 from ..errors import UserError
 from ..results.schema import SUITES
+from .inference import (BOOTSTRAP_NAMES, EXACT_MAX_TASKS, FLIPS, McNemar, check_bootstrap, contrast, contrast_ci,
+                        mcnemar_tests, sign_flip_test, trial_pairs)
+from .intervals import INTERVAL_NAMES, Proportion, proportions
 
 Task = tuple[str, int]  # (suite, task_id): the unit the paired comparison resamples
 MAX_EXAMPLES = 5
@@ -74,6 +77,23 @@ class PairedDiff:
 
 
 @dataclass(frozen=True)
+class Interaction:
+    """Candidate's drop from horizon A to B minus the baseline's (negative: the candidate drops less)."""
+
+    baseline_drop: float
+    candidate_drop: float
+    diff: float
+    ci_low: float
+    ci_high: float
+    p: float  # sign-flip permutation test over tasks
+    resamples: int
+    bootstrap: str
+    n_tasks: int
+    permutations: int  # sign patterns the p-value counts over
+    exact: bool  # every pattern enumerated
+
+
+@dataclass(frozen=True)
 class Summary:
     models: list[str]
     horizons: list[int]
@@ -84,7 +104,35 @@ class Summary:
     warnings: list[str]
     pair: tuple[str, str] | None = None  # (baseline, candidate) when a paired comparison was asked
     paired: dict[int, PairedDiff] | None = None
-    level: float = 0.95  # of the paired CIs
+    level: float = 0.95  # of every interval
+    bootstrap: str = "tasks"
+    resamples: int = 10_000
+    seed: int | None = None
+    interval: str = "wilson"  # of the rates: "wilson" or "exact" (Clopper-Pearson)
+    # Trials pooled over tasks and seeds: suite -> model -> horizon, and model -> horizon over every task.
+    pooled_suites: dict[str, dict[str, dict[int, Proportion]]] | None = None
+    pooled_overall: dict[str, dict[int, Proportion]] | None = None
+    # (model, suite, task_id, horizon) -> trials pooled over seeds; (model, seed, suite, task_id, horizon) -> one seed.
+    per_task: dict[tuple, Proportion] | None = None
+    per_task_seed: dict[tuple, Proportion] | None = None
+    interaction: dict[tuple[int, int], Interaction] | None = None
+    mcnemar: dict[int, McNemar] | None = None  # Holm over the horizons
+    mcnemar_by_suite: dict[str, dict[int, McNemar]] | None = None  # Holm over every suite and horizon
+    pairs_init_mismatch: int = 0
+
+    def methods(self) -> dict:
+        """Every method and parameter behind the numbers, so a table can be cited as it stands."""
+        out = {"level": self.level, "interval": self.interval, "interval_method": INTERVAL_NAMES[self.interval]}
+        if self.pair is not None:
+            out |= {"baseline": self.pair[0], "candidate": self.pair[1], "bootstrap": self.bootstrap,
+                    "bootstrap_method": BOOTSTRAP_NAMES[self.bootstrap], "resamples": self.resamples,
+                    "seed": self.seed, "pairing": "tasks averaged over seeds (bootstrap, permutation); trials "
+                    "matched by seed index (i-th seed of each, ascending), suite, task and trial (McNemar)",
+                    "permutation": f"sign flips of the per-task contrasts: exact up to {EXACT_MAX_TASKS} tasks, "
+                    f"else {FLIPS} random flips", "mcnemar": "exact two-sided (binomial on the discordant pairs)",
+                    "holm": "across horizons" + (", and across suites x horizons for --by-suite"
+                                                 if self.mcnemar_by_suite is not None else "")}
+        return out
 
 
 def task_rates(records: Iterable) -> list[TaskRate]:
@@ -120,36 +168,41 @@ def drops(overall: dict[str, dict[int, CellStats]]) -> dict[str, float]:
     return {m: cells[min(cells)].mean - cells[max(cells)].mean for m, cells in overall.items() if len(cells) > 1}
 
 
-def bootstrap_ci(values: np.ndarray, resamples: int, level: float,
-                 rng: np.random.Generator) -> tuple[float, float]:
-    """Percentile bootstrap CI of the mean: all resamples drawn at once as an (R, n) index matrix."""
-    idx = rng.integers(0, len(values), size=(resamples, len(values)))
-    low, high = np.quantile(values[idx].mean(axis=1), [(1 - level) / 2, (1 + level) / 2])
-    return float(low), float(high)
-
-
 def paired_diffs(rates: list[TaskRate], baseline: str, candidate: str, *, resamples: int = 10_000,
-                 level: float = 0.95, seed: int | None = None) -> dict[int, PairedDiff]:
+                 level: float = 0.95, seed: int | None = None, bootstrap: str = "tasks") -> dict[int, PairedDiff]:
     """Per horizon, candidate - baseline over the tasks both ran, with a bootstrap CI over tasks."""
-    if resamples < 1:
-        raise UserError(f"--resamples must be >= 1, got {resamples}")
-    if not 0 < level < 1:
-        raise UserError(f"--ci must be between 0 and 1 (exclusive), got {level}")
-    means = task_means(rates)
+    check_bootstrap(resamples, level, bootstrap)
     out: dict[int, PairedDiff] = {}
     for h in sorted({r.horizon for r in rates}):
-        base, cand = means.get((baseline, h), {}), means.get((candidate, h), {})
-        tasks = sorted(base.keys() & cand.keys())
-        if not tasks:
+        c = contrast(rates, baseline, candidate, {h: 1.0})
+        if c is None:
             continue
-        b = np.array([base[t] for t in tasks])
-        c = np.array([cand[t] for t in tasks])
         # A fresh generator per horizon: a horizon's CI does not depend on which others were selected.
-        low, high = bootstrap_ci(c - b, resamples, level, np.random.default_rng(seed))
-        out[h] = PairedDiff(float(b.mean()), float(c.mean()), float((c - b).mean()), low, high, len(tasks), resamples)
+        low, high = contrast_ci(c, resamples, level, bootstrap, np.random.default_rng(seed))
+        b, d = c.model_values(c.base), c.per_task
+        out[h] = PairedDiff(float(b.mean()), float(c.model_values(c.cand).mean()), float(d.mean()), low, high,
+                            len(c.tasks), resamples)
     if not out:
         raise UserError(f"{baseline} and {candidate} have no task at a common horizon to compare")
     return out
+
+
+def interaction(rates: list[TaskRate], baseline: str, candidate: str, horizons: tuple[int, int], *,
+                resamples: int = 10_000, level: float = 0.95, seed: int | None = None,
+                bootstrap: str = "tasks") -> Interaction:
+    """The difference of drops from horizon A to B over the tasks both models ran at both.
+
+    CI: the bootstrap of `bootstrap`; p: the sign-flip permutation test of the per-task contrasts."""
+    check_bootstrap(resamples, level, bootstrap)
+    a, b = horizons
+    c = contrast(rates, baseline, candidate, {a: 1.0, b: -1.0})
+    if c is None:
+        raise UserError(f"{baseline} and {candidate} have no task run at both N={a} and N={b}")
+    low, high = contrast_ci(c, resamples, level, bootstrap, np.random.default_rng(seed))
+    d = c.per_task
+    test = sign_flip_test(d, np.random.default_rng(seed))
+    return Interaction(float(c.model_values(c.base).mean()), float(c.model_values(c.cand).mean()), float(d.mean()),
+                       low, high, test.p, resamples, bootstrap, len(c.tasks), test.permutations, test.exact)
 
 
 def _listing(items: list[str]) -> str:
@@ -214,9 +267,37 @@ def _nest(flat: dict[tuple, CellStats]) -> dict:
     return out
 
 
+def pooled_counts(rates: Iterable[TaskRate], key: Callable[[TaskRate], tuple]) -> dict[tuple, tuple[int, int]]:
+    """(successes, trials) added up over the rates of each group."""
+    out: dict[tuple, list[int]] = defaultdict(lambda: [0, 0])
+    for r in rates:
+        c = out[key(r)]
+        c[0] += r.successes
+        c[1] += r.trials
+    return {k: tuple(v) for k, v in out.items()}
+
+
+def interaction_horizons(horizons: list[int], asked: tuple[int, int] | None) -> tuple[int, int] | None:
+    """The horizons A < B of the interaction: those asked for, else the smallest and the largest."""
+    if asked is None:
+        return (horizons[0], horizons[-1]) if len(horizons) > 1 else None
+    a, b = asked
+    if not a < b:
+        raise UserError(f"--interaction A,B needs A < B, got {a},{b}")
+    absent = [str(h) for h in asked if h not in horizons]
+    if absent:
+        raise UserError(f"--interaction horizon(s) {', '.join(absent)} not in the selected data "
+                        f"(horizons: {', '.join(map(str, horizons))})")
+    return asked
+
+
 def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str, str] | None = None,
-              resamples: int = 10_000, level: float = 0.95, seed: int | None = None) -> Summary:
-    """Tables 1 and 2 from rollout records. `models` fixes the column order (default: sorted)."""
+              resamples: int = 10_000, level: float = 0.95, seed: int | None = None, bootstrap: str = "tasks",
+              interval: str = "wilson", interaction_at: tuple[int, int] | None = None, by_suite: bool = False,
+              per_task: bool = False) -> Summary:
+    """Tables 1 and 2 from rollout records, the intervals of every rate and, with `pair` = (baseline,
+    candidate), the paired differences, the interaction and McNemar's tests. `models` fixes the column
+    order (default: sorted)."""
     rates = task_rates(records)
     if not rates:
         raise UserError("no rollout outcomes to summarise" + (" (every row is an error)" if records else ""))
@@ -227,20 +308,62 @@ def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str
         if absent:
             raise UserError(f"paired comparison needs {' and '.join(absent)}, not in the selected data "
                             f"(models: {', '.join(order)})")
+    elif interaction_at is not None or by_suite:
+        raise UserError(f"{'--interaction' if interaction_at is not None else '--by-suite'} needs --paired")
+    check_bootstrap(resamples, level, bootstrap)
+    horizons = sorted({r.horizon for r in rates})
 
-    by_suite = _nest(seed_cells(rates, lambda r: (r.suite, r.model, r.horizon)))
+    by_suite_cells = _nest(seed_cells(rates, lambda r: (r.suite, r.model, r.horizon)))
     by_model = _nest(seed_cells(rates, lambda r: (r.model, r.horizon)))
-    suites = {s: {m: by_suite[s][m] for m in order if m in by_suite[s]} for s in suite_order(by_suite)}
+    suites = {s: {m: by_suite_cells[s][m] for m in order if m in by_suite_cells[s]}
+              for s in suite_order(by_suite_cells)}
     overall = {m: by_model[m] for m in order}
+    pooled_suite = _nest(proportions(pooled_counts(rates, lambda r: (r.suite, r.model, r.horizon)), level, interval))
+    pooled_model = _nest(proportions(pooled_counts(rates, lambda r: (r.model, r.horizon)), level, interval))
+    warnings = balance_warnings(records, rates)
+    extra: dict = {}
+    if per_task:
+        extra["per_task"] = proportions(pooled_counts(rates, lambda r: (r.model, r.suite, r.task_id, r.horizon)),
+                                        level, interval)
+        extra["per_task_seed"] = proportions({(r.model, r.seed, r.suite, r.task_id, r.horizon): (r.successes, r.trials)
+                                              for r in rates}, level, interval)
+    if pair is not None:
+        options = dict(resamples=resamples, level=level, seed=seed, bootstrap=bootstrap)
+        extra["paired"] = paired_diffs(rates, *pair, **options)
+        at = interaction_horizons(horizons, interaction_at)
+        if at is not None:
+            extra["interaction"] = {at: interaction(rates, *pair, at, **options)}
+        pairs = trial_pairs(records, *pair)
+        per_horizon: dict[int, list[int]] = defaultdict(lambda: [0, 0, 0])
+        for (_, h), counts in pairs.counts.items():
+            per_horizon[h] = [a + b for a, b in zip(per_horizon[h], counts)]
+        extra["mcnemar"] = mcnemar_tests(per_horizon, sorted(per_horizon))
+        if by_suite:
+            tests = mcnemar_tests(pairs.counts, pairs.counts)
+            extra["mcnemar_by_suite"] = {s: {h: t for (s2, h), t in tests.items() if s2 == s}
+                                         for s in suite_order({s for s, _ in tests})}
+        extra["pairs_init_mismatch"] = pairs.init_mismatch
+        if pairs.init_mismatch:
+            warnings.append(f"{pairs.init_mismatch} matched trial pair(s) of {pair[0]} and {pair[1]} have different "
+                            "recorded init states: McNemar's pairing assumes they share one")
+        if not pairs.counts:
+            warnings.append(f"no trial of {pair[0]} matches one of {pair[1]} (seed index, suite, task, horizon, "
+                            "trial): no McNemar test")
     return Summary(
         models=order,
-        horizons=sorted({r.horizon for r in rates}),
+        horizons=horizons,
         suites=suites,
         overall=overall,
         drop=drops(overall),
         rates=rates,
-        warnings=balance_warnings(records, rates),
+        warnings=warnings,
         pair=pair,
-        paired=None if pair is None else paired_diffs(rates, *pair, resamples=resamples, level=level, seed=seed),
         level=level,
+        bootstrap=bootstrap,
+        resamples=resamples,
+        seed=seed,
+        interval=interval,
+        pooled_suites={s: {m: pooled_suite[s][m] for m in order if m in pooled_suite[s]} for s in suites},
+        pooled_overall={m: pooled_model[m] for m in order},
+        **extra,
     )

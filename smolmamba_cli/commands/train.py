@@ -32,15 +32,32 @@ def register(app: typer.Typer) -> None:
         num_workers: int = typer.Option(None, "--num-workers", help="DataLoader workers per process."),
         vlm: str = typer.Option(None, "--vlm", help="Backbone: a local SmolVLM2 dir or hub id (default: the "
                                 "preset's)."),
+        wandb: bool = typer.Option(False, "--wandb", help="Log to Weights & Biases: run LABEL_seedS, config and "
+                                   "parameter counts as run config, loss/lr/grad norm/samples per second each step "
+                                   "(needs the tracking extra).", rich_help_panel="Tracking"),
+        wandb_project: str = typer.Option("smva", "--wandb-project", help="W&B project.",
+                                          rich_help_panel="Tracking"),
+        wandb_entity: str = typer.Option(None, "--wandb-entity", help="W&B entity (user or team; default: yours).",
+                                         rich_help_panel="Tracking"),
+        wandb_mode: str = typer.Option("online", "--wandb-mode", help="online, or offline (files under the output "
+                                       "dir or $WANDB_DIR; upload later with `wandb sync`).",
+                                       rich_help_panel="Tracking"),
+        wandb_artifacts: bool = typer.Option(False, "--wandb-artifacts", help="Also upload each checkpoint as a "
+                                             "W&B model artifact.", rich_help_panel="Tracking"),
+        tensorboard: Path = typer.Option(None, "--tensorboard", help="Write TensorBoard events to DIR/LABEL_seedS "
+                                         "(needs the tracking extra).", rich_help_panel="Tracking"),
         db: DbOption = None,
     ):
         """Train one action expert; the run is recorded in the database (running -> done | interrupted)."""
+        from ..training.tracking import TrackingOptions
         from ..training.train import TrainOptions, train
 
+        tracking = TrackingOptions(wandb=wandb, wandb_project=wandb_project, wandb_entity=wandb_entity,
+                                   wandb_mode=wandb_mode, wandb_artifacts=wandb_artifacts, tensorboard=tensorboard)
         result = train(TrainOptions(
             mixer=mixer, seed=seed, name=name, dataset=dataset, revision=revision, steps=steps,
             batch_size=batch_size, output=output, resume=resume, preset=preset, save_every=save_every,
-            num_workers=num_workers, vlm=vlm, db=db,
+            num_workers=num_workers, vlm=vlm, db=db, tracking=tracking,
         ))
         if result.run_id is None:  # a non-main process of `accelerate launch`
             return

@@ -29,6 +29,7 @@ import torch
 from .. import experts
 from ..errors import UserError
 from .log import TrainingLog
+from .tracking import Tracking, TrackingOptions, check as check_tracking, open_tracking
 
 DEFAULT_DATASET = "lerobot/libero"  # MP4 form of the 1,693 LIBERO episodes, the one SmolVLA trained on
 DEFAULT_STEPS = 30_000
@@ -56,6 +57,7 @@ class TrainOptions:
     vlm: str | None = None  # backbone dir or hub id (default: the preset's)
     db: str | None = None
     progress: bool = True
+    tracking: TrackingOptions = dataclasses.field(default_factory=TrackingOptions)  # W&B / TensorBoard
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,6 +120,7 @@ def plan(opts: TrainOptions) -> _Plan:
         raise UserError(f"--save-every must be at least 1 (got {opts.save_every})")
     if opts.num_workers is not None and opts.num_workers < 0:
         raise UserError(f"--num-workers must be at least 0 (got {opts.num_workers})")
+    check_tracking(opts.tracking)
     label = opts.name or experts.LABELS[mixer]
     if not label.strip() or len(label) > 64:
         raise UserError(f"--name must be 1-64 characters (got {label!r})")
@@ -375,15 +378,19 @@ def _train(p: _Plan, accelerator, store) -> TrainResult:
     log = TrainingLog(p.output)
     last = None
     run_id = None
+    tracking = Tracking(TrackingOptions())  # no backend: the other processes of a multi-GPU run log nothing
     if main:
         if p.resume_from is not None:
             log.truncate_after(step)
             last = log.last()
+        record = _config_record(s.config, p, world)
         run_id = store.ensure_run(
             p.label, opts.seed, mixer=p.mixer, status="running", dataset=p.source.name,
             dataset_revision=s.revision, steps=step, trainable_params=s.counts["trainable"],
-            total_params=s.counts["total"], versions=versions(), config=_config_record(s.config, p, world),
+            total_params=s.counts["total"], versions=versions(), config=record,
         ).id
+        tracking = open_tracking(opts.tracking, label=p.label, seed=opts.seed, output=p.output, start_step=step,
+                                 config={**record, "run": s.run_info, "params": s.counts, "versions": versions()})
     elapsed0 = last["elapsed_s"] if last else 0.0
     loss_value = last["loss"] if last else None
     status = "done"
@@ -405,9 +412,11 @@ def _train(p: _Plan, accelerator, store) -> TrainResult:
                 dt = time.perf_counter() - t0
                 window = (window + [dt])[-20:]
                 if main:
-                    log.append({"step": step, "loss": loss_value, "lr": lr, "grad_norm": float(grad_norm),
-                                "samples_per_s": opts.batch_size / dt,
+                    metrics = {"loss": loss_value, "lr": lr, "grad_norm": float(grad_norm),
+                               "samples_per_s": opts.batch_size / dt}
+                    log.append({"step": step, **metrics,
                                 "elapsed_s": round(elapsed0 + time.perf_counter() - t_start, 3)})
+                    tracking.log(step, metrics)
                 progress.update(task, completed=step, loss=loss_value, lr=lr,
                                 sps=opts.batch_size * len(window) / sum(window))
                 if not math.isfinite(loss_value):
@@ -418,16 +427,19 @@ def _train(p: _Plan, accelerator, store) -> TrainResult:
                     saved_step = step
                     if main:
                         store.update_run(run_id, steps=step, checkpoint=str(checkpoint))
+                        tracking.checkpoint(checkpoint, step)
                 if stop_now:
                     status = "interrupted"
                     break
     except BaseException as exc:  # a second Ctrl-C, or a failure: the row keeps the last checkpoint
         if main:
-            store.update_run(run_id, status="interrupted" if isinstance(exc, KeyboardInterrupt) else "failed",
-                             steps=saved_step)
+            status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+            store.update_run(run_id, status=status, steps=saved_step)
+            tracking.close(status)
         raise
     if main:
         store.update_run(run_id, status=status, steps=step, checkpoint=str(checkpoint))
+        tracking.close(status)
     return TrainResult(run_id, checkpoint, loss_value, step, status, p.output)
 
 

@@ -12,7 +12,7 @@ export HF_HUB_OFFLINE ?= 1
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup demo test bench system-packages example-db clean
+.PHONY: setup demo test bench lint system-packages example-db clean
 
 setup: system-packages $(VENV)/.installed
 
@@ -42,6 +42,11 @@ test: setup
 
 bench: setup
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# ruff's rules and style are configured in pyproject.toml.
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 example-db: setup
 	$(PY) scripts/build_example_db.py results.db.example

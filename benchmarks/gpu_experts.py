@@ -130,7 +130,7 @@ def bench(label: str, mixer: str, args) -> dict:
     times = _timed(train_step, device, args.warmup, args.steps)
     res["train_ms"] = 1e3 * statistics.median(times)
     res["train_peak_gb"] = _peak_gb(device)
-    del opt, batch
+    opt = batch = None  # free the optimizer state before the chunk's peak is measured
     for p in params:
         p.grad = None
     gc.collect()
@@ -149,7 +149,7 @@ def bench(label: str, mixer: str, args) -> dict:
     times = _timed(chunk, device, args.warmup, args.steps)
     res["chunk_ms"] = 1e3 * statistics.median(times)
     res["chunk_peak_gb"] = _peak_gb(device)
-    del policy, batch, pre
+    policy = batch = pre = None
     gc.collect()
     _reset_peak(device)
     return res

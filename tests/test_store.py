@@ -4,6 +4,7 @@ import datetime as dt
 
 import pytest
 from sqlalchemy import text
+from sqlalchemy.exc import IntegrityError
 
 from conftest import make_records
 from smolmamba_cli.results.store import Store, StoreError, current_revision, head_revision, resolve_url
@@ -83,7 +84,7 @@ def test_add_records_is_all_or_nothing(store):
     recs = make_records(trials=(0, 1, 2))
     assert store.add_records(recs) == 6
     assert len(store.records()) == 6
-    with pytest.raises(Exception):
+    with pytest.raises(IntegrityError):
         store.add_records(make_records(tasks=(5,)) + make_records(trials=(2,)))  # the second clashes
     assert len(store.records()) == 6, "the failed batch left rows behind"
 

@@ -34,7 +34,7 @@ def upgrade() -> None:
         sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
     )
     # Nothing is known about how the rollouts stored so far were produced: they all get this row.
-    op.bulk_insert(protocols, [{"fingerprint": UNKNOWN, "created_at": dt.datetime.now(dt.timezone.utc)}])
+    op.bulk_insert(protocols, [{"fingerprint": UNKNOWN, "created_at": dt.datetime.now(dt.UTC)}])
     unknown_id = op.get_bind().execute(sa.text("SELECT id FROM protocols WHERE fingerprint = :f"),
                                        {"f": UNKNOWN}).scalar_one()
     with op.batch_alter_table("rollouts") as batch:

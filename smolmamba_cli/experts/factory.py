@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
-from pathlib import Path
 from typing import Any
 
 from ..errors import UserError

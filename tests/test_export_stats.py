@@ -49,7 +49,13 @@ def test_csv_long_table(db):
     assert [float(paired[k]) for k in ("mean", "ci_low", "ci_high")] == [21.875, 15.625, 25.0]
     assert paired["n_tasks"] == "4"
     assert {r["model"]: float(r["mean"]) for r in rows if r["table"] == "drop"} == {"B0": 40.625, "M1": 15.625}
-    assert len(rows) == 2 * 2 * 2 + 2 * 2 + 2 + 2  # suite cells, overall cells, paired, drops
+    # suite cells, overall cells, paired, drops, the interaction, McNemar per horizon, pooled suite and overall rates
+    assert len(rows) == 2 * 2 * 2 + 2 * 2 + 2 + 2 + 1 + 2 + 2 * 2 * 2 + 2 * 2
+    inter = by[("interaction", "", "M1-B0", "1-50")]
+    assert [float(inter[k]) for k in ("mean", "ci_low", "ci_high", "p")] == [-25.0, -34.375, -15.625, 0.125]
+    assert (by[("mcnemar", "", "M1-B0", "50")]["b"], by[("mcnemar", "", "M1-B0", "50")]["c"]) == ("0", "7")
+    pooled = by[("pooled_suite", "libero_goal", "B0", "50")]
+    assert (pooled["successes"], pooled["trials"], float(pooled["mean"])) == ("6", "16", 37.5)
 
 
 def test_latex_to_a_file(db, tmp_path):

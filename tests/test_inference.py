@@ -11,8 +11,15 @@ import pytest
 from scipy.stats import binomtest
 from test_stats import HAND_TABLE, hand_records
 
-from smolmamba_cli.analysis.inference import (EXACT_MAX_TASKS, contrast, contrast_ci, holm, mcnemar_p,
-                                              sign_flip_test, trial_pairs)
+from smolmamba_cli.analysis.inference import (
+    EXACT_MAX_TASKS,
+    contrast,
+    contrast_ci,
+    holm,
+    mcnemar_p,
+    sign_flip_test,
+    trial_pairs,
+)
 from smolmamba_cli.analysis.intervals import clopper_pearson, proportions, wilson
 from smolmamba_cli.analysis.stats import TaskRate, interaction, summarize, task_rates
 from smolmamba_cli.errors import UserError
@@ -43,7 +50,7 @@ def test_proportions_in_percent():
     out = proportions({"a": (8, 10), "b": (0, 10)}, 0.95, "wilson")
     assert out["a"].rate == 80.0 and (out["a"].low, out["a"].high) == pytest.approx((49.0162, 94.3318), abs=1e-4)
     assert out["b"].successes == 0 and out["b"].trials == 10
-    with pytest.raises(UserError, match="unknown interval"):
+    with pytest.raises(UserError, match="unknown --interval"):
         proportions({"a": (1, 2)}, 0.95, "agresti")
 
 
@@ -201,7 +208,7 @@ def test_two_level_interval_carries_seed_variance():
             offset = rng.normal(0, 8)
             for task in range(30):
                 p = np.clip(0.5 + (task % 5 - 2) * 0.05 + offset / 100, 0, 1)
-                rates.append(TaskRate(model, seed, "libero_goal", task, 50, int(round(100 * p)), 100))
+                rates.append(TaskRate(model, seed, "libero_goal", task, 50, round(100 * p), 100))
     c = contrast(rates, "B0", "M1", {50: 1.0})
     tasks = contrast_ci(c, 4000, 0.95, "tasks", np.random.default_rng(1))
     both = contrast_ci(c, 4000, 0.95, "tasks+seeds", np.random.default_rng(1))

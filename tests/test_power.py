@@ -12,7 +12,7 @@ from smolmamba_cli.analysis.power import assumed, components, half_width, needed
 from smolmamba_cli.analysis.stats import TaskRate
 from smolmamba_cli.errors import UserError
 
-TRUE = dict(task_sd=10.0, diff_sd=6.0, seed_sd=3.0, seed_task_sd=4.0)  # points
+TRUE = {"task_sd": 10.0, "diff_sd": 6.0, "seed_sd": 3.0, "seed_task_sd": 4.0}  # points
 
 
 def draw_p(rng, studies, tasks, seeds, *, mean=50.0, effect=0.0, task_sd, diff_sd, seed_sd, seed_task_sd):
@@ -42,12 +42,15 @@ def test_components_recover_known_values():
         rates, w = pilot_rates(rng, 100, 10, 20, **TRUE)
         estimates.append(components(rates, "B0", "M1", {50: 1.0}))
         within.append(w)
-    mean = lambda f: float(np.mean([f(c) for c in estimates]))  # noqa: E731
-    assert mean(lambda c: c.between_tasks) == pytest.approx(TRUE["diff_sd"] ** 2, rel=0.15)
+
+    def mean(name: str, model: str | None = None) -> float:
+        return float(np.mean([getattr(c, name) if model is None else getattr(c, name)[model] for c in estimates]))
+
+    assert mean("between_tasks") == pytest.approx(TRUE["diff_sd"] ** 2, rel=0.15)
     for model in ("B0", "M1"):
-        assert mean(lambda c: c.seed[model]) == pytest.approx(TRUE["seed_sd"] ** 2, rel=0.3)
-        assert mean(lambda c: c.seed_task[model]) == pytest.approx(TRUE["seed_task_sd"] ** 2, rel=0.15)
-        assert mean(lambda c: c.within[model]) == pytest.approx(np.mean(within), rel=0.02)
+        assert mean("seed", model) == pytest.approx(TRUE["seed_sd"] ** 2, rel=0.3)
+        assert mean("seed_task", model) == pytest.approx(TRUE["seed_task_sd"] ** 2, rel=0.15)
+        assert mean("within", model) == pytest.approx(np.mean(within), rel=0.02)
     c = estimates[0]
     assert (c.tasks, c.seeds, c.trials) == (100, 10, 20) and c.notes == []
 
@@ -104,7 +107,7 @@ def test_interaction_components_add_both_horizons_binomial_parts():
 
 def test_needed_is_the_smallest_design_reaching_the_target():
     truth = _truth(2400.0, tasks=40, seeds=3, trials=10)
-    design = dict(tasks=40, seeds=3, trials=10)
+    design = {"tasks": 40, "seeds": 3, "trials": 10}
     target = 0.8 * half_width(truth, **design)
     for n in needed(truth, target, **design):
         if n.value is None:
@@ -141,3 +144,72 @@ def test_one_seed_pilot_is_noted():
     assert c.seed == {"B0": 0.0, "M1": 0.0} and any("one seed" in n for n in c.notes)
     with pytest.raises(UserError, match="no task in common"):
         components(rates, "B0", "M1", {25: 1.0})
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+def _pilot_db(tmp_path, rng) -> str:
+    from smolmamba_cli.results.store import RolloutRecord, Store
+
+    p = draw_p(rng, 1, 12, 3, effect=5.0, **TRUE)
+    records = [RolloutRecord(model, s, "libero_goal", t, h, k, bool(rng.random() < p[model][0, t, s] - 0.2 * (h == 50)))
+               for model in p for t in range(12) for s in range(3) for h in (1, 50) for k in range(10)]
+    path = tmp_path / "pilot.db"
+    with Store(path) as store:
+        store.add_records(records)
+    return str(path)
+
+
+def test_cli_power_from_a_pilot(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from smolmamba_cli.analysis.stats import task_rates
+    from smolmamba_cli.cli import app
+    from smolmamba_cli.results.store import Store
+
+    db = _pilot_db(tmp_path, np.random.default_rng(5))
+    args = ["power", "--db", db, "--seeds", "3,6", "--trials", "10,40", "--target", "5", "--effect", "8"]
+    result = CliRunner().invoke(app, [*args, "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    est = components(task_rates(Store(db, read_only=True).records()), "B0", "M1", {50: 1.0})
+    assert out["contrast"] == "M1−B0 at N=50" and out["components"]["between_tasks"] == pytest.approx(est.between_tasks)
+    assert [(d["seeds"], d["trials"]) for d in out["designs"]] == [(3, 10), (3, 40), (6, 10), (6, 40)]
+    assert out["designs"][0]["half_width"] == pytest.approx(half_width(est, 12, 3, 10))
+    assert out["designs"][3]["power"] == pytest.approx(power(est, 8.0, 12, 6, 40))
+    assert set(out["needed"]) == {"trials", "seeds", "tasks"} and out["needed_with"] == {"tasks": 12, "seeds": 3,
+                                                                                          "trials": 10}
+    text = CliRunner().invoke(app, [*args, "--interaction", "1,50"]).stdout
+    assert "Variance components of M1−B0 drop N=1→50" in text and "Needed for a CI half-width of ±5.0" in text
+
+
+def test_cli_power_from_given_rates():
+    import json
+
+    from typer.testing import CliRunner
+
+    from smolmamba_cli.cli import app
+
+    result = CliRunner().invoke(app, ["power", "--rates", "54,62", "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    first = out["designs"][0]
+    assert (first["tasks"], first["seeds"], first["trials"], first["rollouts"]) == (40, 3, 10, 1200)
+    assert first["half_width"] == pytest.approx(1.959964 * math.sqrt((54 * 46 + 62 * 38) / 1200), rel=1e-5)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rates", "50,60,70"], "--rates needs 2 percentages"),
+    (["--task-sd", "3"], "go with --rates"),
+    (["--rates", "50,60", "--interaction", "50,1"], "A < B"),
+    (["--rates", "50,60", "--bootstrap", "trials"], "unknown --bootstrap"),
+])
+def test_cli_power_bad_input(args, message):
+    from typer.testing import CliRunner
+
+    from smolmamba_cli.cli import app
+
+    with pytest.raises(UserError, match=message):
+        CliRunner().invoke(app, ["power", *args], catch_exceptions=False)

@@ -167,13 +167,25 @@ def test_cli_json_end_to_end(db):
     result = CliRunner().invoke(app, ["stats", "--db", db, "--json", "--paired", "--seed", "7"])
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)
-    assert set(out) == {"models", "horizons", "suites", "overall", "drop", "paired"}
+    assert set(out) == {"models", "horizons", "suites", "overall", "drop", "paired", "interaction", "mcnemar", "pooled",
+                        "methods"}
     assert out["models"] == ["B0", "M1"] and out["horizons"] == [1, 50]
     assert out["suites"]["libero_goal"]["B0"]["50"] == {"mean": 37.5, "std": 0.0, "seeds": 2}
     assert out["overall"]["B0"]["50"] == {"mean": 40.625, "std": 3.125, "seeds": 2}
     assert out["drop"] == {"B0": 40.625, "M1": 15.625}
     assert out["paired"]["50"] == {"baseline": 40.625, "candidate": 62.5, "diff": 21.875, "ci_low": 15.625,
                                    "ci_high": 25.0, "n_tasks": 4, "resamples": 10_000}
+    # The interaction and its exact sign-flip p as worked out in test_inference.test_interaction_matches_hand_values.
+    assert out["interaction"]["1-50"] == {"baseline_drop": 40.625, "candidate_drop": 15.625, "diff": -25.0,
+                                          "ci_low": -34.375, "ci_high": -15.625, "p": 0.125, "resamples": 10_000,
+                                          "bootstrap": "tasks", "n_tasks": 4, "permutations": 16, "exact": True}
+    # Trials t < wins succeed, so a (seed, task) has |wins_B0 - wins_M1| discordant pairs. N=1: seed 1 spatial 1
+    # and goal 0 give b = 1 each, seed 1 spatial 0 gives c = 1; N=50: M1 wins one more on 7 of the 8.
+    assert {h: (m["b"], m["c"], m["n_pairs"]) for h, m in out["mcnemar"].items()} == {"1": (2, 1, 32), "50": (0, 7, 32)}
+    assert out["pooled"]["overall"]["B0"]["50"] == {"successes": 13, "trials": 32, "rate": 40.625,
+                                                    "low": pytest.approx(25.5, abs=0.1),
+                                                    "high": pytest.approx(57.7, abs=0.1)}
+    assert out["methods"]["bootstrap"] == "tasks" and out["methods"]["seed"] == 7 and out["methods"]["level"] == 0.95
 
 
 def test_cli_filters(db):

@@ -41,7 +41,7 @@ def clopper_pearson(successes, trials, level: float = 0.95) -> tuple[np.ndarray,
 
 def rate_interval(successes, trials, level: float = 0.95, method: str = "wilson") -> tuple[np.ndarray, np.ndarray]:
     if method not in INTERVALS:
-        raise UserError(f"unknown interval {method!r} (known: {', '.join(INTERVALS)})")
+        raise UserError(f"unknown --interval {method!r} (known: {', '.join(INTERVALS)})")
     return (wilson if method == "wilson" else clopper_pearson)(successes, trials, level)
 
 

@@ -102,9 +102,14 @@ def components(rates: list, baseline: str, candidate: str, weights: dict[int, fl
             notes.append(f"{model} has one seed: its seed components are not estimable and taken as 0")
             continue
         ms_seed, ms_res = _anova(x)
+        binomial = float(np.mean(noise[model]))
         seed[model] = max(0.0, (ms_seed - ms_res) / x.shape[0])
-        seed_task[model] = max(0.0, ms_res - float(np.mean(noise[model])))
-        residual_share += ms_res / x.shape[1]
+        seed_task[model] = max(0.0, ms_res - binomial)
+        if ms_res < binomial:
+            notes.append(f"{model}'s rates vary less between seeds than independent trials would: the binomial "
+                         "part is kept whole, so the plan errs on the safe side")
+        # What the prediction assumes each model adds to the spread of the task means.
+        residual_share += (seed_task[model] + binomial) / x.shape[1]
     spread = float(np.var(task_values[candidate] - task_values[baseline], ddof=1))
     n_seeds = min(c.base.shape[2], c.cand.shape[2])
     return Components(
@@ -197,3 +202,80 @@ def needed(c: Components, target: float, tasks: int, seeds: int, trials: int, le
         else:
             out.append(Needed(factor, max(1, math.ceil(scaled / (budget - fixed) - 1e-9)), floor))
     return out
+
+
+@dataclass(frozen=True)
+class Design:
+    tasks: int
+    seeds: int
+    trials: int  # per task and seed
+    half_width: float
+    power: float | None  # against the effect asked for
+
+    @property
+    def rollouts(self) -> int:
+        """Rollouts per model and horizon."""
+        return self.tasks * self.seeds * self.trials
+
+
+def designs(c: Components, tasks: list[int], seeds: list[int], trials: list[int], *, level: float = 0.95,
+            bootstrap: str = "tasks+seeds", effect: float | None = None) -> list[Design]:
+    """Every combination of the given design factors, with its half-width and power."""
+    if not 0 < level < 1:
+        raise UserError(f"--ci must be between 0 and 1 (exclusive), got {level}")
+    return [Design(t, s, k, half_width(c, t, s, k, level, bootstrap),
+                   None if effect is None else power(c, effect, t, s, k, level, bootstrap))
+            for t in tasks for s in seeds for k in trials]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What `smva power` reports: the components of a contrast, the designs tried, and what a target needs."""
+
+    components: Components
+    contrast: str  # e.g. "M1−B0 at N=50"
+    source: str  # where the components come from
+    designs: list[Design]
+    needed: list[Needed] | None
+    target: float | None
+    design: tuple[int, int, int]  # (tasks, seeds, trials) the needed sizes hold the other factors at
+    level: float
+    bootstrap: str
+    effect: float | None
+
+
+def plan(rates: list | None, *, baseline: str, candidate: str, horizon: int | None = None,
+         interaction: tuple[int, int] | None = None, given: list[float] | None = None, task_sd: float = 0.0,
+         seed_sd: float = 0.0, tasks: list[int] | None = None, seeds: list[int] | None = None,
+         trials: list[int] | None = None, target: float | None = None, effect: float | None = None,
+         level: float = 0.95, bootstrap: str = "tasks+seeds") -> Plan:
+    """From pilot `rates` (stats.TaskRate) or, without them, from `given` rates and assumed spreads (the
+    paper's design, 40 tasks x 3 seeds x 10 trials, is then the default): the paired difference at
+    `horizon` (default: the pilot's largest) or the `interaction` A -> B."""
+    if interaction is not None:
+        a, b = interaction
+        if not a < b:
+            raise UserError(f"--interaction A,B needs A < B, got {a},{b}")
+        weights, contrast = {a: 1.0, b: -1.0}, f"{candidate}−{baseline} drop N={a}→{b}"
+    if given is not None:
+        weight_list = [1.0, -1.0] if interaction is not None or len(given) == 4 else [1.0]
+        if interaction is None:
+            contrast = f"{candidate}−{baseline}" + (" drop" if len(weight_list) == 2 else "")
+        c = assumed(given, weight_list, task_sd=task_sd, seed_sd=seed_sd, baseline=baseline, candidate=candidate,
+                    design=(40, 3, 10))
+        source = f"from given rates {', '.join(f'{r:g}' for r in given)}% (task sd {task_sd:g}, seed sd {seed_sd:g})"
+    else:
+        if interaction is None:
+            horizons = sorted({r.horizon for r in rates})
+            h = horizons[-1] if horizon is None else horizon
+            if h not in horizons:
+                raise UserError(f"--horizon {h} not in the pilot (horizons: {', '.join(map(str, horizons))})")
+            weights, contrast = {h: 1.0}, f"{candidate}−{baseline} at N={h}"
+        c = components(rates, baseline, candidate, weights)
+        source = f"pilot: {c.tasks} tasks, {c.seeds} seeds, {c.trials} trials per task"
+    tasks, seeds = tasks or [c.tasks], seeds or [c.seeds]
+    trials = trials or [c.trials, 2 * c.trials, 5 * c.trials]
+    first = (tasks[0], seeds[0], trials[0])
+    return Plan(c, contrast, source, designs(c, tasks, seeds, trials, level=level, bootstrap=bootstrap, effect=effect),
+                None if target is None else needed(c, target, *first, level=level, bootstrap=bootstrap),
+                target, first, level, bootstrap, effect)

@@ -328,7 +328,7 @@ def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str
         extra["per_task_seed"] = proportions({(r.model, r.seed, r.suite, r.task_id, r.horizon): (r.successes, r.trials)
                                               for r in rates}, level, interval)
     if pair is not None:
-        options = dict(resamples=resamples, level=level, seed=seed, bootstrap=bootstrap)
+        options = {"resamples": resamples, "level": level, "seed": seed, "bootstrap": bootstrap}
         extra["paired"] = paired_diffs(rates, *pair, **options)
         at = interaction_horizons(horizons, interaction_at)
         if at is not None:

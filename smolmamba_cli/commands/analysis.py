@@ -14,13 +14,38 @@ SuitesOption = Annotated[str | None, typer.Option("--suites", help="Comma-separa
 HorizonsOption = Annotated[str | None, typer.Option("--horizons", help="Comma-separated horizons N, e.g. 1,25,50.")]
 # The options of a summary, shared with `smva export stats`.
 PairedOption = Annotated[bool, typer.Option("--paired", help="Add candidate - baseline per horizon, paired by task "
-                                            "(each task averaged over seeds), with a bootstrap CI over tasks.")]
+                                            "(each task averaged over seeds), with a bootstrap CI over tasks; the "
+                                            "interaction (difference of drops) with its CI and sign-flip p; "
+                                            "McNemar's exact test on matched trials per horizon, Holm-adjusted.")]
 BaselineOption = Annotated[str, typer.Option("--baseline", help="Baseline model of --paired.")]
 CandidateOption = Annotated[str, typer.Option("--candidate", help="Candidate model of --paired.")]
 ResamplesOption = Annotated[int, typer.Option("--resamples", help="Bootstrap resamples of the tasks.")]
-CiOption = Annotated[float, typer.Option("--ci", help="Confidence level of the bootstrap interval.")]
+CiOption = Annotated[float, typer.Option("--ci", help="Confidence level of every interval (bootstrap and rates).")]
+BootstrapOption = Annotated[str, typer.Option("--bootstrap", help="What the bootstrap resamples: 'tasks', or "
+                                              "'tasks+seeds' (also each model's training seeds in every task "
+                                              "resample, so the CI carries seed-to-seed variance).")]
+InteractionOption = Annotated[str | None, typer.Option("--interaction", metavar="A,B", help="Horizons A<B of the "
+                                                       "interaction of --paired (default: smallest,largest).")]
+BySuiteOption = Annotated[bool, typer.Option("--by-suite", help="With --paired: McNemar per suite and horizon too, "
+                                             "Holm-adjusted over all of them.")]
+IntervalOption = Annotated[str, typer.Option("--interval", help="Interval on every rate: 'wilson' (score) or 'exact' "
+                                             "(Clopper-Pearson, conservative).")]
+PerTaskOption = Annotated[bool, typer.Option("--per-task", help="Add every task's rate with its interval (over "
+                                             "seeds in the table; per seed too in JSON and CSV).")]
 SeedOption = Annotated[int | None, typer.Option("--seed", help="Seed of the bootstrap, for a reproducible CI.")]
 OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output file (default: stdout).")]
+
+
+def inference_options(bootstrap: str, interval: str, interaction: str | None, by_suite: bool,
+                      per_task: bool) -> dict:
+    """The summarize() keywords of the options shared by `smva stats` and `smva export stats`."""
+    from ..errors import UserError
+
+    pair = csv_list(interaction, int)
+    if pair is not None and len(pair) != 2:
+        raise UserError(f"--interaction needs two horizons A,B, got {interaction!r}")
+    return {"bootstrap": bootstrap, "interval": interval, "interaction_at": None if pair is None else tuple(pair),
+            "by_suite": by_suite, "per_task": per_task}
 
 
 def _summarize(db, models, suites, horizons, **kwargs):
@@ -78,8 +103,14 @@ def register(app: typer.Typer) -> None:
         resamples: ResamplesOption = 10_000,
         ci: CiOption = 0.95,
         seed: SeedOption = None,
+        bootstrap: BootstrapOption = "tasks",
+        interaction: InteractionOption = None,
+        by_suite: BySuiteOption = False,
+        interval: IntervalOption = "wilson",
+        per_task: PerTaskOption = False,
         fmt: str = typer.Option("table", "--format", "-f", help="table, json, csv or latex (the paper's two "
-                                "booktabs tables, ready to \\input; --paired adds the difference and gap)."),
+                                "booktabs tables, ready to \\input; --paired adds the difference and gap, and "
+                                "the tests table; then the rates with their intervals)."),
         out: OutFileOption = None,
     ):
         """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
@@ -95,7 +126,8 @@ def register(app: typer.Typer) -> None:
         if fmt != "table" and fmt not in FORMATS:
             raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
         summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                             resamples=resamples, level=ci, seed=seed)
+                             resamples=resamples, level=ci, seed=seed,
+                             **inference_options(bootstrap, interval, interaction, by_suite, per_task))
         if fmt != "table":
             write(summary, fmt, out)
         elif out is None:

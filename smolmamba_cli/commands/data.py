@@ -8,8 +8,9 @@ from pathlib import Path
 
 import typer
 
-from .analysis import (BaselineOption, CandidateOption, CiOption, HorizonsOption, ModelsOption, OutFileOption,
-                       PairedOption, ResamplesOption, SeedOption, SuitesOption, _summarize)
+from .analysis import (BaselineOption, BootstrapOption, BySuiteOption, CandidateOption, CiOption, HorizonsOption,
+                       InteractionOption, IntervalOption, ModelsOption, OutFileOption, PairedOption, PerTaskOption,
+                       ResamplesOption, SeedOption, SuitesOption, _summarize, inference_options)
 from .common import DbOption, console, open_store
 
 
@@ -58,15 +59,21 @@ def register(app: typer.Typer) -> None:
         resamples: ResamplesOption = 10_000,
         ci: CiOption = 0.95,
         seed: SeedOption = None,
+        bootstrap: BootstrapOption = "tasks",
+        interaction: InteractionOption = None,
+        by_suite: BySuiteOption = False,
+        interval: IntervalOption = "wilson",
+        per_task: PerTaskOption = False,
     ):
-        """Export the aggregated tables of `smva stats` (suite and overall cells, paired differences, drops)."""
+        """Export the aggregated tables of `smva stats` (cells, paired differences and tests, drops, intervals)."""
         from ..errors import UserError
         from ..report.formats import FORMATS, write
 
         if fmt not in FORMATS:
             raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
         summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                             resamples=resamples, level=ci, seed=seed)
+                             resamples=resamples, level=ci, seed=seed,
+                             **inference_options(bootstrap, interval, interaction, by_suite, per_task))
         write(summary, fmt, out)
         if out is not None:
             console.print(f"wrote {out}")

@@ -13,10 +13,12 @@ import sys
 from pathlib import Path
 
 from ..errors import UserError
+from ..analysis.intervals import Proportion
 from ..analysis.stats import CellStats, Summary
 
 FORMATS = ("json", "csv", "latex")
-CSV_FIELDS = ("table", "suite", "model", "horizon", "mean", "std", "seeds", "ci_low", "ci_high", "n_tasks")
+CSV_FIELDS = ("table", "suite", "model", "horizon", "mean", "std", "seeds", "ci_low", "ci_high", "n_tasks",
+              "task_id", "seed", "successes", "trials", "b", "c", "n_pairs", "p", "p_holm")
 
 
 def _cell_json(cells: dict[int, CellStats]) -> dict:
@@ -34,6 +36,48 @@ def to_json(summary: Summary) -> dict:
     }
     if summary.paired is not None:
         out["paired"] = {str(h): dataclasses.asdict(p) for h, p in summary.paired.items()}
+    if summary.interaction is not None:
+        out["interaction"] = {f"{a}-{b}": dataclasses.asdict(it) for (a, b), it in summary.interaction.items()}
+    if summary.mcnemar is not None:
+        out["mcnemar"] = {str(h): dataclasses.asdict(m) for h, m in summary.mcnemar.items()}
+    if summary.mcnemar_by_suite is not None:
+        out["mcnemar_by_suite"] = {s: {str(h): dataclasses.asdict(m) for h, m in by_h.items()}
+                                   for s, by_h in summary.mcnemar_by_suite.items()}
+    out["pooled"] = {"suites": {s: {m: _rates_json(cells) for m, cells in models.items()}
+                                for s, models in summary.pooled_suites.items()},
+                     "overall": {m: _rates_json(cells) for m, cells in summary.pooled_overall.items()}}
+    if summary.per_task is not None:
+        out["per_task"] = _per_task_json(summary)
+    out["methods"] = summary.methods()
+    return out
+
+
+def _rate_json(p: Proportion) -> dict:
+    return {"successes": p.successes, "trials": p.trials, "rate": p.rate, "low": p.low, "high": p.high}
+
+
+def _rates_json(cells: dict[int, Proportion]) -> dict:
+    return {str(h): _rate_json(p) for h, p in cells.items()}
+
+
+def _per_task_json(summary: Summary) -> dict:
+    """model -> suite -> task id -> horizon -> the rate over all seeds, with "seeds": seed -> its own rate."""
+    out: dict = {}
+    for (model, suite, task, h), p in summary.per_task.items():
+        out.setdefault(model, {}).setdefault(suite, {}).setdefault(str(task), {})[str(h)] = _rate_json(p) | {"seeds": {}}
+    for (model, seed, suite, task, h), p in summary.per_task_seed.items():
+        out[model][suite][str(task)][str(h)]["seeds"][str(seed)] = _rate_json(p)
+    return out
+
+
+def plan_json(plan) -> dict:
+    """`smva power --json`: an analysis.power.Plan in points (variances in points^2)."""
+    out = {k: getattr(plan, k) for k in ("contrast", "source", "target", "level", "bootstrap", "effect")}
+    out["components"] = dataclasses.asdict(plan.components)
+    out["designs"] = [dataclasses.asdict(d) | {"rollouts": d.rollouts} for d in plan.designs]
+    if plan.needed is not None:
+        out["needed"] = {n.factor: {"value": n.value, "floor": n.floor} for n in plan.needed}
+        out["needed_with"] = dict(zip(("tasks", "seeds", "trials"), plan.design))
     return out
 
 
@@ -41,7 +85,10 @@ def csv_rows(summary: Summary) -> list[dict]:
     """One long table, a row per number of the JSON form, unrounded percentages.
 
     table "suite": a suite's cell; "overall": over every selected task; "paired": candidate - baseline
-    (model "M1-B0") with its CI; "drop": mean at the smallest minus at the largest horizon (no horizon)."""
+    (model "M1-B0") with its CI; "drop": mean at the smallest minus at the largest horizon (no horizon);
+    "interaction": the candidate's drop minus the baseline's (horizon "1-50") with its CI and p;
+    "mcnemar" (per horizon, and per suite with --by-suite): b, c, n_pairs, p, p_holm; "pooled_suite",
+    "pooled_overall", "per_task", "per_task_seed": successes, trials, the rate (mean) and its interval."""
     rows = []
     for suite, models in summary.suites.items():
         for model, cells in models.items():
@@ -55,6 +102,29 @@ def csv_rows(summary: Summary) -> list[dict]:
         rows += [{"table": "paired", "model": name, "horizon": h, "mean": p.diff, "ci_low": p.ci_low,
                   "ci_high": p.ci_high, "n_tasks": p.n_tasks} for h, p in summary.paired.items()]
     rows += [{"table": "drop", "model": m, "mean": d} for m, d in summary.drop.items()]
+    if summary.pair is not None:
+        name = f"{summary.pair[1]}-{summary.pair[0]}"
+        rows += [{"table": "interaction", "model": name, "horizon": f"{a}-{b}", "mean": it.diff, "ci_low": it.ci_low,
+                  "ci_high": it.ci_high, "n_tasks": it.n_tasks, "p": it.p}
+                 for (a, b), it in (summary.interaction or {}).items()]
+        tests = [("", h, m) for h, m in summary.mcnemar.items()]
+        tests += [(s, h, m) for s, by_h in (summary.mcnemar_by_suite or {}).items() for h, m in by_h.items()]
+        rows += [{"table": "mcnemar", "suite": s, "model": name, "horizon": h, **dataclasses.asdict(m)}
+                 for s, h, m in tests]
+
+    def rate(table: str, p: Proportion, **key) -> dict:
+        return {"table": table, **key, "mean": p.rate, "ci_low": p.low, "ci_high": p.high, "successes": p.successes,
+                "trials": p.trials}
+
+    for suite, models in summary.pooled_suites.items():
+        rows += [rate("pooled_suite", p, suite=suite, model=m, horizon=h) for m, cells in models.items()
+                 for h, p in cells.items()]
+    rows += [rate("pooled_overall", p, model=m, horizon=h) for m, cells in summary.pooled_overall.items()
+             for h, p in cells.items()]
+    for (model, suite, task, h), p in (summary.per_task or {}).items():
+        rows.append(rate("per_task", p, suite=suite, model=model, task_id=task, horizon=h))
+    for (model, seed, suite, task, h), p in (summary.per_task_seed or {}).items():
+        rows.append(rate("per_task_seed", p, suite=suite, model=model, seed=seed, task_id=task, horizon=h))
     return rows
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..analysis.inference import BOOTSTRAP_NAMES
+from ..analysis.intervals import INTERVAL_NAMES, Proportion
 from ..analysis.stats import CellStats, Summary
 
 SUITE_LABELS = {"libero_spatial": "Spatial", "libero_object": "Object", "libero_goal": "Goal", "libero_10": "Long"}
@@ -78,7 +80,37 @@ class Signed:
     ci: tuple[float, float] | None = None
 
 
-Cell = Text | Horizon | Drop | DiffOf | MeanStd | Mean | Signed | None
+@dataclass(frozen=True)
+class Rate:
+    """A success rate (%) with its interval: 76.4 [73.9, 78.7]."""
+
+    value: float
+    low: float
+    high: float
+
+
+@dataclass(frozen=True)
+class PValue:
+    """A p-value: 0.014, or <0.001."""
+
+    p: float
+
+
+@dataclass(frozen=True)
+class Count:
+    """A whole number: trial pairs, discordant pairs."""
+
+    n: int
+
+
+@dataclass(frozen=True)
+class PlusMinus:
+    """A CI half-width in points: ±3.9."""
+
+    value: float
+
+
+Cell = Text | Horizon | Drop | DiffOf | MeanStd | Mean | Signed | Rate | PValue | Count | PlusMinus | None
 
 
 def plain(cell: Cell) -> str:
@@ -100,6 +132,14 @@ def plain(cell: Cell) -> str:
             return f"{value:.1f}"
         case Signed(value, ci):
             return f"{value:+.1f}" + ("" if ci is None else f" [{ci[0]:+.1f}, {ci[1]:+.1f}]")
+        case Rate(value, low, high):
+            return f"{value:.1f} [{low:.1f}, {high:.1f}]"
+        case PValue(p):
+            return "<0.001" if p < 0.001 else f"{p:.3f}"
+        case Count(n):
+            return str(n)
+        case PlusMinus(value):
+            return f"±{value:.1f}"
     raise TypeError(f"not a table cell: {cell!r}")
 
 
@@ -189,8 +229,9 @@ def horizon_table(summary: Summary) -> Table:
         base, cand = summary.pair
         columns.append(Column(DiffOf(cand, base, summary.level)))
         n_tasks = max(p.n_tasks for p in paired.values())
+        seeds = " and each model's seeds" if summary.bootstrap == "tasks+seeds" else ""
         notes.append(f"The last column gives the mean per-task difference with a {summary.level:.0%} bootstrap "
-                     f"confidence interval over the {n_tasks} tasks.")
+                     f"confidence interval over the {n_tasks} tasks{seeds} ({resampling(summary)}).")
     rows = []
     for h in summary.horizons:
         row = [Horizon(h), *_compared([summary.overall[m].get(h) for m in models])]
@@ -254,3 +295,167 @@ def suite_table(summary: Summary) -> Table:
 def paper_tables(summary: Summary) -> list[Table]:
     """Tables 1 and 2, in the paper's order."""
     return [horizon_table(summary), suite_table(summary)]
+
+
+# ------------------------------------------------------------------------------ inference tables
+
+
+def resampling(summary: Summary) -> str:
+    """The bootstrap's parameters, e.g. '10,000 resamples, seed 0'."""
+    seed = "unseeded" if summary.seed is None else f"seed {summary.seed}"
+    return f"{summary.resamples:,} resamples, {seed}"
+
+
+def _interval_name(summary: Summary) -> str:
+    return f"{INTERVAL_NAMES[summary.interval]} {summary.level:.0%}"
+
+
+def comparison_table(summary: Summary) -> Table:
+    """Candidate vs baseline: per horizon the bootstrap difference and McNemar's test on matched trials with
+    Holm's adjustment; then the interaction (the difference of drops) with its permutation p."""
+    base, cand = summary.pair
+    columns = [Column(Text("Comparison"), numeric=False), Column(DiffOf(cand, base, summary.level)),
+               Column(Text("b")), Column(Text("c")), Column(Text("pairs")), Column(Text("p")), Column(Text("p Holm"))]
+    rows = []
+    for h in summary.horizons:
+        d, m = summary.paired.get(h), (summary.mcnemar or {}).get(h)
+        tests = [None] * 5 if m is None else [Count(m.b), Count(m.c), Count(m.n_pairs), PValue(m.p), PValue(m.p_holm)]
+        rows.append([Horizon(h), None if d is None else Signed(d.diff, (d.ci_low, d.ci_high)), *tests])
+    sections = [rows]
+    notes = [(f"Differences: mean per-task {cand} minus {base}, {BOOTSTRAP_NAMES[summary.bootstrap]} "
+              f"({resampling(summary)})."),
+             (f"b: trials {base} succeeded and {cand} failed, c: the reverse, over trial pairs matched by seed index "
+              f"(the i-th seed of each), suite, task and trial; p: exact McNemar test, Holm-adjusted over the "
+              f"{len(summary.mcnemar or {})} horizons.")]
+    for (a, b), it in (summary.interaction or {}).items():
+        sections.append([[Drop(a, b), Signed(it.diff, (it.ci_low, it.ci_high)), None, None, None, PValue(it.p), None]])
+        flips = f"all {it.permutations:,} sign patterns" if it.exact else f"{it.permutations:,} random sign flips"
+        notes.append(f"Drop row: {cand}'s drop from N={a} to N={b} minus {base}'s over {it.n_tasks} tasks "
+                     f"(negative: {cand} drops less); p: sign-flip permutation test over tasks, {flips}.")
+    return Table(name="tests", title=f"Paired comparison, {cand} vs {base}", caption=" ".join(notes),
+                 description=f"per horizon and for the drop, {summary.level:.0%} confidence intervals",
+                 columns=columns, sections=sections, notes=notes)
+
+
+def suite_comparison_table(summary: Summary) -> Table:
+    """McNemar per suite and horizon, Holm-adjusted over all of them (--by-suite)."""
+    base, cand = summary.pair
+    columns = [Column(Text("Suite"), numeric=False), Column(Text("Horizon"), numeric=False), Column(Text("b")),
+               Column(Text("c")), Column(Text("pairs")), Column(Text("p")), Column(Text("p Holm"))]
+    sections = [[[Text(SUITE_LABELS.get(suite, suite)), Horizon(h), Count(m.b), Count(m.c), Count(m.n_pairs),
+                  PValue(m.p), PValue(m.p_holm)] for h, m in by_h.items()]
+                for suite, by_h in summary.mcnemar_by_suite.items()]
+    n = sum(map(len, summary.mcnemar_by_suite.values()))
+    note = (f"Exact McNemar test of {cand} vs {base} on matched trial pairs per suite; b: {base} succeeded and "
+            f"{cand} failed, c: the reverse; Holm-adjusted over the {n} suite and horizon tests.")
+    return Table(name="suitetests", title=f"Paired trials per suite, {cand} vs {base}", caption=note,
+                 description="McNemar's exact test per suite and horizon", columns=columns, sections=sections,
+                 notes=[note])
+
+
+def _rate_grid(summary: Summary, name: str, title: str, description: str, note: str,
+               rows: list[tuple[Text, dict[str, dict[int, Proportion]]]], sections: list[int]) -> Table:
+    """Rows of rates with intervals, a column per horizon and model; `sections` are the row counts."""
+    models, horizons = summary.models, summary.horizons
+    columns = [Column(Text(""), numeric=False), *(Column(Text(m)) for _ in horizons for m in models)]
+    groups = [Group(None, 1), *(Group(Horizon(h), len(models), rule=True) for h in horizons)]
+    cells = []
+    for label, by_model in rows:
+        row = [label]
+        for h in horizons:
+            row += [None if h not in by_model.get(m, {}) else
+                    Rate(by_model[m][h].rate, by_model[m][h].low, by_model[m][h].high) for m in models]
+        cells.append(row)
+    split, start = [], 0
+    for n in sections:
+        split.append(cells[start:start + n])
+        start += n
+    return Table(name=name, title=f"{title} with {_interval_name(summary)} intervals", caption=note,
+                 description=description, columns=columns, sections=split, groups=groups, notes=[note], wide=True)
+
+
+def pooled_table(summary: Summary) -> Table:
+    """Every cell's trials pooled over its tasks and seeds, with the rate's interval."""
+    rows = [(Text(SUITE_LABELS.get(s, s)), cells) for s, cells in summary.pooled_suites.items()]
+    rows.append((Text("All tasks"), summary.pooled_overall))
+    note = ("Successes over all trials of a cell's tasks and seeds; the interval treats those trials as independent "
+            "draws of one rate, so it is a floor on the cell's uncertainty (the spread over tasks and seeds is not in "
+            "it).")
+    return _rate_grid(summary, "pooled", "Pooled success rate (%)", "per suite, model and horizon", note, rows,
+                      [len(rows) - 1, 1])
+
+
+def per_task_table(summary: Summary) -> Table:
+    """Every task's trials pooled over seeds, with the rate's interval (--per-task)."""
+    grid: dict[tuple[str, int], dict[str, dict[int, Proportion]]] = {}
+    for (model, suite, task, h), prop in summary.per_task.items():
+        grid.setdefault((suite, task), {}).setdefault(model, {})[h] = prop
+    order = {s: i for i, s in enumerate(summary.suites)}
+    keys = sorted(grid, key=lambda k: (order.get(k[0], len(order)), k[1]))
+    rows = [(Text(f"{SUITE_LABELS.get(s, s)} {t}"), grid[(s, t)]) for s, t in keys]
+    sizes = [sum(k[0] == s for k in keys) for s in dict.fromkeys(k[0] for k in keys)]
+    note = "Each task's successes over its trials of every seed."
+    return _rate_grid(summary, "pertask", "Per-task success rate (%)", "per task, model and horizon", note, rows,
+                      sizes)
+
+
+def summary_tables(summary: Summary) -> list[Table]:
+    """What `smva stats` shows: Tables 1 and 2, the paired tests, and the rates with their intervals."""
+    tables = paper_tables(summary)
+    if summary.pair is not None:
+        tables.append(comparison_table(summary))
+        if summary.mcnemar_by_suite is not None:
+            tables.append(suite_comparison_table(summary))
+    tables.append(pooled_table(summary))
+    if summary.per_task is not None:
+        tables.append(per_task_table(summary))
+    return tables
+
+
+# ------------------------------------------------------------------------------------ smva power
+
+
+def components_table(c, contrast: str, source: str) -> Table:
+    """The variance components (analysis.power.Components) of `contrast`, e.g. 'M1−B0 at N=50'."""
+    rows = [[Text("between tasks (true difference)"), Mean(c.between_tasks), Mean(c.between_tasks ** 0.5)]]
+    for label, part in (("between seeds", c.seed), ("seed × task", c.seed_task), ("within trials, per trial", c.within)):
+        rows += [[Text(f"{label}, {m}"), Mean(v), Mean(v ** 0.5)] for m, v in part.items()]
+    notes = [f"{source}; the estimate there: {contrast} = {c.estimate:+.1f} points.", *c.notes]
+    return Table(name="components", title=f"Variance components of {contrast} (points²)", caption=" ".join(notes),
+                 description="", notes=notes, sections=[rows],
+                 columns=[Column(Text("Component"), numeric=False), Column(Text("variance")), Column(Text("sd"))])
+
+
+def design_table(rows: list, contrast: str, level: float, bootstrap: str, effect: float | None) -> Table:
+    """Half-width (and power) of each design (analysis.power.Design)."""
+    columns = [Column(Text(n)) for n in ("tasks", "seeds", "trials/task", "rollouts/model/N", f"{level:.0%} CI ±")]
+    if effect is not None:
+        columns.append(Column(Text(f"power @ {effect:+.1f} (%)")))
+    cells = [[Count(d.tasks), Count(d.seeds), Count(d.trials), Count(d.rollouts), PlusMinus(d.half_width),
+              *([] if d.power is None else [Mean(100 * d.power)])] for d in rows]
+    scope = "tasks and training seeds" if bootstrap == "tasks+seeds" else "tasks (these trained seeds)"
+    note = (f"Normal approximation of the CI on {contrast}, generalising over {scope}"
+            + ("" if effect is None else f"; power of a two-sided test at {1 - level:.0%}") + ".")
+    return Table(name="design", title=f"Designs for {contrast}", caption=note, description="", notes=[note],
+                 columns=columns, sections=[cells])
+
+
+def plan_tables(plan) -> list[Table]:
+    """The tables of `smva power` (an analysis.power.Plan)."""
+    tables = [components_table(plan.components, plan.contrast, plan.source),
+              design_table(plan.designs, plan.contrast, plan.level, plan.bootstrap, plan.effect)]
+    if plan.needed is not None:
+        tables.append(needed_table(plan.needed, plan.target, plan.design))
+    return tables
+
+
+def needed_table(needed: list, target: float, design: tuple[int, int, int]) -> Table:
+    """The smallest value of each factor (analysis.power.Needed) for a half-width <= target."""
+    fixed = dict(zip(("tasks", "seeds", "trials"), design))
+    rows = [[Text(n.factor), Text("unreachable" if n.value is None else str(n.value)), PlusMinus(n.floor),
+             Text(", ".join(f"{k} {v}" for k, v in fixed.items() if k != n.factor))] for n in needed]
+    note = "floor: the half-width as that factor alone grows without bound."
+    return Table(name="needed", title=f"Needed for a CI half-width of ±{target:.1f}", caption=note, description="",
+                 notes=[note], sections=[rows],
+                 columns=[Column(Text("factor"), numeric=False), Column(Text("needed")), Column(Text("floor")),
+                          Column(Text("others fixed at"), numeric=False)])

@@ -9,7 +9,7 @@ from rich.markup import escape
 from rich.table import Table as RichTable
 
 from ..analysis.stats import Summary
-from .tables import Table, bold, paper_tables, plain
+from .tables import Table, bold, plain, summary_tables
 
 
 def _markup(cell) -> str:
@@ -33,16 +33,21 @@ def rich_table(table: Table) -> RichTable:
 
 
 def tables(summary: Summary) -> list[RichTable]:
-    return [rich_table(t) for t in paper_tables(summary)]
+    return [rich_table(t) for t in summary_tables(summary)]
+
+
+def print_table(console: Console, table: Table | RichTable) -> None:
+    table = rich_table(table) if isinstance(table, Table) else table
+    out = console
+    if not console.is_terminal:  # no screen to fit (a pipe, a file): full width, never wrapped cells
+        needed = console.measure(table, options=console.options.update_width(10_000)).maximum
+        out = Console(file=console.file, width=max(console.width, needed), color_system=None)
+    out.print(table)
 
 
 def print_tables(console: Console, summary: Summary) -> None:
     for table in tables(summary):
-        out = console
-        if not console.is_terminal:  # no screen to fit (a pipe, a file): full width, never wrapped cells
-            needed = console.measure(table, options=console.options.update_width(10_000)).maximum
-            out = Console(file=console.file, width=max(console.width, needed), color_system=None)
-        out.print(table)
+        print_table(console, table)
 
 
 def render_plain(summary: Summary) -> str:

@@ -60,3 +60,17 @@ def make_records(models=("B0",), seeds=(0,), suites=("libero_goal",), tasks=(0, 
     return [RolloutRecord(model=m, seed=s, suite=su, task_id=t, horizon=h, trial=k,
                           success=bool(success(m, s, su, t, h, k)), init_state=k)
             for m in models for s in seeds for su in suites for t in tasks for h in horizons for k in trials]
+
+
+@pytest.fixture(scope="module")
+def db_of(tmp_path_factory):
+    """db_of(records): the path of a fresh SQLite database holding them."""
+    from smolmamba_cli.results.store import Store
+
+    def make(records) -> str:
+        path = tmp_path_factory.mktemp("db") / "results.db"
+        with Store(path) as store:
+            store.add_records(records)
+        return str(path)
+
+    return make

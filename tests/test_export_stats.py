@@ -10,11 +10,11 @@ import pytest
 from test_stats import _smva, hand_records
 from typer.testing import CliRunner
 
-from smolmamba_cli.cli import app
-from smolmamba_cli.report.latex import render
 from smolmamba_cli.analysis.stats import summarize
-from smolmamba_cli.results.store import Store
+from smolmamba_cli.cli import app
 from smolmamba_cli.report.formats import CSV_FIELDS
+from smolmamba_cli.report.latex import render
+from smolmamba_cli.results.store import Store
 
 
 @pytest.fixture(scope="module")

@@ -148,19 +148,15 @@ def test_one_seed_pilot_is_noted():
 
 # --- the command ---------------------------------------------------------------------------------
 
-def _pilot_db(tmp_path, rng) -> str:
-    from smolmamba_cli.results.store import RolloutRecord, Store
+def _pilot(rng) -> list:
+    from smolmamba_cli.results.store import RolloutRecord
 
     p = draw_p(rng, 1, 12, 3, effect=5.0, **TRUE)
-    records = [RolloutRecord(model, s, "libero_goal", t, h, k, bool(rng.random() < p[model][0, t, s] - 0.2 * (h == 50)))
-               for model in p for t in range(12) for s in range(3) for h in (1, 50) for k in range(10)]
-    path = tmp_path / "pilot.db"
-    with Store(path) as store:
-        store.add_records(records)
-    return str(path)
+    return [RolloutRecord(model, s, "libero_goal", t, h, k, bool(rng.random() < p[model][0, t, s] - 0.2 * (h == 50)))
+            for model in p for t in range(12) for s in range(3) for h in (1, 50) for k in range(10)]
 
 
-def test_cli_power_from_a_pilot(tmp_path):
+def test_cli_power_from_a_pilot(db_of):
     import json
 
     from typer.testing import CliRunner
@@ -169,7 +165,7 @@ def test_cli_power_from_a_pilot(tmp_path):
     from smolmamba_cli.cli import app
     from smolmamba_cli.results.store import Store
 
-    db = _pilot_db(tmp_path, np.random.default_rng(5))
+    db = db_of(_pilot(np.random.default_rng(5)))
     args = ["power", "--db", db, "--seeds", "3,6", "--trials", "10,40", "--target", "5", "--effect", "8"]
     result = CliRunner().invoke(app, [*args, "--json"])
     assert result.exit_code == 0, result.output

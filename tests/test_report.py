@@ -7,9 +7,9 @@ import json
 import pytest
 from test_stats import HAND_TABLE, hand_records
 
+from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.report.formats import to_json
 from smolmamba_cli.report.terminal import render_plain
-from smolmamba_cli.analysis.stats import summarize
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +19,8 @@ def summary():
 
 def test_json_shape(summary):
     out = json.loads(json.dumps(to_json(summary)))  # plain JSON types only
-    assert list(out) == ["models", "horizons", "suites", "overall", "drop", "paired", "interaction", "mcnemar", "pooled",
-                         "methods"]
+    assert list(out) == ["models", "horizons", "suites", "overall", "drop", "paired", "interaction", "mcnemar",
+                         "pooled", "methods"]
     assert set(out["suites"]["libero_spatial"]["M1"]) == {"1", "50"}  # horizon keys are strings
     assert set(out["overall"]["B0"]["1"]) == {"mean", "std", "seeds"}
     assert set(out["paired"]["1"]) == {"baseline", "candidate", "diff", "ci_low", "ci_high", "n_tasks", "resamples"}

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from smolmamba_cli.cli import app
-from smolmamba_cli.errors import UserError
 from smolmamba_cli.analysis.inference import bootstrap_ci
 from smolmamba_cli.analysis.stats import summarize, task_rates
+from smolmamba_cli.cli import app
+from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import RolloutRecord, Store
 
 TRIALS = 4

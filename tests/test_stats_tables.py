@@ -6,7 +6,7 @@ import json
 
 import pytest
 from scipy.stats import binomtest
-from test_stats import db, hand_records  # noqa: F401  (db: the hand table as a database, a fixture)
+from test_stats import hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize
@@ -85,6 +85,11 @@ def test_summary_tables_follow_the_options(summary):
     for label in ("tab:tests", "tab:suitetests", "tab:pooled", "tab:pertask"):
         assert f"\\label{{{label}}}" in tex
     assert r"$N{=}1 \rightarrow 50$ drop & $-25.0$ $[-34.4, -15.6]$ & -- & -- & -- & $0.125$ & -- \\" in tex
+
+
+@pytest.fixture(scope="module")
+def db(db_of):
+    return db_of(hand_records())
 
 
 def _json(db, *args) -> dict:

@@ -15,8 +15,18 @@ import numpy as np
 
 from ..errors import UserError
 from ..results.schema import SUITES
-from .inference import (BOOTSTRAP_NAMES, EXACT_MAX_TASKS, FLIPS, McNemar, check_bootstrap, contrast, contrast_ci,
-                        mcnemar_tests, sign_flip_test, trial_pairs)
+from .inference import (
+    BOOTSTRAP_NAMES,
+    EXACT_MAX_TASKS,
+    FLIPS,
+    McNemar,
+    check_bootstrap,
+    contrast,
+    contrast_ci,
+    mcnemar_tests,
+    sign_flip_test,
+    trial_pairs,
+)
 from .intervals import INTERVAL_NAMES, Proportion, proportions
 
 Task = tuple[str, int]  # (suite, task_id): the unit the paired comparison resamples

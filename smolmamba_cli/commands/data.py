@@ -8,9 +8,25 @@ from pathlib import Path
 
 import typer
 
-from .analysis import (BaselineOption, BootstrapOption, BySuiteOption, CandidateOption, CiOption, HorizonsOption,
-                       InteractionOption, IntervalOption, ModelsOption, OutFileOption, PairedOption, PerTaskOption,
-                       ResamplesOption, SeedOption, SuitesOption, _summarize, inference_options)
+from .analysis import (
+    BaselineOption,
+    BootstrapOption,
+    BySuiteOption,
+    CandidateOption,
+    CiOption,
+    HorizonsOption,
+    InteractionOption,
+    IntervalOption,
+    ModelsOption,
+    OutFileOption,
+    PairedOption,
+    PerTaskOption,
+    ResamplesOption,
+    SeedOption,
+    SuitesOption,
+    _summarize,
+    inference_options,
+)
 from .common import DbOption, console, open_store
 
 

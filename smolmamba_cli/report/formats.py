@@ -12,9 +12,9 @@ import json
 import sys
 from pathlib import Path
 
-from ..errors import UserError
 from ..analysis.intervals import Proportion
 from ..analysis.stats import CellStats, Summary
+from ..errors import UserError
 
 FORMATS = ("json", "csv", "latex")
 CSV_FIELDS = ("table", "suite", "model", "horizon", "mean", "std", "seeds", "ci_low", "ci_high", "n_tasks",
@@ -64,7 +64,8 @@ def _per_task_json(summary: Summary) -> dict:
     """model -> suite -> task id -> horizon -> the rate over all seeds, with "seeds": seed -> its own rate."""
     out: dict = {}
     for (model, suite, task, h), p in summary.per_task.items():
-        out.setdefault(model, {}).setdefault(suite, {}).setdefault(str(task), {})[str(h)] = _rate_json(p) | {"seeds": {}}
+        by_h = out.setdefault(model, {}).setdefault(suite, {}).setdefault(str(task), {})
+        by_h[str(h)] = _rate_json(p) | {"seeds": {}}
     for (model, seed, suite, task, h), p in summary.per_task_seed.items():
         out[model][suite][str(task)][str(h)]["seeds"][str(seed)] = _rate_json(p)
     return out

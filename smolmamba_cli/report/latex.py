@@ -8,7 +8,7 @@ from __future__ import annotations
 import re
 
 from ..analysis.stats import Summary
-from .tables import Count, Drop, DiffOf, Horizon, Mean, MeanStd, PValue, Rate, Signed, Table, Text, summary_tables
+from .tables import Count, DiffOf, Drop, Horizon, Mean, MeanStd, PValue, Rate, Signed, Table, Text, summary_tables
 
 MISSING = "--"
 _SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",

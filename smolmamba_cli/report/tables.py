@@ -418,7 +418,8 @@ def summary_tables(summary: Summary) -> list[Table]:
 def components_table(c, contrast: str, source: str) -> Table:
     """The variance components (analysis.power.Components) of `contrast`, e.g. 'M1−B0 at N=50'."""
     rows = [[Text("between tasks (true difference)"), Mean(c.between_tasks), Mean(c.between_tasks ** 0.5)]]
-    for label, part in (("between seeds", c.seed), ("seed × task", c.seed_task), ("within trials, per trial", c.within)):
+    parts = (("between seeds", c.seed), ("seed × task", c.seed_task), ("within trials, per trial", c.within))
+    for label, part in parts:
         rows += [[Text(f"{label}, {m}"), Mean(v), Mean(v ** 0.5)] for m, v in part.items()]
     notes = [f"{source}; the estimate there: {contrast} = {c.estimate:+.1f} points.", *c.notes]
     return Table(name="components", title=f"Variance components of {contrast} (points²)", caption=" ".join(notes),

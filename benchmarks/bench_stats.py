@@ -2,14 +2,16 @@
 
     python benchmarks/bench_stats.py [--repeats 5]
 
-Each figure has a baseline measured in the same run: for the statistics, the same paired bootstrap
-as a plain Python loop; for the import, parsing the file with the csv module and nothing else.
-Medians over the repeats; the rollouts are the synthetic ones of scripts/build_example_db.py.
+Each figure has a baseline measured in the same run: for the statistics, the same bootstraps, sign
+flips and McNemar counts as plain Python loops; for the import, parsing the file with the csv module
+and nothing else. Medians over the repeats; the rollouts are the synthetic ones of
+scripts/build_example_db.py.
 """
 
 import argparse
 import csv
 import importlib.util
+import math
 import random
 import statistics
 import tempfile
@@ -45,18 +47,64 @@ def loop_bootstrap(records, baseline="B0", candidate="M1", resamples=RESAMPLES, 
     return out
 
 
-def ms(fn) -> float:
-    t0 = time.perf_counter()
+def loop_full(records, baseline="B0", candidate="M1", resamples=RESAMPLES, level=0.95):
+    """`smva stats --paired --bootstrap tasks+seeds` the obvious way: per resample, draw the tasks and each
+    model's seeds and average in Python, for every horizon and the interaction; sign flips one by one;
+    McNemar's trial pairs and binomial tail in a loop."""
+    rates = {(r.model, r.horizon, r.task, r.seed): r.rate for r in task_rates(records)}
+    tasks = sorted({k[2] for k in rates})
+    horizons = sorted({k[1] for k in rates})
+    seeds = {m: sorted({k[3] for k in rates if k[0] == m}) for m in (baseline, candidate)}
+    rng = random.Random(0)
+
+    def task_value(model, weights, task, drawn):
+        return sum(w * sum(rates[(model, h, task, s)] for s in drawn) / len(drawn) for h, w in weights.items())
+
+    def two_level(weights):
+        boot = []
+        for _ in range(resamples):
+            drawn = {m: [rng.choice(seeds[m]) for _ in seeds[m]] for m in seeds}
+            picked = [rng.choice(tasks) for _ in tasks]
+            boot.append(sum(task_value(candidate, weights, t, drawn[candidate])
+                            - task_value(baseline, weights, t, drawn[baseline]) for t in picked) / len(picked))
+        boot.sort()
+        return boot[int((1 - level) / 2 * resamples)], boot[int((1 + level) / 2 * resamples) - 1]
+
+    out = {h: two_level({h: 1.0}) for h in horizons}
+    weights = {horizons[0]: 1.0, horizons[-1]: -1.0}
+    out["interaction"] = two_level(weights)
+    d = [task_value(candidate, weights, t, seeds[candidate]) - task_value(baseline, weights, t, seeds[baseline])
+         for t in tasks]
+    observed = abs(sum(d))
+    hits = sum(abs(sum(v if rng.random() < 0.5 else -v for v in d)) >= observed for _ in range(resamples))
+    out["p"] = (hits + 1) / (resamples + 1)
+    outcome = {(r.model, r.seed, r.suite, r.task_id, r.horizon, r.trial): r.success for r in records}
+    rank = {m: {s: i for i, s in enumerate(seeds[m])} for m in seeds}
+    counts = {h: [0, 0] for h in horizons}
+    cand = {(rank[candidate][k[1]], *k[2:]): v for k, v in outcome.items() if k[0] == candidate}
+    for k, ok in outcome.items():
+        if k[0] == baseline and (other := cand.get((rank[baseline][k[1]], *k[2:]))) is not None:
+            counts[k[4]][0] += ok and not other
+            counts[k[4]][1] += other and not ok
+    out["mcnemar"] = {h: min(1.0, 2 * sum(math.comb(b + c, i) for i in range(min(b, c) + 1)) / 2 ** (b + c))
+                      for h, (b, c) in counts.items()}
+    return out
+
+
+def ms(fn) -> tuple[float, float]:
+    """Wall and CPU milliseconds of one call (CPU time is what a busy shared machine does not inflate)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     fn()
-    return 1e3 * (time.perf_counter() - t0)
+    return 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
 
 
-def report(title: str, times: dict[str, list[float]], baseline: str) -> None:
+def report(title: str, times: dict[str, list[tuple[float, float]]], baseline: str) -> None:
     print(f"\n{title}")
-    ref = statistics.median(times[baseline])
+    ref = statistics.median(cpu for _, cpu in times[baseline])
     for name, ts in times.items():
-        med = statistics.median(ts)
-        print(f"  {name:<44} {med:9.1f} ms  (best {min(ts):8.1f})  x{med / ref:6.2f} vs {baseline}")
+        wall, cpu = (statistics.median(t[i] for t in ts) for i in (0, 1))
+        print(f"  {name:<44} {wall:9.1f} ms wall (best {min(t[0] for t in ts):8.1f}), {cpu:8.1f} ms cpu  "
+              f"x{cpu / ref:6.2f} vs {baseline}")
 
 
 def main():
@@ -75,8 +123,9 @@ def main():
         source.add_records(records)
         print(f"{len(records)} rollouts, {RESAMPLES} resamples, CSV {csv_path.stat().st_size / 1e6:.2f} MB")
 
+        full, plain = "--paired, interaction, tasks+seeds (numpy)", "  the same, pure-Python loops"
         stats = {"summarize + paired bootstrap (numpy)": [], "Store.records() (read the DB)": [],
-                 "paired bootstrap, pure-Python loop": []}
+                 "paired bootstrap, pure-Python loop": [], full: [], plain: []}
         imports = {"import_csv into a fresh SQLite DB": [], "  read_records (parse + validate)": [],
                    "  existing_keys (clash check)": [], "  add_records (insert)": [], "csv.DictReader parse only": []}
         for i in range(args.repeats):
@@ -84,6 +133,9 @@ def main():
                 ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0)))
             stats["Store.records() (read the DB)"].append(ms(source.records))
             stats["paired bootstrap, pure-Python loop"].append(ms(lambda: loop_bootstrap(records)))
+            stats[full].append(ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0,
+                                                    bootstrap="tasks+seeds")))
+            stats[plain].append(ms(lambda: loop_full(records)))
 
             with Store(tmp / f"import{i}.db") as store:  # migrations run here, outside the timing
                 imports["import_csv into a fresh SQLite DB"].append(ms(lambda: import_csv(store, csv_path)))
@@ -95,7 +147,9 @@ def main():
                 imports["csv.DictReader parse only"].append(ms(lambda: list(csv.DictReader(f))))
         source.close()
 
-    report("statistics (smva stats --paired)", stats, "paired bootstrap, pure-Python loop")
+    report("statistics (smva stats --paired; with the interaction, McNemar and rate intervals)", stats,
+           "paired bootstrap, pure-Python loop")
+    report("the whole --paired --bootstrap tasks+seeds", {k: stats[k] for k in (full, plain)}, plain)
     report("CSV import (smva import csv)", imports, "csv.DictReader parse only")
 
 

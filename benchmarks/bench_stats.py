@@ -18,8 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from smolmamba_cli.results.csvio import import_csv, read_records, write_csv
 from smolmamba_cli.analysis.stats import summarize, task_means, task_rates
+from smolmamba_cli.results.csvio import import_csv, read_records, write_csv
 from smolmamba_cli.results.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -230,6 +230,16 @@ def test_interaction_matches_hand_values():
     assert result.n_tasks == 4 and result.bootstrap == "tasks" and result.resamples == 10_000
 
 
+def test_default_interaction_is_skipped_when_no_task_has_both_horizons():
+    records = [r for r in hand_records() if not (r.model == "M1" and r.horizon == 50)]
+    records += [RolloutRecord("M1", 0, "libero_goal", 9, 50, 0, True)]  # M1 at N=50 only on a task B0 lacks
+    summary = summarize(records, pair=("B0", "M1"))
+    assert summary.interaction is None and set(summary.paired) == {1}
+    assert any(w.startswith("no interaction: B0 and M1 have no task run at both N=1 and N=50") for w in summary.warnings)
+    with pytest.raises(UserError, match="no task run at both"):
+        summarize(records, pair=("B0", "M1"), interaction_at=(1, 50))
+
+
 def test_interaction_horizons_are_checked():
     with pytest.raises(UserError, match="A < B"):
         summarize(hand_records(), pair=("B0", "M1"), interaction_at=(50, 1))

@@ -342,7 +342,12 @@ def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str
         extra["paired"] = paired_diffs(rates, *pair, **options)
         at = interaction_horizons(horizons, interaction_at)
         if at is not None:
-            extra["interaction"] = {at: interaction(rates, *pair, at, **options)}
+            try:
+                extra["interaction"] = {at: interaction(rates, *pair, at, **options)}
+            except UserError as exc:  # the default horizons are a convenience: without them, no interaction
+                if interaction_at is not None:
+                    raise
+                warnings.append(f"no interaction: {exc}")
         pairs = trial_pairs(records, *pair)
         per_horizon: dict[int, list[int]] = defaultdict(lambda: [0, 0, 0])
         for (_, h), counts in pairs.counts.items():

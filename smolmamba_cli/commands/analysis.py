@@ -32,7 +32,8 @@ IntervalOption = Annotated[str, typer.Option("--interval", help="Interval on eve
                                              "(Clopper-Pearson, conservative).")]
 PerTaskOption = Annotated[bool, typer.Option("--per-task", help="Add every task's rate with its interval (over "
                                              "seeds in the table; per seed too in JSON and CSV).")]
-SeedOption = Annotated[int | None, typer.Option("--seed", help="Seed of the bootstrap, for a reproducible CI.")]
+SeedOption = Annotated[int | None, typer.Option("--seed", help="Seed of the bootstrap and of the random sign flips, "
+                                                "for reproducible CIs and p-values.")]
 OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output file (default: stdout).")]
 
 

@@ -1,6 +1,8 @@
 """Mamba-1 block and selective scan: float64 references, gradients, init, causality,
 autocast, CUDA dispatch and state-dict interchange with transformers' MambaMixer."""
 
+import importlib.util
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -12,17 +14,31 @@ from smolmamba_cli.policies.smolmamba.selective_scan import CHUNK, selective_sca
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
 
 
-def ref_scan(u, delta, A, B, C, D, z, delta_bias):
+@pytest.fixture(autouse=True)
+def automatic_scan_path():
+    """Tests may force a scan path; each one starts and ends with the automatic choice."""
+    scan_mod.set_scan_path(None)
+    yield
+    scan_mod.set_scan_path(None)
+
+
+def ref_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_softplus=True):
     """Sequential float64 reference: one position at a time, straight from the recurrence."""
-    u, delta, A, B, C, D, z, delta_bias = (t.double() for t in (u, delta, A, B, C, D, z, delta_bias))
-    delta = F.softplus(delta + delta_bias)
+    u, delta, A, B, C = (t.double() for t in (u, delta, A, B, C))
+    if delta_bias is not None:
+        delta = delta + delta_bias.double()
+    if delta_softplus:
+        delta = F.softplus(delta)
     h = u.new_zeros(u.shape[0], u.shape[2], A.shape[1])
     ys = []
     for t in range(u.shape[1]):
         dt = delta[:, t, :, None]
         h = torch.exp(dt * A) * h + dt * B[:, t, None, :] * u[:, t, :, None]
         ys.append((h * C[:, t, None, :]).sum(-1))
-    return (torch.stack(ys, dim=1) + u * D) * F.silu(z)
+    y = torch.stack(ys, dim=1)
+    if D is not None:
+        y = y + u * D.double()
+    return y if z is None else y * F.silu(z.double())
 
 
 def ref_block(p, u, d_state, d_conv):
@@ -210,10 +226,36 @@ def test_transformers_mixer_state_dict_loads_into_ours():
         assert_close(m(u), mixer.slow_forward(u))
 
 
+def test_inference_forward_matches_training_forward():
+    inputs = scan_inputs(2, 2 * CHUNK + 3, 12, 5)
+    with torch.inference_mode():
+        y = ours(**inputs)
+    y_train = ours(**{k: v.clone().requires_grad_() for k, v in inputs.items()})
+    torch.testing.assert_close(y, y_train.detach(), rtol=0, atol=0)
+
+
+def test_scan_path_choice_and_override(monkeypatch, caplog):
+    monkeypatch.setattr(scan_mod, "_logged", set())
+    assert scan_mod.available_paths("cpu") == ["torch"] and scan_mod.scan_path("cpu") == "torch"
+    monkeypatch.setattr(scan_mod, "_mamba_ssm_scan", object())
+    assert scan_mod.available_paths("cuda")[0] == "mamba_ssm" and scan_mod.available_paths("cuda")[-1] == "torch"
+    with pytest.raises(ValueError, match="unknown selective scan path 'cuda'"):
+        scan_mod.set_scan_path("cuda")
+    scan_mod.set_scan_path("triton")
+    assert scan_mod.scan_path("cuda") == "triton"
+    with pytest.raises(ValueError, match="'triton' is not available on cpu"):
+        scan_mod.scan_path("cpu")
+    scan_mod.set_scan_path(None)
+    with caplog.at_level("INFO", logger=scan_mod.__name__):
+        for _ in range(2):
+            ours(**scan_inputs(1, 3, 4, 2))
+    assert [r.getMessage() for r in caplog.records] == ["selective scan on cpu: torch"]  # once
+
+
 @cuda
 @pytest.mark.parametrize("L", [1, 2 * CHUNK + 3])
-def test_plain_torch_scan_on_cuda_matches_cpu(L, monkeypatch):
-    monkeypatch.setattr(scan_mod, "_mamba_ssm_scan", None)  # test our own path, not mamba_ssm's
+def test_plain_torch_scan_on_cuda_matches_cpu(L):
+    scan_mod.set_scan_path("torch")  # our plain PyTorch code, not mamba_ssm's or triton's
     inputs = scan_inputs(2, L, 16, 4)
     grad_out = torch.randn(2, L, 16)
     y, grads = scan_grads(ours, inputs, grad_out)
@@ -224,8 +266,30 @@ def test_plain_torch_scan_on_cuda_matches_cpu(L, monkeypatch):
 
 
 @cuda
-def test_block_bf16_autocast_cuda(monkeypatch):
-    monkeypatch.setattr(scan_mod, "_mamba_ssm_scan", None)
+@pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="needs triton")
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_triton_scan_on_cuda_matches_plain_torch(dtype):
+    scan_mod.set_scan_path("triton")
+    inputs = scan_inputs(3, 2 * CHUNK + 33, 40, 16)
+    grad_out = torch.randn(3, 2 * CHUNK + 33, 40)
+    y, grads = scan_grads(ours, {k: v.to(dtype) for k, v in inputs.items()}, grad_out)  # CPU: plain torch
+    y_gpu, grads_gpu = scan_grads(ours, {k: v.to(dtype).cuda() for k, v in inputs.items()}, grad_out)
+    with torch.inference_mode():
+        y_infer = ours(**{k: v.to(dtype).cuda() for k, v in inputs.items()})
+    tol = 1e-3 if dtype == torch.float32 else 2e-2
+    assert y_gpu.dtype == dtype
+    assert_close(y_gpu.cpu(), y, tol=tol)
+    torch.testing.assert_close(y_infer, y_gpu.detach(), rtol=0, atol=0)
+    for name in inputs:
+        assert_close(grads_gpu[name].cpu(), grads[name], tol=tol)
+
+
+@cuda
+@pytest.mark.parametrize("path", ["torch", "triton"])
+def test_block_bf16_autocast_cuda(path):
+    if path == "triton" and importlib.util.find_spec("triton") is None:
+        pytest.skip("needs triton")
+    scan_mod.set_scan_path(path)
     m = Mamba(64, device="cuda")
     u = torch.randn(2, 23, 64, device="cuda")
     with torch.autocast("cuda", dtype=torch.bfloat16):

@@ -15,9 +15,19 @@ its checkpoint into a reused buffer, and runs the reverse-time recurrence::
 
     dL/dh_t = C_t * dy_t + exp(delta_{t+1} * A) * dL/dh_{t+1}
 
-So at most L / CHUNK + 2 * CHUNK states are held, never all L of them. On CUDA,
-the fused kernel of ``mamba_ssm`` is used when it is installed.
+So at most L / CHUNK + 2 * CHUNK states are held, never all L of them. When no
+backward will follow (inference mode, no grad, or no input needing one), the forward
+skips the checkpoints and what it would save for the backward.
+
+Which implementation runs is decided in one place, `scan_path`: on CUDA the fused
+kernel of ``mamba_ssm`` when it is installed, else this package's Triton kernels
+(triton_scan.py) when triton is importable, else the plain PyTorch code here. The
+choice is logged once per path and device type, and recorded with training runs and
+evaluations (see `scan_path`).
 """
+
+import importlib.util
+import logging
 
 import torch
 import torch.nn.functional as F
@@ -28,8 +38,48 @@ try:
 except ImportError:
     _mamba_ssm_scan = None
 
+log = logging.getLogger(__name__)
+PATHS = ("mamba_ssm", "triton", "torch")
+_forced_path: str | None = None
+_logged: set[tuple[str, str]] = set()
+# False makes the plain PyTorch path run its training forward (checkpoints and all) even when no
+# backward follows: benchmarks time the inference forward against it.
+INFERENCE_FORWARD = True
+
 # Steps between state checkpoints (5 to 13 measured equally fast at L = 50).
 CHUNK = 10
+
+
+def available_paths(device) -> list[str]:
+    """The scan implementations usable for tensors on `device`, preferred first."""
+    if torch.device(device).type != "cuda":
+        return ["torch"]
+    paths = ["mamba_ssm"] if _mamba_ssm_scan is not None else []
+    if importlib.util.find_spec("triton") is not None:
+        paths.append("triton")
+    return [*paths, "torch"]
+
+
+def scan_path(device) -> str:
+    """The implementation `selective_scan` uses on `device`: "mamba_ssm", "triton" or "torch".
+
+    The first of `available_paths(device)`, unless `set_scan_path` chose one.
+    """
+    paths = available_paths(device)
+    if _forced_path is None:
+        return paths[0]
+    if _forced_path not in paths:
+        raise ValueError(f"selective scan path {_forced_path!r} is not available on {device} (available: "
+                         f"{', '.join(paths)})")
+    return _forced_path
+
+
+def set_scan_path(name: str | None) -> None:
+    """Force one implementation (benchmarks compare them in one process); None restores the automatic choice."""
+    global _forced_path
+    if name is not None and name not in PATHS:
+        raise ValueError(f"unknown selective scan path {name!r} (one of {', '.join(PATHS)})")
+    _forced_path = name
 
 
 def selective_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_softplus=False):
@@ -41,7 +91,17 @@ def selective_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_sof
     as the linear layers produce them. Computes in float32 (float64 stays float64) with
     autocast off, and returns u's dtype, shape (batch, L, d_inner).
     """
-    if u.is_cuda and _mamba_ssm_scan is not None:
+    path = scan_path(u.device)
+    if (path, u.device.type) not in _logged:
+        _logged.add((path, u.device.type))
+        log.info("selective scan on %s: %s", u.device.type, path)
+    if path == "triton":
+        from .triton_scan import (
+            selective_scan_triton,  # imported on first use: triton loads slowly
+        )
+
+        return selective_scan_triton(u, delta, A, B, C, D, z, delta_bias, delta_softplus)
+    if path == "mamba_ssm":
         # mamba_ssm wants (batch, channels, L); it returns u's dtype.
         y = _mamba_ssm_scan(
             u.transpose(1, 2), delta.transpose(1, 2), A.float(), B.transpose(1, 2), C.transpose(1, 2),
@@ -60,12 +120,38 @@ def selective_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_sof
             delta = F.softplus(delta)
         # Time-major inside the scan so every per-step slice is contiguous.
         tm = lambda t: t.to(dtype).transpose(0, 1).contiguous()
-        y = _SelectiveScan.apply(tm(x), tm(delta), A.to(dtype), tm(B), tm(C)).transpose(0, 1)
+        args = tm(x), tm(delta), A.to(dtype), tm(B), tm(C)
+        needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in (u, delta, A, B, C))
+        if needs_grad or not INFERENCE_FORWARD:
+            y = _SelectiveScan.apply(*args)
+        else:  # no backward will follow: no checkpoints, nothing saved
+            y = _scan_forward(*args)[0]
+        y = y.transpose(0, 1)
         if D is not None:
             y = y + x * D.to(dtype)
         if z is not None:
             y = y * F.silu(z.to(dtype))
     return y.to(u.dtype)
+
+
+def _scan_forward(u, delta, A, B, C, ckpt=None):
+    """Time-major forward: y (L, b, d), du = delta * u and At = A^T; fills ckpt[c] = h_{c * CHUNK - 1} if given."""
+    L, b, d = u.shape
+    n = A.shape[1]
+    At = A.t().contiguous()  # (n, d): broadcasts against the (b, n, d) state
+    du = delta * u
+    Bx, dux, deltax, Cx = B.unsqueeze(-1), du.unsqueeze(2), delta.unsqueeze(2), C.unsqueeze(2)
+    h = u.new_zeros(b, n, d)
+    dA = torch.empty_like(h)
+    y = u.new_empty(L, b, d)
+    for t in range(L):
+        if ckpt is not None and t % CHUNK == 0:
+            ckpt[t // CHUNK].copy_(h)
+        # One step at a time keeps h and dA cache resident.
+        torch.mul(deltax[t], At, out=dA).exp_()
+        h.mul_(dA).addcmul_(Bx[t], dux[t])
+        torch.bmm(Cx[t], h, out=y[t].unsqueeze(1))
+    return y, du, At
 
 
 def _chunk_states(h0, At, delta, du, B, dA, H):
@@ -83,21 +169,8 @@ class _SelectiveScan(torch.autograd.Function):
     @staticmethod
     def forward(ctx, u, delta, A, B, C):
         L, b, d = u.shape
-        n = A.shape[1]
-        At = A.t().contiguous()  # (n, d): broadcasts against the (b, n, d) state
-        du = delta * u
-        Bx, dux, deltax, Cx = B.unsqueeze(-1), du.unsqueeze(2), delta.unsqueeze(2), C.unsqueeze(2)
-        h = u.new_zeros(b, n, d)
-        dA = torch.empty_like(h)
-        y = u.new_empty(L, b, d)
-        ckpt = u.new_empty((L + CHUNK - 1) // CHUNK, b, n, d)
-        for t in range(L):
-            if t % CHUNK == 0:
-                ckpt[t // CHUNK].copy_(h)
-            # One step at a time keeps h and dA cache resident.
-            torch.mul(deltax[t], At, out=dA).exp_()
-            h.mul_(dA).addcmul_(Bx[t], dux[t])
-            torch.bmm(Cx[t], h, out=y[t].unsqueeze(1))
+        ckpt = u.new_empty((L + CHUNK - 1) // CHUNK, b, A.shape[1], d)
+        y, du, At = _scan_forward(u, delta, A, B, C, ckpt)
         ctx.save_for_backward(u, delta, du, At, B, C, ckpt)
         return y
 

@@ -90,6 +90,15 @@ def test_trial_pairs_match_seed_index_task_and_trial():
     assert pairs.counts == {("libero_goal", 1): (1, 2, 4)} and pairs.init_mismatch == 1
 
 
+def test_pairs_with_different_init_states_are_warned_about():
+    records = [_trial("B0", 0, 0, k, True, init=k) for k in range(3)]
+    records += [_trial("M1", 0, 0, k, False, init=(k + 1) % 3) for k in range(3)]
+    summary = summarize(records, pair=("B0", "M1"))
+    assert summary.mcnemar[1].b == 3
+    assert any("3 matched trial pair(s) of B0 and M1 have different recorded init states" in w
+               for w in summary.warnings)
+
+
 def test_summary_mcnemar_with_holm_over_horizons_and_suites():
     summary = summarize(hand_records(), pair=("B0", "M1"), by_suite=True)
     # Trials t < wins succeed, so per (seed, task) the discordant pairs are |wins_B0 - wins_M1| trials.

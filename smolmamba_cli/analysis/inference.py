@@ -97,8 +97,9 @@ def contrast(rates: Iterable, baseline: str, candidate: str, weights: dict[int, 
     def grid(model: str) -> np.ndarray:
         seed_list = sorted(seeds[model])
         out = np.full((len(horizons), len(tasks), len(seed_list)), np.nan)
-        hi, ti, si = {h: i for i, h in enumerate(horizons)}, {t: i for i, t in enumerate(tasks)}, \
-            {s: i for i, s in enumerate(seed_list)}
+        hi = {h: i for i, h in enumerate(horizons)}
+        ti = {t: i for i, t in enumerate(tasks)}
+        si = {s: i for i, s in enumerate(seed_list)}
         for (h, task, seed), rate in cells[model].items():
             if task in ti:
                 out[hi[h], ti[task], si[seed]] = rate

@@ -3,6 +3,8 @@
 Rates are percentages (0-100). A seed's value over a set of tasks is the mean of its per-task rates
 (each the mean over trials); a cell reports the mean and the population std (ddof=0, as the paper
 does) of those values over seeds. Crashed rollouts (error set) are not outcomes and are left out.
+summarize() also gives every rate its interval (analysis.intervals) and, for a (baseline, candidate)
+pair, the paired differences, the interaction and McNemar's tests (analysis.inference).
 """
 
 from __future__ import annotations
@@ -128,7 +130,6 @@ class Summary:
     interaction: dict[tuple[int, int], Interaction] | None = None
     mcnemar: dict[int, McNemar] | None = None  # Holm over the horizons
     mcnemar_by_suite: dict[str, dict[int, McNemar]] | None = None  # Holm over every suite and horizon
-    pairs_init_mismatch: int = 0
 
     def methods(self) -> dict:
         """Every method and parameter behind the numbers, so a table can be cited as it stands."""
@@ -357,7 +358,6 @@ def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str
             tests = mcnemar_tests(pairs.counts, pairs.counts)
             extra["mcnemar_by_suite"] = {s: {h: t for (s2, h), t in tests.items() if s2 == s}
                                          for s in suite_order({s for s, _ in tests})}
-        extra["pairs_init_mismatch"] = pairs.init_mismatch
         if pairs.init_mismatch:
             warnings.append(f"{pairs.init_mismatch} matched trial pair(s) of {pair[0]} and {pair[1]} have different "
                             "recorded init states: McNemar's pairing assumes they share one")

@@ -244,7 +244,8 @@ def test_default_interaction_is_skipped_when_no_task_has_both_horizons():
     records += [RolloutRecord("M1", 0, "libero_goal", 9, 50, 0, True)]  # M1 at N=50 only on a task B0 lacks
     summary = summarize(records, pair=("B0", "M1"))
     assert summary.interaction is None and set(summary.paired) == {1}
-    assert any(w.startswith("no interaction: B0 and M1 have no task run at both N=1 and N=50") for w in summary.warnings)
+    assert any(w.startswith("no interaction: B0 and M1 have no task run at both N=1 and N=50")
+               for w in summary.warnings)
     with pytest.raises(UserError, match="no task run at both"):
         summarize(records, pair=("B0", "M1"), interaction_at=(1, 50))
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 
 import pytest
 from scipy.stats import binomtest
@@ -34,7 +36,7 @@ def summary():
     return summarize(hand_records(), pair=("B0", "M1"), resamples=10_000, seed=7, by_suite=True, per_task=True)
 
 
-def test_tests_table_rows(summary):
+def test_comparison_table_rows(summary):
     table = comparison_table(summary)
     assert [plain(c.label) for c in table.columns] == ["Comparison", "M1−B0 [95% CI]", "b", "c", "pairs", "p", "p Holm"]
     rows, (drop,) = table.sections
@@ -53,7 +55,7 @@ def test_p_values_print_with_a_floor():
     assert plain(Rate(81.25, 70.1, 89.0)) == "81.2 [70.1, 89.0]" and plain(Count(12)) == "12"
 
 
-def test_suite_tests_table(summary):
+def test_suite_comparison_table(summary):
     table = suite_comparison_table(summary)
     assert [row[0] for section in table.sections for row in section] == [Text("Spatial")] * 2 + [Text("Goal")] * 2
     assert "over the 4 suite and horizon tests" in table.notes[0]
@@ -136,3 +138,15 @@ def test_cli_bad_options(db, args, message):
 
     with pytest.raises(UserError, match=message):
         CliRunner().invoke(app, ["stats", "--db", db, *args], catch_exceptions=False)
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-recommended)")
+def test_every_table_compiles_with_pdflatex(tmp_path, summary):
+    (tmp_path / "tables.tex").write_text(render(summary))
+    (tmp_path / "doc.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
+                                      "\\begin{document}\n\\input{tables.tex}\n\\end{document}\n")
+    proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    log = (tmp_path / "doc.log").read_text(errors="replace")
+    assert "Undefined control sequence" not in log and "Missing $" not in log

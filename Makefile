@@ -29,9 +29,10 @@ $(VENV)/bin/python:
 	$(PYTHON312) -m venv $(VENV)
 
 # Reinstall only when the project's requirements change; constraints.txt pins every resolved version.
-$(VENV)/.installed: $(VENV)/bin/python pyproject.toml setup.py constraints.txt
+# plugins/lerobot_policy_smolmamba lets lerobot's own scripts (lerobot-eval, lerobot-train, ...) load our checkpoints.
+$(VENV)/.installed: $(VENV)/bin/python pyproject.toml setup.py constraints.txt plugins/lerobot_policy_smolmamba/pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]' -e plugins/lerobot_policy_smolmamba
 	touch $@
 
 demo: setup

@@ -8,10 +8,10 @@ import os
 from pathlib import Path
 
 from ..errors import UserError
-from .factory import quiet, label_of
+from ..policies.smolmamba.configuration_smolmamba import BACKBONE_SUBDIR, use_checkpoint_vlm, vlm_available
+from .factory import label_of, quiet
 
 RUN_INFO_FILE = "smva_run.json"
-BACKBONE_SUBDIR = "vlm_backbone"  # the VLM's config, processor and tokenizer (no weights), for offline loads
 PREPROCESSOR_FILE = "policy_preprocessor.json"
 POSTPROCESSOR_FILE = "policy_postprocessor.json"
 
@@ -66,21 +66,6 @@ def read_run_info(directory) -> dict:
         raise UserError(f"unreadable {f}: {exc}") from None
 
 
-def vlm_available(name: str) -> bool:
-    if Path(name).expanduser().is_dir():
-        return (Path(name).expanduser() / "config.json").is_file()
-    if name.startswith((".", "/", "~")):
-        return False
-    try:  # a hub id: usable only if it is in the local cache (or the hub is reachable)
-        from transformers import AutoConfig
-
-        with quiet():
-            AutoConfig.from_pretrained(name)
-        return True
-    except Exception:
-        return False
-
-
 def load_pretrained(directory, device: str = "cpu"):
     """(policy, preprocessor, postprocessor, run_info) from a checkpoint written by `save_pretrained`.
 
@@ -109,14 +94,11 @@ def _load(ckpt: Path, device: str):
         config = PreTrainedConfig.from_pretrained(ckpt)
     if not isinstance(config, SmolMambaConfig):
         raise UserError(f"{ckpt} holds a {getattr(config, 'type', type(config).__name__)!r} policy, not smolmamba")
+    try:
+        use_checkpoint_vlm(config, ckpt)
+    except FileNotFoundError as exc:
+        raise UserError(str(exc)) from None
     vlm = config.vlm_model_name
-    if not vlm_available(vlm):
-        copy = ckpt / BACKBONE_SUBDIR
-        if not (copy / "config.json").is_file():
-            raise UserError(f"VLM {vlm!r} of checkpoint {ckpt} is not available offline and no copy is kept")
-        vlm = str(copy)
-    config.vlm_model_name = vlm
-    config.load_vlm_weights = False  # the weights are in model.safetensors
     config.device = device
     with quiet():
         policy = SmolMambaPolicy(config)

@@ -123,10 +123,10 @@ def make_policy(config, device: str | None = None):
 
 
 def make_processors(config, dataset_stats: dict | None = None):
-    """(preprocessor, postprocessor) from lerobot's SmolVLA factory (normalize, tokenize, device moves)."""
-    from lerobot.policies.smolvla.processor_smolvla import make_smolvla_pre_post_processors
+    """(preprocessor, postprocessor): SmolVLA's (normalize, tokenize, device moves), as lerobot builds them."""
+    from ..policies.smolmamba import make_smolmamba_pre_post_processors
 
-    return make_smolvla_pre_post_processors(config, dataset_stats)
+    return make_smolmamba_pre_post_processors(config, dataset_stats)
 
 
 def quiet():

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
 MIXERS = ("attention", "mamba")
+# A checkpoint keeps the VLM's config, processor and tokenizer (no weights) here, so that it loads offline.
+BACKBONE_SUBDIR = "vlm_backbone"
 
 
 @PreTrainedConfig.register_subclass("smolmamba")
@@ -39,3 +42,36 @@ class SmolMambaConfig(SmolVLAConfig):
             for name in ("mamba_d_state", "mamba_d_conv", "mamba_expand"):
                 if int(getattr(self, name)) <= 0:
                     raise ValueError(f"{name} must be positive")
+
+
+def vlm_available(name: str) -> bool:
+    """Whether the VLM `name` (a local dir or a hub id) can be loaded here: a dir, or a hub id in the cache."""
+    if Path(name).expanduser().is_dir():
+        return (Path(name).expanduser() / "config.json").is_file()
+    if name.startswith((".", "/", "~")):
+        return False
+    try:  # a hub id: usable only if it is in the local cache (or the hub is reachable)
+        import contextlib
+        import io
+
+        from transformers import AutoConfig
+
+        with contextlib.redirect_stdout(io.StringIO()):
+            AutoConfig.from_pretrained(name)
+        return True
+    except Exception:
+        return False
+
+
+def use_checkpoint_vlm(config: SmolMambaConfig, checkpoint: Path) -> None:
+    """Point a config read from a checkpoint dir at a VLM that loads offline, and load no VLM weights.
+
+    model.safetensors holds every weight, the VLM's included; the VLM's config and tokenizer come from the
+    named VLM when it is available, else from the copy the checkpoint keeps in BACKBONE_SUBDIR."""
+    config.load_vlm_weights = False
+    if not vlm_available(config.vlm_model_name):
+        copy = Path(checkpoint) / BACKBONE_SUBDIR
+        if not (copy / "config.json").is_file():
+            raise FileNotFoundError(f"VLM {config.vlm_model_name!r} of checkpoint {checkpoint} is not available "
+                                    "offline and no copy is kept")
+        config.vlm_model_name = str(copy)

@@ -15,13 +15,15 @@ expert stream at the self-attention layer indices:
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from torch import nn
 
 from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 from lerobot.policies.smolvla.smolvlm_with_expert import SmolVLMWithExpertModel
 
-from .configuration_smolmamba import SmolMambaConfig
+from .configuration_smolmamba import SmolMambaConfig, use_checkpoint_vlm
 
 
 def _rms_norm(d_model: int, eps: float) -> nn.Module:
@@ -156,6 +158,18 @@ class SmolMambaPolicy(SmolVLAPolicy):
 
     config_class = SmolMambaConfig
     name = "smolmamba"
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config: SmolMambaConfig | None = None, **kwargs):
+        """lerobot's loader (lerobot-eval, lerobot-train, the robot tools: `--policy.path=CHECKPOINT`),
+        offline for a local checkpoint: see `use_checkpoint_vlm`."""
+        if Path(pretrained_name_or_path).is_dir():
+            if config is None:
+                from lerobot.configs import PreTrainedConfig
+
+                config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
+            use_checkpoint_vlm(config, Path(pretrained_name_or_path))
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     def __init__(self, config: SmolMambaConfig, **kwargs):
         super().__init__(config, **kwargs)

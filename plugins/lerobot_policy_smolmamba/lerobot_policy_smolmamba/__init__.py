@@ -1,0 +1,11 @@
+"""lerobot plugin: registers the `smolmamba` policy type, so that lerobot's scripts (lerobot-eval,
+lerobot-train, lerobot-record, the async robot client) load a B0 or M1 checkpoint by path.
+
+lerobot's `register_third_party_plugins` imports this module; importing the policy package registers
+`SmolMambaConfig` with `PreTrainedConfig`, and lerobot finds `SmolMambaPolicy` and
+`make_smolmamba_pre_post_processors` beside it by its naming convention.
+"""
+
+from smolmamba_cli.policies.smolmamba import SmolMambaConfig, SmolMambaPolicy
+
+__all__ = ["SmolMambaConfig", "SmolMambaPolicy"]

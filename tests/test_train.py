@@ -64,6 +64,11 @@ def test_run_row_and_checkpoint(trained, mixer):
     counts = experts.param_counts(policy)
     assert (run.trainable_params, run.total_params) == (counts["trainable"], counts["total"])
     assert info["step"] == 20 and info["seed"] == 0 and info["mixer"] == mixer
+    # The default precision is lerobot-train's: with the tiny (random) backbone, every weight fp32.
+    frozen = run.total_params - run.trainable_params
+    assert run.precision == info["precision"] == run.config["train"]["precision"] == "lerobot"
+    assert run.param_dtypes == info["param_dtypes"] == {"trainable": {"float32": run.trainable_params},
+                                                        "frozen": {"float32": frozen}}
     if mixer == "mamba":
         assert run.trainable_params < Store(trained["attention"][1] / "r.db").runs()[0].trainable_params
     batch = pre({
@@ -107,6 +112,8 @@ def test_output_and_resume_guards(trained, tiny_root):  # noqa: F811
         train(tiny(d, tiny_root))
     with pytest.raises(UserError, match="cannot resume .* seed 0 \\(asked 1\\)"):
         train(tiny(d, tiny_root, seed=1, resume=True))
+    with pytest.raises(UserError, match="cannot resume .* precision 'lerobot' \\(asked 'bf16-mixed'\\)"):
+        train(tiny(d, tiny_root, precision="bf16-mixed", resume=True))
     with pytest.raises(UserError, match="at step 20 to --steps 10: that is behind it"):
         train(tiny(d, tiny_root, steps=10, resume=True))
     with pytest.raises(UserError, match="nothing to resume"):
@@ -127,6 +134,7 @@ def _smva(*args, env=None, **kw):
     (["--steps", "0"], "--steps must be at least 1"),
     (["--mixer", "transformer"], "unknown mixer 'transformer'"),
     (["--batch-size", "0"], "--batch-size must be at least 1"),
+    (["--precision", "fp16"], "unknown precision 'fp16'"),
     (["--dataset", "/nonexistent/libero"], "dataset directory /nonexistent/libero does not exist"),
 ])
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, message):
@@ -176,8 +184,10 @@ def test_ctrl_c_saves_a_checkpoint_and_runs_lists_it(tmp_path, tiny_root):  # no
     assert [(r["label"], r["mixer"], r["seed"], r["status"], r["steps"]) for r in listed] == \
         [("M1-test", "mamba", 3, "interrupted", step)]
     assert listed[0]["checkpoint"] == str(out / "checkpoints" / last.name / "pretrained_model")
+    assert listed[0]["precision"] == "lerobot" and listed[0]["param_dtypes"]["trainable"]["float32"] > 0
     table = _smva("runs", "--db", db, env={"COLUMNS": "250"})
     assert table.returncode == 0 and "M1-test" in table.stdout and "interrupted" in table.stdout
+    assert "lerobot (trainable float32" in table.stdout
 
 
 def test_loss_curves_plot(trained, tmp_path):

@@ -32,6 +32,11 @@ def register(app: typer.Typer) -> None:
         num_workers: int = typer.Option(None, "--num-workers", help="DataLoader workers per process."),
         vlm: str = typer.Option(None, "--vlm", help="Backbone: a local SmolVLM2 dir or hub id (default: the "
                                 "preset's)."),
+        precision: str = typer.Option("lerobot", "--precision", help="lerobot: exactly lerobot-train's (no "
+                                      "autocast; weights in the dtypes lerobot builds, i.e. a bf16 expert with "
+                                      "pretrained VLM weights, fp32 with a random backbone). fp32: all trainable "
+                                      "weights fp32, no autocast. bf16-mixed: fp32 master weights under bf16 "
+                                      "autocast. A resumed run keeps its precision."),
         wandb: bool = typer.Option(False, "--wandb", help="Log to Weights & Biases: run LABEL_seedS, config and "
                                    "parameter counts as run config, loss/lr/grad norm/samples per second each step "
                                    "(needs the tracking extra).", rich_help_panel="Tracking"),
@@ -57,7 +62,7 @@ def register(app: typer.Typer) -> None:
         result = train(TrainOptions(
             mixer=mixer, seed=seed, name=name, dataset=dataset, revision=revision, steps=steps,
             batch_size=batch_size, output=output, resume=resume, preset=preset, save_every=save_every,
-            num_workers=num_workers, vlm=vlm, db=db, tracking=tracking,
+            num_workers=num_workers, vlm=vlm, precision=precision, db=db, tracking=tracking,
         ))
         if result.run_id is None:  # a non-main process of `accelerate launch`
             return
@@ -71,21 +76,26 @@ def register(app: typer.Typer) -> None:
 
     @app.command("runs")
     def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
-        """List the trained (or imported) runs: label, mixer, seed, status, steps, parameters, checkpoint."""
+        """List the trained (or imported) runs: label, mixer, seed, status, steps, parameters, training precision
+        (with the trainable parameters' dtypes), checkpoint."""
         runs = open_store(db, read_only=True).runs()
         if json_out:
             rows = [{c: getattr(r, c) for c in ("id", "label", "mixer", "seed", "status", "steps",
-                                                "trainable_params", "total_params", "dataset", "dataset_revision",
+                                                "trainable_params", "total_params", "precision", "param_dtypes",
+                                                "dataset", "dataset_revision",
                                                 "checkpoint", "versions", "config", "created_at", "updated_at")}
                     for r in runs]
             console.print_json(json.dumps(rows, default=str))
             return
         from rich.table import Column, Table
 
+        from ..training.precision import describe
+
         table = Table(*(Column(c, no_wrap=True) for c in ("label", "mixer", "seed", "status", "steps", "trainable")),
-                      Column("dataset", overflow="fold"), Column("checkpoint", overflow="fold"))
+                      Column("precision", overflow="fold"), Column("dataset", overflow="fold"),
+                      Column("checkpoint", overflow="fold"))
         for r in runs:
             table.add_row(r.label, r.mixer or "", str(r.seed), r.status, "" if r.steps is None else str(r.steps),
-                          "" if r.trainable_params is None else f"{r.trainable_params:,}", r.dataset or "",
-                          r.checkpoint or "")
+                          "" if r.trainable_params is None else f"{r.trainable_params:,}",
+                          describe(r.precision, r.param_dtypes), r.dataset or "", r.checkpoint or "")
         console.print(table)

@@ -3,8 +3,8 @@
 lerobot's pieces are used as they are: SmolVLA's optimizer and scheduler presets, its processors,
 `EpisodeAwareSampler` + `compute_sampler_state` for a data order that is a pure function of
 (seed, epoch) and resumes sample-exactly, and `lerobot.common.train_utils` for the training state
-(optimizer, scheduler, RNG, step). accelerate provides data parallelism (`accelerate launch`) and
-bf16 autocast on CUDA.
+(optimizer, scheduler, RNG, step). accelerate provides data parallelism (`accelerate launch`) and,
+under `--precision bf16-mixed`, bf16 autocast (see `precision`: by default none, as in lerobot-train).
 
 Layout of an output directory (lerobot's):
     DIR/checkpoints/{step:06d}/pretrained_model/   experts.save_pretrained (policy, processors, run info)
@@ -28,6 +28,7 @@ import torch
 
 from .. import experts
 from ..errors import UserError
+from . import precision as precisions
 from .log import TrainingLog
 from .tracking import Tracking, TrackingOptions, check as check_tracking, open_tracking
 
@@ -55,6 +56,7 @@ class TrainOptions:
     save_every: int | None = None  # default: DEFAULT_SAVE_EVERY (and always at the end)
     num_workers: int | None = None  # DataLoader workers per process; default by preset
     vlm: str | None = None  # backbone dir or hub id (default: the preset's)
+    precision: str = "lerobot"  # lerobot | fp32 | bf16-mixed (see training.precision)
     db: str | None = None
     progress: bool = True
     tracking: TrackingOptions = dataclasses.field(default_factory=TrackingOptions)  # W&B / TensorBoard
@@ -108,6 +110,7 @@ def plan(opts: TrainOptions) -> _Plan:
     from ..data.datasets import check_dataset, resolve_source
 
     mixer = experts.mixer_name(opts.mixer)
+    precisions.check_precision(opts.precision)
     if opts.preset not in experts.PRESETS:
         raise UserError(f"unknown preset {opts.preset!r} (choose from {', '.join(experts.PRESETS)})")
     if opts.steps < 1:
@@ -164,7 +167,8 @@ def _check_resumable(ckpt: Path, mixer: str, label: str, opts: TrainOptions) -> 
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR, TRAINING_STATE_DIR
 
     info = experts.read_run_info(ckpt / PRETRAINED_MODEL_DIR)
-    want = {"mixer": mixer, "label": label, "seed": opts.seed, "batch_size": opts.batch_size, "preset": opts.preset}
+    want = {"mixer": mixer, "label": label, "seed": opts.seed, "batch_size": opts.batch_size, "preset": opts.preset,
+            "precision": opts.precision}
     diff = [f"{k} {info[k]!r} (asked {v!r})" for k, v in want.items() if k in info and info[k] != v]
     if diff:
         raise UserError(f"cannot resume {ckpt}: it was trained with " + ", ".join(diff))
@@ -189,14 +193,13 @@ def versions() -> dict[str, str]:
             "transformers": transformers.__version__, "accelerate": accelerate.__version__, "smva": __version__}
 
 
-def make_accelerator():
+def make_accelerator(precision: str = "lerobot"):
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs
 
-    cuda = torch.cuda.is_available()
     return Accelerator(
-        mixed_precision="bf16" if cuda else "no",
-        cpu=not cuda,
+        mixed_precision=precisions.mixed_precision(precision),
+        cpu=not torch.cuda.is_available(),
         step_scheduler_with_optimizer=False,  # one scheduler step per optimizer step, whatever the world size
         kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=False)],  # every trainable tensor is used
     )
@@ -262,7 +265,7 @@ class _StopRequest:
 def train(opts: TrainOptions) -> TrainResult:
     """Train one expert; records the run in the database (status running -> done | interrupted)."""
     p = plan(opts)
-    accelerator = make_accelerator()
+    accelerator = make_accelerator(opts.precision)
     main = accelerator.is_main_process
     store, threads = None, torch.get_num_threads()
     if opts.preset == "tiny" and accelerator.device.type == "cpu":
@@ -338,6 +341,7 @@ def _setup(p: _Plan, accelerator) -> _Session:
     else:
         policy = experts.make_policy(config, device)
         pre, post = experts.make_processors(config, data.stats)
+    precisions.apply(policy, opts.precision)  # before the optimizer: its state follows the weights' dtypes
     policy.train()
     optimizer = config.get_optimizer_preset().build([q for q in policy.parameters() if q.requires_grad])
     scheduler = config.get_scheduler_preset().build(optimizer, opts.steps)
@@ -362,7 +366,8 @@ def _setup(p: _Plan, accelerator) -> _Session:
 
     run_info = {"label": p.label, "mixer": p.mixer, "seed": opts.seed, "preset": opts.preset,
                 "dataset": p.source.name, "dataset_revision": data.revision, "batch_size": opts.batch_size,
-                "steps": opts.steps, "num_processes": world}
+                "steps": opts.steps, "num_processes": world, "precision": opts.precision,
+                "param_dtypes": precisions.param_dtypes(policy)}
     return _Session(policy, pre, post, optimizer, scheduler, loader, config.get_optimizer_preset().grad_clip_norm,
                     step, run_info, experts.param_counts(accelerator.unwrap_model(policy)), config, data.revision)
 
@@ -388,6 +393,7 @@ def _train(p: _Plan, accelerator, store) -> TrainResult:
             p.label, opts.seed, mixer=p.mixer, status="running", dataset=p.source.name,
             dataset_revision=s.revision, steps=step, trainable_params=s.counts["trainable"],
             total_params=s.counts["total"], versions=versions(), config=record,
+            precision=opts.precision, param_dtypes=s.run_info["param_dtypes"],
         ).id
         tracking = open_tracking(opts.tracking, label=p.label, seed=opts.seed, output=p.output, start_step=step,
                                  config={**record, "run": s.run_info, "params": s.counts, "versions": versions()})
@@ -477,8 +483,8 @@ def _config_record(config, p: _Plan, world: int) -> dict:
     return {
         "policy": draccus.encode(config),
         "train": {"steps": p.opts.steps, "batch_size": p.opts.batch_size, "seed": p.opts.seed,
-                  "preset": p.opts.preset, "save_every": p.save_every, "num_processes": world,
-                  "num_workers": p.num_workers, "output": str(p.output.resolve()),
+                  "preset": p.opts.preset, "precision": p.opts.precision, "save_every": p.save_every,
+                  "num_processes": world, "num_workers": p.num_workers, "output": str(p.output.resolve()),
                   "optimizer": {"type": opt.type, **draccus.encode(opt)},
                   "scheduler": {"type": sched.type, **draccus.encode(sched)}},
     }

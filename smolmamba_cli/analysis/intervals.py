@@ -9,9 +9,9 @@ a cell, not its CI (that is the bootstrap over tasks).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
-from scipy import stats as sps
 
 from ..errors import UserError
 
@@ -22,7 +22,7 @@ INTERVAL_NAMES = {"wilson": "Wilson score", "exact": "Clopper-Pearson exact"}
 def wilson(successes, trials, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     """Wilson's score interval: the rates whose score test at `level` does not reject; never leaves [0, 1]."""
     x, n = np.asarray(successes, dtype=float), np.asarray(trials, dtype=float)
-    z = sps.norm.ppf((1 + level) / 2)
+    z = NormalDist().inv_cdf((1 + level) / 2)  # as scipy's norm.ppf to 1e-15, without importing scipy.stats
     p = x / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
@@ -31,6 +31,8 @@ def wilson(successes, trials, level: float = 0.95) -> tuple[np.ndarray, np.ndarr
 
 def clopper_pearson(successes, trials, level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     """The exact interval from beta quantiles: covers at least `level` for every true rate (conservative)."""
+    from scipy import stats as sps  # only here: importing it costs more than a whole `smva stats`
+
     x, n = np.asarray(successes, dtype=float), np.asarray(trials, dtype=float)
     alpha = 1 - level
     with np.errstate(invalid="ignore"):  # beta(0, .) at the edges: replaced by 0 and 1 below

@@ -12,10 +12,12 @@
 from __future__ import annotations
 
 from collections import Counter
-
-import torch
+from typing import TYPE_CHECKING
 
 from ..errors import UserError
+
+if TYPE_CHECKING:  # `smva runs` describes precisions without importing torch
+    import torch
 
 PRECISIONS = ("lerobot", "fp32", "bf16-mixed")
 _AUTOCAST = {"lerobot": "no", "fp32": "no", "bf16-mixed": "bf16"}  # accelerate's mixed_precision

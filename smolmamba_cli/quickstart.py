@@ -13,6 +13,7 @@ from pathlib import Path
 from .training.train import TrainOptions, last_checkpoint, train
 
 MIXERS = {"B0-tiny": "attention", "M1-tiny": "mamba"}
+LOG_FILE = "quickstart.log"  # in the output dir: what the libraries write (encoder, simulator, warnings)
 REAL_EXPERIMENT = """\
 The real experiment (GPU box; LIBERO datasets and SmolVLM2 weights from the hub):
   for s in 0 1 2; do

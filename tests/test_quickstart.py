@@ -9,6 +9,9 @@ from smolmamba_cli.results.store import Store
 from test_datasets import tiny_root  # noqa: F401  (records the cached tiny dataset once per session)
 
 
+MAX_LINES = 80  # of stdout and stderr together; the tables and the real experiment's commands are most of it
+
+
 @pytest.mark.sim
 @pytest.mark.slow
 def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):  # noqa: F811
@@ -19,6 +22,11 @@ def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):  # noqa: F81
     assert r.returncode == 0, r.stderr[-3000:]
     assert "mean nothing" in r.stdout and "smva sweep --checkpoints" in r.stdout
     assert "Mean success rate" in r.stdout and "M1-tiny" in r.stdout
+    # The terminal shows progress and results; the libraries' chatter (video encoder, warnings) is in the log.
+    shown = (r.stdout + r.stderr).splitlines()
+    assert len(shown) < MAX_LINES, "\n".join(shown)
+    assert not [line for line in shown if "Svt[" in line or "Warning" in line], "\n".join(shown)
+    assert f"goes to {out / 'quickstart.log'}" in r.stdout and (out / "quickstart.log").stat().st_size > 0
 
     store = Store(db)
     runs = {(run.label, run.mixer, run.status) for run in store.runs()}

@@ -20,19 +20,27 @@ def register(app: typer.Typer) -> None:
         horizons: str = typer.Option("1,50", "--horizons", help="Execution horizons of the sweep."),
         trials: int = typer.Option(2, "--trials", help="Rollouts per task and horizon."),
         max_steps: int = typer.Option(30, "--max-steps", help="Step cap of each rollout (toy scale)."),
+        verbose: bool = typer.Option(False, "--verbose", help="Show the libraries' output (video encoder, "
+                                     "simulator, warnings) here instead of in OUTPUT/quickstart.log."),
     ):
         """The whole pipeline at toy scale, offline on the CPU (what `make demo` runs).
 
         Records a tiny dataset in LIBERO, trains tiny B0 and M1, sweeps real LIBERO rollouts into the
         database and prints the tables. Toy-scale success rates mean nothing."""
-        from ..quickstart import REAL_EXPERIMENT, QuickstartOptions, run
+        from contextlib import nullcontext
+
+        from ..output import divert_to_log
+        from ..quickstart import LOG_FILE, REAL_EXPERIMENT, QuickstartOptions, run
         from ..report.terminal import print_tables
         from .eval import SweepDisplay
 
         opts = QuickstartOptions(db=db, output=output, steps=steps, suite=suite, tasks=tuple(csv_list(tasks, int)),
                                  horizons=tuple(csv_list(horizons, int)), trials=trials, max_steps=max_steps)
         log = lambda msg: console.print(f"[bold]quickstart:[/] {msg}")  # noqa: E731
-        with SweepDisplay() as display:
+        log_file = output / LOG_FILE
+        if not verbose:
+            log(f"the libraries' output goes to {log_file} (--verbose shows it here)")
+        with nullcontext() if verbose else divert_to_log(log_file), SweepDisplay() as display:
             summary = run(opts, log, on_start=display.start, on_rollout=display.rollout)
         print_tables(console, summary)
         console.print("[bold yellow]These are tiny random policies trained for seconds on a toy dataset, "

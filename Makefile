@@ -12,7 +12,7 @@ export HF_HUB_OFFLINE ?= 1
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup demo test bench lint system-packages example-db clean
+.PHONY: setup demo test bench gpu-wheels lint system-packages example-db clean
 
 setup: system-packages $(VENV)/.installed
 
@@ -43,6 +43,14 @@ test: setup
 
 bench: setup
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# For a GPU box that has torch and transformers but not lerobot: lerobot and the small pure-Python packages
+# it imports, plus pytest for the CUDA tests, as wheels in build/gpu-wheels (see README, Benchmarks).
+GPU_WHEELS := lerobot draccus mergedeep typing-inspect mypy_extensions num2words docopt einops jsonlines \
+	termcolor toml pytest pluggy iniconfig pytest-timeout
+gpu-wheels: setup
+	$(PY) -m pip download -q --no-deps -c constraints.txt -d build/gpu-wheels $(GPU_WHEELS)
+	@du -sh build/gpu-wheels
 
 # ruff's rules and style are configured in pyproject.toml.
 lint: setup

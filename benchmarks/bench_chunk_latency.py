@@ -11,8 +11,12 @@ Presets:
   resizes images to --paper-image-size (default 256 instead of the paper's 512): this shrinks only the
   (shared, frozen) vision/prefix part, not the expert.
 
-Runs use one torch thread by default (--threads). B0 and M1 runs are interleaved (ABAB...) so that load from other processes hits both alike; medians
-are reported. Usage:
+M1 is timed twice on the same model: "M1 before" runs the selective scan's training forward (state
+checkpoints, saved tensors) as every chunk did before the inference forward existed, "M1" the
+inference forward that `selective_scan` now takes when no backward follows.
+
+Runs use one torch thread by default (--threads). The runs are interleaved (B0, M1 before, M1, B0, ...)
+so that load from other processes hits all alike; medians are reported. Usage:
     HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_chunk_latency.py [--presets tiny,paper]
 """
 
@@ -32,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from smolmamba_cli import experts as E  # noqa: E402
+from smolmamba_cli.policies.smolmamba import selective_scan as scan  # noqa: E402
 
 TASK = "pick up the black bowl between the plate and the ramekin and place it on the plate"
 
@@ -70,6 +75,18 @@ class _DenoiseTimer:
         return out
 
 
+def _timed_chunk(r: dict, noise, inference_forward: bool) -> None:
+    scan.INFERENCE_FORWARD = inference_forward
+    try:
+        r["timer"].total = 0.0
+        t = time.perf_counter()
+        r["policy"].predict_action_chunk(dict(r["batch"]), noise=noise)
+        r["chunk"].append(time.perf_counter() - t)
+        r["denoise"].append(r["timer"].total)
+    finally:
+        scan.INFERENCE_FORWARD = True
+
+
 def bench_preset(preset: str, repeats: int, batch_size: int, image_size: int, cameras: int) -> dict:
     runs = {}
     for label, mixer in (("B0", "attention"), ("M1", "mamba")):
@@ -78,17 +95,16 @@ def bench_preset(preset: str, repeats: int, batch_size: int, image_size: int, ca
         batch = _batch(pre, keys, batch_size)
         runs[label] = {"policy": policy, "batch": batch, "timer": _DenoiseTimer(policy.model),
                        "build_s": time.perf_counter() - t, "chunk": [], "denoise": []}
+    # The same M1 model under the scan's training forward: its own lists of timings.
+    runs["M1 before"] = {**runs["M1"], "chunk": [], "denoise": []}
+    variants = [("B0", True), ("M1 before", False), ("M1", True)]
     noise = torch.randn(batch_size, 50, 32, generator=torch.Generator().manual_seed(1))
     with torch.inference_mode():
-        for r in runs.values():  # warm-up
-            r["policy"].predict_action_chunk(dict(r["batch"]), noise=noise)
+        for label, inference_forward in variants:  # warm-up
+            _timed_chunk({**runs[label], "chunk": [], "denoise": []}, noise, inference_forward)
         for _ in range(repeats):
-            for r in runs.values():
-                r["timer"].total = 0.0
-                t = time.perf_counter()
-                r["policy"].predict_action_chunk(dict(r["batch"]), noise=noise)
-                r["chunk"].append(time.perf_counter() - t)
-                r["denoise"].append(r["timer"].total)
+            for label, inference_forward in variants:
+                _timed_chunk(runs[label], noise, inference_forward)
     out = {}
     for label, r in runs.items():
         chunk, denoise = statistics.median(r["chunk"]), statistics.median(r["denoise"])
@@ -123,15 +139,15 @@ def main(argv=None) -> int:
         cams = 2 if preset == "tiny" else args.paper_cameras
         size = 64 if preset == "tiny" else args.paper_image_size
         res = bench_preset(preset, repeats, args.batch_size, args.paper_image_size, cams)
-        b0, m1 = res["B0"], res["M1"]
+        b0, before, m1 = res["B0"], res["M1 before"], res["M1"]
         print(f"\n[{preset}] {cams} camera(s) at {size}x{size}, {repeats} timed chunks each; "
               f"trainable B0 {b0['trainable']:,} / M1 {m1['trainable']:,}; build {b0['build_s']:.0f}s / "
               f"{m1['build_s']:.0f}s")
-        print(f"{'':18}{'B0 ms':>10}{'M1 ms':>10}{'M1/B0':>8}")
+        print(f"{'':18}{'B0 ms':>10}{'M1 before':>11}{'M1 ms':>10}{'M1/B0 before':>14}{'M1/B0':>8}")
         for key, name in (("chunk_ms", "chunk (total)"), ("prefix_ms", "prefix"), ("denoise_ms", "denoise x10")):
-            ratio = m1[key] / b0[key] if b0[key] else float("nan")
-            print(f"{name:18}{b0[key]:10.1f}{m1[key]:10.1f}{ratio:8.2f}")
-            rows.append((preset, name, b0[key], m1[key], ratio))
+            r_before, r_m1 = (r[key] / b0[key] if b0[key] else float("nan") for r in (before, m1))
+            print(f"{name:18}{b0[key]:10.1f}{before[key]:11.1f}{m1[key]:10.1f}{r_before:14.2f}{r_m1:8.2f}")
+            rows.append((preset, name, b0[key], before[key], m1[key], r_before, r_m1))
     return 0
 
 

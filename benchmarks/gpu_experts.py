@@ -4,9 +4,13 @@ For a GPU session: both experts are built with the paper's architecture (SmolVLM
 layers, expert width 720, 2 cameras at 512x512) and random weights (nothing is downloaded), run under
 bf16 autocast, and timed after warm-up with CUDA synchronisation:
 
-- train step: forward (flow-matching loss) + backward + grad-norm clip + AdamW step, batch --train-batch;
-- chunk: `predict_action_chunk` (prefix + 10 Euler steps), batch --infer-batch;
+- train step: forward (flow-matching loss) + backward + grad-norm clip + AdamW step, batch --train-batch (64);
+- chunk: `predict_action_chunk` (prefix + 10 Euler steps) under inference mode, at each --infer-batches (1, 10);
 - peak memory: torch.cuda.max_memory_allocated during each phase (models are built one at a time).
+
+M1 is measured once per selective-scan implementation available on the device (`--scan-paths`,
+default all of `selective_scan.available_paths`: mamba_ssm when installed, the Triton kernels, the
+plain-PyTorch scan), B0 once (its expert has no scan); every figure is also printed as a ratio to B0.
 
 --dtypes pretrained (default) reproduces the dtypes lerobot 0.6.1 gets with load_vlm_weights=True:
 the VLM *and the action expert* in bfloat16 (the expert's config inherits the loaded VLM's dtype),
@@ -14,6 +18,8 @@ Mamba's A_log and D in float32, the projections in float32. --dtypes float32 kee
 
 `--tiny` runs the same code on the tiny test backbone (CPU is fine) to check the script end to end:
     HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/gpu_experts.py --tiny
+On a GPU box with torch and transformers but not lerobot, README (Benchmarks) gives the one command
+that installs the carried wheels and runs this script.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from smolmamba_cli import experts as E  # noqa: E402
+from smolmamba_cli.policies.smolmamba import selective_scan as scan  # noqa: E402
 
 TASK = "put both the alphabet soup and the tomato sauce in the basket"
 
@@ -101,7 +108,16 @@ def _timed(fn, device: str, warmup: int, steps: int) -> list[float]:
     return out
 
 
-def bench(label: str, mixer: str, args) -> dict:
+def bench(label: str, mixer: str, args, path: str | None = None) -> dict:
+    """Train step and chunk figures of one model; `path` forces the selective scan implementation (M1)."""
+    scan.set_scan_path(path)
+    try:
+        return _bench(label, mixer, args) | {"scan_path": path or "-"}
+    finally:
+        scan.set_scan_path(None)
+
+
+def _bench(label: str, mixer: str, args) -> dict:
     device = args.device
     autocast = (torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16)
                 if args.autocast else nullcontext())
@@ -135,20 +151,20 @@ def bench(label: str, mixer: str, args) -> dict:
         p.grad = None
     gc.collect()
 
-    # ---- chunk generation
+    # ---- chunk generation, at each inference batch size
     policy.eval()
-    batch = _batch(pre, args.infer_batch, args.cameras, with_action=False)
-    noise = torch.randn(args.infer_batch, 50, config.max_action_dim,
-                        generator=torch.Generator().manual_seed(1)).to(device)
+    for size in args.infer_batches:
+        batch = _batch(pre, size, args.cameras, with_action=False)
+        noise = torch.randn(size, 50, config.max_action_dim, generator=torch.Generator().manual_seed(1)).to(device)
 
-    def chunk():
-        with torch.inference_mode(), autocast:
-            policy.predict_action_chunk(dict(batch), noise=noise)
+        def chunk(batch=batch, noise=noise):
+            with torch.inference_mode(), autocast:
+                policy.predict_action_chunk(dict(batch), noise=noise)
 
-    _reset_peak(device)
-    times = _timed(chunk, device, args.warmup, args.steps)
-    res["chunk_ms"] = 1e3 * statistics.median(times)
-    res["chunk_peak_gb"] = _peak_gb(device)
+        _reset_peak(device)
+        times = _timed(chunk, device, args.warmup, args.steps)
+        res[f"chunk{size}_ms"] = 1e3 * statistics.median(times)
+        res[f"chunk{size}_peak_gb"] = _peak_gb(device)
     policy = batch = pre = None
     gc.collect()
     _reset_peak(device)
@@ -159,12 +175,40 @@ def _fmt(v, spec):
     return format("-", ">" + spec.split(".")[0]) if v is None else format(v, spec)
 
 
+def _columns(infer_batches) -> list[tuple[str, str, str]]:
+    """(result key, header, format) of the figures, in print order."""
+    cols = [("train_ms", "train ms", "10.1f"), ("train_peak_gb", "train GB", "10.2f")]
+    for b in infer_batches:
+        cols += [(f"chunk{b}_ms", f"chunk@{b} ms", "13.1f"), (f"chunk{b}_peak_gb", f"chunk@{b} GB", "13.2f")]
+    return cols
+
+
+def print_table(results: list[dict], infer_batches) -> None:
+    """Figures of every run, then each as a ratio to B0's."""
+    cols = _columns(infer_batches)
+    print(f"\n{'model':6}{'scan':>11}{'trainable':>13}" + "".join(f"{h:>{f.split('.')[0]}}" for _, h, f in cols))
+    for r in results:
+        print(f"{r['model']:6}{r['scan_path']:>11}{r['trainable']:>13,}" + "".join(_fmt(r[k], f) for k, _, f in cols))
+    base = next((r for r in results if r["model"] == "B0"), None)
+    if base is None:
+        return
+    print("ratio to B0:")
+    for r in results:
+        if r is not base:
+            ratios = [r[k] / base[k] if base[k] and r[k] is not None else None for k, _, _ in cols]
+            print(f"{r['model']:6}{r['scan_path']:>11}{'':13}"
+                  + "".join(_fmt(v, f.split(".")[0] + ".2f") for v, (_, _, f) in zip(ratios, cols)))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiny", action="store_true", help="tiny backbone, small batches (CPU check)")
     ap.add_argument("--device", default=None, help="default: cuda if available, else cpu")
-    ap.add_argument("--train-batch", type=int, default=None, help="default 32 (tiny: 4)")
-    ap.add_argument("--infer-batch", type=int, default=1)
+    ap.add_argument("--train-batch", type=int, default=None, help="default 64 (tiny: 4)")
+    ap.add_argument("--infer-batches", default="1,10", help="chunk generation batch sizes, comma-separated")
+    ap.add_argument("--scan-paths", default=None,
+                    help="M1's selective scan implementations to time, comma-separated (mamba_ssm, triton, torch); "
+                         "default: all available on the device")
     ap.add_argument("--steps", type=int, default=None, help="timed iterations (default 10, tiny 2)")
     ap.add_argument("--warmup", type=int, default=None, help="default 3 (tiny 1)")
     ap.add_argument("--cameras", type=int, default=2, choices=(1, 2))
@@ -175,7 +219,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args(argv)
     args.device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
-    args.train_batch = args.train_batch or (4 if args.tiny else 32)
+    args.train_batch = args.train_batch or (4 if args.tiny else 64)
+    args.infer_batches = [int(b) for b in args.infer_batches.split(",") if b.strip()]
+    available = scan.available_paths(args.device)
+    paths = [p.strip() for p in args.scan_paths.split(",") if p.strip()] if args.scan_paths else available
+    for p in paths:
+        if p not in available:
+            ap.error(f"scan path {p!r} is not available on {args.device} (available: {', '.join(available)})")
     args.steps = args.steps or (2 if args.tiny else 10)
     args.warmup = args.warmup if args.warmup is not None else (1 if args.tiny else 3)
     if args.device.startswith("cuda"):
@@ -185,28 +235,16 @@ def main(argv=None) -> int:
     else:
         name = f"CPU ({torch.get_num_threads()} threads)"
     print(f"device {name}; torch {torch.__version__}; {'tiny' if args.tiny else 'paper'} size; "
-          f"train batch {args.train_batch}, infer batch {args.infer_batch}, {args.cameras} camera(s) at "
+          f"train batch {args.train_batch}, infer batches {args.infer_batches}, {args.cameras} camera(s) at "
           f"{64 if args.tiny else args.image_size}px; dtypes {args.dtypes}; "
           f"bf16 autocast {'on' if args.autocast else 'off'}; median of {args.steps} after {args.warmup} warm-up")
-    try:
-        import mamba_ssm  # noqa: F401
-        print("mamba_ssm kernels: available (used on CUDA)")
-    except ImportError:
-        print("mamba_ssm kernels: not installed (plain PyTorch selective scan)")
+    print(f"selective scan paths timed for M1: {', '.join(paths)} (available: {', '.join(available)})")
     mixers = {"B0": "attention", "M1": "mamba"}
     results = []
     for label in [m.strip() for m in args.models.split(",") if m.strip()]:
-        results.append(bench(label, mixers[label], args))
-    print(f"\n{'model':6}{'trainable':>13}{'train ms':>10}{'train GB':>10}{'chunk ms':>10}{'chunk GB':>10}")
-    for r in results:
-        print(f"{r['model']:6}{r['trainable']:>13,}{r['train_ms']:10.1f}{_fmt(r['train_peak_gb'], '10.2f')}"
-              f"{r['chunk_ms']:10.1f}{_fmt(r['chunk_peak_gb'], '10.2f')}")
-    if len(results) == 2:
-        a, b = results
-        print(f"{b['model']}/{a['model']}: train {b['train_ms'] / a['train_ms']:.2f}x, "
-              f"chunk {b['chunk_ms'] / a['chunk_ms']:.2f}x"
-              + (f", train memory {b['train_peak_gb'] / a['train_peak_gb']:.2f}x"
-                 if a["train_peak_gb"] else ""))
+        for path in paths if label == "M1" else [None]:
+            results.append(bench(label, mixers[label], args, path))
+    print_table(results, args.infer_batches)
     if args.json:
         args.json.write_text(json.dumps({"device": name, "args": {k: str(v) for k, v in vars(args).items()},
                                          "results": results}, indent=2))

@@ -69,6 +69,7 @@ def test_run_row_and_checkpoint(trained, mixer):
     assert run.precision == info["precision"] == run.config["train"]["precision"] == "lerobot"
     assert run.param_dtypes == info["param_dtypes"] == {"trainable": {"float32": run.trainable_params},
                                                         "frozen": {"float32": frozen}}
+    assert info.get("scan_path") == ("torch" if mixer == "mamba" else None)  # the selective scan M1 trained with
     if mixer == "mamba":
         assert run.trainable_params < Store(trained["attention"][1] / "r.db").runs()[0].trainable_params
     batch = pre({

@@ -368,6 +368,10 @@ def _setup(p: _Plan, accelerator) -> _Session:
                 "dataset": p.source.name, "dataset_revision": data.revision, "batch_size": opts.batch_size,
                 "steps": opts.steps, "num_processes": world, "precision": opts.precision,
                 "param_dtypes": precisions.param_dtypes(policy)}
+    if p.mixer == "mamba":  # which selective scan implementation trained it (mamba_ssm, triton or torch)
+        from ..policies.smolmamba.selective_scan import scan_path
+
+        run_info["scan_path"] = scan_path(device)
     return _Session(policy, pre, post, optimizer, scheduler, loader, config.get_optimizer_preset().grad_clip_norm,
                     step, run_info, experts.param_counts(accelerator.unwrap_model(policy)), config, data.revision)
 

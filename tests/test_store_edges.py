@@ -20,6 +20,7 @@ READERS = {
     "export csv": ["export", "csv"],
     "export stats": ["export", "stats"],
     "runs": ["runs"],
+    "power": ["power"],
     "db current": ["db", "current"],
 }
 # Commands that write, cheap enough to run here (train, eval, sweep and probe open the store the same way).

@@ -10,7 +10,7 @@ from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.analysis.probe import (METRICS, chunk_starts, curve_rows, curves_from_records, frame_errors,
                                  parse_episodes, plot_curves, position_curves)
-from smolmamba_cli.analysis.stats import bootstrap_ci
+from smolmamba_cli.analysis.inference import bootstrap_ci
 from smolmamba_cli.results.store import Store
 
 H, D = 50, 7
@@ -59,7 +59,7 @@ def test_curves_mean_over_frames_with_the_shared_bootstrap():
     assert t.frames == 6 and t.value.shape == (H,)
     assert t.value[3] == pytest.approx(0.04) and t.value[49] == pytest.approx(np.mean((0.1 * np.arange(6)) ** 2))
     assert t.value[[0, 10, 48]].tolist() == [0, 0, 0]
-    # Constant columns have a degenerate CI; a varying one gets stats.bootstrap_ci's interval exactly.
+    # Constant columns have a degenerate CI; a varying one gets inference.bootstrap_ci's interval exactly.
     assert (t.ci_low[3], t.ci_high[3]) == pytest.approx((0.04, 0.04))
     per_frame = (0.1 * np.arange(6)) ** 2
     expected = bootstrap_ci(per_frame, 2_000, 0.95, np.random.default_rng(5))

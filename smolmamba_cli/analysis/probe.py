@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserError
-from .stats import bootstrap_ci
+from .inference import bootstrap_ci
 
 # LIBERO's 7-dim action: delta EEF translation (0-2), rotation (3-5), gripper (6, -1 open / +1 closed).
 GROUPS = {"translation": slice(0, 3), "rotation": slice(3, 6), "gripper": slice(6, 7)}

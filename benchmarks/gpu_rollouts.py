@@ -18,7 +18,8 @@ from collections import Counter
 import torch
 
 from smolmamba_cli import experts
-from smolmamba_cli.evaluation.libero_env import EnvPool, policy_inputs, suite_max_steps, suite_tasks
+from smolmamba_cli.evaluation.libero_env import EnvPool, policy_inputs, suite_tasks
+from smolmamba_cli.evaluation.suites import max_steps as suite_max_steps
 from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from smolmamba_cli.fileio import atomic_path
-from smolmamba_cli.results.schema import SUITES
+from smolmamba_cli.evaluation.suites import BASE_SUITES as SUITES, max_steps as suite_max_steps
 from smolmamba_cli.results.store import RolloutRecord, Store
 
 SEED = 20250101
@@ -32,7 +32,6 @@ SEEDS = (0, 1, 2)
 HORIZONS = (1, 25, 50)
 TASKS = 10
 TRIALS = 10
-MAX_STEPS = {"libero_spatial": 280, "libero_object": 280, "libero_goal": 300, "libero_10": 520}  # lerobot's
 START = dt.datetime(2025, 1, 1)  # fixed, so rebuilds are identical
 
 # The paper's Table 2: suite -> horizon -> model -> (mean, std over seeds), in %.
@@ -116,7 +115,7 @@ def generate(seed: int = SEED, names: dict[str, list[str]] | None = None) -> lis
 
 
 def _rollout(model, seed, suite, task, horizon, trial, success, names, rng, index) -> RolloutRecord:
-    max_steps = MAX_STEPS[suite]
+    max_steps = suite_max_steps(suite)
     steps = int(max_steps * rng.uniform(0.35, 0.85)) if success else max_steps
     calls = math.ceil(steps / horizon)
     return RolloutRecord(

@@ -52,6 +52,8 @@ def test_optional_columns_may_be_absent_or_in_any_order(tmp_path):
 
 @pytest.mark.parametrize("row, problem", [
     ("B0,0,libero_gol,0,1,0,1", "line 3: unknown suite 'libero_gol'"),
+    ("B0,0,libero_object,99,1,0,1", "line 3: libero_object has tasks 0-9; no task 99"),
+    ("B0,0,libero_90,90,1,0,1", "line 3: libero_90 has tasks 0-89; no task 90"),
     ("B0,0,libero_goal,0,0,0,1", "line 3: horizon must be >= 1, got 0"),
     ("B0,0,libero_goal,0,1,0,yes", "line 3: success must be 0 or 1, got 'yes'"),
     ("B0,0,libero_goal,0.5,1,0,1", "line 3: task_id must be an integer, got '0.5'"),
@@ -67,6 +69,14 @@ def test_bad_rows_are_reported_by_line_and_nothing_is_written(tmp_path, row, pro
     assert r.returncode == 2
     assert problem in r.stderr and "nothing imported" in r.stderr
     assert Store(db).records() == []
+
+
+def test_any_registered_suite_is_accepted(tmp_path):
+    # libero_90 and LIBERO-PRO suites, even one whose files are not shipped here (results made elsewhere).
+    path = write(tmp_path / "pro.csv", "B0,0,libero_90,89,1,0,1\nB0,0,libero_goal_lan,9,1,0,0\n"
+                 "B0,0,libero_object_not_matched_two_episodes,1,1,0,1\nB0,0,libero_goal_env,0,1,0,0\n")
+    assert sorted(rec.suite for _, rec in read_records(path).values()) == [
+        "libero_90", "libero_goal_env", "libero_goal_lan", "libero_object_not_matched_two_episodes"]
 
 
 def test_every_problem_is_listed(tmp_path):

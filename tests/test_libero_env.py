@@ -6,24 +6,19 @@ import torch
 
 from smolmamba_cli.evaluation import libero_env
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.results.schema import SUITES
+from smolmamba_cli.evaluation.suites import BASE_SUITES
 
 
-def test_parse_ids_and_suites():
+def test_parse_ids():
     assert libero_env.parse_ids("0-2,5,1", "task") == [0, 1, 2, 5]
     assert libero_env.parse_ids(None, "task") is None and libero_env.parse_ids("all", "task") is None
     for bad in ("", "1-", "a", "3-1", "-1", "1,,2"):
         with pytest.raises(UserError):
             libero_env.parse_ids(bad, "task")
-    assert libero_env.parse_suites("all") == list(SUITES)
-    assert libero_env.parse_suites("libero_goal,libero_10,libero_goal") == ["libero_goal", "libero_10"]
-    with pytest.raises(UserError, match="unknown suite"):
-        libero_env.parse_suites("libero_90")
 
 
-def test_tasks_limits_and_init_states():
-    assert [libero_env.suite_max_steps(s) for s in SUITES] == [280, 280, 300, 520]
-    for suite in SUITES:
+def test_tasks_and_init_states():
+    for suite in BASE_SUITES:
         tasks = libero_env.suite_tasks(suite)
         assert [t.task_id for t in tasks] == list(range(10))
         assert len({t.name for t in tasks}) == 10 and all(t.language for t in tasks)

@@ -35,6 +35,19 @@ def test_upgrade_from_first_revision_keeps_data(tmp_path):
     assert store.info() == {}
 
 
+def test_suite_column_widened_by_0005(tmp_path):
+    from sqlalchemy import inspect
+
+    engine = make_engine(resolve_url(tmp_path / "w.db"))
+    upgrade(engine, "0004")
+    assert {c["name"]: c for c in inspect(engine).get_columns("rollouts")}["suite"]["type"].length == 32
+    upgrade(engine, "0005")
+    cols = {c["name"]: c for c in inspect(engine).get_columns("rollouts")}
+    assert cols["suite"]["type"].length == 64 and not cols["suite"]["nullable"]
+    names = {u["name"] for u in inspect(engine).get_unique_constraints("rollouts")}
+    assert "uq_rollouts_key" in names  # batch mode rebuilt the SQLite table with its key
+
+
 def test_db_commands(tmp_path):
     db = str(tmp_path / "c.db")
     smva = [sys.executable, "-m", "smolmamba_cli"]

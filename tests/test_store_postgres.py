@@ -26,6 +26,16 @@ def test_postgres_upgrades_and_stores(pg):
     assert pg.find_run("M1", 0).config == {"chunk": 50}
 
 
+def test_postgres_stores_the_longest_registered_suite_name(pg):
+    from smolmamba_cli.evaluation.suites import registry_names
+
+    longest = max(registry_names(), key=len)
+    assert len(longest) > 32  # what the 0004 migration widened the column for
+    run = pg.ensure_run("M1", 0)
+    assert pg.add_rollout(run.id, suite=longest, task_id=0, horizon=1, trial=0, success=True)
+    assert pg.suites() == [longest]
+
+
 def test_postgres_import_is_one_transaction(pg, tmp_path):
     pg.add_records(make_records(trials=(0,)))
     path = tmp_path / "x.csv"

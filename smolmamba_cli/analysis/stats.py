@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UserError
-from ..results.schema import SUITES
+from ..evaluation.suites import BASE_SUITES
 from .inference import (
     BOOTSTRAP_NAMES,
     EXACT_MAX_TASKS,
@@ -263,7 +263,7 @@ def balance_warnings(records: list, rates: list[TaskRate]) -> list[str]:
 
 def suite_order(suites: Iterable[str]) -> list[str]:
     """LIBERO's order (Spatial, Object, Goal, Long) first, anything else after."""
-    known = [s for s in SUITES if s in suites]
+    known = [s for s in BASE_SUITES if s in suites]
     return known + sorted(set(suites) - set(known))
 
 

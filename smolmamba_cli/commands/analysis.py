@@ -10,7 +10,8 @@ import typer
 from .common import DbOption, JsonOption, console, csv_list, err_console, open_store
 
 ModelsOption = Annotated[str | None, typer.Option("--models", help="Comma-separated model labels (default: all).")]
-SuitesOption = Annotated[str | None, typer.Option("--suites", help="Comma-separated suites (default: all).")]
+SuitesOption = Annotated[str | None, typer.Option("--suites", help="Suites, groups (all, pro:all, pro:<family>) or "
+                                                  "@FILE, comma-separated (default: the four base suites).")]
 HorizonsOption = Annotated[str | None, typer.Option("--horizons", help="Comma-separated horizons N, e.g. 1,25,50.")]
 # The options of a summary, shared with `smva export stats`.
 PairedOption = Annotated[bool, typer.Option("--paired", help="Add candidate - baseline per horizon, paired by task "
@@ -54,15 +55,19 @@ def _summarize(db, models, suites, horizons, **kwargs):
     from rich.markup import escape
 
     from ..errors import UserError
-    from ..results.schema import SUITES
+    from ..evaluation.suites import BASE_SUITES, parse_suites
     from ..analysis.stats import summarize
 
-    model_list, suite_list = csv_list(models), csv_list(suites)
+    model_list = csv_list(models)
     horizon_list = csv_list(horizons, int)
-    bad = [s for s in suite_list or [] if s not in SUITES]
-    if bad:
-        raise UserError(f"unknown suite(s) {', '.join(bad)} (known: {', '.join(SUITES)})")
+    # Any registered suite or group; without --suites the paper's four, as its tables mean.
+    suite_list = list(BASE_SUITES) if suites is None else parse_suites(suites, usable_only=False)
     store = open_store(db, read_only=True)
+    if suites is None:
+        others = [s for s in store.suites() if s not in BASE_SUITES]
+        if others:
+            err_console.print(f"note: the database also holds {len(others)} other suite(s) ({_few(others)}), "
+                              "left out: --suites names them (e.g. --suites all,pro:all)", highlight=False)
     if model_list:
         known = {run.label for run in store.runs()}
         bad = [m for m in model_list if m not in known]
@@ -71,11 +76,15 @@ def _summarize(db, models, suites, horizons, **kwargs):
     records = store.records(models=model_list, suites=suite_list, horizons=horizon_list)
     if not records:
         raise UserError("no rollouts match the selection" if models or suites or horizons
-                        else f"no rollouts in {store.url}")
+                        else f"no rollouts of the four base suites in {store.url}")
     summary = summarize(records, models=model_list, **kwargs)
     for warning in summary.warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
     return summary
+
+
+def _few(items: list[str], shown: int = 3) -> str:
+    return ", ".join(items[:shown]) + (f" and {len(items) - shown} more" if len(items) > shown else "")
 
 
 LOSS_FILE = "training_loss.png"

@@ -11,15 +11,18 @@ from .common import DbOption, console, csv_list, open_store
 
 TasksOption = Annotated[str | None, typer.Option("--tasks", help="Task ids of each suite, e.g. 0-9 or 0,3,5 "
                                                  "(default: all).")]
-TrialsOption = Annotated[int, typer.Option("--trials", help="Rollouts per task; trial k starts from init state k.")]
+TrialsOption = Annotated[int, typer.Option("--trials", help="Rollouts per task; trial k starts from init state k "
+                                           "(at most the suite's init states: 50, or 10 for some LIBERO-PRO suites).")]
 MaxStepsOption = Annotated[int | None, typer.Option("--max-steps", help="Step limit per rollout (default: the "
-                                                    "suite's, 280/280/300/520).")]
+                                                    "suite's, 280/280/300/520, libero_90 400, a LIBERO-PRO suite "
+                                                    "its base suite's; `smva suites` lists them).")]
 
 
 def register(app: typer.Typer) -> None:
     @app.command("eval")
     def eval_cmd(checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
-                 suite: Annotated[str, typer.Option("--suite", help="LIBERO suite, e.g. libero_object.")],
+                 suite: Annotated[str, typer.Option("--suite", help="A usable suite of `smva suites`, e.g. "
+                                                    "libero_object, libero_90 or libero_goal_lan.")],
                  horizon: Annotated[int, typer.Option("--horizon", help="Execution horizon N: actions executed "
                                                       "per predicted chunk before replanning.")],
                  tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
@@ -33,7 +36,11 @@ def register(app: typer.Typer) -> None:
     def sweep_cmd(checkpoints: Annotated[str, typer.Option("--checkpoints", help="Checkpoint directories, "
                                                            "comma-separated; each is one run (label + seed).")],
                   horizons: Annotated[str, typer.Option("--horizons", help="Execution horizons, e.g. 1,25,50.")],
-                  suites: Annotated[str, typer.Option("--suites", help="Comma-separated suites or 'all'.")] = "all",
+                  suites: Annotated[str, typer.Option("--suites", help="Comma-separated suites and groups: all "
+                                                      "(the four base suites), pro:all (every usable LIBERO-PRO "
+                                                      "suite), pro:<family> (e.g. pro:lan, pro:swap, pro:with), "
+                                                      "@FILE (a file listing them). `smva suites` lists them.")]
+                  = "all",
                   tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
                   shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, "
                                                             "e.g. 2/4.")] = None,
@@ -49,7 +56,8 @@ def register(app: typer.Typer) -> None:
 def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard=None, workers=1,
            retry_errors=False, video_dir=None) -> None:
     from ..errors import UserError
-    from ..evaluation.libero_env import parse_ids, parse_suites
+    from ..evaluation.libero_env import parse_ids
+    from ..evaluation.suites import parse_suites
     from ..evaluation.sweep import parse_horizons, parse_shard, prepare, run_sweep
 
     suite_list, task_ids = parse_suites(suites), parse_ids(tasks, "task")

@@ -18,7 +18,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ..errors import UserError
-from .libero_env import EnvPool, Task, init_states, suite_max_steps, suite_tasks
+from .libero_env import EnvPool, Task, init_states, suite_tasks
+from .suites import max_steps as suite_max_steps
 
 Key = tuple[str, int, int, int]  # (suite, task_id, horizon, trial), per run, as Store.done_keys
 
@@ -178,9 +179,13 @@ def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: 
     for t in tasks:
         if trials > len(init_states(t)):
             raise UserError(f"{t.suite} task {t.task_id} has {len(init_states(t))} init states, "
-                            f"fewer than {trials} trials")
+                            f"fewer than {trials} trials (trial k starts from init state k)")
     if max_steps is not None and max_steps < 1:
         raise UserError(f"--max-steps must be at least 1, got {max_steps}")
+    if max_steps is None:
+        unknown = [s for s in suites if suite_max_steps(s) is None]
+        if unknown:
+            raise UserError(f"no step limit known for {', '.join(unknown)}: give --max-steps")
     return ckpts, tasks
 
 

@@ -10,8 +10,8 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from ..errors import UserError
+from ..evaluation import suites
 from .protocols import canonical_json
-from .schema import SUITES
 from .store import RECORD_FIELDS, RolloutRecord, Store
 
 REQUIRED = ("model", "seed", "suite", "task_id", "horizon", "trial", "success")
@@ -64,8 +64,11 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
         except ValueError:
             expected = {"success": "0 or 1", "wall_seconds": "a number", "created_at": "an ISO time"}
             problems.append(f"{name} must be {expected.get(name, 'an integer')}, got {raw!r}")
-    if "suite" in values and values["suite"] not in SUITES:
-        problems.append(f"unknown suite {values['suite']!r} (known: {', '.join(SUITES)})")
+    if "suite" in values:
+        if not suites.known_suite(values["suite"]):
+            problems.append(f"unknown suite {values['suite']!r} (`smva suites` lists the registered ones)")
+        elif values.get("task_id", 0) >= (n := suites.suite_info(values["suite"]).n_tasks):
+            problems.append(f"{values['suite']} has tasks 0-{n - 1}; no task {values['task_id']}")
     if values.get("horizon", 1) < 1:
         problems.append(f"horizon must be >= 1, got {values['horizon']}")
     for name in ("task_id", "trial"):

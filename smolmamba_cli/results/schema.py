@@ -8,9 +8,6 @@ from sqlalchemy import JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, I
 from sqlalchemy import TypeDecorator, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
-SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
-
-
 def utcnow() -> dt.datetime:
     return dt.datetime.now(dt.UTC)
 
@@ -92,7 +89,7 @@ class Rollout(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
-    suite: Mapped[str] = mapped_column(String(32))
+    suite: Mapped[str] = mapped_column(String(64))  # LIBERO-PRO names run to 38 characters
     task_id: Mapped[int] = mapped_column(Integer)
     task_name: Mapped[str | None] = mapped_column(Text)
     horizon: Mapped[int] = mapped_column(Integer)

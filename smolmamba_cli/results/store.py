@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from ..errors import UserError
 from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint
-from .schema import SUITES, Info, ProbeError, Protocol, Rollout, Run, utcnow
+from .schema import Info, ProbeError, Protocol, Rollout, Run, utcnow
 
 DEFAULT_DB = "results.db"
 # The Alembic scripts: the top-level migrations/ of a checkout, shipped as this package in a wheel.
@@ -451,6 +451,11 @@ class Store:
         with self.transaction() as s:
             return [RolloutRecord(*row) for row in s.execute(q)]
 
+    def suites(self) -> list[str]:
+        """Every suite with a stored rollout."""
+        with self.transaction() as s:
+            return list(s.scalars(select(Rollout.suite).distinct().order_by(Rollout.suite)))
+
     def task_names(self) -> dict[tuple[str, int], str]:
         """(suite, task_id) -> the task's instruction, for tasks whose rollouts recorded one."""
         q = select(Rollout.suite, Rollout.task_id, Rollout.task_name).where(Rollout.task_name.is_not(None)).distinct()
@@ -502,6 +507,6 @@ class Store:
         return inspect(self.engine).get_table_names()
 
 
-__all__ = ["DEFAULT_DB", "PROBE_COLUMNS", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "SUITES", "ProbeRecord", "RolloutRecord",
+__all__ = ["DEFAULT_DB", "PROBE_COLUMNS", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "ProbeRecord", "RolloutRecord",
            "Store", "StoreError", "current_revision", "head_revision", "known_revisions", "migrations_dir",
            "protocol_dict", "resolve_url", "upgrade"]

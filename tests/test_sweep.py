@@ -80,7 +80,12 @@ def test_checkpoint_inspection(checkpoints, tmp_path):
     (["--horizons", "1", "--shard", "5/4"], "need 1 <= I <= N"),
     (["--horizons", "1", "--shard", "1-4"], "malformed shard"),
     (["--horizons", "1", "--workers", "0"], "--workers must be at least 1"),
-    (["--horizons", "1", "--suites", "all,libero_90"], "unknown suite"),
+    (["--horizons", "1", "--suites", "all,libero_9"], "unknown suite 'libero_9'"),
+    (["--horizons", "1", "--suites", "all,libero_goal_env"], "suite libero_goal_env is not usable here: BDDL"),
+    (["--horizons", "1", "--suites", "pro:env"], "group pro:env has no usable suite here"),
+    (["--horizons", "1", "--suites", "pro:lan,libero_goal_with_red_box", "--trials", "11"],
+     "libero_goal_with_red_box task 0 has 10 init states, fewer than 11 trials"),
+    (["--horizons", "1", "--suites", "libero_study_table"], "no step limit known for libero_study_table"),
 ])
 def test_sweep_bad_input(checkpoints, tmp_path, monkeypatch, capsys, args, message):
     from smolmamba_cli.cli import main

@@ -22,8 +22,8 @@ skips the checkpoints and what it would save for the backward.
 Which implementation runs is decided in one place, `scan_path`: on CUDA the fused
 kernel of ``mamba_ssm`` when it is installed, else this package's Triton kernels
 (triton_scan.py) when triton is importable, else the plain PyTorch code here. The
-choice is logged once per path and device type, and recorded with training runs and
-evaluations (see `scan_path`).
+choice is logged once per path and device type; training records it in an M1
+checkpoint's smva_run.json (`scan_path`).
 """
 
 import importlib.util
@@ -88,17 +88,16 @@ def selective_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_sof
     Shapes: u, delta, z (batch, L, d_inner); A (d_inner, d_state); B, C (batch, L, d_state);
     D, delta_bias (d_inner,). Arguments follow ``mamba_ssm``'s ``selective_scan_fn``
     (``delta_bias`` is added before the optional softplus), but tensors are (batch, L, .)
-    as the linear layers produce them. Computes in float32 (float64 stays float64) with
-    autocast off, and returns u's dtype, shape (batch, L, d_inner).
+    as the linear layers produce them. Computes in float32 (on the PyTorch path float64
+    stays float64) with autocast off, and returns u's dtype, shape (batch, L, d_inner).
     """
     path = scan_path(u.device)
     if (path, u.device.type) not in _logged:
         _logged.add((path, u.device.type))
         log.info("selective scan on %s: %s", u.device.type, path)
     if path == "triton":
-        from .triton_scan import (
-            selective_scan_triton,  # imported on first use: triton loads slowly
-        )
+        # Imported on first use: importing triton is slow, and its interpreter is chosen at import.
+        from .triton_scan import selective_scan_triton
 
         return selective_scan_triton(u, delta, A, B, C, D, z, delta_bias, delta_softplus)
     if path == "mamba_ssm":

@@ -25,7 +25,7 @@ import torch
 import triton
 import triton.language as tl
 
-T_CHUNK = 16  # steps per parallel scan: the (T, BLOCK_D, BLOCK_N) tiles stay in registers
+T_CHUNK = 8  # steps per parallel scan: (T, BLOCK_D, BLOCK_N) tiles of 2,048 floats at d_state 16 fit in registers
 BLOCK_D = 16
 
 

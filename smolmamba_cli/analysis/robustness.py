@@ -1,0 +1,185 @@
+"""Robustness under LIBERO-PRO perturbations, per model and horizon, as pure functions over task rates.
+
+A perturbed suite is compared with its base suite task by task: each perturbed task that maps to a
+base task (the mapping is the registry's, evaluation.suites.base_task_map) forms a pair, and a
+model's rates on the two (each averaged over its seeds) give the pair's difference. The drop is the
+base rate minus the perturbed rate, in points (positive: worse under the perturbation), with a
+percentile bootstrap CI over the pairs; `rate` and `base_rate` are means over the same pairs. The
+model difference in the drop (candidate minus baseline) uses the pairs both models have. A family
+row pools the pairs of every suite of that family.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import UserError
+from .inference import bootstrap_ci, check_bootstrap
+from .stats import TaskRate, task_means
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """What the registry says about a stored suite: its base suite, family, and task mapping."""
+
+    suite: str
+    base: str
+    family: str
+    task_map: dict[int, int]  # perturbed task -> base task
+
+
+@dataclass(frozen=True)
+class Drop:
+    rate: float  # perturbed success (%), over the paired tasks
+    base_rate: float  # base-suite success (%) of the same pairs
+    drop: float  # base_rate - rate
+    ci_low: float
+    ci_high: float
+    n_tasks: int
+
+
+@dataclass(frozen=True)
+class DropDiff:
+    """Candidate's drop minus baseline's drop (negative: the candidate loses less)."""
+
+    diff: float
+    ci_low: float
+    ci_high: float
+    n_tasks: int
+
+
+@dataclass(frozen=True)
+class Robustness:
+    models: list[str]
+    horizons: list[int]
+    suites: dict[str, Perturbation]  # in table order
+    drops: dict[str, dict[str, dict[int, Drop]]]  # suite -> model -> horizon
+    families: dict[str, dict[str, dict[int, Drop]]]  # family -> model -> horizon, pooled pairs
+    pair: tuple[str, str] | None
+    diffs: dict[str, dict[int, DropDiff]]  # suite or "family:<f>" -> horizon (with a pair)
+    warnings: list[str]
+    level: float
+
+
+Pair = tuple[tuple[str, int], tuple[str, int]]  # ((suite, task), (base suite, base task))
+
+
+def _pairs(p: Perturbation, rated: dict) -> list[Pair]:
+    """The suite's (perturbed task, base task) pairs where both have a rate."""
+    return [((p.suite, t), (p.base, b)) for t, b in sorted(p.task_map.items())
+            if (p.suite, t) in rated and (p.base, b) in rated]
+
+
+def _drop(pairs: list[Pair], means: dict, resamples: int, level: float, seed: int | None) -> Drop:
+    pert = np.array([means[a] for a, _ in pairs])
+    base = np.array([means[b] for _, b in pairs])
+    low, high = bootstrap_ci(base - pert, resamples, level, np.random.default_rng(seed))
+    return Drop(float(pert.mean()), float(base.mean()), float((base - pert).mean()), low, high, len(pairs))
+
+
+def _diff(pairs: list[Pair], means_b: dict, means_c: dict, resamples: int, level: float,
+          seed: int | None) -> DropDiff:
+    drop_b = np.array([means_b[b] - means_b[a] for a, b in pairs])
+    drop_c = np.array([means_c[b] - means_c[a] for a, b in pairs])
+    low, high = bootstrap_ci(drop_c - drop_b, resamples, level, np.random.default_rng(seed))
+    return DropDiff(float((drop_c - drop_b).mean()), low, high, len(pairs))
+
+
+def robustness(rates: list[TaskRate], perturbations: Iterable[Perturbation], *, models: list[str] | None = None,
+               pair: tuple[str, str] | None = None, resamples: int = 10_000, level: float = 0.95,
+               seed: int | None = None) -> Robustness:
+    """Each perturbed suite against its base suite, per model and horizon (see the module docstring)."""
+    check_bootstrap(resamples, level, "tasks")
+    means = task_means(rates)  # (model, horizon) -> (suite, task) -> rate over seeds
+    present_models = {r.model for r in rates}
+    order = [m for m in (models or []) if m in present_models] + sorted(present_models - set(models or []))
+    horizons = sorted({r.horizon for r in rates})
+    stored = {r.suite for r in rates}
+    warnings: list[str] = []
+    suites: dict[str, Perturbation] = {}
+    for p in perturbations:
+        if p.suite not in stored:
+            continue
+        if p.base not in stored:
+            warnings.append(f"{p.suite}: no rollouts of its base suite {p.base}, left out")
+            continue
+        tasks = sorted({r.task_id for r in rates if r.suite == p.suite})
+        unmapped = [t for t in tasks if t not in p.task_map]
+        if unmapped:
+            warnings.append(f"{p.suite}: task(s) {', '.join(map(str, unmapped))} map to no {p.base} task, "
+                            "left out of the paired comparison")
+        suites[p.suite] = p
+    if not suites:
+        raise UserError("no perturbed suite with rollouts of its base suite in the selection "
+                        "(--suites must include both, e.g. all,pro:all)")
+    if pair is not None and not set(pair) <= present_models:
+        absent = [m for m in pair if m not in present_models]
+        raise UserError(f"drop difference needs {' and '.join(absent)}, not in the selected data")
+
+    drops: dict = {}
+    family_pairs: dict[tuple, list[Pair]] = {}
+    for s, p in suites.items():
+        for m in order:
+            for h in horizons:
+                cell = means.get((m, h), {})
+                pairs = _pairs(p, cell)
+                if pairs:
+                    drops.setdefault(s, {}).setdefault(m, {})[h] = _drop(pairs, cell, resamples, level, seed)
+                    family_pairs.setdefault((p.family, m, h), []).extend(pairs)
+    families: dict = {}
+    for (f, m, h), pairs in family_pairs.items():
+        families.setdefault(f, {}).setdefault(m, {})[h] = _drop(pairs, means[(m, h)], resamples, level, seed)
+
+    diffs: dict = {}
+    if pair is not None:
+        by_family: dict[tuple, list[Pair]] = {}
+        for s, p in suites.items():
+            for h in horizons:
+                mb, mc = means.get((pair[0], h), {}), means.get((pair[1], h), {})
+                pairs = [x for x in _pairs(p, mb) if x[0] in mc and x[1] in mc]
+                if pairs:
+                    diffs.setdefault(s, {})[h] = _diff(pairs, mb, mc, resamples, level, seed)
+                    by_family.setdefault((p.family, h), []).extend(pairs)
+        for (f, h), pairs in by_family.items():
+            diffs.setdefault(f"family:{f}", {})[h] = _diff(pairs, means[(pair[0], h)], means[(pair[1], h)],
+                                                          resamples, level, seed)
+    return Robustness(order, horizons, suites, drops, families, pair, diffs, warnings, level)
+
+
+def to_json(rob: Robustness) -> dict:
+    """`"robustness": {suite: {"base", "family", model: {N: {rate, base_rate, drop, ci_low, ci_high, n_tasks}}}}`,
+    plus, with a pair, `"drop_difference"` per suite, and `"robustness_families"` with the pooled rows."""
+    def cells(by_model: dict) -> dict:
+        return {m: {str(h): d.__dict__.copy() for h, d in by_h.items()} for m, by_h in by_model.items()}
+
+    suites = {}
+    for s, p in rob.suites.items():
+        entry = {"base": p.base, "family": p.family, **cells(rob.drops.get(s, {}))}
+        if rob.pair is not None and s in rob.diffs:
+            entry["drop_difference"] = {"baseline": rob.pair[0], "candidate": rob.pair[1],
+                                        **{str(h): d.__dict__.copy() for h, d in rob.diffs[s].items()}}
+        suites[s] = entry
+    families = {}
+    for f, by_model in rob.families.items():
+        entry = cells(by_model)
+        if rob.pair is not None and f"family:{f}" in rob.diffs:
+            entry["drop_difference"] = {"baseline": rob.pair[0], "candidate": rob.pair[1],
+                                        **{str(h): d.__dict__.copy() for h, d in rob.diffs[f"family:{f}"].items()}}
+        families[f] = entry
+    return {"models": rob.models, "horizons": rob.horizons, "level": rob.level, "robustness": suites,
+            "robustness_families": families, "warnings": rob.warnings}
+
+
+def registry_perturbations(suites: Iterable[str]) -> list[Perturbation]:
+    """The perturbed suites among these, with base suite, family and task mapping from the registry."""
+    from ..evaluation.suites import base_task_map, known_suite, suite_info
+
+    out = []
+    for s in suites:
+        info = suite_info(s) if known_suite(s) else None
+        if info is not None and info.perturbed:
+            out.append(Perturbation(s, info.base, info.family, base_task_map(s)))
+    return out

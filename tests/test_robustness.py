@@ -1,0 +1,96 @@
+"""The robustness analysis against hand-computed values, and `smva stats --robustness` / `smva plot --robustness`."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import make_records
+from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json
+from smolmamba_cli.analysis.stats import task_rates
+from smolmamba_cli.results.store import RolloutRecord, Store
+
+# Successes out of 2 trials: (model, seed, suite, task) -> successes, all at N=1.
+WINS = {
+    ("X", 0, "B", 0): 2, ("X", 0, "B", 1): 1, ("X", 0, "B", 2): 2,
+    ("X", 0, "P", 0): 1, ("X", 0, "P", 1): 0, ("X", 0, "P", 2): 2, ("X", 0, "P", 3): 2,
+    ("X", 0, "Q", 0): 0,
+    **{("Y", s, "B", t): 2 for s in (0, 1) for t in (0, 1, 2)},
+    ("Y", 0, "P", 0): 2, ("Y", 0, "P", 1): 0, ("Y", 0, "P", 2): 2,
+    ("Y", 1, "P", 0): 2, ("Y", 1, "P", 1): 2, ("Y", 1, "P", 2): 2,  # Y's P task 1: 0% and 100% -> 50%
+}
+PERTURBATIONS = [Perturbation("P", "B", "lan", {0: 0, 1: 1, 2: 2}), Perturbation("Q", "B", "lan", {0: 2})]
+
+
+def _records():
+    return [RolloutRecord(model=m, seed=s, suite=su, task_id=t, horizon=1, trial=k, success=k < wins)
+            for (m, s, su, t), wins in WINS.items() for k in range(2)]
+
+
+def test_drops_and_their_difference_match_hand_values():
+    rob = robustness(task_rates(_records()), PERTURBATIONS, pair=("X", "Y"), resamples=4000, seed=1)
+    x, y = rob.drops["P"]["X"][1], rob.drops["P"]["Y"][1]
+    # X: perturbed 50, 0, 100 vs base 100, 50, 100 (task 3 maps to nothing and is left out).
+    assert (x.rate, x.base_rate, x.drop, x.n_tasks) == pytest.approx((50.0, 250 / 3, 100 / 3, 3))
+    # Pair drops 50, 50, 0: a resample of three zeros (1/27 > 2.5%) and of three 50s bound the CI.
+    assert (x.ci_low, x.ci_high) == (0.0, 50.0)
+    # Y: seeds averaged per task first: perturbed 100, 50, 100 vs base 100 each.
+    assert (y.rate, y.base_rate, y.drop) == pytest.approx((250 / 3, 100.0, 50 / 3))
+    d = rob.diffs["P"][1]  # Y's drop minus X's per pair: -50, 0, 0
+    assert (d.diff, d.ci_low, d.ci_high, d.n_tasks) == (pytest.approx(-50 / 3), -50.0, 0.0, 3)
+    # The family pools P's pairs with Q's (Q task 0 vs B task 2: 0 vs 100).
+    fam = rob.families["lan"]["X"][1]
+    assert (fam.rate, fam.base_rate, fam.drop, fam.n_tasks) == pytest.approx((37.5, 87.5, 50.0, 4))
+    assert rob.warnings == ["P: task(s) 3 map to no B task, left out of the paired comparison"]
+
+
+def test_json_shape():
+    out = to_json(robustness(task_rates(_records()), PERTURBATIONS, pair=("X", "Y"), resamples=100, seed=0))
+    p = out["robustness"]["P"]
+    assert (p["base"], p["family"]) == ("B", "lan")
+    assert set(p["X"]["1"]) == {"rate", "base_rate", "drop", "ci_low", "ci_high", "n_tasks"}
+    assert p["drop_difference"]["baseline"] == "X" and p["drop_difference"]["1"]["n_tasks"] == 3
+    assert out["robustness_families"]["lan"]["X"]["1"]["n_tasks"] == 4
+
+
+def test_suite_without_its_base_is_left_out_with_a_warning():
+    recs = [r for r in _records() if r.suite != "B"] + [
+        RolloutRecord(model="X", seed=0, suite="B2", task_id=0, horizon=1, trial=0, success=True)]
+    with pytest.raises(Exception, match="no perturbed suite with rollouts of its base suite"):
+        robustness(task_rates(recs), PERTURBATIONS)
+
+
+def test_registry_mapping_feeds_the_analysis():
+    (mug,) = registry_perturbations(["libero_goal", "libero_object_with_mug", "libero_90"])
+    assert (mug.base, mug.family, mug.task_map[1]) == ("libero_object", "with", 3)
+
+
+def test_stats_and_plot_robustness_end_to_end(tmp_path):
+    db = str(tmp_path / "r.db")
+    suites = ("libero_goal", "libero_goal_lan", "libero_goal_swap")
+    # Perturbed tasks fail for B0 at N=25 only; M1 never fails.
+    Store(db).add_records(make_records(models=("B0", "M1"), suites=suites, tasks=(0, 1), horizons=(1, 25),
+                                       success=lambda m, s, su, t, h, k: not (m == "B0" and su != "libero_goal"
+                                                                               and h == 25)))
+    smva = [sys.executable, "-m", "smolmamba_cli"]
+    r = subprocess.run([*smva, "stats", "--robustness", "--json", "--db", db, "--seed", "0"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    rob = json.loads(r.stdout)["robustness"]
+    assert list(rob) == ["libero_goal_lan", "libero_goal_swap"]
+    lan = rob["libero_goal_lan"]
+    assert (lan["base"], lan["family"]) == ("libero_goal", "lan")
+    assert lan["B0"]["25"] == {"rate": 0.0, "base_rate": 100.0, "drop": 100.0, "ci_low": 100.0, "ci_high": 100.0,
+                               "n_tasks": 2}
+    assert lan["M1"]["1"]["drop"] == 0.0 and lan["drop_difference"]["25"]["diff"] == -100.0
+    r = subprocess.run([*smva, "stats", "--robustness", "--db", db], capture_output=True, text=True)
+    assert r.returncode == 0 and "libero_goal_swap" in r.stdout and "family lan" in r.stdout, r.stderr
+    tex = tmp_path / "rob.tex"
+    r = subprocess.run([*smva, "stats", "--robustness", "-f", "latex", "-o", str(tex), "--db", db],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and "\\label{tab:robustness}" in tex.read_text()
+    r = subprocess.run([*smva, "plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "fig" / "robustness_drop.png").stat().st_size > 10_000

@@ -11,6 +11,7 @@ bf16 autocast, and timed after warm-up with CUDA synchronisation:
 M1 is measured once per selective-scan implementation available on the device (`--scan-paths`,
 default all of `selective_scan.available_paths`: mamba_ssm when installed, the Triton kernels, the
 plain-PyTorch scan), B0 once (its expert has no scan); every figure is also printed as a ratio to B0.
+Then the scan alone at one M1 layer's shape, per implementation, as a ratio to the PyTorch scan.
 
 --dtypes pretrained (default) reproduces the dtypes lerobot 0.6.1 gets with load_vlm_weights=True:
 the VLM *and the action expert* in bfloat16 (the expert's config inherits the loaded VLM's dtype),
@@ -105,6 +106,37 @@ def _timed(fn, device: str, warmup: int, steps: int) -> list[float]:
         fn()
         _sync(device)
         out.append(time.perf_counter() - t)
+    return out
+
+
+def scan_figures(args, paths: list[str]) -> list[dict]:
+    """The selective scan alone at one M1 layer's shape (d_inner 1440, d_state 16, L 50; tiny: 64, 16, 50),
+    bf16 inputs: forward under inference mode at the first inference batch, forward + backward at the
+    training batch, per implementation."""
+    d_inner = 64 if args.tiny else 1440
+    out = []
+    for path in paths:
+        scan.set_scan_path(path)
+        try:
+            res = {"scan_path": path}
+            for key, batch, grad in (("scan_infer_ms", args.infer_batches[0], False),
+                                     ("scan_train_ms", args.train_batch, True)):
+                g = torch.Generator().manual_seed(0)
+                x = {k: torch.randn(batch, 50, n, generator=g).to(args.device, torch.bfloat16).requires_grad_(grad)
+                     for k, n in (("u", d_inner), ("delta", d_inner), ("z", d_inner), ("B", 16), ("C", 16))}
+                A = -torch.rand(d_inner, 16, generator=g).mul(16).to(args.device).requires_grad_(grad)
+                D, bias = (torch.randn(d_inner, generator=g).to(args.device).requires_grad_(grad) for _ in range(2))
+
+                def step(x=x, A=A, D=D, bias=bias, grad=grad):
+                    with torch.inference_mode(not grad):
+                        y = scan.selective_scan(x["u"], x["delta"], A, x["B"], x["C"], D, x["z"], bias, True)
+                    if grad:
+                        y.float().sum().backward()
+
+                res[key] = 1e3 * statistics.median(_timed(step, args.device, args.warmup, args.steps))
+            out.append(res)
+        finally:
+            scan.set_scan_path(None)
     return out
 
 
@@ -245,9 +277,17 @@ def main(argv=None) -> int:
         for path in paths if label == "M1" else [None]:
             results.append(bench(label, mixers[label], args, path))
     print_table(results, args.infer_batches)
+    scans = scan_figures(args, paths)
+    base = scans[-1] if paths[-1] == "torch" else scans[0]
+    print(f"\nselective scan alone (bf16 inputs): forward at batch {args.infer_batches[0]} under inference mode, "
+          f"forward + backward at batch {args.train_batch}; ratio to {base['scan_path']}")
+    for r in scans:
+        infer, train = r["scan_infer_ms"], r["scan_train_ms"]
+        print(f"{r['scan_path']:>11}  infer {infer:9.3f} ms ({infer / base['scan_infer_ms']:.2f}x)"
+              f"  train {train:9.3f} ms ({train / base['scan_train_ms']:.2f}x)")
     if args.json:
         args.json.write_text(json.dumps({"device": name, "args": {k: str(v) for k, v in vars(args).items()},
-                                         "results": results}, indent=2))
+                                         "results": results, "scan": scans}, indent=2))
     return 0
 
 

@@ -28,6 +28,9 @@ def test_tiny_run_prints_figures_and_ratios(tmp_path, capsys):
     assert [(r["model"], r["scan_path"]) for r in results] == [("B0", "-"), ("M1", "torch")]
     for r in results:
         assert r["train_ms"] > 0 and r["chunk1_ms"] > 0 and r["chunk2_ms"] > 0
+    assert "selective scan alone" in printed
+    (scan,) = json.loads(out.read_text())["scan"]
+    assert scan["scan_path"] == "torch" and scan["scan_infer_ms"] > 0 and scan["scan_train_ms"] > 0
 
 
 def test_unavailable_scan_path_is_refused(capsys):

@@ -74,7 +74,7 @@ def test_tiny_dataset_is_libero_shaped(tiny_root, tiny_config):
     assert item["action_is_pad"].sum() == 50 - 3
     assert isinstance(item["task"], str) and item["task"]
     assert set(data.stats) == {IMAGE, IMAGE2, STATE, ACTION}
-    assert data.revision is None and data.episode_from == [0, 30, 60, 90]
+    assert data.revision is None and data.episode_from == [i * FRAMES_PER_EPISODE for i in range(len(EPISODES))]
 
 
 def test_physical_intelligence_keys_map_onto_the_policy(tiny_root, tiny_config, tmp_path):

@@ -17,6 +17,7 @@ from test_datasets import tiny_root  # noqa: F401  (the session's recorded datas
 from smolmamba_cli import experts
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import Store
+from smolmamba_cli.data.tiny_dataset import default_tiny_dataset_dir
 from smolmamba_cli.training.train import TrainOptions, train
 from smolmamba_cli.training.log import read_log
 
@@ -58,7 +59,7 @@ def test_run_row_and_checkpoint(trained, mixer):
     assert (result.output_dir / "checkpoints" / "last").resolve() == result.checkpoint.parent
     assert {"torch", "lerobot", "transformers", "smva"} <= set(run.versions)
     assert run.config["policy"]["temporal_mixer"] == mixer and run.config["train"]["batch_size"] == 8
-    assert run.dataset.endswith("tiny-libero-v1") and run.dataset_revision is None
+    assert run.dataset == str(default_tiny_dataset_dir()) and run.dataset_revision is None
 
     policy, pre, post, info = experts.load_pretrained(result.checkpoint, "cpu")
     counts = experts.param_counts(policy)

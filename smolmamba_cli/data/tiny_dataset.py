@@ -1,8 +1,8 @@
 """A small LIBERO-shaped LeRobot dataset recorded from the real simulator, for tests and CPU runs.
 
-Four short episodes (two tasks x two init states, 30 frames each, 64x64 cameras, 10 fps like the
-hub's LIBERO datasets) driven by a noisy scripted controller: the end effector moves towards a random
-goal near its start and the gripper closes half-way. The actions thus depend on what the cameras and
+Two episodes (two tasks, 60 frames each, 64x64 cameras, 10 fps like the hub's LIBERO datasets) driven
+by a noisy scripted controller: the end effector moves towards a random goal near its start and the
+gripper closes half-way. 60 frames hold whole 50-step chunks, so `smva probe` runs on it too. The actions thus depend on what the cameras and
 the state show, so a policy's loss can fall. Observations are exactly what evaluation feeds the policy
 (`libero_env.policy_inputs`: flipped images, 8-dim state). Frames are stored as MP4 like `lerobot/libero`.
 
@@ -24,9 +24,11 @@ from ..errors import UserError
 
 FPS = 10
 CAMERA_SIZE = (64, 64)
-FRAMES_PER_EPISODE = 30
-EPISODES = (("libero_object", 0, 0), ("libero_object", 0, 1), ("libero_goal", 0, 0), ("libero_goal", 0, 1))
-VERSION = 1  # part of the cache dir name: bump when the recording changes
+# Longer than a chunk (50) so that the probe finds whole demonstrated chunks: 11 start frames per episode.
+# The simulator's steps are the cost of recording; 2 x 60 frames cost what 4 x 30 did.
+FRAMES_PER_EPISODE = 60
+EPISODES = (("libero_object", 0, 0), ("libero_goal", 0, 0))
+VERSION = 2  # part of the cache dir name: bump when the recording changes
 
 # Feature names of each layout, from the aliases the loader understands (the first is lerobot's own).
 LAYOUTS = {

@@ -184,7 +184,7 @@ def tiny(tmp_path_factory):
 def test_predict_chunks_targets_noise_and_units(tiny):
     import torch
 
-    from smolmamba_cli.commands.probe import predict_chunks
+    from smolmamba_cli.evaluation.probe import predict_chunks
     from smolmamba_cli.data.datasets import open_training_data, resolve_source
     from smolmamba_cli.experts import load_pretrained
 

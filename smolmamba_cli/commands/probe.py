@@ -1,7 +1,6 @@
 """`smva probe`: per-position action error of predicted chunks on dataset frames, without the simulator.
 
-The model and dataset side lives here (loading through experts/datasets, batching, fixed noise); the
-statistics are smolmamba_cli.analysis.probe's pure functions.
+The work is smolmamba_cli.evaluation.probe's (models, data, storage) and analysis.probe's (statistics).
 """
 
 from __future__ import annotations
@@ -16,55 +15,7 @@ from .common import DbOption, console, csv_list, open_store
 SHOWN_POSITIONS = (1, 10, 25, 50)  # 1-based positions printed in the summary table
 
 
-def _device(name: str | None) -> str:
-    import torch
-
-    return name or ("cuda" if torch.cuda.is_available() else "cpu")
-
-
-def _run_identity(ckpt: Path) -> tuple[str, int, dict]:
-    from ..errors import UserError
-    from ..experts import read_run_info
-
-    info = read_run_info(ckpt)
-    if "label" not in info or "seed" not in info:
-        raise UserError(f"checkpoint {ckpt} has no label and seed in its smva_run.json: cannot name its run")
-    return str(info["label"]), int(info["seed"]), info
-
-
-def predict_chunks(policy, preprocessor, postprocessor, dataset, starts: list[int], samples: int, seed: int,
-                   batch_size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(predictions (F, K, H, D), demonstrations (F, H, D)), both in the dataset's action units.
-
-    The noise of frame f, sample k is drawn from one generator seeded with `seed`, whatever the batch
-    size, so every model probed with the same seed starts from the same noise on the same frames."""
-    import torch
-    from torch.utils.data import default_collate
-
-    from ..data.datasets import ACTION
-    from ..training.train import to_policy_batch
-
-    cfg = policy.config
-    noise = torch.randn((len(starts), samples, cfg.chunk_size, cfg.max_action_dim),
-                        generator=torch.Generator().manual_seed(seed))
-    device = next(policy.parameters()).device
-    preds, targets = [], []
-    for i in range(0, len(starts), batch_size):
-        items = [dataset[j] for j in starts[i:i + batch_size]]
-        targets.append(torch.stack([item[ACTION] for item in items]).numpy())
-        inputs = default_collate([{k: v for k, v in item.items() if not k.startswith(ACTION)} for item in items])
-        inputs = to_policy_batch(inputs, preprocessor)
-        chunk = []
-        with torch.inference_mode():
-            for k in range(samples):
-                # predict_action_chunk rewrites the camera entries of its batch: give it a fresh dict.
-                actions = policy.predict_action_chunk(dict(inputs), noise=noise[i:i + batch_size, k].to(device))
-                chunk.append(postprocessor(actions).float().cpu().numpy())
-        preds.append(np.stack(chunk, axis=1))
-    return np.concatenate(preds), np.concatenate(targets)
-
-
-def _summary_table(name: str, curves: dict, level: float):
+def summary_table(name: str, curves: dict, level: float):
     from rich.table import Table
 
     from ..analysis.probe import METRIC_LABELS
@@ -79,6 +30,27 @@ def _summary_table(name: str, curves: dict, level: float):
     for metric, c in curves.items():
         table.add_row(METRIC_LABELS[metric], *(f"{c.value[p - 1]:.4g} [{c.ci_low[p - 1]:.3g}, {c.ci_high[p - 1]:.3g}]"
                                                for p in shown))
+    return table
+
+
+def compare_table(results: list, metrics=("mse_translation", "gripper_agreement")):
+    """Several runs' curves side by side, means only: a compact view (e.g. quickstart's)."""
+    from rich.table import Table
+
+    from ..analysis.probe import METRIC_LABELS
+
+    horizon = max(len(next(iter(r.curves.values())).value) for r in results)
+    shown = sorted({p for p in SHOWN_POSITIONS if p <= horizon} | {horizon})
+    table = Table(title="Chunk error by position in the predicted chunk (mean over frames)")
+    table.add_column("model")
+    table.add_column("metric")
+    for p in shown:
+        table.add_column(f"pos {p}", justify="right")
+    for r in results:
+        for metric in metrics:
+            c = r.curves[metric]
+            table.add_row(f"{r.label} seed {r.seed}", METRIC_LABELS[metric],
+                          *(f"{c.value[p - 1]:.4g}" if p <= len(c.value) else "" for p in shown))
     return table
 
 
@@ -106,43 +78,20 @@ def register(app: typer.Typer) -> None:
                                          "stored on this dataset and split."),
         db: DbOption = None,
     ):
-        from ..data.datasets import check_dataset, open_training_data, resolve_source
-        from ..errors import UserError
-        from ..experts import load_pretrained, mixer_name, resolve_checkpoint
-        from ..analysis.probe import chunk_starts, curve_rows, curves_from_records, frame_errors, parse_episodes, \
-            plot_curves, position_curves
+        from ..analysis.probe import curves_from_records, plot_curves
+        from ..data.datasets import resolve_source
+        from ..evaluation.probe import dataset_name, probe_checkpoints
 
-        for name, value in (("--samples", samples), ("--batch-size", batch_size)):
-            if value < 1:
-                raise UserError(f"{name} must be >= 1, got {value}")
-        # Everything that can fail cheaply fails before a model is loaded.
-        ckpts = [resolve_checkpoint(c) for c in csv_list(checkpoints)]
-        identities = [_run_identity(c) for c in ckpts]
-        source = resolve_source(dataset, revision)
-        check_dataset(source)
-        dataset_name = source.name + (f"@{revision}" if revision else "")
-        split = episodes.strip()
         store = open_store(db)
-        device = _device(device)
-
-        for ckpt, (label, run_seed, info) in zip(ckpts, identities):
-            policy, pre, post, _ = load_pretrained(ckpt, device)
-            data = open_training_data(source, policy.config)
-            chosen = parse_episodes(split, len(data.episode_from))
-            starts = chunk_starts(data.episode_from, data.episode_to, chosen, frames_per_episode,
-                                  policy.config.chunk_size)
-            console.print(f"{label} seed {run_seed}: {len(starts)} frames from {len(chosen)} episodes x {samples} "
-                          f"samples on {device}")
-            pred, target = predict_chunks(policy, pre, post, data.dataset, starts, samples, seed, batch_size)
-            curves = position_curves(frame_errors(pred, target), resamples=resamples, level=ci, seed=seed)
-            run = store.find_run(label, run_seed) or store.ensure_run(
-                label, run_seed, mixer=mixer_name(info.get("mixer", policy.config.temporal_mixer)),
-                checkpoint=str(ckpt))
-            store.replace_probe(run.id, dataset_name, split, curve_rows(curves, samples, seed))
-            console.print(_summary_table(f"{label} seed {run_seed}", curves, ci))
-            del policy  # free the device before the next checkpoint
+        for result in probe_checkpoints(store, csv_list(checkpoints), dataset, revision, episodes=episodes,
+                                        frames_per_episode=frames_per_episode, samples=samples, seed=seed,
+                                        resamples=resamples, level=ci, batch_size=batch_size, device=device,
+                                        log=lambda msg: console.print(msg, highlight=False)):
+            console.print(summary_table(f"{result.label} seed {result.seed}", result.curves, ci))
 
         if plot is not None:
-            curves_by_run = curves_from_records(store.probe_rows(dataset=dataset_name, split=split))
+            source = resolve_source(dataset, revision)
+            split = episodes.strip()
+            curves_by_run = curves_from_records(store.probe_rows(dataset=dataset_name(source, revision), split=split))
             title = f"Chunk error vs position on {Path(source.name).name}, episodes {split} (shaded: {ci:.0%} CI)"
             console.print(f"wrote {plot_curves(curves_by_run, plot, title)}")

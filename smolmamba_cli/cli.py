@@ -6,7 +6,7 @@ import sys
 
 import typer
 
-from .commands import analysis, common, data, db, eval, params, power, probe, quickstart, suites, train
+from .commands import analysis, common, data, db, eval, params, power, probe, quickstart, report, suites, train
 
 app = typer.Typer(
     name="smva",
@@ -16,7 +16,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for module in (quickstart, train, eval, suites, analysis, power, probe, params, data, db):
+for module in (quickstart, train, eval, suites, analysis, power, probe, report, params, data, db):
     module.register(app)
 
 

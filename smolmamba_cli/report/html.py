@@ -1,0 +1,94 @@
+"""A report.page.Report as one self-contained HTML page: styles inline, figures as base64 PNG data URIs,
+no script and no reference to anything outside the file, so it opens offline and can be mailed as is."""
+
+from __future__ import annotations
+
+import base64
+from html import escape
+from pathlib import Path
+
+from .page import Listing, Report
+from .tables import Table, bold, plain
+
+STYLE = """
+body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", sans-serif; color: #1d1d1f; margin: 2em auto;
+       max-width: 1100px; padding: 0 1.5em; }
+h1 { font-size: 1.6em; margin-bottom: .2em; } h2 { margin-top: 2em; border-bottom: 1px solid #ddd; }
+.meta { color: #666; }
+table { border-collapse: collapse; margin: 1em 0; font-variant-numeric: tabular-nums; }
+caption { caption-side: top; text-align: left; font-weight: 600; padding-bottom: .4em; }
+th, td { padding: .3em .7em; border-bottom: 1px solid #eee; vertical-align: top; }
+thead th { border-bottom: 2px solid #999; } tbody + tbody { border-top: 2px solid #999; }
+th.group { border-bottom: 1px solid #999; text-align: center; }
+.num { text-align: right; white-space: nowrap; } .label { text-align: left; }
+.note { color: #555; font-size: .92em; margin: .2em 0; }
+.warn { background: #fff6e0; border-left: 4px solid #e0a000; padding: .4em .8em; margin: .3em 0; }
+figure { margin: 1.5em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
+figcaption { font-weight: 600; margin-bottom: .4em; }
+pre { background: #f5f5f7; padding: .6em .8em; overflow-x: auto; white-space: pre-wrap; word-break: break-all; }
+.listing td { font-size: .9em; }
+"""
+
+
+def _cell(cell, tag: str, numeric: bool, extra: str = "") -> str:
+    text = escape(plain(cell))
+    if bold(cell):
+        text = f"<strong>{text}</strong>"
+    return f'<{tag} class="{"num" if numeric else "label"}"{extra}>{text}</{tag}>'
+
+
+def table_html(table: Table) -> str:
+    """A table of report.tables: header groups as a first header row (colspan), a <tbody> per section."""
+    head = []
+    if table.groups:
+        row = "".join(f'<th class="group" colspan="{g.span}">{escape(plain(g.label)) if g.label else ""}</th>'
+                      for g in table.groups)
+        head.append(f"<tr>{row}</tr>")
+    head.append("<tr>" + "".join(_cell(c.label, "th", c.numeric) for c in table.columns) + "</tr>")
+    bodies = ["<tbody>" + "".join(
+        "<tr>" + "".join(_cell(v, "td", col.numeric) for v, col in zip(row, table.columns, strict=True)) + "</tr>"
+        for row in section) + "</tbody>" for section in table.sections]
+    notes = "".join(f'<p class="note">{escape(n)}</p>' for n in [table.caption, *table.notes])
+    return (f'<table id="table-{escape(table.name)}"><caption>{escape(table.title)}</caption>'
+            f"<thead>{''.join(head)}</thead>{''.join(bodies)}</table>{notes}")
+
+
+def _listing(listing: Listing) -> str:
+    head = "".join(f"<th>{escape(c)}</th>" for c in listing.columns)
+    rows = "".join("<tr>" + "".join(f"<td>{escape(v)}</td>" for v in row) + "</tr>" for row in listing.rows)
+    empty = "" if listing.rows else f'<p class="note">none recorded</p>'
+    return (f'<table class="listing"><caption>{escape(listing.title)}</caption><thead><tr>{head}</tr></thead>'
+            f"<tbody>{rows}</tbody></table>{empty}")
+
+
+def _image(path: Path, alt: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<img alt="{escape(alt)}" src="data:image/png;base64,{data}">'
+
+
+def _command(cmd: str) -> str:
+    return f"<pre><code>{escape(cmd)}</code></pre>"
+
+
+def render(report: Report, out: Path) -> str:
+    """The page; the figures' PNGs are read from `out`, where page.build wrote them."""
+    parts = [f"<h1>{escape(report.title)}</h1>",
+             f'<p class="meta">From {escape(report.source)}, {escape(report.generated)}.</p>']
+    parts += [f'<p class="note">{escape(n)}</p>' for n in report.notes]
+    if report.warnings:
+        parts.append("<h2>Warnings</h2>")
+        parts += [f'<p class="warn">{escape(w)}</p>' for w in report.warnings]
+    parts.append("<h2>Tables</h2>")
+    parts += [table_html(t) for t in report.tables]
+    parts += ["<p>Reproduce (terminal; the LaTeX of the paper below):</p>", _command(report.tables_command),
+              _command(report.latex_command)]
+    parts.append("<h2>Figures</h2>")
+    for fig in report.figures:
+        parts.append(f"<figure><figcaption>{escape(fig.title)}</figcaption>{_image(out / fig.file, fig.title)}"
+                     f"{_command(fig.command)}</figure>")
+    parts.append("<h2>Provenance</h2>")
+    parts += [_listing(x) for x in report.provenance]
+    return ('<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+            '<meta name="viewport" content="width=device-width, initial-scale=1">'
+            f"<title>{escape(report.title)}</title><style>{STYLE}</style></head>\n<body>\n"
+            + "\n".join(parts) + "\n</body></html>\n")

@@ -1,0 +1,216 @@
+"""`smva report`: everything the database knows about the experiment, gathered for one shareable page.
+
+`build` reads the store once, writes the figures as PNG files into the output dir and returns a
+Report: the paper's two tables (report.tables' model), the figures, the warnings `smva stats` gives,
+the protocols and software versions the rollouts and runs were made under, and for each table and
+figure the command that reproduces it. report.html and report.markdown draw it; `write` writes both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import shlex
+from collections import Counter
+from pathlib import Path
+
+from ..errors import UserError
+from .tables import Table
+
+HTML_FILE = "report.html"
+MARKDOWN_FILE = "report.md"
+
+
+@dataclasses.dataclass(frozen=True)
+class Figure:
+    file: str  # a PNG beside the report
+    title: str
+    command: str  # the command that draws it again
+
+
+@dataclasses.dataclass(frozen=True)
+class Listing:
+    """A small table of provenance: plain-text columns and rows."""
+
+    title: str
+    columns: list[str]
+    rows: list[list[str]]
+
+
+@dataclasses.dataclass(frozen=True)
+class Report:
+    title: str
+    source: str  # the database URL, password hidden
+    generated: str  # UTC time
+    tables: list[Table]
+    tables_command: str
+    latex_command: str
+    figures: list[Figure]
+    warnings: list[str]
+    provenance: list[Listing]
+    notes: list[str]
+
+
+@dataclasses.dataclass(frozen=True)
+class ReportOptions:
+    db: str | None = None
+    models: list[str] | None = None
+    baseline: str = "B0"
+    candidate: str = "M1"
+    resamples: int = 10_000
+    level: float = 0.95
+    seed: int = 0  # the bootstrap's: a report is reproducible
+    title: str = "SmolVLA action experts on LIBERO: attention vs Mamba-1"
+
+
+def _cmd(*args) -> str:
+    return shlex.join(str(a) for a in args)
+
+
+def _selection(opts: ReportOptions, db: str) -> list[str]:
+    return ["--db", db] + (["--models", ",".join(opts.models)] if opts.models else [])
+
+
+def _versions(versions: dict | None) -> str:
+    return ", ".join(f"{k} {v}" for k, v in sorted((versions or {}).items())) or "not recorded"
+
+
+def _protocols(store, counts: dict[int, int]) -> Listing:
+    rows = []
+    for p in store.protocols():
+        if not counts.get(p.id):
+            continue
+        if p.fingerprint == "unknown":
+            rows.append([str(p.id), f"{counts[p.id]:,}", "not recorded (rollouts from before protocols were kept)",
+                         "", "", ""])
+            continue
+        steps = ", ".join(f"{s} {n}" for s, n in sorted((p.max_steps or {}).items()))
+        rows.append([str(p.id), f"{counts[p.id]:,}", _versions(p.versions), steps or "",
+                     f"{p.camera_size or '?'} px, {p.policy_dtype or '?'}, {p.precision or '?'}",
+                     f"{p.noise_scheme or '?'} (seed {p.noise_seed})" if p.noise_scheme else ""])
+    return Listing("Evaluation protocols of the rollouts",
+                   ["id", "rollouts", "versions", "step limits", "camera, dtype, precision", "noise"], rows)
+
+
+def _runs(runs) -> Listing:
+    rows = [[r.label, str(r.seed), r.mixer or "", r.status, "" if r.steps is None else f"{r.steps:,}",
+             "" if r.trainable_params is None else f"{r.trainable_params:,}", r.dataset or "", _versions(r.versions)]
+            for r in runs]
+    return Listing("Runs (training)", ["model", "seed", "mixer", "status", "steps", "trainable", "dataset",
+                                       "versions"], rows)
+
+
+def _output_dir(checkpoint: str | None) -> Path | None:
+    """A run's training output dir from its checkpoint (DIR/checkpoints/NNNNNN/pretrained_model)."""
+    if not checkpoint:
+        return None
+    path = Path(checkpoint)
+    return path.parents[2] if path.name == "pretrained_model" and len(path.parents) > 2 else path
+
+
+def _loss_figure(runs, out: Path) -> Figure | None:
+    from ..training.log import LOG_NAME, plot_loss_curves, read_log
+
+    logged = []
+    for r in runs:
+        d = _output_dir(r.checkpoint)
+        if d is not None and (d / LOG_NAME).is_file() and any("loss" in x for x in read_log(d)):
+            logged.append((f"{r.label} seed {r.seed}", d))
+    if not logged:
+        return None
+    longest = max(len(read_log(d)) for _, d in logged)
+    smooth = 50 if longest >= 500 else 0  # a paper-length run is noisy; a short one shows every step
+    name = "training_loss.png"
+    plot_loss_curves([d for _, d in logged], out / name, labels=[n for n, _ in logged], smooth=smooth)
+    return Figure(name, "Training loss", _cmd("smva", "plot", "--loss", ",".join(str(d) for _, d in logged),
+                                             "--smooth", smooth, "--out", out))
+
+
+def _probe_figures(store, runs, models: list[str] | None, out: Path, db: str) -> list[Figure]:
+    from ..analysis.probe import curves_from_records, plot_curves
+
+    groups: dict[tuple[str, str], list] = {}
+    for rec in store.probe_rows(models=models):
+        groups.setdefault((rec.dataset, rec.split), []).append(rec)
+    checkpoints = {(r.label, r.seed): r.checkpoint for r in runs}
+    figures = []
+    for i, ((dataset, split), recs) in enumerate(sorted(groups.items())):
+        name = f"probe_{i + 1}.png"
+        title = f"Chunk error vs position on {Path(dataset).name}, episodes {split}"
+        plot_curves(curves_from_records(recs), out / name, title + " (shaded: bootstrap CI)")
+        models = sorted({(r.model, r.seed) for r in recs})
+        ckpts = ",".join(checkpoints.get(m) or f"<checkpoint of {m[0]} seed {m[1]}>" for m in models)
+        first = recs[0]
+        figures.append(Figure(name, title, _cmd(
+            "smva", "probe", "--db", db, "--checkpoints", ckpts, "--dataset", dataset, "--episodes", split,
+            "--samples", first.samples, "--seed", first.probe_seed, "--plot", out / name)))
+    return figures
+
+
+def build(opts: ReportOptions, out: Path) -> Report:
+    """Read the database, write the figures into `out`, and return what the page shows."""
+    from sqlalchemy.engine import make_url
+
+    from ..analysis.stats import summarize
+    from ..results.store import Store
+    from . import figures as success_figures
+    from .heatmap import PER_TASK_FILE, plot_per_task
+    from .tables import paper_tables
+
+    store = Store(opts.db, read_only=True)
+    try:
+        db = make_url(store.url).render_as_string(hide_password=True)
+        if db.startswith("sqlite:///"):
+            db = db.removeprefix("sqlite:///")  # what --db takes for a file
+        runs = [r for r in store.runs() if not opts.models or r.label in opts.models]
+        records = store.records(models=opts.models)
+        if not records:
+            raise UserError(f"no rollouts in {db} to report" + (" for the selected models" if opts.models else ""))
+        present = {r.model for r in records}
+        pair = (opts.baseline, opts.candidate) if {opts.baseline, opts.candidate} <= present else None
+        summary = summarize(records, models=opts.models, pair=pair, resamples=opts.resamples, level=opts.level,
+                            seed=opts.seed)
+        sel = _selection(opts, db)
+        pair_args = ["--paired", "--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
+        stats_args = ["smva", "stats", *sel, *pair_args, "--resamples", opts.resamples, "--ci", opts.level,
+                      "--seed", opts.seed]
+        plot_pair = ["--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
+        plot_cmd = _cmd("smva", "plot", *sel, *plot_pair, "--per-task", "--out", out)
+        success_figures.write_figures(summary, out, pair)
+        plot_per_task(summary, store.task_names(), out / PER_TASK_FILE, pair)
+        figs = [Figure(success_figures.OVERALL_FILE, "Success rate vs execution horizon", plot_cmd),
+                Figure(success_figures.SUITES_FILE, "Success rate vs execution horizon, per suite", plot_cmd),
+                Figure(PER_TASK_FILE, "Success per task", plot_cmd)]
+        loss = _loss_figure(runs, out)
+        figs += ([loss] if loss else []) + _probe_figures(store, runs, opts.models, out, db)
+        counts = Counter(r.protocol_id for r in records)  # the protocols of the reported rollouts only
+        notes = []
+        if pair is None:
+            notes.append(f"No paired comparison: {opts.baseline} and {opts.candidate} are not both in the data "
+                         f"(models: {', '.join(summary.models)}); pass --baseline/--candidate.")
+        return Report(
+            title=opts.title, source=db, generated=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            tables=paper_tables(summary), tables_command=_cmd(*stats_args),
+            latex_command=_cmd(*stats_args, "--format", "latex", "--out", "tables.tex"), figures=figs,
+            warnings=list(summary.warnings), provenance=[_protocols(store, counts), _runs(runs)], notes=notes)
+    finally:
+        store.close()
+
+
+def write(opts: ReportOptions, out: str | Path) -> tuple[Path, Path]:
+    """report.html (self-contained: images inline) and report.md (+ its PNGs) into `out`."""
+    from ..fileio import atomic_text
+    from . import html, markdown
+
+    out = Path(out).expanduser()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create {out}: {exc.strerror}") from None
+    report = build(opts, out.absolute())
+    paths = []
+    for name, render in ((HTML_FILE, html.render), (MARKDOWN_FILE, markdown.render)):
+        with atomic_text(out / name) as f:
+            f.write(render(report, out))
+        paths.append(out / name)
+    return paths[0], paths[1]

@@ -1,7 +1,8 @@
 """`smva quickstart`: the whole pipeline at toy scale, offline on the CPU, in a few minutes.
 
 Records a tiny LIBERO-shaped dataset in the real simulator (cached), trains tiny random B0 and M1
-policies briefly, sweeps a small grid of real LIBERO rollouts into the database and summarises it.
+policies briefly, sweeps a small grid of real LIBERO rollouts into the database, probes both policies'
+chunk error on the dataset's frames, summarises it all and writes the report page.
 Labels carry a `-tiny` suffix so a demo never mixes with the real experiment's B0/M1 runs.
 """
 
@@ -14,6 +15,7 @@ from .training.train import TrainOptions, last_checkpoint, train
 
 MIXERS = {"B0-tiny": "attention", "M1-tiny": "mamba"}
 LOG_FILE = "quickstart.log"  # in the output dir: what the libraries write (encoder, simulator, warnings)
+RESAMPLES = 1000  # bootstrap resamples: plenty for toy numbers
 REAL_EXPERIMENT = """\
 The real experiment (GPU box; LIBERO datasets and SmolVLM2 weights from the hub):
   for s in 0 1 2; do
@@ -21,7 +23,7 @@ The real experiment (GPU box; LIBERO datasets and SmolVLM2 weights from the hub)
     smva train --mixer mamba     --seed $s --output runs/M1-s$s
   done
   smva sweep --checkpoints runs/B0-s0,runs/B0-s1,runs/B0-s2,runs/M1-s0,runs/M1-s1,runs/M1-s2 --horizons 1,25,50
-  smva stats --paired && smva plot --per-task"""
+  smva stats --paired && smva plot --per-task && smva report --out report"""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,6 +37,7 @@ class QuickstartOptions:
     horizons: tuple[int, ...] = (1, 50)
     trials: int = 2
     max_steps: int = 30
+    probe_frames: int = 2  # per episode of the tiny dataset (2 episodes), one noise sample each
 
 
 def train_models(opts: QuickstartOptions, log=print) -> dict[str, Path]:
@@ -54,19 +57,28 @@ def train_models(opts: QuickstartOptions, log=print) -> dict[str, Path]:
     return checkpoints
 
 
-def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None):
-    """Train, sweep, and return the summary of the quickstart's rollouts (stats.Summary)."""
+@dataclasses.dataclass(frozen=True)
+class QuickstartResult:
+    summary: object  # stats.Summary of the quickstart's rollouts
+    probes: list  # evaluation.probe.ProbeResult per model
+    report: Path  # the HTML page
+
+
+def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> QuickstartResult:
+    """Train, sweep, probe, write the report; return the summary, the probe curves and the report's path."""
     from .analysis.stats import summarize
     from .results.store import Store
     from .evaluation.sweep import prepare, run_sweep
     from .data.tiny_dataset import build_tiny_dataset
+    from .evaluation.probe import probe_checkpoints
+    from .report.page import ReportOptions, write
 
     # Cheap checks first: a bad suite or task fails before minutes of recording and training.
     from .evaluation.libero_env import suite_tasks
 
     suite_tasks(opts.suite, list(opts.tasks))
     log("recording the tiny LIBERO dataset (once; cached)")
-    build_tiny_dataset()
+    dataset = build_tiny_dataset()
     checkpoints = train_models(opts, log)
     paths = list(checkpoints.values())
     prepare(paths, [opts.suite], list(opts.tasks), opts.horizons, opts.trials, opts.max_steps)
@@ -75,5 +87,13 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None):
         f"at most {opts.max_steps} steps each")
     run_sweep(store, paths, [opts.suite], list(opts.tasks), list(opts.horizons), opts.trials, opts.max_steps,
               on_start=on_start, on_rollout=on_rollout)
-    return summarize(store.records(models=list(MIXERS)), models=list(MIXERS), pair=tuple(MIXERS),
-                     resamples=1000, seed=0)
+    log(f"probing the chunk error of both policies on {opts.probe_frames} frames per episode of the tiny dataset")
+    probes = list(probe_checkpoints(store, [str(p) for p in paths], str(dataset), frames_per_episode=opts.probe_frames,
+                                    samples=1, resamples=RESAMPLES, log=lambda msg: log(f"  {msg}")))
+    summary = summarize(store.records(models=list(MIXERS)), models=list(MIXERS), pair=tuple(MIXERS),
+                        resamples=RESAMPLES, seed=0)
+    log("writing the report")
+    html, _ = write(ReportOptions(db=opts.db, models=list(MIXERS), baseline="B0-tiny", candidate="M1-tiny",
+                                  resamples=RESAMPLES, title="smva quickstart (toy scale: the numbers mean nothing)"),
+                    opts.output / "report")
+    return QuickstartResult(summary, probes, html)

@@ -13,7 +13,8 @@ def register(app: typer.Typer) -> None:
     @app.command("quickstart")
     def quickstart_cmd(
         db: DbOption = None,
-        output: Path = typer.Option(Path("outputs/quickstart"), "--output", help="Where the tiny checkpoints go."),
+        output: Path = typer.Option(Path("outputs/quickstart"), "--output", help="Where the tiny checkpoints and "
+                                    "the report go."),
         steps: int = typer.Option(30, "--steps", help="Training steps of each tiny policy."),
         suite: str = typer.Option("libero_object", "--suite", help="LIBERO suite of the sweep."),
         tasks: str = typer.Option("0,1", "--tasks", help="Task ids of the sweep."),
@@ -26,13 +27,15 @@ def register(app: typer.Typer) -> None:
         """The whole pipeline at toy scale, offline on the CPU (what `make demo` runs).
 
         Records a tiny dataset in LIBERO, trains tiny B0 and M1, sweeps real LIBERO rollouts into the
-        database and prints the tables. Toy-scale success rates mean nothing."""
+        database, probes the chunk error of both on the dataset, prints the tables and writes the report
+        page (OUTPUT/report/report.html). Toy-scale success rates mean nothing."""
         from contextlib import nullcontext
 
         from ..output import divert_to_log
         from ..quickstart import LOG_FILE, REAL_EXPERIMENT, QuickstartOptions, run
         from ..report.terminal import print_tables
         from .eval import SweepDisplay
+        from .probe import compare_table
 
         opts = QuickstartOptions(db=db, output=output, steps=steps, suite=suite, tasks=tuple(csv_list(tasks, int)),
                                  horizons=tuple(csv_list(horizons, int)), trials=trials, max_steps=max_steps)
@@ -41,8 +44,10 @@ def register(app: typer.Typer) -> None:
         if not verbose:
             log(f"the libraries' output goes to {log_file} (--verbose shows it here)")
         with nullcontext() if verbose else divert_to_log(log_file), SweepDisplay() as display:
-            summary = run(opts, log, on_start=display.start, on_rollout=display.rollout)
-        print_tables(console, summary)
+            result = run(opts, log, on_start=display.start, on_rollout=display.rollout)
+        print_tables(console, result.summary)
+        console.print(compare_table(result.probes))
         console.print("[bold yellow]These are tiny random policies trained for seconds on a toy dataset, "
                       f"with rollouts capped at {max_steps} steps: their success rates mean nothing.[/]\n"
                       "They show that every piece runs end to end.\n\n" + REAL_EXPERIMENT, highlight=False)
+        console.print(f"\n[bold]report:[/] {result.report.absolute()}", highlight=False)

@@ -67,14 +67,14 @@ class QuickstartResult:
 def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> QuickstartResult:
     """Train, sweep, probe, write the report; return the summary, the probe curves and the report's path."""
     from .analysis.stats import summarize
-    from .results.store import Store
-    from .evaluation.sweep import prepare, run_sweep
     from .data.tiny_dataset import build_tiny_dataset
-    from .evaluation.probe import probe_checkpoints
-    from .report.page import ReportOptions, write
 
     # Cheap checks first: a bad suite or task fails before minutes of recording and training.
     from .evaluation.libero_env import suite_tasks
+    from .evaluation.probe import probe_checkpoints
+    from .evaluation.sweep import prepare, run_sweep
+    from .report.page import ReportOptions, write
+    from .results.store import Store
 
     suite_tasks(opts.suite, list(opts.tasks))
     log("recording the tiny LIBERO dataset (once; cached)")
@@ -88,8 +88,9 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     run_sweep(store, paths, [opts.suite], list(opts.tasks), list(opts.horizons), opts.trials, opts.max_steps,
               on_start=on_start, on_rollout=on_rollout)
     log(f"probing the chunk error of both policies on {opts.probe_frames} frames per episode of the tiny dataset")
-    probes = list(probe_checkpoints(store, [str(p) for p in paths], str(dataset), frames_per_episode=opts.probe_frames,
-                                    samples=1, resamples=RESAMPLES, log=lambda msg: log(f"  {msg}")))
+    probes = list(probe_checkpoints(opts.db, [str(p) for p in paths], str(dataset),
+                                    frames_per_episode=opts.probe_frames, samples=1, resamples=RESAMPLES,
+                                    log=lambda msg: log(f"  {msg}")))
     summary = summarize(store.records(models=list(MIXERS)), models=list(MIXERS), pair=tuple(MIXERS),
                         resamples=RESAMPLES, seed=0)
     log("writing the report")

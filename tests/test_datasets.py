@@ -6,10 +6,18 @@ import torch
 
 from smolmamba_cli import experts
 from smolmamba_cli.data.datasets import (
-    ACTION, IMAGE, IMAGE2, STATE, check_dataset, delta_timestamps, key_map, open_training_data, resolve_source,
+    ACTION,
+    IMAGE,
+    IMAGE2,
+    STATE,
+    check_dataset,
+    delta_timestamps,
+    key_map,
+    open_training_data,
+    resolve_source,
 )
+from smolmamba_cli.data.tiny_dataset import EPISODES, FPS, FRAMES_PER_EPISODE, build_tiny_dataset, features
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.data.tiny_dataset import FPS, FRAMES_PER_EPISODE, EPISODES, build_tiny_dataset, features
 
 
 @pytest.fixture(scope="session")

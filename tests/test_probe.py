@@ -6,11 +6,19 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from smolmamba_cli.analysis.inference import bootstrap_ci
+from smolmamba_cli.analysis.probe import (
+    METRICS,
+    chunk_starts,
+    curve_rows,
+    curves_from_records,
+    frame_errors,
+    parse_episodes,
+    plot_curves,
+    position_curves,
+)
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.analysis.probe import (METRICS, chunk_starts, curve_rows, curves_from_records, frame_errors,
-                                 parse_episodes, plot_curves, position_curves)
-from smolmamba_cli.analysis.inference import bootstrap_ci
 from smolmamba_cli.results.store import Store
 
 H, D = 50, 7
@@ -184,8 +192,8 @@ def tiny(tmp_path_factory):
 def test_predict_chunks_targets_noise_and_units(tiny):
     import torch
 
-    from smolmamba_cli.evaluation.probe import predict_chunks
     from smolmamba_cli.data.datasets import open_training_data, resolve_source
+    from smolmamba_cli.evaluation.probe import predict_chunks
     from smolmamba_cli.experts import load_pretrained
 
     _, ds, ckpts = tiny

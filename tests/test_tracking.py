@@ -101,7 +101,8 @@ def test_wandb_offline_and_tensorboard_get_every_step(tmp_path, tiny_root, monke
     assert config["params"]["trainable"] > 0 and config["run"]["label"] == "M1"
     assert config["train"]["steps"] == 4 and config["versions"]["lerobot"] == "0.6.1"
     # Two checkpoints (steps 2 and 4) went out as model artifacts.
-    artifacts = [r for r in wandb_records(next(run_dir.glob("run-*.wandb"))) if r.WhichOneof("record_type") == "artifact"]
+    records = wandb_records(next(run_dir.glob("run-*.wandb")))
+    artifacts = [r for r in records if r.WhichOneof("record_type") == "artifact"]
     assert len(artifacts) == 2 and {a.artifact.type for a in artifacts} == {"model"}
 
     acc = EventAccumulator(str(tmp_path / "tb" / "M1_seed3")).Reload()

@@ -15,11 +15,11 @@ import torch
 from test_datasets import tiny_root  # noqa: F401  (the session's recorded dataset)
 
 from smolmamba_cli import experts
+from smolmamba_cli.data.tiny_dataset import default_tiny_dataset_dir
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import Store
-from smolmamba_cli.data.tiny_dataset import default_tiny_dataset_dir
-from smolmamba_cli.training.train import TrainOptions, train
 from smolmamba_cli.training.log import read_log
+from smolmamba_cli.training.train import TrainOptions, train
 
 SMVA = str(Path(sys.executable).with_name("smva"))
 pytestmark = pytest.mark.slow

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import typer
 
 from .common import DbOption, console, csv_list, open_store
@@ -82,8 +81,7 @@ def register(app: typer.Typer) -> None:
         from ..data.datasets import resolve_source
         from ..evaluation.probe import dataset_name, probe_checkpoints
 
-        store = open_store(db)
-        for result in probe_checkpoints(store, csv_list(checkpoints), dataset, revision, episodes=episodes,
+        for result in probe_checkpoints(db, csv_list(checkpoints), dataset, revision, episodes=episodes,
                                         frames_per_episode=frames_per_episode, samples=samples, seed=seed,
                                         resamples=resamples, level=ci, batch_size=batch_size, device=device,
                                         log=lambda msg: console.print(msg, highlight=False)):
@@ -92,6 +90,7 @@ def register(app: typer.Typer) -> None:
         if plot is not None:
             source = resolve_source(dataset, revision)
             split = episodes.strip()
+            store = open_store(db, read_only=True)
             curves_by_run = curves_from_records(store.probe_rows(dataset=dataset_name(source, revision), split=split))
             title = f"Chunk error vs position on {Path(source.name).name}, episodes {split} (shaded: {ci:.0%} CI)"
             console.print(f"wrote {plot_curves(curves_by_run, plot, title)}")

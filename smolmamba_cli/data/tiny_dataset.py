@@ -2,9 +2,10 @@
 
 Two episodes (two tasks, 60 frames each, 64x64 cameras, 10 fps like the hub's LIBERO datasets) driven
 by a noisy scripted controller: the end effector moves towards a random goal near its start and the
-gripper closes half-way. 60 frames hold whole 50-step chunks, so `smva probe` runs on it too. The actions thus depend on what the cameras and
-the state show, so a policy's loss can fall. Observations are exactly what evaluation feeds the policy
-(`libero_env.policy_inputs`: flipped images, 8-dim state). Frames are stored as MP4 like `lerobot/libero`.
+gripper closes half-way. 60 frames hold whole 50-step chunks, so `smva probe` runs on it too. The
+actions thus depend on what the cameras and the state show, so a policy's loss can fall. Observations
+are exactly what evaluation feeds the policy (`libero_env.policy_inputs`: flipped images, 8-dim state).
+Frames are stored as MP4 like `lerobot/libero`.
 
 The default copy lives in the smva cache (`$SMVA_CACHE`, else ~/.cache/smva) and is recorded once;
 other key layouts (`physical-intelligence`) are re-written from it without simulating again.
@@ -19,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .datasets import ACTION, ALIASES, IMAGE, IMAGE2, STATE
 from ..errors import UserError
+from .datasets import ACTION, ALIASES, IMAGE, IMAGE2, STATE
 
 FPS = 10
 CAMERA_SIZE = (64, 64)

@@ -68,15 +68,17 @@ def predict_chunks(policy, preprocessor, postprocessor, dataset, starts: list[in
     return np.concatenate(preds), np.concatenate(targets)
 
 
-def probe_checkpoints(store, checkpoints: list[str], dataset: str, revision: str | None = None, *, episodes: str = "all",
-                      frames_per_episode: int = 10, samples: int = 4, seed: int = 0, resamples: int = 10_000,
-                      level: float = 0.95, batch_size: int = 8, device: str | None = None,
+def probe_checkpoints(db: str | None, checkpoints: list[str], dataset: str, revision: str | None = None, *,
+                      episodes: str = "all", frames_per_episode: int = 10, samples: int = 4, seed: int = 0,
+                      resamples: int = 10_000, level: float = 0.95, batch_size: int = 8, device: str | None = None,
                       log: Callable[[str], None] = print) -> Iterator[ProbeResult]:
-    """Probe each checkpoint on the selected episodes, replace its run's stored curve for (dataset, split),
-    and yield its curves. Everything that can fail cheaply fails before a model is loaded."""
+    """Probe each checkpoint on the selected episodes, replace its run's stored curve for (dataset, split)
+    in the database `db`, and yield its curves. Everything that can fail cheaply fails before a model is
+    loaded or the database is opened."""
     from ..analysis.probe import chunk_starts, curve_rows, frame_errors, parse_episodes, position_curves
     from ..data.datasets import check_dataset, open_training_data, resolve_source
     from ..experts import load_pretrained, mixer_name, resolve_checkpoint
+    from ..results.store import Store
 
     for name, value in (("--samples", samples), ("--batch-size", batch_size)):
         if value < 1:
@@ -88,19 +90,23 @@ def probe_checkpoints(store, checkpoints: list[str], dataset: str, revision: str
     name = dataset_name(source, revision)
     split = episodes.strip()
     device = default_device(device)
-    for ckpt, (label, run_seed, info) in zip(ckpts, identities, strict=True):
-        policy, pre, post, _ = load_pretrained(ckpt, device)
-        data = open_training_data(source, policy.config)
-        chosen = parse_episodes(split, len(data.episode_from))
-        starts = chunk_starts(data.episode_from, data.episode_to, chosen, frames_per_episode, policy.config.chunk_size)
-        log(f"{label} seed {run_seed}: {len(starts)} frames from {len(chosen)} episodes x {samples} samples on {device}")
-        pred, target = predict_chunks(policy, pre, post, data.dataset, starts, samples, seed, batch_size)
-        curves = position_curves(frame_errors(pred, target), resamples=resamples, level=level, seed=seed)
-        run = store.find_run(label, run_seed) or store.ensure_run(
-            label, run_seed, mixer=mixer_name(info.get("mixer", policy.config.temporal_mixer)), checkpoint=str(ckpt))
-        store.replace_probe(run.id, name, split, curve_rows(curves, samples, seed))
-        del policy  # free the device before the next checkpoint
-        yield ProbeResult(label, run_seed, curves)
+    with Store(db) as store:
+        for ckpt, (label, run_seed, info) in zip(ckpts, identities, strict=True):
+            policy, pre, post, _ = load_pretrained(ckpt, device)
+            data = open_training_data(source, policy.config)
+            chosen = parse_episodes(split, len(data.episode_from))
+            starts = chunk_starts(data.episode_from, data.episode_to, chosen, frames_per_episode,
+                                  policy.config.chunk_size)
+            log(f"{label} seed {run_seed}: {len(starts)} frames from {len(chosen)} episodes x {samples} samples "
+                f"on {device}")
+            pred, target = predict_chunks(policy, pre, post, data.dataset, starts, samples, seed, batch_size)
+            curves = position_curves(frame_errors(pred, target), resamples=resamples, level=level, seed=seed)
+            run = store.find_run(label, run_seed) or store.ensure_run(
+                label, run_seed, mixer=mixer_name(info.get("mixer", policy.config.temporal_mixer)),
+                checkpoint=str(ckpt))
+            store.replace_probe(run.id, name, split, curve_rows(curves, samples, seed))
+            del policy  # free the device before the next checkpoint
+            yield ProbeResult(label, run_seed, curves)
 
 
 def dataset_name(source, revision: str | None) -> str:

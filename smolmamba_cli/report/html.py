@@ -56,7 +56,7 @@ def table_html(table: Table) -> str:
 def _listing(listing: Listing) -> str:
     head = "".join(f"<th>{escape(c)}</th>" for c in listing.columns)
     rows = "".join("<tr>" + "".join(f"<td>{escape(v)}</td>" for v in row) + "</tr>" for row in listing.rows)
-    empty = "" if listing.rows else f'<p class="note">none recorded</p>'
+    empty = "" if listing.rows else '<p class="note">none recorded</p>'
     return (f'<table class="listing"><caption>{escape(listing.title)}</caption><thead><tr>{head}</tr></thead>'
             f"<tbody>{rows}</tbody></table>{empty}")
 

@@ -5,8 +5,8 @@ which backends run behind it is the options' business. Both are imported only wh
 `check` names a missing one before anything is trained or written.
 
 W&B: run name LABEL_seedS, files under the output dir (or $WANDB_DIR); its id is derived from the
-output dir, so a `--resume`d run continues the same W&B run. TensorBoard: events go to DIR/LABEL_seedS, and a resumed run purges the events past
-its checkpoint (like the JSONL log, no step is ever logged twice).
+output dir, so a `--resume`d run continues the same W&B run. TensorBoard: events go to DIR/LABEL_seedS,
+and a resumed run purges the events past its checkpoint (like the JSONL log, no step is logged twice).
 """
 
 from __future__ import annotations

@@ -30,7 +30,8 @@ from .. import experts
 from ..errors import UserError
 from . import precision as precisions
 from .log import TrainingLog
-from .tracking import Tracking, TrackingOptions, check as check_tracking, open_tracking
+from .tracking import Tracking, TrackingOptions, open_tracking
+from .tracking import check as check_tracking
 
 DEFAULT_DATASET = "lerobot/libero"  # MP4 form of the 1,693 LIBERO episodes, the one SmolVLA trained on
 DEFAULT_STEPS = 30_000

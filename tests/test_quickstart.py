@@ -27,8 +27,16 @@ def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):  # noqa: F81
     assert len(shown) < MAX_LINES, "\n".join(shown)
     assert not [line for line in shown if "Svt[" in line or "Warning" in line], "\n".join(shown)
     assert f"goes to {out / 'quickstart.log'}" in r.stdout and (out / "quickstart.log").stat().st_size > 0
+    # The probe ran on the tiny dataset's frames (2 per episode, 2 episodes) and the report was written.
+    assert "Chunk error by position in the predicted chunk" in r.stdout and "B0-tiny seed 0: 4 frames" in r.stdout
+    report = out / "report" / "report.html"
+    assert f"report: {report}" in r.stdout and report.is_file() and (out / "report" / "report.md").is_file()
+    page = report.read_text()
+    assert "Mean success rate (%) over 1 suite, 1 task" in page and "M1-tiny−B0-tiny" in page
+    assert page.count("<img ") == 5  # success x2, per task, loss, probe
 
     store = Store(db)
+    assert {(p.model, p.split) for p in store.probe_rows()} == {("B0-tiny", "all"), ("M1-tiny", "all")}
     runs = {(run.label, run.mixer, run.status) for run in store.runs()}
     assert runs == {("B0-tiny", "attention", "done"), ("M1-tiny", "mamba", "done")}
     recs = store.records()

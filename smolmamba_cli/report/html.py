@@ -7,7 +7,7 @@ import base64
 from html import escape
 from pathlib import Path
 
-from .page import Listing, Report
+from .page import Listing, Report, blocks
 from .tables import Table, bold, plain
 
 STYLE = """
@@ -22,7 +22,7 @@ thead th { border-bottom: 2px solid #999; } tbody + tbody { border-top: 2px soli
 th.group { border-bottom: 1px solid #999; text-align: center; }
 .num { text-align: right; white-space: nowrap; } .label { text-align: left; }
 .note { color: #555; font-size: .92em; margin: .2em 0; }
-.warn { background: #fff6e0; border-left: 4px solid #e0a000; padding: .4em .8em; margin: .3em 0; }
+.warning { background: #fff6e0; border-left: 4px solid #e0a000; padding: .4em .8em; margin: .3em 0; }
 figure { margin: 1.5em 0; } figure img { max-width: 100%; height: auto; border: 1px solid #eee; }
 figcaption { font-weight: 600; margin-bottom: .4em; }
 pre { background: #f5f5f7; padding: .6em .8em; overflow-x: auto; white-space: pre-wrap; word-break: break-all; }
@@ -70,25 +70,29 @@ def _command(cmd: str) -> str:
     return f"<pre><code>{escape(cmd)}</code></pre>"
 
 
+def _block(kind: str, value, out: Path) -> str:
+    match kind:
+        case "title":
+            return f"<h1>{escape(value)}</h1>"
+        case "meta" | "note" | "warning":
+            return f'<p class="{kind}">{escape(value)}</p>'
+        case "heading":
+            return f"<h2>{escape(value)}</h2>"
+        case "table":
+            return table_html(value)
+        case "command":
+            return _command(value)
+        case "figure":
+            return (f"<figure><figcaption>{escape(value.title)}</figcaption>{_image(out / value.file, value.title)}"
+                    f"{_command(value.command)}</figure>")
+        case "listing":
+            return _listing(value)
+    raise ValueError(f"unknown block {kind!r}")
+
+
 def render(report: Report, out: Path) -> str:
     """The page; the figures' PNGs are read from `out`, where page.build wrote them."""
-    parts = [f"<h1>{escape(report.title)}</h1>",
-             f'<p class="meta">From {escape(report.source)}, {escape(report.generated)}.</p>']
-    parts += [f'<p class="note">{escape(n)}</p>' for n in report.notes]
-    if report.warnings:
-        parts.append("<h2>Warnings</h2>")
-        parts += [f'<p class="warn">{escape(w)}</p>' for w in report.warnings]
-    parts.append("<h2>Tables</h2>")
-    parts += [table_html(t) for t in report.tables]
-    parts += ["<p>Reproduce (terminal; the LaTeX of the paper below):</p>", _command(report.tables_command),
-              _command(report.latex_command)]
-    parts.append("<h2>Figures</h2>")
-    for fig in report.figures:
-        parts.append(f"<figure><figcaption>{escape(fig.title)}</figcaption>{_image(out / fig.file, fig.title)}"
-                     f"{_command(fig.command)}</figure>")
-    parts.append("<h2>Provenance</h2>")
-    parts += [_listing(x) for x in report.provenance]
+    body = "\n".join(_block(kind, value, out) for kind, value in blocks(report))
     return ('<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
             '<meta name="viewport" content="width=device-width, initial-scale=1">'
-            f"<title>{escape(report.title)}</title><style>{STYLE}</style></head>\n<body>\n"
-            + "\n".join(parts) + "\n</body></html>\n")
+            f"<title>{escape(report.title)}</title><style>{STYLE}</style></head>\n<body>\n{body}\n</body></html>\n")

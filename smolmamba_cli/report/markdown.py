@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .page import Listing, Report
+from .page import Listing, Report, blocks
 from .tables import Table, bold, plain
 
 _SPECIALS = str.maketrans({"|": r"\|", "*": r"\*", "_": r"\_", "`": r"\`", "<": "&lt;", ">": "&gt;"})
@@ -50,19 +50,27 @@ def _command(cmd: str) -> str:
     return f"```sh\n{cmd}\n```"
 
 
+def _block(kind: str, value) -> str:
+    match kind:
+        case "title":
+            return f"# {escape(value)}"
+        case "meta" | "note":
+            return escape(value)
+        case "warning":
+            return f"> **warning:** {escape(value)}"
+        case "heading":
+            return f"## {escape(value)}"
+        case "table":
+            return table_markdown(value)
+        case "command":
+            return _command(value)
+        case "figure":
+            return f"### {escape(value.title)}\n\n![{escape(value.title)}]({value.file})\n\n{_command(value.command)}"
+        case "listing":
+            return _listing(value)
+    raise ValueError(f"unknown block {kind!r}")
+
+
 def render(report: Report, out: Path) -> str:
     """The Markdown twin of the HTML page; images are referenced by file name, relative to `out`."""
-    parts = [f"# {escape(report.title)}", f"From {escape(report.source)}, {escape(report.generated)}."]
-    parts += [escape(n) for n in report.notes]
-    if report.warnings:
-        parts.append("## Warnings")
-        parts += [f"> **warning:** {escape(w)}" for w in report.warnings]
-    parts.append("## Tables")
-    parts += [table_markdown(t) for t in report.tables]
-    parts += ["Reproduce (terminal; the LaTeX of the paper below):", _command(report.tables_command),
-              _command(report.latex_command), "## Figures"]
-    for fig in report.figures:
-        parts += [f"### {escape(fig.title)}", f"![{escape(fig.title)}]({fig.file})", _command(fig.command)]
-    parts.append("## Provenance")
-    parts += [_listing(x) for x in report.provenance]
-    return "\n\n".join(parts) + "\n"
+    return "\n\n".join(_block(kind, value) for kind, value in blocks(report)) + "\n"

@@ -63,6 +63,24 @@ class ReportOptions:
     title: str = "SmolVLA action experts on LIBERO: attention vs Mamba-1"
 
 
+def blocks(report: Report) -> list[tuple[str, object]]:
+    """The page's content in reading order, as (kind, value) blocks that each renderer draws the same way.
+
+    Kinds: title, meta, note, heading, warning (str); table (tables.Table); command (str); figure
+    (Figure); listing (Listing)."""
+    out: list[tuple[str, object]] = [("title", report.title),
+                                     ("meta", f"From {report.source}, {report.generated}.")]
+    out += [("note", n) for n in report.notes]
+    if report.warnings:
+        out += [("heading", "Warnings"), *(("warning", w) for w in report.warnings)]
+    out += [("heading", "Tables"), *(("table", t) for t in report.tables),
+            ("note", "Reproduce (terminal; the LaTeX of the paper below):"),
+            ("command", report.tables_command), ("command", report.latex_command)]
+    out += [("heading", "Figures"), *(("figure", f) for f in report.figures)]
+    out += [("heading", "Provenance"), *(("listing", x) for x in report.provenance)]
+    return out
+
+
 def _cmd(*args) -> str:
     return shlex.join(str(a) for a in args)
 

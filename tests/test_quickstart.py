@@ -4,12 +4,11 @@ import subprocess
 import sys
 
 import pytest
-
-from smolmamba_cli.results.store import Store
 from test_datasets import tiny_root  # noqa: F401  (records the cached tiny dataset once per session)
 
+from smolmamba_cli.results.store import Store
 
-MAX_LINES = 80  # of stdout and stderr together; the tables and the real experiment's commands are most of it
+MAX_LINES = 100  # of stdout and stderr together; the tables (stats, probe) and the real experiment's commands are most
 
 
 @pytest.mark.sim

@@ -32,24 +32,21 @@ def summary_table(name: str, curves: dict, level: float):
     return table
 
 
-def compare_table(results: list, metrics=("mse_translation", "gripper_agreement")):
-    """Several runs' curves side by side, means only: a compact view (e.g. quickstart's)."""
+def compare_table(results: list, positions=(1, 25, 50)):
+    """Several runs side by side, a row each, means only: translation MSE and gripper sign agreement at a
+    few chunk positions (a compact view, e.g. quickstart's)."""
     from rich.table import Table
 
-    from ..analysis.probe import METRIC_LABELS
-
-    horizon = max(len(next(iter(r.curves.values())).value) for r in results)
-    shown = sorted({p for p in SHOWN_POSITIONS if p <= horizon} | {horizon})
-    table = Table(title="Chunk error by position in the predicted chunk (mean over frames)")
+    table = Table(title="Chunk error by position in the predicted chunk (mean over frames)",
+                  caption="MSE@P: translation MSE (dims 0-2) at position P; grip@P: gripper sign agreement")
     table.add_column("model")
-    table.add_column("metric")
-    for p in shown:
-        table.add_column(f"pos {p}", justify="right")
+    for metric in ("MSE", "grip"):
+        for p in positions:
+            table.add_column(f"{metric}@{p}", justify="right")
     for r in results:
-        for metric in metrics:
-            c = r.curves[metric]
-            table.add_row(f"{r.label} seed {r.seed}", METRIC_LABELS[metric],
-                          *(f"{c.value[p - 1]:.4g}" if p <= len(c.value) else "" for p in shown))
+        cells = [f"{c.value[p - 1]:.3g}" if p <= len(c.value) else ""
+                 for c in (r.curves["mse_translation"], r.curves["gripper_agreement"]) for p in positions]
+        table.add_row(f"{r.label} seed {r.seed}", *cells)
     return table
 
 

@@ -24,7 +24,7 @@ def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):  # noqa: F81
     # The terminal shows progress and results; the libraries' chatter (video encoder, warnings) is in the log.
     shown = (r.stdout + r.stderr).splitlines()
     assert len(shown) < MAX_LINES, "\n".join(shown)
-    assert not [line for line in shown if "Svt[" in line or "Warning" in line], "\n".join(shown)
+    assert not [line for line in shown if "Svt[" in line or "warning" in line.lower()], "\n".join(shown)
     assert f"goes to {out / 'quickstart.log'}" in r.stdout and (out / "quickstart.log").stat().st_size > 0
     # The probe ran on the tiny dataset's frames (2 per episode, 2 episodes) and the report was written.
     assert "Chunk error by position in the predicted chunk" in r.stdout and "B0-tiny seed 0: 4 frames" in r.stdout

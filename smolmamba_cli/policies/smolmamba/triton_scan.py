@@ -10,7 +10,7 @@ is a parallel (associative) scan over pairs (a, b), combined as
 (a1, b1) then (a2, b2) -> (a1 * a2, a2 * b1 + b2); the chunk's first state enters as
 h_t = b-scan_t + a-scan_t * h_start. The forward stores h_start of every chunk (when a
 backward will follow); the backward walks the chunks in reverse, recomputes each chunk's states
-from its h_start, and runs the adjoint recurrence as a reverse scan of the same form::
+from its h_start, and runs the adjoint recurrence as a scan of the same form from the chunk's end::
 
     dh_t = C_t * dy_t + a_{t+1} * dh_{t+1}
 
@@ -32,6 +32,24 @@ BLOCK_D = 16
 @triton.jit
 def _combine(a1, b1, a2, b2):
     return a1 * a2, a2 * b1 + b2
+
+
+@triton.jit
+def _prefix_scan(a, b, T: tl.constexpr, BLOCK_D: tl.constexpr, BLOCK_N: tl.constexpr):
+    """The scan of (T, BLOCK_D, BLOCK_N) tiles (a, b) along axis 0: at t, (a_0 * ... * a_t, h_t from h_{-1} = 0).
+    Done on (T, BLOCK_D * BLOCK_N) views, the 2-D form that Triton's own scan tests cover."""
+    a_scan, b_scan = tl.associative_scan((tl.reshape(a, (T, BLOCK_D * BLOCK_N)), tl.reshape(b, (T, BLOCK_D * BLOCK_N))),
+                                         0, _combine)
+    return tl.reshape(a_scan, (T, BLOCK_D, BLOCK_N)), tl.reshape(b_scan, (T, BLOCK_D, BLOCK_N))
+
+
+@triton.jit
+def _suffix_scan(a, b, T: tl.constexpr, BLOCK_D: tl.constexpr, BLOCK_N: tl.constexpr):
+    """The scan of (a, b) along axis 0 from the end: at t, (a_t * a_{t+1} * ..., b_t + a_t * (b_{t+1} + ...)).
+    Written with flips: for a combine that does not commute, what tl.associative_scan's reverse=True computes
+    has differed between Triton's compiler and its interpreter (triton-lang/triton#4362)."""
+    a_scan, b_scan = _prefix_scan(tl.flip(a, 0), tl.flip(b, 0), T, BLOCK_D, BLOCK_N)
+    return tl.flip(a_scan, 0), tl.flip(b_scan, 0)
 
 
 @triton.jit
@@ -87,11 +105,11 @@ def _load_chunk(u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, 
 
 
 @triton.jit
-def _chunk_states(h_start, u, delta, A, Bt):
+def _chunk_states(h_start, u, delta, A, Bt, T: tl.constexpr, BLOCK_D: tl.constexpr, BLOCK_N: tl.constexpr):
     """States h_t (T, BLOCK_D, BLOCK_N) of one chunk, and its b_t."""
     a = tl.exp(delta[:, :, None] * A[None, :, :])
     b = (delta * u)[:, :, None] * Bt[:, None, :]
-    a_scan, b_scan = tl.associative_scan((a, b), 0, _combine)
+    a_scan, b_scan = _prefix_scan(a, b, T, BLOCK_D, BLOCK_N)
     return b_scan + a_scan * h_start[None, :, :], b
 
 
@@ -109,7 +127,7 @@ def _scan_fwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, y_p
         t = c * T + rows
         x_off, _s_off, x_mask, _s_mask, u, _, delta, Bt, Ct = _load_chunk(
             u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS, SOFTPLUS)
-        hs, _ = _chunk_states(h, u, delta, A, Bt)
+        hs, _ = _chunk_states(h, u, delta, A, Bt, T, BLOCK_D, BLOCK_N)
         y = tl.sum(hs * Ct[:, None, :], axis=2)
         if HAS_D:
             y += u * Dv[None, :]
@@ -141,7 +159,7 @@ def _scan_bwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, hst
             u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS, SOFTPLUS)
         h_start = tl.load(hstart_ptr + ((b_idx * n_chunks + c) * DI + d[:, None]) * N + n[None, :],
                           mask=dn_mask, other=0.0)
-        hs, bu = _chunk_states(h_start, u, delta, A, Bt)
+        hs, bu = _chunk_states(h_start, u, delta, A, Bt, T, BLOCK_D, BLOCK_N)
 
         g = tl.load(dy_ptr + x_off, mask=x_mask, other=0.0).to(tl.float32)  # dL/dy (0 on padded rows)
         if HAS_Z:
@@ -160,8 +178,7 @@ def _scan_bwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, hst
         _, delta_next = _load_delta(delta_ptr + x_off_next, tm_next[:, None] & dm[None, :], bias, HAS_BIAS,
                                     SOFTPLUS)
         a_next = tl.where(tm_next[:, None, None], tl.exp(delta_next[:, :, None] * A[None, :, :]), 0.0)
-        p_scan, g_scan = tl.associative_scan((a_next, Ct[:, None, :] * g[:, :, None]), 0, _combine,
-                                             reverse=True)
+        p_scan, g_scan = _suffix_scan(a_next, Ct[:, None, :] * g[:, :, None], T, BLOCK_D, BLOCK_N)
         dh = g_scan + p_scan * dh_next[None, :, :]
         dh_next = tl.sum(tl.where((rows == 0)[:, None, None], dh, 0.0), axis=0)
 

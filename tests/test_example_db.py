@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from smolmamba_cli.analysis.stats import summarize
-from smolmamba_cli.results.store import Store
+from smolmamba_cli.results.store import Store, head_revision
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "results.db.example"
@@ -37,6 +37,12 @@ def test_shipped_file_is_one_self_contained_file():
     header = SHIPPED.read_bytes()[:100]
     assert header.startswith(b"SQLite format 3\x00")
     assert header[18:20] == b"\x01\x01"  # rollback journal, not WAL: no -wal file is needed
+
+
+def test_shipped_file_is_at_the_newest_revision():
+    # A new migration rebuilds it (make example-db): readers would otherwise upgrade a copy on every open.
+    with contextlib.closing(sqlite3.connect(SHIPPED)) as conn:
+        assert conn.execute("SELECT version_num FROM alembic_version").fetchall() == [(head_revision(),)]
 
 
 def test_shipped_file_opens_and_has_the_grid(copy):

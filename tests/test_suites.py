@@ -37,8 +37,10 @@ def test_usability_and_reasons_match_the_shipped_files():
     assert info("libero_object_with_trigger").problem == "init states missing for all 10 tasks"
     assert info("libero_10_with_milk").problem == "init states missing for tasks 3, 4"  # empty arrays there
     assert info("libero_100").problem == "no tasks registered"
-    red_box = info("libero_goal_with_red_box")
-    assert red_box.usable and red_box.min_init_states == 10
+    milk = info("libero_goal_with_milk")
+    assert milk.usable and milk.min_init_states == 10
+    # BDDL and init states are there, the distractor's model is not: the env would fail to build.
+    assert info("libero_object_with_red_box").problem == "object asset(s) missing: red_box"
     usable_families = {i.family for i in suites.all_suites() if i.usable and i.perturbed}
     assert usable_families == {"lan", "object", "swap", "task", "with"}
 
@@ -60,7 +62,7 @@ def test_groups_and_spec_parsing(tmp_path):
     pro = suites.parse_suites("pro:all")
     assert len(pro) == len(set(pro)) and all(suites.suite_info(s).usable and suites.suite_info(s).perturbed
                                              for s in pro)
-    assert "libero_goal_with_red_box" in pro and "libero_spatial_env" not in pro
+    assert "libero_goal_with_milk" in pro and "libero_spatial_env" not in pro and "libero_goal_with_red_box" not in pro
     assert suites.parse_suites("libero_90,libero_goal,libero_90") == ["libero_90", "libero_goal"]
     listed = tmp_path / "suites.txt"
     listed.write_text("# the study\nlibero_goal  pro:lan\nlibero_90, libero_goal\n")
@@ -106,8 +108,8 @@ def test_smva_suites_lists_every_benchmark():
     assert r.returncode == 0, r.stderr
     rows = {row["name"]: row for row in json.loads(r.stdout)["suites"]}
     assert len(rows) == 83
-    assert rows["libero_goal_with_red_box"] == {
-        "name": "libero_goal_with_red_box", "base": "libero_goal", "family": "with", "variant": "red_box",
+    assert rows["libero_goal_with_milk"] == {
+        "name": "libero_goal_with_milk", "base": "libero_goal", "family": "with", "variant": "milk",
         "tasks": 10, "init_states": 10, "max_steps": 300, "usable": True, "problem": None}
     assert rows["libero_10_env"]["usable"] is False and "BDDL" in rows["libero_10_env"]["problem"]
     r = subprocess.run([sys.executable, "-m", "smolmamba_cli", "suites"], capture_output=True, text=True)

@@ -83,8 +83,8 @@ def test_checkpoint_inspection(checkpoints, tmp_path):
     (["--horizons", "1", "--suites", "all,libero_9"], "unknown suite 'libero_9'"),
     (["--horizons", "1", "--suites", "all,libero_goal_env"], "suite libero_goal_env is not usable here: BDDL"),
     (["--horizons", "1", "--suites", "pro:env"], "group pro:env has no usable suite here"),
-    (["--horizons", "1", "--suites", "pro:lan,libero_goal_with_red_box", "--trials", "11"],
-     "libero_goal_with_red_box task 0 has 10 init states, fewer than 11 trials"),
+    (["--horizons", "1", "--suites", "pro:lan,libero_goal_with_milk", "--trials", "11"],
+     "libero_goal_with_milk task 0 has 10 init states, fewer than 11 trials"),
     (["--horizons", "1", "--suites", "libero_study_table"], "no step limit known for libero_study_table"),
 ])
 def test_sweep_bad_input(checkpoints, tmp_path, monkeypatch, capsys, args, message):

@@ -3,7 +3,9 @@
 The four base suites are the paper's; the package registers 83 benchmarks in all, among them
 libero_90 and LIBERO-PRO's perturbations of each base suite, named `<base>_<family>` (e.g.
 `libero_goal_lan`, `libero_10_with_mug`). Not all of them ship complete: a suite is usable here
-when it has tasks, every task's BDDL file exists and every task's init states load (at least one).
+when it has tasks, every task's BDDL file exists, every task's init states load (at least one) and
+every object its BDDL files name has an asset (the red_box, blue_red_sticker and libero_mug_green
+models are not shipped: the environment would fail to build).
 
 Step limits: lerobot's table (`TASK_SUITE_MAX_STEPS`: spatial 280, object 280, goal 300, libero_10 520,
 libero_90 400) for the suites it names; a suite derived from a base suite gets its base suite's
@@ -144,7 +146,24 @@ def suite_info(suite: str) -> SuiteInfo:
         problem = f"BDDL file(s) missing for {_tasks(no_bddl, n)}"
     elif no_states:
         problem = f"init states missing for {_tasks(no_states, n)}"
+    elif missing := _missing_assets(suite, n):
+        problem = f"object asset(s) missing: {', '.join(missing)}"
     return SuiteInfo(suite, base, family, variant, n, counts, max_steps(suite), problem)
+
+
+@functools.cache
+def _asset_names() -> frozenset[str]:
+    """Every object model the package ships: LIBERO loads category C from an asset file C.xml."""
+    from libero.libero import get_libero_path
+
+    return frozenset(f[:-4] for _, _, files in os.walk(get_libero_path("assets")) for f in files if f.endswith(".xml"))
+
+
+def _missing_assets(suite: str, n: int) -> list[str]:
+    """Object categories of the suite's BDDL files with no asset (e.g. red_box: the env fails to build)."""
+    shipped = _asset_names()
+    wanted = {c for i in range(n) for c in re.findall(r"- (\S+)", _bddl_block(_bddl(suite, i)[1], ":objects") or "")}
+    return sorted(wanted - shipped)
 
 
 def _tasks(ids: list[int], n: int) -> str:

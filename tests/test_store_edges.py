@@ -21,6 +21,8 @@ READERS = {
     "export stats": ["export", "stats"],
     "runs": ["runs"],
     "power": ["power"],
+    "stats --robustness": ["stats", "--robustness"],
+    "report": ["report", "--out", "{tmp}/report"],
     "db current": ["db", "current"],
 }
 # Commands that write, cheap enough to run here (train, eval, sweep and probe open the store the same way).

@@ -220,7 +220,10 @@ def write(opts: ReportOptions, out: str | Path) -> tuple[Path, Path]:
     from ..fileio import atomic_text
     from . import html, markdown
 
+    from ..results.store import Store
+
     out = Path(out).expanduser()
+    Store(opts.db, read_only=True).close()  # a missing or bad database fails before `out` is created
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

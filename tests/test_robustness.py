@@ -5,8 +5,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import make_records
+
 from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json
 from smolmamba_cli.analysis.stats import task_rates
 from smolmamba_cli.results.store import RolloutRecord, Store

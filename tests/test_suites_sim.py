@@ -50,8 +50,9 @@ def test_suite_runs_in_the_simulator(suite):
 @pytest.mark.sim
 @pytest.mark.slow
 def test_sweep_of_a_perturbed_suite_stores_its_rows(tmp_path):
-    from smolmamba_cli.evaluation.sweep import run_sweep
     from test_eval import build_tiny_checkpoint
+
+    from smolmamba_cli.evaluation.sweep import run_sweep
 
     checkpoint = build_tiny_checkpoint(tmp_path / "m1")
     store = Store(tmp_path / "r.db")

@@ -54,9 +54,9 @@ def _summarize(db, models, suites, horizons, **kwargs):
     """Load the selected rollouts (unknown names are errors) and summarise them; print the warnings."""
     from rich.markup import escape
 
+    from ..analysis.stats import summarize
     from ..errors import UserError
     from ..evaluation.suites import BASE_SUITES, parse_suites
-    from ..analysis.stats import summarize
 
     model_list = csv_list(models)
     horizon_list = csv_list(horizons, int)
@@ -201,8 +201,8 @@ def register(app: typer.Typer) -> None:
         """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
         from ..errors import UserError
         from ..fileio import atomic_text
-        from ..report.terminal import print_tables, render_plain
         from ..report.formats import FORMATS, write
+        from ..report.terminal import print_tables, render_plain
 
         if json_out:
             if fmt not in ("table", "json"):
@@ -246,8 +246,8 @@ def register(app: typer.Typer) -> None:
     ):
         """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
         from ..errors import UserError
-        from ..report.heatmap import PER_TASK_FILE, plot_per_task
         from ..report.figures import write_figures
+        from ..report.heatmap import PER_TASK_FILE, plot_per_task
 
         if loss is not None:
             from ..training.log import plot_loss_curves

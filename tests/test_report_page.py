@@ -117,7 +117,9 @@ def test_refusals(tmp_path):
     Store(empty).close()
     result = CliRunner().invoke(app, ["report", "--db", str(empty), "--out", str(tmp_path / "out")])
     assert result.exit_code != 0 and "no rollouts in" in str(result.exception)
-    assert not (tmp_path / "out" / "report.html").exists()
+    assert not (tmp_path / "out").exists()
+    result = CliRunner().invoke(app, ["report", "--db", str(tmp_path / "none.db"), "--out", str(tmp_path / "out")])
+    assert "no database at" in str(result.exception) and not (tmp_path / "out").exists()
 
 
 # ----------------------------------------------------------------------------------- in a real browser

@@ -184,6 +184,10 @@ def build(opts: ReportOptions, out: Path) -> Report:
         records = store.records(models=opts.models)
         if not records:
             raise UserError(f"no rollouts in {db} to report" + (" for the selected models" if opts.models else ""))
+        try:  # only now: a refused report leaves nothing behind
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot create {out}: {exc.strerror}") from None
         present = {r.model for r in records}
         pair = (opts.baseline, opts.candidate) if {opts.baseline, opts.candidate} <= present else None
         summary = summarize(records, models=opts.models, pair=pair, resamples=opts.resamples, level=opts.level,
@@ -220,14 +224,7 @@ def write(opts: ReportOptions, out: str | Path) -> tuple[Path, Path]:
     from ..fileio import atomic_text
     from . import html, markdown
 
-    from ..results.store import Store
-
     out = Path(out).expanduser()
-    Store(opts.db, read_only=True).close()  # a missing or bad database fails before `out` is created
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"cannot create {out}: {exc.strerror}") from None
     report = build(opts, out.absolute())
     paths = []
     for name, render in ((HTML_FILE, html.render), (MARKDOWN_FILE, markdown.render)):

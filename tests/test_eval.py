@@ -217,7 +217,8 @@ def _smva(*args, cwd):
 @pytest.mark.parametrize("args, message", [
     (["--horizon", "0"], "horizon N=0 is outside 1..50"),
     (["--horizon", "51"], "horizon N=51 is outside 1..50"),
-    (["--horizon", "1", "--suite", "libero_100"], "unknown suite 'libero_100'"),
+    (["--horizon", "1", "--suite", "libero_1000"], "unknown suite 'libero_1000'"),
+    (["--horizon", "1", "--suite", "libero_100"], "suite libero_100 is not usable here: no tasks registered"),
     (["--horizon", "1", "--tasks", "10"], "no task 10"),
     (["--horizon", "1", "--tasks", "0-"], "malformed task list"),
     (["--horizon", "1", "--trials", "51"], "fewer than 51 trials"),

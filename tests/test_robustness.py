@@ -1,6 +1,7 @@
 """The robustness analysis against hand-computed values, and `smva stats --robustness` / `smva plot --robustness`."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -90,6 +91,12 @@ def test_stats_and_plot_robustness_end_to_end(tmp_path):
     r = subprocess.run([*smva, "stats", "--robustness", "-f", "latex", "-o", str(tex), "--db", db],
                        capture_output=True, text=True)
     assert r.returncode == 0 and "\\label{tab:robustness}" in tex.read_text()
+    if shutil.which("pdflatex"):
+        (tmp_path / "doc.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
+                                          "\\begin{document}\n\\input{rob.tex}\n\\end{document}\n")
+        proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stdout[-3000:]
     r = subprocess.run([*smva, "plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

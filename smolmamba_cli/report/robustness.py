@@ -25,7 +25,7 @@ def _section(label: str, by_model: dict, diffs: dict | None, rob: Robustness) ->
             for m in rob.models if m in by_model]
     if diffs:
         base, cand = rob.pair
-        row = [Text(label), Text(f"{cand}−{base}")]
+        row = [Text(label), Text(f"{cand}-{base}")]
         for h in rob.horizons:
             d = diffs.get(h)
             row += [None, None, None if d is None else Signed(d.diff, (d.ci_low, d.ci_high))]
@@ -50,10 +50,10 @@ def robustness_table(rob: Robustness) -> Table:
              f"Drop: base minus perturbed success in points, with a {rob.level:.0%} percentile bootstrap CI over "
              "the pairs; a family row pools the pairs of its suites."]
     if rob.pair is not None:
-        notes.append(f"{rob.pair[1]}−{rob.pair[0]}: difference of the drops over the pairs both models ran "
+        notes.append(f"{rob.pair[1]}-{rob.pair[0]}: difference of the drops over the pairs both models ran "
                      "(negative: the candidate loses less).")
     return Table(name="robustness", title="Success under LIBERO-PRO perturbations (%)",
-                 caption="rate: perturbed; base: the same tasks unperturbed; drop = base − rate",
+                 caption="rate: perturbed; base: the same tasks unperturbed; drop = base - rate",
                  description="per perturbed suite, model and execution horizon", columns=columns,
                  sections=[s for s in sections if s], groups=groups, notes=notes, wide=True)
 

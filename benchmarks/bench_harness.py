@@ -36,8 +36,9 @@ from smolmamba_cli.results.store import Store  # noqa: E402
 
 class ZeroPolicy:
     chunk_size = 50
+    noise_shape = (50, 32)
 
-    def __call__(self, batch):
+    def __call__(self, batch, noise):
         return np.zeros((len(batch["task"]), self.chunk_size, 7), np.float32)
 
 

@@ -59,7 +59,7 @@ def main() -> None:
     for mixer in ("attention", "mamba"):
         t0 = time.perf_counter()
         policy = build(mixer, preset, device)
-        policy(policy_inputs(first, task.language))  # warm-up: CUDA context, kernels, allocator
+        policy(policy_inputs(first, task.language), torch.zeros(len(first), *policy.noise_shape))  # warm-up: CUDA context, kernels, allocator
         print(f"\n{experts.label_of(mixer)}: built in {time.perf_counter() - t0:.1f} s")
         for horizon in horizons:
             clock = Counter()

@@ -6,7 +6,8 @@ import sys
 
 import typer
 
-from .commands import analysis, common, data, db, eval, params, power, probe, quickstart, report, suites, train
+from .commands import analysis, common, data, db, eval, params, power, probe, protocols, quickstart, report, suites
+from .commands import train
 
 app = typer.Typer(
     name="smva",
@@ -16,7 +17,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for module in (quickstart, train, eval, suites, analysis, power, probe, report, params, data, db):
+for module in (quickstart, train, eval, suites, analysis, power, probe, report, params, protocols, data, db):
     module.register(app)
 
 

@@ -41,7 +41,7 @@ class FakeEnv:
         self.succeed_at, self.fail_at = succeed_at, fail_at
         self.actions, self.closed, self.trial = [], False, None
 
-    def reset_to(self, k):
+    def reset_to(self, k, seed=None):
         self.trial, self.actions = k, []
         return {"trial": k}
 
@@ -61,8 +61,10 @@ class CountingPolicy:
 
     def __init__(self, chunk_size=6):
         self.chunk_size, self.batches = chunk_size, []
+        self.noise_shape = (chunk_size, 7)
 
-    def __call__(self, batch):
+    def __call__(self, batch, noise):
+        assert noise.shape == (len(batch), *self.noise_shape)
         self.batches.append(len(batch))
         chunk = np.zeros((len(batch), self.chunk_size, 7), np.float32)
         chunk[:, :, 0] = len(self.batches) - 1
@@ -104,7 +106,7 @@ def test_simulator_exception_ends_only_its_rollout(fake_inputs):
 
 def test_reset_failure_is_an_error_row(fake_inputs):
     class BadReset(FakeEnv):
-        def reset_to(self, k):
+        def reset_to(self, k, seed=None):
             raise ValueError("bad state")
 
     results = rollout.run_trials([BadReset(), FakeEnv()], CountingPolicy(), TASK, [0, 1], 3, max_steps=3)
@@ -133,7 +135,7 @@ def test_eval_stores_rollouts_and_honours_n(checkpoint, pool, tmp_path, monkeypa
     calls = []
     real_call = rollout.ChunkPolicy.__call__
     monkeypatch.setattr(rollout.ChunkPolicy, "__call__",
-                        lambda self, batch: calls.append(len(batch["task"])) or real_call(self, batch))
+                        lambda self, batch, noise: calls.append(len(batch["task"])) or real_call(self, batch, noise))
     store = Store(tmp_path / "r.db")
     for horizon in (2, 1):
         calls.clear()
@@ -165,9 +167,9 @@ def test_error_rows_and_retry(checkpoint, pool, tmp_path, monkeypatch):
     env_cls = libero_env._libero_env_class()
     real_reset, real_step = env_cls.reset_to, env_cls.step
 
-    def reset_to(self, k):
+    def reset_to(self, k, seed=None):
         self.trial = k
-        return real_reset(self, k)
+        return real_reset(self, k, seed)
 
     def failing_step(self, action):
         if self.trial == 1 and self._env.env.timestep == libero_env.SETTLE_STEPS + 2:

@@ -30,8 +30,13 @@ def test_fingerprint_is_canonical_and_fields_are_checked():
 def test_differences_name_nested_keys():
     other = protocol(versions={"mujoco": "3.17.0", "torch": "2.7.1"}, noise_seed=3)
     assert describe_differences(protocol(), other) == "versions.mujoco (3.3.2 vs 3.17.0), noise_seed (0 vs 3)"
-    assert describe_differences(protocol(), None) == "unknown protocol"
+    assert describe_differences(protocol(), None) == "protocol (recorded vs unknown)"
+    assert describe_differences(None, None) == ""
     assert describe_differences(protocol(), protocol()) == ""
+    # Step limits of suites only one side evaluated do not conflict; a shared suite's do.
+    assert describe_differences(protocol(), protocol(max_steps={"libero_10": 520})) == ""
+    assert describe_differences(protocol(), protocol(max_steps={"libero_goal": 20})) == \
+        "max_steps.libero_goal (300 vs 20)"
 
 
 def test_ensure_protocol_is_get_or_create(tmp_path):
@@ -62,3 +67,92 @@ def test_an_export_carries_its_protocol_into_a_new_database(tmp_path):
     assert got == {(0, 0): new_pid, (1, 0): new_pid, (0, 1): dst.unknown_protocol_id(),
                    (1, 1): dst.unknown_protocol_id()}
     assert dst.protocol_fields()[new_pid] == protocol()
+
+
+def test_pooling_conflict_names_the_first_conflicting_pair():
+    from smolmamba_cli.results.protocols import pooling_conflict
+
+    fields = {1: None, 2: protocol(), 3: protocol(max_steps={"libero_10": 520}), 4: protocol(noise_seed=7)}
+    assert pooling_conflict({2}, fields) is None and pooling_conflict({1}, fields) is None
+    assert pooling_conflict({2, 3}, fields) is None  # two suites, one protocol
+    assert pooling_conflict({2, 3, 4}, fields) == "protocols 2 and 4 differ in noise_seed (0 vs 7)"
+    assert pooling_conflict({1, 2}, fields) == "protocols 1 and 2 differ in protocol (unknown vs recorded)"
+
+
+def test_a_sweep_refuses_a_run_with_rollouts_under_another_protocol(tmp_path):
+    from smolmamba_cli.errors import UserError
+    from smolmamba_cli.evaluation.sweep import Checkpoint, check_protocols
+
+    store = Store(tmp_path / "s.db")
+    ckpt = Checkpoint(tmp_path, "M1", 0, "mamba", 50, (256, 256))
+    check_protocols(store, [ckpt], [protocol()])  # no run yet
+    run = store.ensure_run("M1", 0)
+    store.add_rollout(run.id, suite="libero_goal", task_id=0, horizon=1, trial=0, success=True,
+                      protocol_id=store.ensure_protocol(protocol()))
+    check_protocols(store, [ckpt], [protocol()])
+    check_protocols(store, [ckpt], [protocol(max_steps={"libero_10": 520})])  # another suite
+    with pytest.raises(UserError, match=r"M1 seed 0 has rollouts under protocol 2 and this sweep's differs in "
+                                        r"versions.mujoco \(3.3.2 vs 3.17.0\): pass --allow-protocol-change"):
+        check_protocols(store, [ckpt], [protocol(versions={"mujoco": "3.17.0", "torch": "2.7.1"})])
+
+
+def stats_db(path, by_task) -> str:
+    """A database of B0 rollouts on libero_goal tasks, each task's under the protocol by_task gives."""
+    store = Store(path)
+    ids = {t: store.ensure_protocol(p) if p else None for t, p in by_task.items()}
+    store.add_records([dataclasses.replace(r, protocol_id=ids[r.task_id])
+                       for r in make_records(tasks=tuple(by_task), seeds=(0, 1), success=lambda *k: k[5] % 2)])
+    store.close()
+    return str(path)
+
+
+def smva(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "smolmamba_cli", *args], capture_output=True, text=True)
+
+
+def test_stats_refuse_to_pool_protocols_and_select_one(tmp_path):
+    db = stats_db(tmp_path / "a.db", {0: protocol(), 1: protocol(noise_seed=5)})
+    for cmd in (["stats"], ["export", "stats"], ["plot", "--out", str(tmp_path / "figs")]):
+        r = smva(*cmd, "--db", db)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (cmd, r.stderr)
+        assert "protocols 2 and 3 differ in noise_seed (0 vs 5)" in r.stderr and "--protocol" in r.stderr
+    r = smva("stats", "--json", "--protocol", "3", "--db", db)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["suites"]["libero_goal"]["B0"]["1"]["mean"] == 50.0
+    r = smva("stats", "--protocol", "9", "--db", db)
+    assert r.returncode == 2 and "no protocol 9 (known: 1, 2, 3)" in r.stderr
+
+
+def test_unknown_rollouts_pool_alone_but_not_with_known_ones(tmp_path):
+    r = smva("stats", "--db", stats_db(tmp_path / "a.db", {0: None, 1: None}))
+    assert r.returncode == 0, r.stderr
+    r = smva("stats", "--db", stats_db(tmp_path / "b.db", {0: None, 1: protocol()}))
+    assert r.returncode == 2 and "protocol (unknown vs recorded)" in r.stderr
+
+
+def test_stats_print_the_same_interval_twice(tmp_path):
+    store = Store(tmp_path / "ci.db")
+    # Ten tasks whose M1 - B0 differences all differ, so the bootstrap interval depends on its seed.
+    rate = {"B0": lambda t: t % 4, "M1": lambda t: (7 * t) % 5}
+    store.add_records(make_records(models=("B0", "M1"), tasks=tuple(range(10)), trials=tuple(range(5)),
+                                   success=lambda m, s, su, t, h, k: k < rate[m](t)))
+    store.close()
+    db = str(tmp_path / "ci.db")
+    runs = [smva("stats", "--paired", "--format", "csv", "--db", db, *extra) for extra in ([], [], ["--seed", "7"])]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr
+    assert runs[0].stdout == runs[1].stdout != runs[2].stdout
+
+
+def test_protocols_command_lists_them(tmp_path):
+    db = stats_db(tmp_path / "p.db", {0: protocol(), 1: None})
+    r = smva("protocols", "--json", "--db", db)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)
+    assert [(row["id"], row["rollouts"]) for row in rows] == [(1, 4), (2, 4)]
+    assert rows[0]["fingerprint"] == "unknown" and rows[0]["fields"] is None
+    assert rows[1]["fields"] == protocol() and rows[1]["fingerprint"] == fingerprint(protocol())
+    r = smva("protocols", "--db", db)
+    assert r.returncode == 0 and fingerprint(protocol())[:12] in r.stdout and "3.3.2" in r.stdout

@@ -33,8 +33,12 @@ IntervalOption = Annotated[str, typer.Option("--interval", help="Interval on eve
                                              "(Clopper-Pearson, conservative).")]
 PerTaskOption = Annotated[bool, typer.Option("--per-task", help="Add every task's rate with its interval (over "
                                              "seeds in the table; per seed too in JSON and CSV).")]
-SeedOption = Annotated[int | None, typer.Option("--seed", help="Seed of the bootstrap and of the random sign flips, "
-                                                "for reproducible CIs and p-values.")]
+DEFAULT_SEED = 0  # a fixed default: the same command prints the same intervals and p-values every time
+SeedOption = Annotated[int, typer.Option("--seed", help="Seed of the bootstrap and of the random sign flips "
+                                         "(fixed by default, so intervals and p-values repeat exactly).")]
+ProtocolOption = Annotated[int | None, typer.Option("--protocol", help="Only rollouts of this evaluation protocol "
+                                                    "(ids: smva protocols); rollouts of protocols that differ are "
+                                                    "never pooled.")]
 OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output file (default: stdout).")]
 
 
@@ -50,8 +54,26 @@ def inference_options(bootstrap: str, interval: str, interaction: str | None, by
             "by_suite": by_suite, "per_task": per_task}
 
 
-def _summarize(db, models, suites, horizons, **kwargs):
-    """Load the selected rollouts (unknown names are errors) and summarise them; print the warnings."""
+def _select(store, protocol: int | None, **filters) -> list:
+    """The stored rollouts of the filters (and of `protocol`, if given); UserError if they come from
+    protocols that differ: those are never pooled."""
+    from ..errors import UserError
+    from ..results.protocols import pooling_conflict
+
+    protocols = store.protocol_fields()
+    if protocol is not None and protocol not in protocols:
+        raise UserError(f"no protocol {protocol} (known: {', '.join(map(str, protocols))})")
+    records = store.records(**filters, protocol=protocol)
+    conflict = pooling_conflict({r.protocol_id for r in records}, protocols)
+    if conflict:
+        raise UserError(f"the selected rollouts were made under different protocols ({conflict}): select one "
+                        f"with --protocol ID (see smva protocols)")
+    return records
+
+
+def _summarize(db, models, suites, horizons, protocol: int | None = None, **kwargs):
+    """Load the selected rollouts (unknown names are errors; several protocols that differ too) and
+    summarise them; print the warnings."""
     from rich.markup import escape
 
     from ..analysis.stats import summarize
@@ -73,9 +95,9 @@ def _summarize(db, models, suites, horizons, **kwargs):
         bad = [m for m in model_list if m not in known]
         if bad:
             raise UserError(f"unknown model(s) {', '.join(bad)} (known: {', '.join(sorted(known)) or 'none'})")
-    records = store.records(models=model_list, suites=suite_list, horizons=horizon_list)
+    records = _select(store, protocol, models=model_list, suites=suite_list, horizons=horizon_list)
     if not records:
-        raise UserError("no rollouts match the selection" if models or suites or horizons
+        raise UserError("no rollouts match the selection" if models or suites or horizons or protocol is not None
                         else f"no rollouts of the four base suites in {store.url}")
     summary = summarize(records, models=model_list, **kwargs)
     for warning in summary.warnings:
@@ -90,7 +112,7 @@ RobustnessOption = Annotated[bool, typer.Option("--robustness", help="Instead: e
                                                "--suites all,pro:all).")]
 
 
-def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples, level, seed):
+def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples, level, seed, protocol=None):
     """Load the base and perturbed suites' rollouts and compare them; print the warnings."""
     from rich.markup import escape
 
@@ -107,7 +129,7 @@ def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples,
     # A perturbed suite needs its base suite's rollouts, selected or not.
     perturbations = registry_perturbations(wanted)
     wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
-    records = store.records(models=model_list, suites=wanted, horizons=horizon_list) if wanted else []
+    records = _select(store, protocol, models=model_list, suites=wanted, horizons=horizon_list) if wanted else []
     if not records:
         raise UserError(f"no rollouts of the selected suites in {store.url}")
     rates = task_rates(records)
@@ -186,7 +208,8 @@ def register(app: typer.Typer) -> None:
         candidate: CandidateOption = "M1",
         resamples: ResamplesOption = 10_000,
         ci: CiOption = 0.95,
-        seed: SeedOption = None,
+        seed: SeedOption = DEFAULT_SEED,
+        protocol: ProtocolOption = None,
         bootstrap: BootstrapOption = "tasks",
         interaction: InteractionOption = None,
         by_suite: BySuiteOption = False,
@@ -210,13 +233,13 @@ def register(app: typer.Typer) -> None:
             fmt = "json"
         if robustness:
             rob = _robustness(db, models, suites, horizons, baseline, candidate, resamples=resamples, level=ci,
-                              seed=seed)
+                              seed=seed, protocol=protocol)
             _write_robustness(rob, fmt, out)
             return
         if fmt != "table" and fmt not in FORMATS:
             raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
         summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                             resamples=resamples, level=ci, seed=seed,
+                             resamples=resamples, level=ci, seed=seed, protocol=protocol,
                              **inference_options(bootstrap, interval, interaction, by_suite, per_task))
         if fmt != "table":
             write(summary, fmt, out)
@@ -243,6 +266,7 @@ def register(app: typer.Typer) -> None:
         robustness: bool = typer.Option(False, "--robustness", help="Instead: the drop under each LIBERO-PRO "
                                         "perturbation family (base suite minus perturbed, with a 95% bootstrap "
                                         "CI) per model against the horizon, one panel per family."),
+        protocol: ProtocolOption = None,
     ):
         """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
         from ..errors import UserError
@@ -259,11 +283,11 @@ def register(app: typer.Typer) -> None:
             from ..report.robustness import FIGURE_FILE, plot_robustness
 
             rob = _robustness(db, models, None, None, baseline or "B0", candidate or "M1", resamples=10_000,
-                              level=0.95, seed=0)
+                              level=0.95, seed=0, protocol=protocol)
             _make_dir(out)
             console.print(f"wrote {plot_robustness(rob, out / FIGURE_FILE)}")
             return
-        summary = _summarize(db, models, None, None)
+        summary = _summarize(db, models, None, None, protocol=protocol)
         if baseline is None and candidate is None:
             pair = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
         else:

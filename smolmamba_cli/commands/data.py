@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 
 from .analysis import (
+    DEFAULT_SEED,
     BaselineOption,
     BootstrapOption,
     BySuiteOption,
@@ -21,6 +22,7 @@ from .analysis import (
     OutFileOption,
     PairedOption,
     PerTaskOption,
+    ProtocolOption,
     ResamplesOption,
     SeedOption,
     SuitesOption,
@@ -74,7 +76,8 @@ def register(app: typer.Typer) -> None:
         candidate: CandidateOption = "M1",
         resamples: ResamplesOption = 10_000,
         ci: CiOption = 0.95,
-        seed: SeedOption = None,
+        seed: SeedOption = DEFAULT_SEED,
+        protocol: ProtocolOption = None,
         bootstrap: BootstrapOption = "tasks",
         interaction: InteractionOption = None,
         by_suite: BySuiteOption = False,
@@ -88,7 +91,7 @@ def register(app: typer.Typer) -> None:
         if fmt not in FORMATS:
             raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
         summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                             resamples=resamples, level=ci, seed=seed,
+                             resamples=resamples, level=ci, seed=seed, protocol=protocol,
                              **inference_options(bootstrap, interval, interaction, by_suite, per_task))
         write(summary, fmt, out)
         if out is not None:

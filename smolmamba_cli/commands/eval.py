@@ -16,6 +16,13 @@ TrialsOption = Annotated[int, typer.Option("--trials", help="Rollouts per task; 
 MaxStepsOption = Annotated[int | None, typer.Option("--max-steps", help="Step limit per rollout (default: the "
                                                     "suite's, 280/280/300/520, libero_90 400, a LIBERO-PRO suite "
                                                     "its base suite's; `smva suites` lists them).")]
+NoiseSeedOption = Annotated[int, typer.Option("--noise-seed", help="Seed of the common random numbers: each "
+                                              "policy call's sampler noise and each reset's scene come from "
+                                              "(suite, task, init state[, horizon, replanning step]) and this seed, "
+                                              "never from the model or the batch; part of the protocol.")]
+AllowProtocolOption = Annotated[bool, typer.Option("--allow-protocol-change", help="Add rollouts to a run that "
+                                                   "already has rollouts under another protocol (versions, step "
+                                                   "limits, noise seed, ...); stats then needs --protocol.")]
 
 
 def register(app: typer.Typer) -> None:
@@ -28,9 +35,11 @@ def register(app: typer.Typer) -> None:
                  tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
                  video: Annotated[Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent "
                                                             "view | wrist) to this directory.")] = None,
+                 noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
                  db: DbOption = None):
         """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
-        _sweep(db, [str(checkpoint)], suite, tasks, str(horizon), trials, max_steps, video_dir=video)
+        _sweep(db, [str(checkpoint)], suite, tasks, str(horizon), trials, max_steps, video_dir=video,
+               noise_seed=noise_seed, allow_protocol_change=allow_protocol_change)
 
     @app.command("sweep")
     def sweep_cmd(checkpoints: Annotated[str, typer.Option("--checkpoints", help="Checkpoint directories, "
@@ -47,14 +56,16 @@ def register(app: typer.Typer) -> None:
                   workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
                   retry_errors: Annotated[bool, typer.Option("--retry-errors", help="Rerun rollouts stored "
                                                              "with a simulator error.")] = False,
+                  noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
                   db: DbOption = None):
         """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
         _sweep(db, csv_list(checkpoints), suites, tasks, horizons, trials, max_steps, shard=shard,
-               workers=workers, retry_errors=retry_errors)
+               workers=workers, retry_errors=retry_errors, noise_seed=noise_seed,
+               allow_protocol_change=allow_protocol_change)
 
 
 def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard=None, workers=1,
-           retry_errors=False, video_dir=None) -> None:
+           retry_errors=False, video_dir=None, noise_seed=0, allow_protocol_change=False) -> None:
     from ..errors import UserError
     from ..evaluation.libero_env import parse_ids
     from ..evaluation.suites import parse_suites
@@ -67,6 +78,7 @@ def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard
     prepare(checkpoints, suite_list, task_ids, horizon_list, trials, max_steps, workers)  # before the database is touched
     with SweepDisplay() as display:
         summary = run_sweep(open_store(db), checkpoints, suite_list, task_ids, horizon_list, trials, max_steps,
+                            noise_seed=noise_seed, allow_protocol_change=allow_protocol_change,
                             shard_spec=shard_spec, workers=workers, retry_errors=retry_errors,
                             video_dir=video_dir, on_start=display.start, on_rollout=display.rollout)
     console.print(f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "

@@ -87,12 +87,13 @@ def _libero_env_class():
             self._init_states = init_states(task)
             self.spec_task = task
 
-        def reset_to(self, k: int) -> dict:
+        def reset_to(self, k: int, seed: int | None = None) -> dict:
+            """`seed` seeds the scene: LIBERO places its fixtures at random on every reset."""
             if not 0 <= k < len(self._init_states):
                 raise UserError(f"{self.spec_task.suite} task {self.spec_task.task_id} has "
                                 f"{len(self._init_states)} init states; no init state {k}")
             self.init_state_id = k
-            return self.reset()[0]
+            return self.reset(seed=seed)[0]
 
     return TaskEnv
 

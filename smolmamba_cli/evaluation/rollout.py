@@ -1,8 +1,9 @@
 """The trials of one task at one execution horizon N, run as a batch.
 
 All live episodes are observed together and the policy is called once per replanning step for the
-whole batch; each episode then executes the first N actions of its chunk (fewer if it ends). So every
-rollout has ceil(steps / N) policy calls. An exception from the simulator ends only its own rollout,
+whole batch (it computes each episode on its own, see ChunkPolicy); each episode then executes the first N actions of its chunk (fewer if it ends). So every
+rollout has ceil(steps / N) policy calls. Each episode's scene and sampler noise come from its own key
+(see evaluation.noise), so its outcome does not depend on the rest of the batch. An exception from the simulator ends only its own rollout,
 as an error result; exceptions from the policy are bugs and propagate.
 """
 
@@ -16,6 +17,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from .libero_env import Task, policy_inputs, view_frame
+from .noise import chunk_noise, scene_seed
 
 MAX_ERROR_CHARS = 500
 
@@ -31,18 +33,31 @@ class RolloutResult:
 
 
 class ChunkPolicy:
-    """A loaded policy as a function: policy inputs for B envs -> (B, chunk_size, action_dim) env actions."""
+    """A loaded policy as a function: policy inputs for B envs and their sampler noise, a
+    (B, *noise_shape) tensor -> (B, chunk_size, action_dim) env actions.
+
+    Each episode is computed on its own: a batched forward is not batch invariant (on the CPU a row's
+    actions differ by ~1e-7 between batches of 1 and 3: matrix-vector vs matrix-matrix kernels), and
+    such bits can flip an outcome, so a rollout would depend on who it ran with."""
 
     def __init__(self, policy, preprocessor, postprocessor):
         self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
         self.chunk_size = policy.config.chunk_size
+        # lerobot's flow-matching sampler draws (chunk_size, max_action_dim) noise per sample.
+        self.noise_shape = (policy.config.chunk_size, policy.config.max_action_dim)
 
-    def __call__(self, batch: dict) -> np.ndarray:
+    def __call__(self, batch: dict, noise) -> np.ndarray:
         import torch
 
+        device = next(self.policy.parameters()).device
+        rows = []
         with torch.inference_mode():
-            actions = self.postprocessor(self.policy.predict_action_chunk(self.preprocessor(batch)))
-        return actions.float().cpu().numpy()
+            for i in range(len(noise)):
+                # Per-env entries (tensors, the task strings) are sliced; scalars such as next.reward are shared.
+                one = {k: v[i:i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
+                chunk = self.policy.predict_action_chunk(self.preprocessor(one), noise=noise[i:i + 1].to(device))
+                rows.append(self.postprocessor(chunk).float().cpu().numpy())
+        return np.concatenate(rows)
 
 
 @dataclasses.dataclass(eq=False)
@@ -64,21 +79,26 @@ def error_message(exc: BaseException) -> str:
 
 def run_trials(
     envs: Sequence,
-    policy: Callable[[dict], np.ndarray],
+    policy: Callable,
     task: Task,
     trials: Sequence[int],
     horizon: int,
     max_steps: int,
     *,
+    noise_seed: int = 0,
     on_done: Callable[[RolloutResult], None] | None = None,
     videos: dict | None = None,
     timings: Counter | None = None,
 ) -> list[RolloutResult]:
     """Run trial k from init state k in envs[i] for each (i, k); return the results in trial order.
 
+    `policy(batch, noise)` is a ChunkPolicy (or acts like one, with its `noise_shape`); `noise_seed`
+    is the seed of the common random numbers.
     `on_done` gets each result as its rollout ends (to store it at once); `videos` maps a trial to a
     `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs" and "policy".
     """
+    import torch
+
     if len(envs) < len(trials):
         raise ValueError(f"{len(trials)} trials need as many envs, got {len(envs)}")
     clock = timings if timings is not None else Counter()
@@ -104,7 +124,7 @@ def run_trials(
         ep = _Episode(env, trial, (videos or {}).get(trial))
         t0 = time.perf_counter()
         try:
-            ep.obs = env.reset_to(trial)
+            ep.obs = env.reset_to(trial, seed=scene_seed(noise_seed, task.suite, task.task_id, trial))
         except Exception as exc:  # noqa: BLE001 - the simulator's failure becomes this rollout's error row
             ep.wall += time.perf_counter() - t0
             finish(ep, False, exc)
@@ -118,8 +138,10 @@ def run_trials(
     while live:
         t0 = time.perf_counter()
         batch = policy_inputs([ep.obs for ep in live], task.language)
+        noise = torch.stack([chunk_noise(noise_seed, task.suite, task.task_id, ep.trial, horizon, ep.calls,
+                                    policy.noise_shape) for ep in live])
         t1 = time.perf_counter()
-        chunk = policy(batch)
+        chunk = policy(batch, noise)
         t2 = time.perf_counter()
         clock["inputs"] += t1 - t0
         clock["policy"] += t2 - t1

@@ -5,6 +5,8 @@ same environments. Jobs come in a fixed order; `--shard I/N` takes every N-th jo
 and `workers` processes take jobs from a queue, each writing its own rows. Every rollout is stored
 in its own transaction as it ends, and a rerun skips the keys already stored, so an interrupted
 sweep loses at most the rollouts in flight and the table's unique key rules out duplicates.
+Every rollout points at its protocol (evaluation.protocol); a run's rollouts share one unless the
+caller allows a change. Scenes and sampler noise are common random numbers (evaluation.noise).
 """
 
 from __future__ import annotations
@@ -13,12 +15,13 @@ import dataclasses
 import json
 import queue
 import traceback
-import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from ..errors import UserError
+from ..results.protocols import describe_differences
 from .libero_env import EnvPool, Task, init_states, suite_tasks
+from .protocol import NOT_CHECKED, sweep_protocol
 from .suites import max_steps as suite_max_steps
 
 Key = tuple[str, int, int, int]  # (suite, task_id, horizon, trial), per run, as Store.done_keys
@@ -147,7 +150,9 @@ class _Settings:
     url: str
     checkpoints: tuple[Checkpoint, ...]
     run_ids: tuple[int, ...]
+    protocol_ids: tuple[int, ...]
     max_steps: int | None
+    noise_seed: int
     retry_errors: bool
     video_dir: Path | None
     device: str | None
@@ -191,18 +196,26 @@ def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: 
 
 def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: list[int] | None,
               horizons: Sequence[int], trials: int = 10, max_steps: int | None = None, *,
+              noise_seed: int = 0, allow_protocol_change: bool = False, sim_check: str = NOT_CHECKED,
               shard_spec: tuple[int, int] = (1, 1), workers: int = 1, retry_errors: bool = False,
               video_dir: str | Path | None = None, device: str | None = None, env_pool: EnvPool | None = None,
               on_start: Callable[[SweepSummary, list[Checkpoint]], None] | None = None,
               on_rollout: Callable[[RolloutEvent], None] | None = None) -> SweepSummary:
     """Run what is not stored yet of the grid (or of one shard of it) and return what happened.
 
-    `max_steps` None means the suite's default; `device` None means CUDA when available. An `env_pool`
+    `max_steps` None means the suite's default; `device` None means CUDA when available. `noise_seed`
+    seeds the common random numbers; `sim_check` is the simulator check's verdict, recorded in the
+    protocol. A run that has rollouts under another protocol is refused unless `allow_protocol_change`.
+    An `env_pool`
     (single process only) is used and left open, so that consecutive sweeps share environments.
     `on_start(summary, checkpoints)` is called once the plan is known, `on_rollout` per finished rollout.
     """
     ckpts, tasks = prepare(checkpoints, suites, task_ids, horizons, trials, max_steps, workers)
+    protocols = [sweep_protocol(c, suites, max_steps, noise_seed, sim_check) for c in ckpts]
+    if not allow_protocol_change:
+        check_protocols(store, ckpts, protocols)
     run_ids = [store.ensure_run(c.label, c.seed, mixer=c.mixer, checkpoint=str(c.path)).id for c in ckpts]
+    protocol_ids = [store.ensure_protocol(p) for p in protocols]
     jobs = shard(plan(len(ckpts), tasks, horizons, trials), *shard_spec)
     done = [store.done_keys(r, include_errors=not retry_errors) for r in run_ids]
     summary = SweepSummary(total=sum(j.size for j in jobs))
@@ -212,8 +225,8 @@ def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], t
         on_start(summary, ckpts)
     if video_dir is not None:
         Path(video_dir).mkdir(parents=True, exist_ok=True)
-    settings = _Settings(store.url, tuple(ckpts), tuple(run_ids), max_steps, retry_errors,
-                         Path(video_dir) if video_dir is not None else None, device)
+    settings = _Settings(store.url, tuple(ckpts), tuple(run_ids), tuple(protocol_ids), max_steps, noise_seed,
+                         retry_errors, Path(video_dir) if video_dir is not None else None, device)
 
     def report(ev: RolloutEvent) -> None:
         summary.add(ev)
@@ -233,6 +246,21 @@ def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], t
     else:
         _run_in_processes(settings, todo, workers, report)
     return summary
+
+
+def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequence[dict]) -> None:
+    """UserError if a checkpoint's run already has rollouts under a protocol that conflicts with its new one."""
+    stored = None
+    for ckpt, fields in zip(checkpoints, protocols):
+        run = store.find_run(ckpt.label, ckpt.seed)
+        if run is None:
+            continue
+        stored = stored or store.protocol_fields()
+        for pid in sorted(store.run_protocols(run.id)):
+            diff = describe_differences(stored[pid], fields)
+            if diff:
+                raise UserError(f"{ckpt.label} seed {ckpt.seed} has rollouts under protocol {pid} and this sweep's "
+                                f"differs in {diff}: pass --allow-protocol-change to add rollouts under it anyway")
 
 
 class _Runner:
@@ -259,8 +287,6 @@ class _Runner:
         return self._policy
 
     def run(self, job: Job) -> None:
-        import torch
-
         from .rollout import run_trials
         from .video import VideoWriter, video_name
 
@@ -269,15 +295,12 @@ class _Runner:
         max_steps = self.s.max_steps or suite_max_steps(task.suite)
         for horizon, trials in job.trials:
             envs = self.pool.get(task, ckpt.camera_size, len(trials))
-            # Same noise for the same batch on a rerun: seed from the batch's identity.
-            torch.manual_seed(zlib.crc32(f"{ckpt.label}/{ckpt.seed}/{task.suite}/{task.task_id}/{horizon}/"
-                                         f"{trials}".encode()))
             videos = None if self.s.video_dir is None else {
                 k: VideoWriter(self.s.video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k,
                                                              horizon)) for k in trials}
             try:
-                run_trials(envs, policy, task, trials, horizon, max_steps, videos=videos,
-                           on_done=lambda r, h=horizon: self.store_result(job, h, r))
+                run_trials(envs, policy, task, trials, horizon, max_steps, noise_seed=self.s.noise_seed,
+                           videos=videos, on_done=lambda r, h=horizon: self.store_result(job, h, r))
             finally:  # interrupted: drop the unfinished videos (finished ones are already in place)
                 for v in (videos or {}).values():
                     v.abort()
@@ -288,7 +311,7 @@ class _Runner:
             self.s.run_ids[job.checkpoint], replace_error=self.s.retry_errors, suite=task.suite,
             task_id=task.task_id, task_name=task.name, horizon=horizon, trial=r.trial, init_state=r.trial,
             success=r.success, steps=r.steps, policy_calls=r.policy_calls, wall_seconds=r.wall_seconds,
-            error=r.error)
+            error=r.error, protocol_id=self.s.protocol_ids[job.checkpoint])
         self.emit(RolloutEvent(ckpt.label, ckpt.seed, task.suite, task.task_id, horizon, r.trial, r.success,
                                r.error, stored))
 
@@ -370,5 +393,5 @@ def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
         store.close()
 
 
-__all__ = ["Checkpoint", "Job", "RolloutEvent", "SweepSummary", "inspect_checkpoint", "parse_horizons",
+__all__ = ["Checkpoint", "Job", "RolloutEvent", "SweepSummary", "check_protocols", "inspect_checkpoint", "parse_horizons",
            "parse_shard", "pending", "plan", "prepare", "run_sweep", "shard"]

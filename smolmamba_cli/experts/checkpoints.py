@@ -85,7 +85,6 @@ def load_pretrained(directory, device: str = "cpu"):
 def _load(ckpt: Path, device: str):
     from lerobot.configs import PreTrainedConfig
     from lerobot.policies.factory import make_pre_post_processors
-    from safetensors import safe_open
 
     from ..policies.smolmamba import SmolMambaConfig, SmolMambaPolicy
 
@@ -104,9 +103,7 @@ def _load(ckpt: Path, device: str):
         policy = SmolMambaPolicy(config)
     model_file = ckpt / "model.safetensors"
     # Match each tensor's dtype to the saved one (e.g. a bf16 VLM), so loaded numerics equal trained ones.
-    with safe_open(str(model_file), framework="pt") as f:
-        saved = {k: f.get_slice(k).get_dtype() for k in f.keys()}
-    _match_dtypes(policy, saved)
+    _match_dtypes(policy, saved_dtypes(ckpt))
     SmolMambaPolicy._load_as_safetensor(policy, str(model_file), device, strict=True)
     policy.to(device)
     policy.eval()
@@ -122,10 +119,19 @@ def _load(ckpt: Path, device: str):
 _SAFETENSORS_DTYPES = {"F32": "float32", "F16": "float16", "BF16": "bfloat16", "F64": "float64"}
 
 
+def saved_dtypes(ckpt: Path) -> dict[str, str]:
+    """Tensor name -> torch dtype name of each floating tensor in model.safetensors (header only)."""
+    from safetensors import safe_open
+
+    with safe_open(str(ckpt / "model.safetensors"), framework="pt") as f:
+        saved = {k: f.get_slice(k).get_dtype() for k in f.keys()}
+    return {k: _SAFETENSORS_DTYPES[v] for k, v in saved.items() if v in _SAFETENSORS_DTYPES}
+
+
 def _match_dtypes(policy, saved: dict[str, str]) -> None:
     import torch
 
     for name, t in [*policy.named_parameters(), *policy.named_buffers()]:
-        want = _SAFETENSORS_DTYPES.get(saved.get(name, ""))
+        want = saved.get(name)
         if want is not None and t.is_floating_point() and str(t.dtype) != f"torch.{want}":
             t.data = t.data.to(getattr(torch, want))

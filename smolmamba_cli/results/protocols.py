@@ -13,6 +13,8 @@ import json
 # The fields that define a protocol, in display order (columns of the `protocols` table).
 PROTOCOL_FIELDS = ("versions", "max_steps", "settle_steps", "camera_size", "policy_dtype", "precision",
                    "noise_scheme", "noise_seed", "sim_check")
+# Dict fields of which each protocol holds only some keys (the suites it evaluated).
+PARTIAL_FIELDS = ("max_steps",)
 # Rollouts stored before protocols were recorded (or imported without one): every field unknown.
 UNKNOWN_FINGERPRINT = "unknown"
 
@@ -31,36 +33,42 @@ def fingerprint(fields: dict) -> str:
     return hashlib.sha256(canonical_json(fields).encode()).hexdigest()
 
 
-def differences(a: dict | None, b: dict | None) -> list[str]:
-    """The fields where two protocols differ; a nested dict (versions, max_steps) names its keys,
-    e.g. 'versions.mujoco'. None stands for the unknown protocol (every field differs)."""
+def differences(a: dict | None, b: dict | None) -> list[tuple[str, object, object]]:
+    """(field, value in a, value in b) where two protocols conflict; None stands for the unknown protocol.
+
+    Nested fields name their keys ('versions.mujoco'). `max_steps` holds the limits of the suites a sweep
+    evaluated, so only suites in both count: sweeping two suites one after the other is one protocol."""
     if a is None or b is None:
-        return [] if a is b else ["unknown protocol"]
+        return [] if a is b else [("protocol", "unknown" if a is None else "recorded",
+                                   "unknown" if b is None else "recorded")]
     out = []
     for f in PROTOCOL_FIELDS:
         x, y = a.get(f), b.get(f)
         if isinstance(x, dict) and isinstance(y, dict):
-            out += [f"{f}.{k}" for k in sorted(set(x) | set(y)) if x.get(k) != y.get(k)]
+            keys = set(x) & set(y) if f in PARTIAL_FIELDS else set(x) | set(y)
+            out += [(f"{f}.{k}", x.get(k), y.get(k)) for k in sorted(keys) if x.get(k) != y.get(k)]
         elif x != y:
-            out.append(f)
+            out.append((f, x, y))
     return out
 
 
 def describe_differences(a: dict | None, b: dict | None) -> str:
     """'versions.mujoco (3.3.2 vs 3.17.0), noise_seed (0 vs 1)': what a one-line error names."""
-    parts = []
-    for name in differences(a, b):
-        if "." in name:
-            field, key = name.split(".", 1)
-            x, y = (a or {}).get(field, {}).get(key), (b or {}).get(field, {}).get(key)
-        elif name in PROTOCOL_FIELDS:
-            x, y = a.get(name), b.get(name)
-        else:
-            parts.append(name)
-            continue
-        parts.append(f"{name} ({x} vs {y})")
-    return ", ".join(parts)
+    return ", ".join(f"{name} ({x} vs {y})" for name, x, y in differences(a, b))
 
 
-__all__ = ["PROTOCOL_FIELDS", "UNKNOWN_FINGERPRINT", "canonical_json", "describe_differences", "differences",
-           "fingerprint"]
+def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None:
+    """Why rollouts under these protocols must not be pooled (the first conflicting pair), or None.
+
+    Rollouts of the unknown protocol pool only with each other: nothing says they match a known one."""
+    ids = sorted(set(protocol_ids))
+    for i, a in enumerate(ids):
+        for b in ids[i + 1:]:
+            diff = describe_differences(fields[a], fields[b])
+            if diff:
+                return f"protocols {a} and {b} differ in {diff}"
+    return None
+
+
+__all__ = ["PARTIAL_FIELDS", "PROTOCOL_FIELDS", "UNKNOWN_FINGERPRINT", "canonical_json", "describe_differences", "differences",
+           "fingerprint", "pooling_conflict"]

@@ -1,0 +1,145 @@
+"""Common random numbers: noise and scenes depend only on the rollout's place in the grid, bit for bit."""
+
+import numpy as np
+import pytest
+import torch
+
+from smolmamba_cli.evaluation import libero_env, rollout
+from smolmamba_cli.evaluation.libero_env import EnvPool, Task
+from smolmamba_cli.evaluation.noise import chunk_noise, scene_seed
+from smolmamba_cli.evaluation.sweep import run_sweep
+from smolmamba_cli.results.store import Store
+from test_eval import FakeEnv, build_tiny_checkpoint
+
+KEY = dict(noise_seed=0, suite="libero_goal", task_id=0, init_state=3, horizon=25, step=2)
+
+
+def test_noise_is_a_function_of_its_key_only():
+    a = chunk_noise(**KEY, shape=(50, 32))
+    assert a.dtype == torch.float32 and a.shape == (50, 32)
+    torch.manual_seed(123)  # the global generator plays no part
+    assert torch.equal(chunk_noise(**KEY, shape=(50, 32)), a)
+    for change in ({"noise_seed": 1}, {"suite": "libero_10"}, {"task_id": 1}, {"init_state": 4}, {"horizon": 50},
+                   {"step": 3}):
+        assert not torch.equal(chunk_noise(**(KEY | change), shape=(50, 32)), a), change
+    assert scene_seed(0, "libero_goal", 0, 3) == scene_seed(0, "libero_goal", 0, 3) != scene_seed(1, "libero_goal", 0, 3)
+    assert 0 <= scene_seed(0, "libero_goal", 0, 3) < 2**32
+
+
+def test_b0_and_m1_draw_the_same_noise(tmp_path):
+    """The sampler noise reaches lerobot's sample_actions unchanged, and both experts take the same shape."""
+    from lerobot.policies.smolvla.modeling_smolvla import VLAFlowMatching
+
+    from smolmamba_cli import experts
+
+    shapes, seen = set(), []
+    real = VLAFlowMatching.sample_actions
+
+    def spy(self, *args, noise=None, **kwargs):
+        seen.append(noise.clone())
+        return real(self, *args, noise=noise, **kwargs)
+
+    VLAFlowMatching.sample_actions = spy
+    try:
+        for mixer in ("attention", "mamba"):
+            policy = rollout.ChunkPolicy(*experts.load_pretrained(build_tiny_checkpoint(tmp_path / mixer, mixer))[:3])
+            shapes.add(policy.noise_shape)
+            batch = {"observation.state": torch.zeros(1, 8), "task": ["x"],
+                     **{f"observation.images.{k}": torch.zeros(1, 3, 256, 256) for k in ("image", "image2")}}
+            noise = chunk_noise(**KEY, shape=policy.noise_shape)[None]
+            policy(batch, noise)
+    finally:
+        VLAFlowMatching.sample_actions = real
+    assert len(shapes) == 1 and len(seen) == 2 and torch.equal(seen[0], seen[1])
+    assert torch.equal(seen[0], chunk_noise(**KEY, shape=shapes.pop())[None])
+
+
+class NoiseRecorder:
+    """A fake policy that keeps each call's noise rows."""
+
+    chunk_size, noise_shape = 4, (4, 7)
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, batch, noise):
+        self.calls.append(noise.clone())
+        return np.zeros((len(batch), self.chunk_size, 7), np.float32)
+
+
+def test_an_episode_gets_its_own_noise_rows_in_any_batch(monkeypatch):
+    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
+    task = Task("libero_goal", 0, "t", "t")
+    batched, alone = NoiseRecorder(), NoiseRecorder()
+    rollout.run_trials([FakeEnv(), FakeEnv(), FakeEnv()], batched, task, [0, 1, 2], 2, max_steps=6)
+    rollout.run_trials([FakeEnv()], alone, task, [1], 2, max_steps=6)
+    assert len(batched.calls) == len(alone.calls) == 3
+    for step, (b, a) in enumerate(zip(batched.calls, alone.calls)):
+        assert torch.equal(b[1], a[0])
+        assert torch.equal(a[0], chunk_noise(0, "libero_goal", 0, 1, 2, step, (4, 7)))
+        assert not torch.equal(b[0], b[1])
+
+
+# ------------------------------------------------------------------- the real simulator, tiny policy, bit for bit
+
+TASK_ID, HORIZON, MAX_STEPS = 0, 2, 6  # libero_goal task 0 has a cabinet: a fixture placed at random on reset
+
+
+@pytest.fixture
+def recorded(monkeypatch):
+    """Per (horizon, trial) of each sweep: the actions executed and the fixtures' body positions at reset."""
+    env_cls = libero_env._libero_env_class()
+    real_reset, real_step = env_cls.reset_to, env_cls.step
+    log = {}
+
+    def reset_to(self, k, seed=None):
+        obs = real_reset(self, k, seed)
+        self.trial = k
+        log.setdefault("scenes", {})[k] = np.array(self._env.sim.model.body_pos)
+        return obs
+
+    def step(self, action):
+        log.setdefault("actions", {}).setdefault(self.trial, []).append(np.array(action))
+        return real_step(self, action)
+
+    monkeypatch.setattr(env_cls, "reset_to", reset_to)
+    monkeypatch.setattr(env_cls, "step", step)
+    return log
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_rollout_is_the_same_alone_in_a_batch_after_resume_and_in_a_shard(tmp_path, recorded):
+    ckpt = build_tiny_checkpoint(tmp_path / "m1", "mamba")
+    args = ([ckpt], ["libero_goal"])
+    pool = EnvPool()
+    try:
+        # A: trials 0 and 1 together, in one batch.
+        first = Store(tmp_path / "a.db")
+        run_sweep(first, *args, [TASK_ID], [HORIZON], trials=2, max_steps=MAX_STEPS, env_pool=pool)
+        a = {k: (recorded["actions"].pop(k), recorded["scenes"].pop(k)) for k in (0, 1)}
+        pool.close()  # fresh simulators, and other global generator states
+        torch.manual_seed(1234)
+        np.random.seed(99)
+        # B: a resumed sweep in shard 1 of 2 (task 1 is shard 2's); trial 0 at N=2 is stored already, so
+        # trial 1 runs alone, after a batch at N=1 on the same simulators.
+        second = Store(tmp_path / "b.db")
+        run_sweep(second, *args, [TASK_ID], [HORIZON], trials=1, max_steps=MAX_STEPS, env_pool=pool)
+        alone0 = recorded["actions"].pop(0), recorded["scenes"].pop(0)
+        recorded.clear()
+        summary = run_sweep(second, *args, [TASK_ID, 1], [1, HORIZON], trials=2, max_steps=MAX_STEPS,
+                            env_pool=pool, shard_spec=(1, 2))
+    finally:
+        pool.close()
+    assert (summary.total, summary.skipped, summary.ran) == (4, 1, 3)
+    actions, scene = recorded["actions"][1][-MAX_STEPS:], recorded["scenes"][1]  # the last reset of trial 1: N=2
+    assert len(actions) == len(a[1][0]) == MAX_STEPS
+    for step, (x, y) in enumerate(zip(actions, a[1][0])):
+        np.testing.assert_array_equal(x, y, err_msg=f"step {step}")
+    np.testing.assert_array_equal(scene, a[1][1])
+    np.testing.assert_array_equal(np.stack(alone0[0]), np.stack(a[0][0]))  # trial 0: alone vs in the batch
+    np.testing.assert_array_equal(alone0[1], a[0][1])
+    key = lambda r: (r.horizon, r.trial)  # noqa: E731
+    stored_a = {key(r): (r.success, r.steps, r.policy_calls) for r in first.records()}
+    stored_b = {key(r): (r.success, r.steps, r.policy_calls) for r in second.records()}
+    assert stored_b[(HORIZON, 1)] == stored_a[(HORIZON, 1)] and stored_b[(HORIZON, 0)] == stored_a[(HORIZON, 0)]

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 import torch
+from test_eval import FakeEnv, build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task
 from smolmamba_cli.evaluation.noise import chunk_noise, scene_seed
 from smolmamba_cli.evaluation.sweep import run_sweep
 from smolmamba_cli.results.store import Store
-from test_eval import FakeEnv, build_tiny_checkpoint
 
 KEY = dict(noise_seed=0, suite="libero_goal", task_id=0, init_state=3, horizon=25, step=2)
 
@@ -22,8 +22,9 @@ def test_noise_is_a_function_of_its_key_only():
     for change in ({"noise_seed": 1}, {"suite": "libero_10"}, {"task_id": 1}, {"init_state": 4}, {"horizon": 50},
                    {"step": 3}):
         assert not torch.equal(chunk_noise(**(KEY | change), shape=(50, 32)), a), change
-    assert scene_seed(0, "libero_goal", 0, 3) == scene_seed(0, "libero_goal", 0, 3) != scene_seed(1, "libero_goal", 0, 3)
-    assert 0 <= scene_seed(0, "libero_goal", 0, 3) < 2**32
+    seed = scene_seed(0, "libero_goal", 0, 3)
+    assert seed == scene_seed(0, "libero_goal", 0, 3) != scene_seed(1, "libero_goal", 0, 3)
+    assert 0 <= seed < 2**32
 
 
 def test_b0_and_m1_draw_the_same_noise(tmp_path):

@@ -4,8 +4,8 @@ import dataclasses
 import json
 
 import pytest
-
 from conftest import make_records
+
 from smolmamba_cli.results.csvio import export_records, import_csv
 from smolmamba_cli.results.protocols import PROTOCOL_FIELDS, canonical_json, describe_differences, fingerprint
 from smolmamba_cli.results.store import Store
@@ -115,10 +115,12 @@ def smva(*args):
 
 def test_stats_refuse_to_pool_protocols_and_select_one(tmp_path):
     db = stats_db(tmp_path / "a.db", {0: protocol(), 1: protocol(noise_seed=5)})
-    for cmd in (["stats"], ["export", "stats"], ["plot", "--out", str(tmp_path / "figs")]):
+    for cmd in (["stats"], ["export", "stats"], ["plot", "--out", str(tmp_path / "figs")],
+                ["report", "--out", str(tmp_path / "report")]):
         r = smva(*cmd, "--db", db)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (cmd, r.stderr)
         assert "protocols 2 and 3 differ in noise_seed (0 vs 5)" in r.stderr and "--protocol" in r.stderr
+    assert not (tmp_path / "figs").exists() and not (tmp_path / "report").exists()
     r = smva("stats", "--json", "--protocol", "3", "--db", db)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["suites"]["libero_goal"]["B0"]["1"]["mean"] == 50.0

@@ -54,23 +54,6 @@ def inference_options(bootstrap: str, interval: str, interaction: str | None, by
             "by_suite": by_suite, "per_task": per_task}
 
 
-def _select(store, protocol: int | None, **filters) -> list:
-    """The stored rollouts of the filters (and of `protocol`, if given); UserError if they come from
-    protocols that differ: those are never pooled."""
-    from ..errors import UserError
-    from ..results.protocols import pooling_conflict
-
-    protocols = store.protocol_fields()
-    if protocol is not None and protocol not in protocols:
-        raise UserError(f"no protocol {protocol} (known: {', '.join(map(str, protocols))})")
-    records = store.records(**filters, protocol=protocol)
-    conflict = pooling_conflict({r.protocol_id for r in records}, protocols)
-    if conflict:
-        raise UserError(f"the selected rollouts were made under different protocols ({conflict}): select one "
-                        f"with --protocol ID (see smva protocols)")
-    return records
-
-
 def _summarize(db, models, suites, horizons, protocol: int | None = None, **kwargs):
     """Load the selected rollouts (unknown names are errors; several protocols that differ too) and
     summarise them; print the warnings."""
@@ -95,7 +78,7 @@ def _summarize(db, models, suites, horizons, protocol: int | None = None, **kwar
         bad = [m for m in model_list if m not in known]
         if bad:
             raise UserError(f"unknown model(s) {', '.join(bad)} (known: {', '.join(sorted(known)) or 'none'})")
-    records = _select(store, protocol, models=model_list, suites=suite_list, horizons=horizon_list)
+    records = store.poolable_records(protocol, models=model_list, suites=suite_list, horizons=horizon_list)
     if not records:
         raise UserError("no rollouts match the selection" if models or suites or horizons or protocol is not None
                         else f"no rollouts of the four base suites in {store.url}")
@@ -129,7 +112,8 @@ def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples,
     # A perturbed suite needs its base suite's rollouts, selected or not.
     perturbations = registry_perturbations(wanted)
     wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
-    records = _select(store, protocol, models=model_list, suites=wanted, horizons=horizon_list) if wanted else []
+    records = (store.poolable_records(protocol, models=model_list, suites=wanted, horizons=horizon_list)
+               if wanted else [])
     if not records:
         raise UserError(f"no rollouts of the selected suites in {store.url}")
     rates = task_rates(records)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from .common import DbOption, JsonOption, console, open_store
 
+
 def protocol_rows(store) -> list[dict]:
     """One dict per protocol: id, fingerprint, rollouts, and its fields (None for the unknown protocol)."""
     counts, fields = store.protocol_counts(), store.protocol_fields()

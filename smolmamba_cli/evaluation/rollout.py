@@ -1,9 +1,10 @@
 """The trials of one task at one execution horizon N, run as a batch.
 
 All live episodes are observed together and the policy is called once per replanning step for the
-whole batch (it computes each episode on its own, see ChunkPolicy); each episode then executes the first N actions of its chunk (fewer if it ends). So every
-rollout has ceil(steps / N) policy calls. Each episode's scene and sampler noise come from its own key
-(see evaluation.noise), so its outcome does not depend on the rest of the batch. An exception from the simulator ends only its own rollout,
+whole batch (it computes each episode on its own, see ChunkPolicy); each episode then executes the
+first N actions of its chunk (fewer if it ends). So every rollout has ceil(steps / N) policy calls.
+Each episode's scene and sampler noise come from its own key (see evaluation.noise), so its outcome
+does not depend on the rest of the batch. An exception from the simulator ends only its own rollout,
 as an error result; exceptions from the policy are bugs and propagate.
 """
 

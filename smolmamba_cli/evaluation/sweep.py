@@ -393,5 +393,5 @@ def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
         store.close()
 
 
-__all__ = ["Checkpoint", "Job", "RolloutEvent", "SweepSummary", "check_protocols", "inspect_checkpoint", "parse_horizons",
-           "parse_shard", "pending", "plan", "prepare", "run_sweep", "shard"]
+__all__ = ["Checkpoint", "Job", "RolloutEvent", "SweepSummary", "check_protocols", "inspect_checkpoint",
+           "parse_horizons", "parse_shard", "pending", "plan", "prepare", "run_sweep", "shard"]

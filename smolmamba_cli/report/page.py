@@ -181,7 +181,7 @@ def build(opts: ReportOptions, out: Path) -> Report:
         if db.startswith("sqlite:///"):
             db = db.removeprefix("sqlite:///")  # what --db takes for a file
         runs = [r for r in store.runs() if not opts.models or r.label in opts.models]
-        records = store.records(models=opts.models)
+        records = store.poolable_records(models=opts.models)
         if not records:
             raise UserError(f"no rollouts in {db} to report" + (" for the selected models" if opts.models else ""))
         try:  # only now: a refused report leaves nothing behind

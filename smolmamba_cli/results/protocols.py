@@ -70,5 +70,5 @@ def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None
     return None
 
 
-__all__ = ["PARTIAL_FIELDS", "PROTOCOL_FIELDS", "UNKNOWN_FINGERPRINT", "canonical_json", "describe_differences", "differences",
-           "fingerprint", "pooling_conflict"]
+__all__ = ["PARTIAL_FIELDS", "PROTOCOL_FIELDS", "UNKNOWN_FINGERPRINT", "canonical_json", "describe_differences",
+           "differences", "fingerprint", "pooling_conflict"]

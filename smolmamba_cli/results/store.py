@@ -21,7 +21,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from ..errors import UserError
-from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint
+from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict
 from .schema import Info, ProbeError, Protocol, Rollout, Run, utcnow
 
 DEFAULT_DB = "results.db"
@@ -455,6 +455,19 @@ class Store:
         """Every suite with a stored rollout."""
         with self.transaction() as s:
             return list(s.scalars(select(Rollout.suite).distinct().order_by(Rollout.suite)))
+
+    def poolable_records(self, protocol: int | None = None, **filters) -> list[RolloutRecord]:
+        """records(**filters) of `protocol` (all if None); StoreError if they come from protocols that
+        differ, naming them: such rollouts are never pooled into one statistic."""
+        protocols = self.protocol_fields()
+        if protocol is not None and protocol not in protocols:
+            raise StoreError(f"no protocol {protocol} (known: {', '.join(map(str, protocols))})")
+        records = self.records(**filters, protocol=protocol)
+        conflict = pooling_conflict({r.protocol_id for r in records}, protocols)
+        if conflict:
+            raise StoreError(f"the selected rollouts were made under different protocols ({conflict}): select one "
+                             f"with --protocol ID (see smva protocols)")
+        return records
 
     def task_names(self) -> dict[tuple[str, int], str]:
         """(suite, task_id) -> the task's instruction, for tasks whose rollouts recorded one."""

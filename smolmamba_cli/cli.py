@@ -6,8 +6,22 @@ import sys
 
 import typer
 
-from .commands import analysis, common, data, db, eval, params, power, probe, protocols, quickstart, report, suites
-from .commands import train
+from .commands import (
+    analysis,
+    common,
+    data,
+    db,
+    doctor,
+    eval,
+    params,
+    power,
+    probe,
+    protocols,
+    quickstart,
+    report,
+    suites,
+    train,
+)
 
 app = typer.Typer(
     name="smva",
@@ -17,7 +31,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for module in (quickstart, train, eval, suites, analysis, power, probe, report, params, protocols, data, db):
+for module in (quickstart, train, eval, doctor, suites, analysis, power, probe, report, params, protocols, data, db):
     module.register(app)
 
 

@@ -11,6 +11,12 @@ from pathlib import Path
 from .errors import UserError
 
 
+def cache_root() -> Path:
+    """smva's cache: `$SMVA_CACHE`, else ~/.cache/smva (backbones, the tiny dataset, simulator verdicts)."""
+    env = os.environ.get("SMVA_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "smva"
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     """A temporary path beside `path` that replaces it only if the block succeeds."""

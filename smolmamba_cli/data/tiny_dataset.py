@@ -39,9 +39,9 @@ LAYOUTS = {
 
 
 def default_tiny_dataset_dir() -> Path:
-    from ..experts.tiny_backbone import _cache_root
+    from ..fileio import cache_root
 
-    return _cache_root() / f"tiny-libero-v{VERSION}"
+    return cache_root() / f"tiny-libero-v{VERSION}"
 
 
 def features(layout: str = "lerobot", camera_size: tuple[int, int] = CAMERA_SIZE) -> dict:

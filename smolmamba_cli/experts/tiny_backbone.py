@@ -22,6 +22,8 @@ import tempfile
 from importlib.resources import files
 from pathlib import Path
 
+from ..fileio import cache_root
+
 REQUIRED_FILES = ("config.json", "processor_config.json", "tokenizer.json", "tokenizer_config.json")
 
 ARCHS = ("tiny", "smolvlm2_500m")
@@ -109,19 +111,14 @@ TINY_CONFIG = {
 }
 
 
-def _cache_root() -> Path:
-    env = os.environ.get("SMVA_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "smva"
-
-
 def default_tiny_dir() -> Path:
     """Where the tiny backbone lives by default: `$SMVA_CACHE/tiny-smolvlm2` or `~/.cache/smva/...`."""
-    return _cache_root() / "tiny-smolvlm2"
+    return cache_root() / "tiny-smolvlm2"
 
 
 def default_paper_arch_dir() -> Path:
     """Where the SmolVLM2-500M architecture stand-in (random weights, stand-in tokenizer) lives."""
-    return _cache_root() / "smolvlm2-500m-arch"
+    return cache_root() / "smolvlm2-500m-arch"
 
 
 def arch_spec(arch: str) -> dict:

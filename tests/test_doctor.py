@@ -1,0 +1,149 @@
+"""`smva doctor` and the simulator gate: pins, rendering, image orientation, settled poses against the
+shipped reference (drift found on a deliberately perturbed copy of it), the cached verdict."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from smolmamba_cli.errors import UserError
+from smolmamba_cli.evaluation import doctor, sim_check, sim_gate, stack
+from smolmamba_cli.evaluation.settle import Pose
+
+SMVA = str(Path(sys.executable).with_name("smva"))
+ROOT = Path(__file__).resolve().parents[1]
+BOWL = ("libero_spatial", 5, 0, "akita_black_bowl_1_main")  # slides off its ramekin under mujoco 3.17.0
+
+
+def test_pins_are_the_constraints():
+    pins = dict(line.strip().split("==") for line in (ROOT / "constraints.txt").read_text().splitlines()
+                if "==" in line)
+    assert {p: pins[p] for p in stack.PINNED} == stack.PINNED
+
+
+def test_versions_check_names_each_mismatch():
+    found = {**stack.versions(), "mujoco": "3.17.0", "torch": "2.11.0+cu130", "robosuite": None}
+    check = doctor.check_versions(found)
+    assert check.status == "fail"
+    assert "mujoco 3.17.0 (pinned 3.3.2)" in check.detail and "robosuite not installed" in check.detail
+    assert "torch" not in check.detail  # a local build tag is the pinned release
+    assert doctor.check_versions().status == "ok"  # this machine runs the pins
+
+
+def test_rendering_works_here_and_says_what_to_install():
+    assert doctor.probe_backend("egl") is None and doctor.probe_backend("osmesa") is None  # real probes
+    assert doctor.check_rendering().status == "ok"
+    failed = doctor.check_rendering(probe=lambda b: f"{b} library not found")
+    assert failed.status == "fail"
+    assert "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri" in failed.detail
+    assert "apt-get install libosmesa6" in failed.detail
+    only_osmesa = doctor.check_rendering(probe=lambda b: None if b == "osmesa" else "no EGL display")
+    assert os.environ["MUJOCO_GL"] == "egl" and only_osmesa.status == "warn"
+    assert "set MUJOCO_GL=osmesa" in only_osmesa.detail
+
+
+def test_reference_table_covers_four_suites_times_ten_init_states():
+    ref, meta = sim_check.load_reference()
+    assert {s: len(t) for s, t in ref.items()} == {"libero_spatial": 10, "libero_object": 10, "libero_goal": 10,
+                                                  "libero_10": 10}
+    assert all(set(states) == set(range(10)) for tasks in ref.values() for states in tasks.values())
+    assert meta["stack"]["mujoco"] == stack.PINNED["mujoco"] and meta["settle_steps"] == 10
+    suite, task, k, body = BOWL
+    bowl = ref[suite][task][k][body]
+    assert abs(bowl.pos[0] - -0.2114) < 1e-3 and abs(bowl.pos[2] - 0.9344) < 1e-3  # seated on the ramekin
+
+
+def _shifted(ref, dx: float, where=BOWL):
+    suite, task, k, body = where
+    p = ref[suite][task][k][body]
+    ref[suite][task][k][body] = Pose((p.pos[0] + dx, *p.pos[1:]), p.quat)
+    return ref
+
+
+def test_compare_names_what_moved_and_by_how_much():
+    ref, _ = sim_check.load_reference()
+    suite, task, k, body = BOWL
+    measured = {suite: {task: {k: dict(ref[suite][task][k])}}}
+    assert sim_check.compare(ref, measured) == []
+    (d,) = sim_check.compare(_shifted(ref, 0.048), measured)
+    assert (d.suite, d.task_id, d.init_state, d.body) == BOWL and d.mm == pytest.approx(48.0) and d.deg == 0
+    assert doctor.summarize([d]) == f"libero_spatial 5 (init 0: {body} 48.0 mm, 0.0 deg)"
+    assert sim_check.compare(ref, measured, tol_mm=50) == []
+    del measured[suite][task][k][body]
+    assert [(x.body, x.mm) for x in sim_check.compare(ref, measured)] == [(body, None)]
+
+
+@pytest.fixture(scope="module")
+def perturbed_reference(tmp_path_factory):
+    """The shipped table with the bowl of libero_spatial 5 moved 48 mm, as mujoco 3.17.0 moves it."""
+    ref, meta = sim_check.load_reference()
+    path = tmp_path_factory.mktemp("ref") / "perturbed.json"
+    path.write_text(json.dumps({**meta, "scenes": sim_check.to_json(_shifted(ref, 0.048))}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """One verdict cache for the gate tests: the second reuses the first one's verdicts."""
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_gate_caches_its_verdict_and_refuses_drift(cache, monkeypatch, perturbed_reference):
+    monkeypatch.setenv("SMVA_CACHE", str(cache))
+    first = sim_gate.quick_verdict()  # settles the quick scenes in the simulator
+    assert first.ok and not first.cached and first.summary == ""
+    assert sim_gate.gate(allow_drift=False) == sim_gate.PASS
+
+    def no_simulator(*a, **k):
+        raise AssertionError("the cached verdict should have been used")
+
+    with monkeypatch.context() as m:
+        m.setattr(sim_check, "measure", no_simulator)
+        again = sim_gate.quick_verdict()
+    assert again.cached and again.ok and again.fingerprint == first.fingerprint
+
+    with pytest.raises(UserError, match="moves LIBERO's objects .* libero_spatial 5 .*akita_black_bowl_1_main "
+                                        r"48\.0 mm.*--allow-sim-drift"):
+        sim_gate.gate(allow_drift=False, reference=perturbed_reference)
+    allowed = sim_gate.gate(allow_drift=True, reference=perturbed_reference)  # cached: no second settle
+    assert allowed.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")
+    assert len(list((cache / "sim-check").glob("*.json"))) == 2
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_doctor_quick_passes_on_the_pinned_stack(tmp_path):
+    proc = subprocess.run([SMVA, "doctor", "--quick", "--json"], capture_output=True, text=True,
+                          env={**os.environ, "SMVA_CACHE": str(tmp_path)})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["ok"] and report["mode"] == "quick"
+    checks = {c["name"]: c for c in report["checks"]}
+    assert [c["status"] for c in checks.values()] == ["ok"] * 4, checks
+    assert checks["physics"]["data"]["scenes"] == len(sim_check.QUICK_SCENES)
+    orient = checks["orientation"]["data"]
+    assert orient["bottom_depth_m"] < orient["top_depth_m"]  # the near table at the bottom, as trained
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_doctor_exits_1_and_names_the_drifting_task(perturbed_reference):
+    proc = subprocess.run([SMVA, "doctor", "--quick", "--checks", "physics", "--reference", str(perturbed_reference)],
+                          capture_output=True, text=True, env={**os.environ, "COLUMNS": "300"})
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "fail" in proc.stdout and "1 task(s) drift: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm" \
+        in proc.stdout, proc.stdout
+
+
+def test_doctor_refuses_a_bad_reference(tmp_path):
+    (tmp_path / "bad.json").write_text("{")
+    proc = subprocess.run([SMVA, "doctor", "--quick", "--reference", str(tmp_path / "bad.json")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "is not valid JSON" in proc.stderr, proc.stderr
+    proc = subprocess.run([SMVA, "doctor", "--checks", "physics,gpu"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "unknown check(s) gpu" in proc.stderr, proc.stderr

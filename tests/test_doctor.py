@@ -147,3 +147,33 @@ def test_doctor_refuses_a_bad_reference(tmp_path):
     assert proc.returncode == 2 and "is not valid JSON" in proc.stderr, proc.stderr
     proc = subprocess.run([SMVA, "doctor", "--checks", "physics,gpu"], capture_output=True, text=True)
     assert proc.returncode == 2 and "unknown check(s) gpu" in proc.stderr, proc.stderr
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, perturbed_reference, tmp_path, capsys):
+    from test_eval import build_tiny_checkpoint
+
+    from smolmamba_cli.cli import main
+    from smolmamba_cli.results.store import Store
+
+    monkeypatch.setenv("SMVA_CACHE", str(cache))  # the verdicts of the test above: no settling here
+    monkeypatch.setattr(sim_check, "REFERENCE_PATH", perturbed_reference)  # as if the simulator drifted
+    ckpt = build_tiny_checkpoint(tmp_path / "b0", "attention", seed=0)
+    db = tmp_path / "r.db"
+    argv = ["smva", "eval", "--checkpoint", str(ckpt), "--suite", "libero_object", "--tasks", "0", "--trials", "1",
+            "--horizon", "1", "--max-steps", "2", "--db", str(db)]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as exc:
+        main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--allow-sim-drift" in err and "libero_spatial 5" in err and not db.exists()
+
+    monkeypatch.setattr(sys, "argv", [*argv, "--allow-sim-drift"])
+    with pytest.raises(SystemExit) as exc:
+        main()
+    assert exc.value.code == 0, capsys.readouterr().err
+    store = Store(db)
+    (rollout,) = store.records()
+    verdict = store.protocol_fields()[rollout.protocol_id]["sim_check"]
+    assert verdict.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")

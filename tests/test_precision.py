@@ -162,3 +162,19 @@ def test_unknown_precision_and_description():
     assert precision.describe("lerobot", {"trainable": {"bfloat16": 75_000_000, "float32": 1_234}}) == \
         "lerobot (trainable bfloat16 75.0M, float32 1,234)"
     assert precision.describe(None, None) == ""
+
+
+def test_eval_records_the_dtypes_it_runs_in(pretrained_backbone, tmp_path):
+    """The protocol's policy_dtype (read from the saved tensors before loading) is what the loaded policy
+    computes in: a lerobot-precision B0 with a bf16 expert loads as bf16 + fp32, with every dtype kept."""
+    from smolmamba_cli.evaluation.protocol import EVAL_PRECISION, policy_dtype
+
+    config = _config(pretrained_backbone)
+    policy = experts.make_policy(config, "cpu")
+    pre, post = experts.make_processors(config, {})
+    ckpt = experts.save_pretrained(tmp_path / "ckpt", policy, pre, post, {"label": "B0", "seed": 0})
+    loaded, *_ = experts.load_pretrained(ckpt, "cpu")
+    dtypes = {str(p.dtype).removeprefix("torch.") for p in loaded.parameters()}
+    assert dtypes == {"bfloat16", "float32"} and policy_dtype(ckpt) == "bfloat16+float32"
+    assert precision.param_dtypes(loaded) == precision.param_dtypes(policy)
+    assert EVAL_PRECISION == "saved-dtypes"

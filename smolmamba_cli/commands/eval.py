@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from .common import DbOption, console, csv_list, open_store
+from .common import DbOption, console, csv_list, err_console, open_store
 
 TasksOption = Annotated[str | None, typer.Option("--tasks", help="Task ids of each suite, e.g. 0-9 or 0,3,5 "
                                                  "(default: all).")]
@@ -20,6 +20,9 @@ NoiseSeedOption = Annotated[int, typer.Option("--noise-seed", help="Seed of the 
                                               "policy call's sampler noise and each reset's scene come from "
                                               "(suite, task, init state[, horizon, replanning step]) and this seed, "
                                               "never from the model or the batch; part of the protocol.")]
+AllowDriftOption = Annotated[bool, typer.Option("--allow-sim-drift", help="Evaluate even if the simulator "
+                                                "check finds LIBERO's objects away from the reference scenes "
+                                                "(see smva doctor); the verdict is recorded in the protocol.")]
 AllowProtocolOption = Annotated[bool, typer.Option("--allow-protocol-change", help="Add rollouts to a run that "
                                                    "already has rollouts under another protocol (versions, step "
                                                    "limits, noise seed, ...); stats then needs --protocol.")]
@@ -36,10 +39,10 @@ def register(app: typer.Typer) -> None:
                  video: Annotated[Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent "
                                                             "view | wrist) to this directory.")] = None,
                  noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
-                 db: DbOption = None):
+                 allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
         """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
         _sweep(db, [str(checkpoint)], suite, tasks, str(horizon), trials, max_steps, video_dir=video,
-               noise_seed=noise_seed, allow_protocol_change=allow_protocol_change)
+               noise_seed=noise_seed, allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
 
     @app.command("sweep")
     def sweep_cmd(checkpoints: Annotated[str, typer.Option("--checkpoints", help="Checkpoint directories, "
@@ -57,18 +60,20 @@ def register(app: typer.Typer) -> None:
                   retry_errors: Annotated[bool, typer.Option("--retry-errors", help="Rerun rollouts stored "
                                                              "with a simulator error.")] = False,
                   noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
-                  db: DbOption = None):
+                  allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
         """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
         _sweep(db, csv_list(checkpoints), suites, tasks, horizons, trials, max_steps, shard=shard,
                workers=workers, retry_errors=retry_errors, noise_seed=noise_seed,
-               allow_protocol_change=allow_protocol_change)
+               allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
 
 
 def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard=None, workers=1,
-           retry_errors=False, video_dir=None, noise_seed=0, allow_protocol_change=False) -> None:
+           retry_errors=False, video_dir=None, noise_seed=0, allow_protocol_change=False,
+           allow_sim_drift=False) -> None:
     from ..errors import UserError
     from ..evaluation.libero_env import parse_ids
     from ..evaluation.suites import parse_suites
+    from ..evaluation.sim_gate import PASS, gate
     from ..evaluation.sweep import parse_horizons, parse_shard, prepare, run_sweep
 
     suite_list, task_ids = parse_suites(suites), parse_ids(tasks, "task")
@@ -76,9 +81,12 @@ def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard
     if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
         raise UserError(f"--video {video_dir} is not a directory")
     prepare(checkpoints, suite_list, task_ids, horizon_list, trials, max_steps, workers)  # before the database is touched
+    verdict = gate(allow_sim_drift, notify=lambda m: err_console.print(m, highlight=False))  # also before it
+    if verdict != PASS:
+        err_console.print(f"[yellow]warning:[/] simulator {verdict}", highlight=False)
     with SweepDisplay() as display:
         summary = run_sweep(open_store(db), checkpoints, suite_list, task_ids, horizon_list, trials, max_steps,
-                            noise_seed=noise_seed, allow_protocol_change=allow_protocol_change,
+                            noise_seed=noise_seed, allow_protocol_change=allow_protocol_change, sim_check=verdict,
                             shard_spec=shard_spec, workers=workers, retry_errors=retry_errors,
                             video_dir=video_dir, on_start=display.start, on_rollout=display.rollout)
     console.print(f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "

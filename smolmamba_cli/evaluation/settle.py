@@ -65,9 +65,9 @@ class PhysicsEnv:
 
 
 def _task_record(task: Task):
-    from .libero_env import _benchmark
+    from .suites import load_benchmark
 
-    return _benchmark(task.suite).get_task(task.task_id)
+    return load_benchmark(task.suite).get_task(task.task_id)
 
 
 def movable_poses(sim) -> dict[str, Pose]:

@@ -61,10 +61,10 @@ def measure(scenes: Iterable[tuple[Task, list[int]]],
 
 def plan(full: bool) -> list[tuple[Task, list[int]]]:
     """What the check settles: every task x init states 0-9, or the quick scenes."""
-    from ..results.schema import SUITES
+    from .suites import BASE_SUITES
 
     if full:
-        return [(t, list(REFERENCE_INIT_STATES)) for s in SUITES for t in suite_tasks(s)]
+        return [(t, list(REFERENCE_INIT_STATES)) for s in BASE_SUITES for t in suite_tasks(s)]
     return [(suite_tasks(s, [i])[0], [k]) for s, i, k in QUICK_SCENES]
 
 

@@ -36,11 +36,13 @@ def fingerprint(reference: Path, tol_mm: float, tol_deg: float) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def quick_verdict(reference: Path = sim_check.REFERENCE_PATH, tol_mm: float = sim_check.TOL_MM,
-                  tol_deg: float = sim_check.TOL_DEG) -> Verdict:
-    """The quick physics check's verdict for this stack: from the cache, or measured and cached."""
+def quick_verdict(reference: Path | None = None, tol_mm: float = sim_check.TOL_MM,
+                  tol_deg: float = sim_check.TOL_DEG, notify=None) -> Verdict:
+    """The quick physics check's verdict for this stack (default reference: the shipped table): from the
+    cache, or measured and cached; `notify(message)` is told before a measurement."""
     from .doctor import summarize
 
+    reference = reference or sim_check.REFERENCE_PATH
     if not Path(reference).is_file():
         raise UserError(f"no reference pose table at {reference}")
     fp = fingerprint(reference, tol_mm, tol_deg)
@@ -50,6 +52,8 @@ def quick_verdict(reference: Path = sim_check.REFERENCE_PATH, tol_mm: float = si
         return Verdict(bool(doc["ok"]), str(doc["summary"]), fp, cached=True)
     except (OSError, ValueError, KeyError):
         pass  # not cached yet (or unreadable): measure
+    if notify:
+        notify(f"checking the simulator: settling {len(sim_check.QUICK_SCENES)} LIBERO scenes (once per stack)")
     ref, _ = sim_check.load_reference(reference)
     drifts = sim_check.compare(ref, sim_check.measure(sim_check.plan(full=False)), tol_mm, tol_deg)
     verdict = Verdict(not drifts, summarize(drifts), fp, cached=False)
@@ -59,9 +63,9 @@ def quick_verdict(reference: Path = sim_check.REFERENCE_PATH, tol_mm: float = si
     return verdict
 
 
-def gate(allow_drift: bool, reference: Path = sim_check.REFERENCE_PATH) -> str:
+def gate(allow_drift: bool, reference: Path | None = None, notify=None) -> str:
     """The protocol's sim-check verdict; UserError on drift unless `allow_drift`."""
-    v = quick_verdict(reference)
+    v = quick_verdict(reference, notify=notify)
     if v.ok:
         return PASS
     if not allow_drift:

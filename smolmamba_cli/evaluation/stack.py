@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import importlib.metadata
 import json
 import platform
 
@@ -17,23 +16,14 @@ PINNED = {
     "lerobot": "0.6.1",
     "torch": "2.11.0",
 }
-# Also part of the fingerprint: they change numbers, but other releases are not known to be wrong.
-RECORDED = ("numpy", "transformers")
-
-
-def installed(package: str) -> str | None:
-    try:
-        return importlib.metadata.version(package)
-    except importlib.metadata.PackageNotFoundError:
-        return None
 
 
 def versions() -> dict[str, str | None]:
-    """Installed versions of the pinned and recorded packages, plus the Python and machine they run on."""
-    out = {p: installed(p) for p in (*PINNED, *RECORDED)}
-    out["python"] = platform.python_version()
-    out["machine"] = f"{platform.system()}-{platform.machine()}"
-    return out
+    """The protocol's package versions (evaluation.protocol.PACKAGES), plus the Python and machine."""
+    from .protocol import package_versions
+
+    return {**package_versions(), "python": platform.python_version(),
+            "machine": f"{platform.system()}-{platform.machine()}"}
 
 
 def mismatches(found: dict[str, str | None]) -> dict[str, tuple[str, str | None]]:

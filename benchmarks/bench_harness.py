@@ -27,6 +27,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
+from smolmamba_cli import experts  # noqa: E402
 from smolmamba_cli.evaluation import sweep  # noqa: E402
 from smolmamba_cli.evaluation.libero_env import CAMERAS, EnvPool, suite_tasks  # noqa: E402
 from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials  # noqa: E402
@@ -59,12 +60,12 @@ def main() -> None:
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    from test_eval import build_tiny_checkpoint
+    from conftest import build_tiny_checkpoint
 
     task = suite_tasks(args.suite, [args.task])[0]
     work = Path(tempfile.mkdtemp(prefix="smva-bench-"))
     ckpt = build_tiny_checkpoint(work / "ckpt", "mamba")
-    size = sweep.inspect_checkpoint(ckpt).camera_size
+    size = experts.inspect_checkpoint(ckpt).camera_size
     trials, steps = list(range(args.trials)), args.steps
     pool = EnvPool()
     t0 = time.perf_counter()

@@ -1,4 +1,4 @@
-"""The `smva` command: a thin layer over the library; each group lives in smolmamba_cli.commands."""
+"""The `smva` command: registers the command functions of smolmamba_cli.commands (a thin layer over the library)."""
 
 from __future__ import annotations
 
@@ -6,22 +6,8 @@ import sys
 
 import typer
 
-from .commands import (
-    analysis,
-    common,
-    data,
-    db,
-    doctor,
-    eval,
-    params,
-    power,
-    probe,
-    protocols,
-    quickstart,
-    report,
-    suites,
-    train,
-)
+from .commands import (analysis, common, data, db, doctor, eval, params, power, probe, protocols, quickstart, report,
+                       suites, train)
 
 app = typer.Typer(
     name="smva",
@@ -31,8 +17,33 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-for module in (quickstart, train, eval, doctor, suites, analysis, power, probe, report, params, protocols, data, db):
-    module.register(app)
+app.command("quickstart")(quickstart.quickstart_cmd)
+app.command("train")(train.train_cmd)
+app.command("runs")(train.runs_cmd)
+app.command("eval")(eval.eval_cmd)
+app.command("sweep")(eval.sweep_cmd)
+app.command("doctor")(doctor.doctor_cmd)
+app.command("suites")(suites.suites_cmd)
+app.command("stats")(analysis.stats_cmd)
+app.command("plot")(analysis.plot_cmd)
+app.command("power")(power.power_cmd)
+app.command("probe", help=probe.PROBE_HELP)(probe.probe_cmd)
+app.command("report")(report.report_cmd)
+app.command("params")(params.params_cmd)
+app.command("protocols")(protocols.protocols_cmd)
+
+import_app = typer.Typer(help=data.IMPORT_HELP, no_args_is_help=True)
+import_app.command("csv")(data.import_csv_cmd)
+app.add_typer(import_app, name="import")
+export_app = typer.Typer(help=data.EXPORT_HELP, no_args_is_help=True)
+export_app.command("rollouts")(data.export_rollouts_cmd)
+export_app.command("csv")(data.export_csv_cmd)
+export_app.command("stats")(data.export_stats_cmd)
+app.add_typer(export_app, name="export")
+db_app = typer.Typer(help=db.DB_HELP, no_args_is_help=True)
+db_app.command("upgrade")(db.upgrade_cmd)
+db_app.command("current")(db.current_cmd)
+app.add_typer(db_app, name="db")
 
 
 def main() -> None:

@@ -37,3 +37,11 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
 def atomic_text(path: str | os.PathLike) -> Iterator:
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="") as f:
         yield f
+
+
+def save_figure(fig, path: str | os.PathLike, dpi: int) -> Path:
+    """A matplotlib Figure as a PNG at `path`, written whole (atomically); returns the path."""
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
+    return path

@@ -10,13 +10,16 @@ import glob
 import pwd
 import shutil
 import socket
+import struct
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from smolmamba_cli.results.store import RolloutRecord
+from smolmamba_cli.results.records import RolloutRecord
 
 
 def _free_port() -> int:
@@ -74,3 +77,100 @@ def db_of(tmp_path_factory):
         return str(path)
 
     return make
+
+
+def smva(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    """`smva ARGS` in a fresh interpreter, through main(), which turns a UserError into one line and exit 2."""
+    return subprocess.run([sys.executable, "-m", "smolmamba_cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=120)
+
+
+# --- a hand-made grid of outcomes (test_stats works its statistics out by hand) ----------------------------
+
+TRIALS = 4
+# Successes out of TRIALS: (model, seed, suite, task_id) -> {horizon: successes}.
+HAND_TABLE = {
+    ("B0", 0, "libero_spatial", 0): {1: 4, 50: 2},
+    ("B0", 0, "libero_spatial", 1): {1: 3, 50: 1},
+    ("B0", 0, "libero_goal", 0): {1: 4, 50: 3},
+    ("B0", 0, "libero_goal", 1): {1: 2, 50: 0},
+    ("B0", 1, "libero_spatial", 0): {1: 3, 50: 2},
+    ("B0", 1, "libero_spatial", 1): {1: 3, 50: 2},
+    ("B0", 1, "libero_goal", 0): {1: 4, 50: 2},
+    ("B0", 1, "libero_goal", 1): {1: 3, 50: 1},
+    ("M1", 0, "libero_spatial", 0): {1: 4, 50: 3},
+    ("M1", 0, "libero_spatial", 1): {1: 3, 50: 2},
+    ("M1", 0, "libero_goal", 0): {1: 4, 50: 4},
+    ("M1", 0, "libero_goal", 1): {1: 2, 50: 1},
+    ("M1", 1, "libero_spatial", 0): {1: 4, 50: 3},
+    ("M1", 1, "libero_spatial", 1): {1: 2, 50: 2},
+    ("M1", 1, "libero_goal", 0): {1: 3, 50: 3},
+    ("M1", 1, "libero_goal", 1): {1: 3, 50: 2},
+}
+
+
+def hand_records(table=HAND_TABLE, trials=TRIALS) -> list[RolloutRecord]:
+    return [RolloutRecord(model, seed, suite, task, h, trial, trial < wins)
+            for (model, seed, suite, task), by_h in table.items() for h, wins in by_h.items()
+            for trial in range(trials)]
+
+
+# --- files --------------------------------------------------------------------------------------------------
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(path) -> tuple[int, int]:
+    """(width, height) of a whole PNG file (its signature, header and end chunk checked)."""
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE and data[12:16] == b"IHDR" and data[-8:-4] == b"IEND"
+    return struct.unpack(">II", data[16:24])
+
+
+# --- models and datasets ------------------------------------------------------------------------------------
+
+
+def build_tiny_checkpoint(path: Path, mixer: str = "mamba", seed: int = 0) -> Path:
+    """A random tiny B0/M1 saved the way `smva train` saves, with made-up normalization stats."""
+    import torch
+
+    from smolmamba_cli import experts
+
+    torch.manual_seed(seed)
+    config = experts.make_config(mixer, preset="tiny")
+    stats = {"observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
+             "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.3)}}
+    pre, post = experts.make_processors(config, stats)
+    return experts.save_pretrained(path, experts.make_policy(config), pre, post, {"seed": seed})
+
+
+@pytest.fixture(scope="session")
+def tiny_root():
+    """The simulator-recorded tiny dataset (cached across sessions in the smva cache)."""
+    from smolmamba_cli.data.tiny_dataset import build_tiny_dataset
+
+    return build_tiny_dataset()
+
+
+@pytest.fixture(scope="session")
+def tiny_config():
+    from smolmamba_cli import experts
+
+    return experts.make_config("attention", "tiny", device="cpu")
+
+
+def write_stateless_dataset(root: Path) -> Path:
+    """A 3-frame LeRobot dataset shaped like the tiny one but without observation.state."""
+    from lerobot.datasets import LeRobotDataset
+
+    from smolmamba_cli.data.datasets import ACTION, IMAGE, IMAGE2, STATE
+    from smolmamba_cli.data.tiny_dataset import FPS, features
+
+    feats = {k: v for k, v in features("lerobot").items() if k != STATE}
+    ds = LeRobotDataset.create("local/nostate", fps=FPS, features=feats, root=root, use_videos=True)
+    for _ in range(3):
+        ds.add_frame({IMAGE: np.zeros((64, 64, 3), np.uint8), IMAGE2: np.zeros((64, 64, 3), np.uint8),
+                      ACTION: np.zeros(7, np.float32), "task": "open the middle drawer of the cabinet"})
+    ds.save_episode()
+    ds.finalize()
+    return root

@@ -1,22 +1,15 @@
 """`smva import csv` / `smva export csv`: validation, all-or-nothing, round trip."""
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from conftest import make_records
+from conftest import make_records, smva
 from smolmamba_cli.results.csvio import ImportErrors, import_csv, read_records, write_csv
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import Store
 
-SMVA = [sys.executable, "-m", "smolmamba_cli"]
 HEADER = "model,seed,suite,task_id,horizon,trial,success\n"
-
-
-def smva(*args, cwd=None):
-    return subprocess.run([*SMVA, *args], capture_output=True, text=True, cwd=cwd)
 
 
 def write(path: Path, body: str, header: str = HEADER) -> Path:

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
+from conftest import write_stateless_dataset
 
-from smolmamba_cli import experts
 from smolmamba_cli.data.datasets import (
     ACTION,
     IMAGE,
@@ -18,17 +18,6 @@ from smolmamba_cli.data.datasets import (
 )
 from smolmamba_cli.data.tiny_dataset import EPISODES, FPS, FRAMES_PER_EPISODE, build_tiny_dataset, features
 from smolmamba_cli.errors import UserError
-
-
-@pytest.fixture(scope="session")
-def tiny_root():
-    """The simulator-recorded tiny dataset (cached across sessions in the smva cache)."""
-    return build_tiny_dataset()
-
-
-@pytest.fixture(scope="session")
-def tiny_config():
-    return experts.make_config("attention", "tiny", device="cpu")
 
 
 def test_sources(tmp_path):
@@ -102,14 +91,6 @@ def test_physical_intelligence_keys_map_onto_the_policy(tiny_root, tiny_config, 
 
 
 def test_dataset_without_state_is_refused(tmp_path):
-    from lerobot.datasets import LeRobotDataset
-
-    feats = {k: v for k, v in features("lerobot").items() if k != STATE}
-    ds = LeRobotDataset.create("local/nostate", fps=FPS, features=feats, root=tmp_path / "nostate", use_videos=True)
-    for _ in range(3):
-        ds.add_frame({IMAGE: np.zeros((64, 64, 3), np.uint8), IMAGE2: np.zeros((64, 64, 3), np.uint8),
-                      ACTION: np.zeros(7, np.float32), "task": "open the middle drawer of the cabinet"})
-    ds.save_episode()
-    ds.finalize()
+    write_stateless_dataset(tmp_path / "nostate")
     with pytest.raises(UserError, match="has no 'observation.state' feature"):
         check_dataset(resolve_source(str(tmp_path / "nostate")))

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
+from conftest import build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task
@@ -17,18 +17,6 @@ from smolmamba_cli.evaluation.sweep import run_sweep
 SMVA = Path(sys.executable).with_name("smva")
 TASK = Task("libero_object", 0, "pick_up_the_alphabet_soup_and_place_it_in_the_basket",
             "pick up the alphabet soup and place it in the basket")
-
-
-def build_tiny_checkpoint(path: Path, mixer: str = "mamba", seed: int = 0) -> Path:
-    """A random tiny B0/M1 saved the way `smva train` saves, with made-up normalization stats."""
-    from smolmamba_cli import experts
-
-    torch.manual_seed(seed)
-    config = experts.make_config(mixer, preset="tiny")
-    stats = {"observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-             "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.3)}}
-    pre, post = experts.make_processors(config, stats)
-    return experts.save_pretrained(path, experts.make_policy(config), pre, post, {"seed": seed})
 
 
 # ----------------------------------------------------------------------------- the loop, on fake envs

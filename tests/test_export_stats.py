@@ -7,7 +7,8 @@ import io
 import json
 
 import pytest
-from test_stats import _smva, hand_records
+from conftest import hand_records
+from conftest import smva as _smva
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize

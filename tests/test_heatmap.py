@@ -5,8 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from test_plots import png_size
-from test_stats import HAND_TABLE, hand_records
+from conftest import HAND_TABLE, hand_records, png_size
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app

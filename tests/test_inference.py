@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import binomtest
-from test_stats import HAND_TABLE, hand_records
+from conftest import HAND_TABLE, hand_records
 
 from smolmamba_cli.analysis.inference import (
     EXACT_MAX_TASKS,

@@ -7,7 +7,7 @@ import shutil
 import subprocess
 
 import pytest
-from test_stats import HAND_TABLE, hand_records
+from conftest import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app

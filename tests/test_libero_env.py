@@ -4,17 +4,18 @@ import numpy as np
 import pytest
 import torch
 
+from smolmamba_cli import specs
 from smolmamba_cli.evaluation import libero_env
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.evaluation.suites import BASE_SUITES
 
 
 def test_parse_ids():
-    assert libero_env.parse_ids("0-2,5,1", "task") == [0, 1, 2, 5]
-    assert libero_env.parse_ids(None, "task") is None and libero_env.parse_ids("all", "task") is None
+    assert specs.parse_ids("0-2,5,1", "task") == [0, 1, 2, 5]
+    assert specs.parse_ids(None, "task") is None and specs.parse_ids("all", "task") is None
     for bad in ("", "1-", "a", "3-1", "-1", "1,,2"):
         with pytest.raises(UserError):
-            libero_env.parse_ids(bad, "task")
+            specs.parse_ids(bad, "task")
 
 
 def test_tasks_and_init_states():

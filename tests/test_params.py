@@ -6,6 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app
+from smolmamba_cli.errors import UserError
 
 
 @pytest.fixture(autouse=True)
@@ -41,3 +42,4 @@ def test_table_and_errors():
         assert word in res.stdout
     res = runner.invoke(app, ["params", "--preset", "huge"])
     assert res.exit_code != 0
+    assert isinstance(res.exception, UserError) and str(res.exception) == "unknown preset 'huge' (choose from paper, tiny)"

@@ -2,24 +2,13 @@
 
 from __future__ import annotations
 
-import struct
-
-from test_stats import HAND_TABLE, hand_records
+from conftest import HAND_TABLE, hand_records, png_size
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.figures import OVERALL_FILE, SUITES_FILE, write_figures
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.results.store import Store
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def png_size(path) -> tuple[int, int]:
-    data = path.read_bytes()
-    assert data[:8] == PNG_SIGNATURE and data[12:16] == b"IHDR" and data[-8:-4] == b"IEND"
-    return struct.unpack(">II", data[16:24])
-
 
 def test_figures_are_valid_pngs(tmp_path):
     paths = write_figures(summarize(hand_records()), tmp_path, pair=("B0", "M1"))

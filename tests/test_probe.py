@@ -13,13 +13,13 @@ from smolmamba_cli.analysis.probe import (
     curve_rows,
     curves_from_records,
     frame_errors,
-    parse_episodes,
     plot_curves,
     position_curves,
 )
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import Store
+from smolmamba_cli.specs import parse_episodes
 
 H, D = 50, 7
 
@@ -234,6 +234,15 @@ def test_smva_probe_end_to_end(tiny):
     # The same seed gives the same numbers; a re-run replaces rather than adds.
     assert CliRunner().invoke(app, args[:-2]).exit_code == 0
     assert [r.value for r in Store(db).probe_rows(dataset=str(ds), split="0-2")] == [r.value for r in rows]
+
+
+def test_probe_job_checks_its_counts_first(tmp_path):
+    from smolmamba_cli.errors import ParamError
+    from smolmamba_cli.evaluation.probe import probe_checkpoints
+
+    with pytest.raises(ParamError, match="samples must be >= 1, got 0"):
+        next(probe_checkpoints(tmp_path / "x.db", [tmp_path / "nope"], str(tmp_path), samples=0))
+    assert not (tmp_path / "x.db").exists()
 
 
 def test_smva_probe_refuses_bad_input_before_loading(tmp_path, tiny):

@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 import pytest
-from test_datasets import tiny_root  # noqa: F401  (records the cached tiny dataset once per session)
 
 from smolmamba_cli.results.store import Store
 
@@ -13,7 +12,7 @@ MAX_LINES = 100  # of stdout and stderr together; the tables (stats, probe) and 
 
 @pytest.mark.sim
 @pytest.mark.slow
-def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):  # noqa: F811
+def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):
     db, out = tmp_path / "r.db", tmp_path / "qs"
     args = [sys.executable, "-m", "smolmamba_cli", "quickstart", "--db", str(db), "--output", str(out),
             "--steps", "2", "--tasks", "0", "--horizons", "1,3", "--trials", "1", "--max-steps", "3"]

@@ -3,40 +3,22 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import HAND_TABLE, hand_records
+from conftest import smva as _smva
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.inference import bootstrap_ci
 from smolmamba_cli.analysis.stats import summarize, task_rates
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.results.store import RolloutRecord, Store
+from smolmamba_cli.analysis.selection import select_records, summarize_selection
+from smolmamba_cli.results.records import RolloutRecord
+from smolmamba_cli.results.store import Store
 
-TRIALS = 4
-# Successes out of TRIALS: (model, seed, suite, task_id) -> {horizon: successes}.
-HAND_TABLE = {
-    ("B0", 0, "libero_spatial", 0): {1: 4, 50: 2},
-    ("B0", 0, "libero_spatial", 1): {1: 3, 50: 1},
-    ("B0", 0, "libero_goal", 0): {1: 4, 50: 3},
-    ("B0", 0, "libero_goal", 1): {1: 2, 50: 0},
-    ("B0", 1, "libero_spatial", 0): {1: 3, 50: 2},
-    ("B0", 1, "libero_spatial", 1): {1: 3, 50: 2},
-    ("B0", 1, "libero_goal", 0): {1: 4, 50: 2},
-    ("B0", 1, "libero_goal", 1): {1: 3, 50: 1},
-    ("M1", 0, "libero_spatial", 0): {1: 4, 50: 3},
-    ("M1", 0, "libero_spatial", 1): {1: 3, 50: 2},
-    ("M1", 0, "libero_goal", 0): {1: 4, 50: 4},
-    ("M1", 0, "libero_goal", 1): {1: 2, 50: 1},
-    ("M1", 1, "libero_spatial", 0): {1: 4, 50: 3},
-    ("M1", 1, "libero_spatial", 1): {1: 2, 50: 2},
-    ("M1", 1, "libero_goal", 0): {1: 3, 50: 3},
-    ("M1", 1, "libero_goal", 1): {1: 3, 50: 2},
-}
-# By hand (rates in %, per seed = mean over the seed's tasks, std over seeds with ddof=0):
+# HAND_TABLE (conftest) by hand (rates in %, per seed = mean over the seed's tasks, std over seeds with ddof=0):
 #   B0 N=1:  spatial seeds {87.5, 75}   -> 81.25 +- 6.25   goal {75, 87.5}   -> 81.25 +- 6.25
 #            overall {81.25, 81.25}     -> 81.25 +- 0
 #   B0 N=50: spatial {37.5, 50}         -> 43.75 +- 6.25   goal {37.5, 37.5} -> 37.5 +- 0
@@ -56,12 +38,6 @@ EXPECTED_SUITES = {
     "libero_goal": {"B0": {1: (81.25, 6.25), 50: (37.5, 0)}, "M1": {1: (75, 0), 50: (62.5, 0)}},
 }
 EXPECTED_OVERALL = {"B0": {1: (81.25, 0), 50: (40.625, 3.125)}, "M1": {1: (78.125, 3.125), 50: (62.5, 0)}}
-
-
-def hand_records(table=HAND_TABLE, trials=TRIALS) -> list[RolloutRecord]:
-    return [RolloutRecord(model, seed, suite, task, h, trial, trial < wins)
-            for (model, seed, suite, task), by_h in table.items() for h, wins in by_h.items()
-            for trial in range(trials)]
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +125,7 @@ def test_bad_inputs_raise_user_errors():
         summarize(hand_records(), pair=("B0", "M2"))
     with pytest.raises(UserError, match="no rollout outcomes"):
         summarize([])
-    with pytest.raises(UserError, match="--ci"):
+    with pytest.raises(UserError, match="level must be between 0 and 1"):
         summarize(hand_records(), pair=("B0", "M1"), level=1.5)
 
 
@@ -209,12 +185,6 @@ def test_cli_tables(db):
     assert "+21.9 [+15.6, +25.0]" in result.stdout and "Average" in result.stdout
 
 
-def _smva(*args: str) -> subprocess.CompletedProcess:
-    # Through main(), which turns UserError into one line and exit code 2.
-    return subprocess.run([sys.executable, "-m", "smolmamba_cli", *args],
-                          capture_output=True, text=True, timeout=120)
-
-
 @pytest.mark.parametrize("args, message", [
     (["--models", "B0,X9"], "error: unknown model(s) X9 (known: B0, M1)"),
     (["--paired", "--baseline", "Z0"], "error: paired comparison needs Z0, not in the selected data (models: B0, M1)"),
@@ -223,6 +193,22 @@ def test_cli_bad_input_exits_2_with_one_line(db, args, message):
     proc = _smva("stats", "--db", db, *args)
     assert proc.returncode == 2
     assert proc.stderr.strip() == message and proc.stdout == ""
+
+
+def test_cli_names_the_flag_of_a_bad_parameter(db):
+    proc = _smva("stats", "--db", db, "--paired", "--ci", "1.5")
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "error: --ci must be between 0 and 1 (exclusive), got 1.5"
+
+
+def test_selection_is_checked_against_the_database(db):
+    summary, left_out = summarize_selection(db, ["M1"], ["libero_goal"], [50])
+    assert summary.models == ["M1"] and list(summary.suites) == ["libero_goal"] and summary.horizons == [50]
+    assert select_records(db)[1] == [] and left_out == []  # only the base suites are stored
+    with pytest.raises(UserError, match=r"unknown model\(s\) X9"):
+        select_records(db, models=["X9"])
+    with pytest.raises(UserError, match="no rollouts match the selection"):
+        select_records(db, horizons=[7])
 
 
 def test_cli_missing_default_candidate_is_named(db):

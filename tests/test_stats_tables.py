@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 from scipy.stats import binomtest
-from test_stats import hand_records
+from conftest import hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize

@@ -9,14 +9,16 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import build_tiny_checkpoint
 from sqlalchemy import text
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.evaluation.libero_env import EnvPool, suite_tasks
 from smolmamba_cli.results.store import Store
-from smolmamba_cli.evaluation.sweep import inspect_checkpoint, parse_horizons, parse_shard, pending, plan, prepare, run_sweep
+from smolmamba_cli.evaluation.sweep import pending, plan, prepare, run_sweep
+from smolmamba_cli.experts import inspect_checkpoint
+from smolmamba_cli.specs import parse_horizons, parse_shard
 from smolmamba_cli.evaluation.sweep import shard
-from test_eval import build_tiny_checkpoint
 
 SMVA = Path(sys.executable).with_name("smva")
 
@@ -73,6 +75,12 @@ def test_checkpoint_inspection(checkpoints, tmp_path):
     (tmp_path / "x").mkdir()
     with pytest.raises(UserError, match="no checkpoint"):
         inspect_checkpoint(tmp_path / "x")
+
+
+def test_param_counts_from_the_config_equal_the_loaded_policy(checkpoints):
+    from smolmamba_cli.experts import checkpoint_param_counts, load_pretrained, param_counts
+
+    assert checkpoint_param_counts(checkpoints[1]) == param_counts(load_pretrained(checkpoints[1])[0])
 
 
 @pytest.mark.parametrize("args, message", [

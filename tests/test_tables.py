@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from test_stats import hand_records
+from conftest import hand_records
 
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.report.tables import (Drop, Horizon, Mean, MeanStd, Signed, Text, horizon_table, plain,

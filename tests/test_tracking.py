@@ -5,7 +5,6 @@ import struct
 import sys
 
 import pytest
-from test_datasets import tiny_root  # noqa: F401  (the session's recorded dataset)
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.training.log import read_log
@@ -76,7 +75,7 @@ def test_missing_backends_are_named_before_anything_runs(monkeypatch, tmp_path):
 
 
 @pytest.mark.slow
-def test_wandb_offline_and_tensorboard_get_every_step(tmp_path, tiny_root, monkeypatch):  # noqa: F811
+def test_wandb_offline_and_tensorboard_get_every_step(tmp_path, tiny_root, monkeypatch):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     monkeypatch.setenv("WANDB_MODE", "offline")

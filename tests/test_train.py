@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_datasets import tiny_root  # noqa: F401  (the session's recorded dataset)
+from conftest import write_stateless_dataset
 
 from smolmamba_cli import experts
 from smolmamba_cli.data.tiny_dataset import default_tiny_dataset_dir
@@ -25,14 +25,14 @@ SMVA = str(Path(sys.executable).with_name("smva"))
 pytestmark = pytest.mark.slow
 
 
-def tiny(tmp_path, tiny_root, **kw) -> TrainOptions:  # noqa: F811
+def tiny(tmp_path, tiny_root, **kw) -> TrainOptions:
     base = dict(mixer="attention", seed=0, steps=20, batch_size=8, preset="tiny", dataset=str(tiny_root),
                 output=tmp_path / "out", db=str(tmp_path / "r.db"), progress=False)
     return TrainOptions(**{**base, **kw})
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory, tiny_root):  # noqa: F811
+def trained(tmp_path_factory, tiny_root):
     """20 steps of each expert, trained once for the tests below."""
     out = {}
     for mixer in ("attention", "mamba"):
@@ -82,7 +82,7 @@ def test_run_row_and_checkpoint(trained, mixer):
     assert chunk.shape == (1, 50, 7) and torch.isfinite(chunk).all()
 
 
-def test_resume_equals_an_uninterrupted_run(tmp_path, tiny_root):  # noqa: F811
+def test_resume_equals_an_uninterrupted_run(tmp_path, tiny_root):
     # 24 steps of batch 8 over 120 frames cross an epoch (15 batches): the data order must resume there too.
     full = train(tiny(tmp_path / "a", tiny_root, steps=24, save_every=9, db=str(tmp_path / "a.db")))
     ckpts = full.output_dir / "checkpoints"
@@ -108,15 +108,15 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, tiny_root):  # noqa: F811
     assert all(torch.equal(sd_a[k], sd_b[k]) for k in sd_a)
 
 
-def test_output_and_resume_guards(trained, tiny_root):  # noqa: F811
+def test_output_and_resume_guards(trained, tiny_root):
     result, d = trained["attention"]
-    with pytest.raises(UserError, match="already holds checkpoints: pass --resume"):
+    with pytest.raises(UserError, match="already holds checkpoints: resume that run"):
         train(tiny(d, tiny_root))
     with pytest.raises(UserError, match="cannot resume .* seed 0 \\(asked 1\\)"):
         train(tiny(d, tiny_root, seed=1, resume=True))
     with pytest.raises(UserError, match="cannot resume .* precision 'lerobot' \\(asked 'bf16-mixed'\\)"):
         train(tiny(d, tiny_root, precision="bf16-mixed", resume=True))
-    with pytest.raises(UserError, match="at step 20 to --steps 10: that is behind it"):
+    with pytest.raises(UserError, match="at step 20 to 10 steps: that is behind it"):
         train(tiny(d, tiny_root, steps=10, resume=True))
     with pytest.raises(UserError, match="nothing to resume"):
         train(tiny(d, tiny_root, output=d / "elsewhere", resume=True))
@@ -151,16 +151,14 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, message):
 
 
 def test_dataset_without_state_exits_2(tmp_path):
-    from test_datasets import test_dataset_without_state_is_refused
-
-    test_dataset_without_state_is_refused(tmp_path)  # writes tmp_path/nostate
+    write_stateless_dataset(tmp_path / "nostate")
     proc = _smva("train", "--mixer", "mamba", "--seed", "0", "--preset", "tiny", "--dataset",
                  str(tmp_path / "nostate"), "--db", str(tmp_path / "r.db"), "--output", str(tmp_path / "out"))
     assert proc.returncode == 2 and "has no 'observation.state' feature" in proc.stderr, proc.stderr
     assert not (tmp_path / "r.db").exists() and not (tmp_path / "out").exists()
 
 
-def test_ctrl_c_saves_a_checkpoint_and_runs_lists_it(tmp_path, tiny_root):  # noqa: F811
+def test_ctrl_c_saves_a_checkpoint_and_runs_lists_it(tmp_path, tiny_root):
     out, db = tmp_path / "out", str(tmp_path / "r.db")
     proc = subprocess.Popen([SMVA, "train", "--mixer", "mamba", "--seed", "3", "--name", "M1-test", "--preset",
                              "tiny", "--steps", "500", "--batch-size", "4", "--num-workers", "2", "--dataset",

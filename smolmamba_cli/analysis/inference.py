@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import ParamError, UserError
 
 BOOTSTRAPS = ("tasks", "tasks+seeds")
 BOOTSTRAP_NAMES = {"tasks": "percentile bootstrap over tasks",
@@ -27,9 +27,9 @@ FLIPS = 10_000
 
 def check_bootstrap(resamples: int, level: float, bootstrap: str) -> None:
     if resamples < 1:
-        raise UserError(f"--resamples must be >= 1, got {resamples}")
+        raise ParamError("resamples", f"must be >= 1, got {resamples}")
     if not 0 < level < 1:
-        raise UserError(f"--ci must be between 0 and 1 (exclusive), got {level}")
+        raise ParamError("level", f"must be between 0 and 1 (exclusive), got {level}")
     if bootstrap not in BOOTSTRAPS:
         raise UserError(f"unknown --bootstrap {bootstrap!r} (known: {', '.join(BOOTSTRAPS)})")
 

@@ -3,20 +3,18 @@
 The pure part: from predicted chunks (F frames x K noise samples x H positions x 7 dims) and the
 demonstrated chunks (F x H x 7), both in the dataset's action units, each metric per frame and
 position (averaged over the K samples), then per position its mean over frames with a percentile
-bootstrap CI over frames. No model or dataset here: `smva probe` (smolmamba_cli.commands.probe)
-feeds it.
+bootstrap CI over frames. No model or dataset here: smolmamba_cli.evaluation.probe feeds it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import ParamError, UserError
 from .inference import bootstrap_ci
 
 # LIBERO's 7-dim action: delta EEF translation (0-2), rotation (3-5), gripper (6, -1 open / +1 closed).
@@ -67,9 +65,9 @@ def position_curves(errors: dict[str, np.ndarray], *, resamples: int = 10_000, l
     so all use the same resampled frames: a band's shape along the chunk is not resampling noise,
     and two models probed on the same frames get the same resamples."""
     if resamples < 1:
-        raise UserError(f"--resamples must be >= 1, got {resamples}")
+        raise ParamError("resamples", f"must be >= 1, got {resamples}")
     if not 0 < level < 1:
-        raise UserError(f"--ci must be between 0 and 1 (exclusive), got {level}")
+        raise ParamError("level", f"must be between 0 and 1 (exclusive), got {level}")
     curves = {}
     for metric, values in errors.items():
         frames, horizon = values.shape
@@ -105,35 +103,12 @@ def curves_from_records(records: Iterable) -> dict[str, dict[str, Curve]]:
 # --------------------------------------------------------------------------------------- frame choice
 
 
-def parse_episodes(spec: str | None, total: int) -> list[int]:
-    """Episode indices from "all" / None, "40-49", "3,7,10-12" or "last:10" (of `total` episodes)."""
-    if spec is None or spec.strip() == "all":
-        return list(range(total))
-    spec = spec.strip()
-    m = re.fullmatch(r"last:(\d+)", spec)
-    if m:
-        n = int(m.group(1))
-        if not 0 < n <= total:
-            raise UserError(f"--episodes {spec}: the dataset has {total} episodes")
-        return list(range(total - n, total))
-    chosen: set[int] = set()
-    for part in spec.split(","):
-        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
-        if not m:
-            raise UserError(f"malformed --episodes {spec!r} (e.g. 40-49, 3,7,10-12 or last:10)")
-        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
-        if lo > hi or hi >= total:
-            raise UserError(f"--episodes {spec}: range {part.strip()} is not within 0-{total - 1}")
-        chosen.update(range(lo, hi + 1))
-    return sorted(chosen)
-
-
 def chunk_starts(episode_from: Sequence[int], episode_to: Sequence[int], episodes: Iterable[int],
                  per_episode: int, horizon: int) -> list[int]:
     """Up to `per_episode` frames per episode, evenly spaced over those whose whole demonstrated chunk
     lies inside the episode (so every position is measured on the same frames, with no padding)."""
     if per_episode < 1:
-        raise UserError(f"--frames-per-episode must be >= 1, got {per_episode}")
+        raise ParamError("per_episode", f"must be >= 1, got {per_episode}")
     starts: list[int] = []
     for e in episodes:
         first, last = episode_from[e], episode_to[e] - horizon  # episode_to is exclusive
@@ -152,7 +127,7 @@ def plot_curves(curves: dict[str, dict[str, Curve]], path: str | Path, title: st
     """Error vs chunk position: a panel per metric, a line per model, its bootstrap CI shaded."""
     from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
-    from ..fileio import atomic_path
+    from ..fileio import save_figure
 
     metrics = [m for m in METRICS if any(m in c for c in curves.values())]
     cols = 2 if len(metrics) > 1 else 1
@@ -179,7 +154,4 @@ def plot_curves(curves: dict[str, dict[str, Curve]], path: str | Path, title: st
         bottom.tick_params(labelbottom=True)  # sharex hid them if the panel below is an empty slot
     axes.flat[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=11)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=150)
-    return path
+    return save_figure(fig, path, dpi=150)

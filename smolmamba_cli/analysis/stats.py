@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import UserError
 from ..evaluation.suites import BASE_SUITES
+from ..results.records import Task
 from .inference import (
     BOOTSTRAP_NAMES,
     EXACT_MAX_TASKS,
@@ -31,7 +32,6 @@ from .inference import (
 )
 from .intervals import INTERVAL_NAMES, Proportion, proportions
 
-Task = tuple[str, int]  # (suite, task_id): the unit the paired comparison resamples
 MAX_EXAMPLES = 5
 
 
@@ -53,7 +53,8 @@ class TaskRate:
 
     @property
     def task(self) -> Task:
-        return (self.suite, self.task_id)
+        """The unit the paired comparison resamples."""
+        return Task(self.suite, self.task_id)
 
 
 @dataclass(frozen=True)

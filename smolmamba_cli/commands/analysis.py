@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from .common import DbOption, JsonOption, console, csv_list, err_console, open_store
+from ..specs import csv_list
+from .common import DbOption, JsonOption, console, err_console, flag_errors, open_store
 
 ModelsOption = Annotated[str | None, typer.Option("--models", help="Comma-separated model labels (default: all).")]
 SuitesOption = Annotated[str | None, typer.Option("--suites", help="Suites, groups (all, pro:all, pro:<family>) or "
@@ -40,6 +41,7 @@ ProtocolOption = Annotated[int | None, typer.Option("--protocol", help="Only rol
                                                     "(ids: smva protocols); rollouts of protocols that differ are "
                                                     "never pooled.")]
 OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output file (default: stdout).")]
+SUMMARY_FLAGS = {"level": "--ci"}  # summarize's parameters whose option has another name
 
 
 def inference_options(bootstrap: str, interval: str, interaction: str | None, by_suite: bool,
@@ -54,35 +56,22 @@ def inference_options(bootstrap: str, interval: str, interaction: str | None, by
             "by_suite": by_suite, "per_task": per_task}
 
 
-def _summarize(db, models, suites, horizons, protocol: int | None = None, **kwargs):
-    """Load the selected rollouts (unknown names are errors; several protocols that differ too) and
-    summarise them; print the warnings."""
+def load_summary(db, models: str | None, suites: str | None, horizons: str | None, protocol: int | None = None,
+                 **kwargs):
+    """The summary of the selected rollouts (analysis.selection), its notes and warnings printed to stderr.
+
+    `suites`: any registered suite or group (evaluation.suites.parse_suites); None: the paper's four."""
     from rich.markup import escape
 
-    from ..analysis.stats import summarize
-    from ..errors import UserError
-    from ..evaluation.suites import BASE_SUITES, parse_suites
+    from ..analysis.selection import summarize_selection
+    from ..evaluation.suites import parse_suites
 
-    model_list = csv_list(models)
-    horizon_list = csv_list(horizons, int)
-    # Any registered suite or group; without --suites the paper's four, as its tables mean.
-    suite_list = list(BASE_SUITES) if suites is None else parse_suites(suites, usable_only=False)
-    store = open_store(db, read_only=True)
-    if suites is None:
-        others = [s for s in store.suites() if s not in BASE_SUITES]
-        if others:
-            err_console.print(f"note: the database also holds {len(others)} other suite(s) ({_few(others)}), "
-                              "left out: --suites names them (e.g. --suites all,pro:all)", highlight=False)
-    if model_list:
-        known = {run.label for run in store.runs()}
-        bad = [m for m in model_list if m not in known]
-        if bad:
-            raise UserError(f"unknown model(s) {', '.join(bad)} (known: {', '.join(sorted(known)) or 'none'})")
-    records = store.poolable_records(protocol, models=model_list, suites=suite_list, horizons=horizon_list)
-    if not records:
-        raise UserError("no rollouts match the selection" if models or suites or horizons or protocol is not None
-                        else f"no rollouts of the four base suites in {store.url}")
-    summary = summarize(records, models=model_list, **kwargs)
+    suite_list = None if suites is None else parse_suites(suites, usable_only=False)
+    summary, others = summarize_selection(db, csv_list(models), suite_list, csv_list(horizons, int), protocol,
+                                          **kwargs)
+    if others:
+        err_console.print(f"note: the database also holds {len(others)} other suite(s) ({_few(others)}), "
+                          "left out: --suites names them (e.g. --suites all,pro:all)", highlight=False)
     for warning in summary.warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
     return summary
@@ -179,110 +168,110 @@ def _make_dir(path: Path) -> None:
         raise UserError(f"cannot create {path}: {exc.strerror}") from None
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("stats")
-    def stats_cmd(
-        db: DbOption = None,
-        json_out: JsonOption = False,
-        models: ModelsOption = None,
-        suites: SuitesOption = None,
-        horizons: HorizonsOption = None,
-        paired: PairedOption = False,
-        baseline: BaselineOption = "B0",
-        candidate: CandidateOption = "M1",
-        resamples: ResamplesOption = 10_000,
-        ci: CiOption = 0.95,
-        seed: SeedOption = DEFAULT_SEED,
-        protocol: ProtocolOption = None,
-        bootstrap: BootstrapOption = "tasks",
-        interaction: InteractionOption = None,
-        by_suite: BySuiteOption = False,
-        interval: IntervalOption = "wilson",
-        per_task: PerTaskOption = False,
-        fmt: str = typer.Option("table", "--format", "-f", help="table, json, csv or latex (the paper's two "
-                                "booktabs tables, ready to \\input; --paired adds the difference and gap, and "
-                                "the tests table; then the rates with their intervals)."),
-        out: OutFileOption = None,
-        robustness: RobustnessOption = False,
-    ):
-        """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
-        from ..errors import UserError
-        from ..fileio import atomic_text
-        from ..report.formats import FORMATS, write
-        from ..report.terminal import print_tables, render_plain
+@flag_errors(**SUMMARY_FLAGS)
+def stats_cmd(
+    db: DbOption = None,
+    json_out: JsonOption = False,
+    models: ModelsOption = None,
+    suites: SuitesOption = None,
+    horizons: HorizonsOption = None,
+    paired: PairedOption = False,
+    baseline: BaselineOption = "B0",
+    candidate: CandidateOption = "M1",
+    resamples: ResamplesOption = 10_000,
+    ci: CiOption = 0.95,
+    seed: SeedOption = DEFAULT_SEED,
+    protocol: ProtocolOption = None,
+    bootstrap: BootstrapOption = "tasks",
+    interaction: InteractionOption = None,
+    by_suite: BySuiteOption = False,
+    interval: IntervalOption = "wilson",
+    per_task: PerTaskOption = False,
+    fmt: str = typer.Option("table", "--format", "-f", help="table, json, csv or latex (the paper's two "
+                            "booktabs tables, ready to \\input; --paired adds the difference and gap, and "
+                            "the tests table; then the rates with their intervals)."),
+    out: OutFileOption = None,
+    robustness: RobustnessOption = False,
+):
+    """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
+    from ..errors import UserError
+    from ..fileio import atomic_text
+    from ..report.formats import FORMATS, write
+    from ..report.terminal import print_tables, render_plain
 
-        if json_out:
-            if fmt not in ("table", "json"):
-                raise UserError(f"--json contradicts --format {fmt}")
-            fmt = "json"
-        if robustness:
-            rob = _robustness(db, models, suites, horizons, baseline, candidate, resamples=resamples, level=ci,
-                              seed=seed, protocol=protocol)
-            _write_robustness(rob, fmt, out)
-            return
-        if fmt != "table" and fmt not in FORMATS:
-            raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
-        summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                             resamples=resamples, level=ci, seed=seed, protocol=protocol,
-                             **inference_options(bootstrap, interval, interaction, by_suite, per_task))
-        if fmt != "table":
-            write(summary, fmt, out)
-        elif out is None:
-            print_tables(console, summary)
-        else:
-            with atomic_text(out) as f:
-                f.write(render_plain(summary))
-        if out is not None:
-            console.print(f"wrote {out}")
+    if json_out:
+        if fmt not in ("table", "json"):
+            raise UserError(f"--json contradicts --format {fmt}")
+        fmt = "json"
+    if robustness:
+        rob = _robustness(db, models, suites, horizons, baseline, candidate, resamples=resamples, level=ci,
+                          seed=seed, protocol=protocol)
+        _write_robustness(rob, fmt, out)
+        return
+    if fmt != "table" and fmt not in FORMATS:
+        raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
+    summary = load_summary(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
+                         resamples=resamples, level=ci, seed=seed, protocol=protocol,
+                         **inference_options(bootstrap, interval, interaction, by_suite, per_task))
+    if fmt != "table":
+        write(summary, fmt, out)
+    elif out is None:
+        print_tables(console, summary)
+    else:
+        with atomic_text(out) as f:
+            f.write(render_plain(summary))
+    if out is not None:
+        console.print(f"wrote {out}")
 
-    @app.command("plot")
-    def plot_cmd(
-        db: DbOption = None,
-        out: Path = typer.Option(Path("outputs/figures"), "--out", help="Directory for the PNG files."),
-        models: ModelsOption = None,
-        baseline: str | None = typer.Option(None, help="Baseline of the annotated gap (default B0 if present)."),
-        candidate: str | None = typer.Option(None, help="Candidate of the annotated gap (default M1 if present)."),
-        per_task: bool = typer.Option(False, "--per-task", help="Also a heatmap of each task's success per model "
-                                      "and horizon (and the gap), rows labelled with the task instructions."),
-        loss: str | None = typer.Option(None, "--loss", help="Instead: training loss curves of these training "
-                                        "output dirs (or train_log.jsonl files), comma-separated."),
-        smooth: int = typer.Option(50, "--smooth", help="Moving-average window of --loss curves (0: raw only)."),
-        robustness: bool = typer.Option(False, "--robustness", help="Instead: the drop under each LIBERO-PRO "
-                                        "perturbation family (base suite minus perturbed, with a 95% bootstrap "
-                                        "CI) per model against the horizon, one panel per family."),
-        protocol: ProtocolOption = None,
-    ):
-        """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
-        from ..errors import UserError
-        from ..report.figures import write_figures
-        from ..report.heatmap import PER_TASK_FILE, plot_per_task
 
-        if loss is not None:
-            from ..training.log import plot_loss_curves
+@flag_errors()
+def plot_cmd(
+    db: DbOption = None,
+    out: Path = typer.Option(Path("outputs/figures"), "--out", help="Directory for the PNG files."),
+    models: ModelsOption = None,
+    baseline: str | None = typer.Option(None, help="Baseline of the annotated gap (default B0 if present)."),
+    candidate: str | None = typer.Option(None, help="Candidate of the annotated gap (default M1 if present)."),
+    per_task: bool = typer.Option(False, "--per-task", help="Also a heatmap of each task's success per model "
+                                  "and horizon (and the gap), rows labelled with the task instructions."),
+    loss: str | None = typer.Option(None, "--loss", help="Instead: training loss curves of these training "
+                                    "output dirs (or train_log.jsonl files), comma-separated."),
+    smooth: int = typer.Option(50, "--smooth", help="Moving-average window of --loss curves (0: raw only)."),
+    robustness: bool = typer.Option(False, "--robustness", help="Instead: the drop under each LIBERO-PRO "
+                                    "perturbation family (base suite minus perturbed, with a 95% bootstrap "
+                                    "CI) per model against the horizon, one panel per family."),
+    protocol: ProtocolOption = None,
+):
+    """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
+    from ..errors import UserError
+    from ..report.figures import write_figures
+    from ..report.heatmap import PER_TASK_FILE, plot_per_task
 
-            _make_dir(out)
-            console.print(f"wrote {plot_loss_curves(csv_list(loss), out / LOSS_FILE, smooth=smooth)}")
-            return
-        if robustness:
-            from ..report.robustness import FIGURE_FILE, plot_robustness
+    if loss is not None:
+        from ..training.log import plot_loss_curves
 
-            rob = _robustness(db, models, None, None, baseline or "B0", candidate or "M1", resamples=10_000,
-                              level=0.95, seed=0, protocol=protocol)
-            _make_dir(out)
-            console.print(f"wrote {plot_robustness(rob, out / FIGURE_FILE)}")
-            return
-        summary = _summarize(db, models, None, None, protocol=protocol)
-        if baseline is None and candidate is None:
-            pair = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
-        else:
-            pair = (baseline or "B0", candidate or "M1")
-            absent = [m for m in pair if m not in summary.models]
-            if absent:
-                raise UserError(f"gap needs {' and '.join(absent)}, not in the selected data "
-                                f"(models: {', '.join(summary.models)})")
         _make_dir(out)
-        paths = write_figures(summary, out, pair)
-        if per_task:
-            paths.append(plot_per_task(summary, open_store(db, read_only=True).task_names(), out / PER_TASK_FILE, pair))
-        for path in paths:
-            console.print(f"wrote {path}")
+        console.print(f"wrote {plot_loss_curves(csv_list(loss), out / LOSS_FILE, smooth=smooth)}")
+        return
+    if robustness:
+        from ..report.robustness import FIGURE_FILE, plot_robustness
+
+        rob = _robustness(db, models, None, None, baseline or "B0", candidate or "M1", resamples=10_000,
+                          level=0.95, seed=0, protocol=protocol)
+        _make_dir(out)
+        console.print(f"wrote {plot_robustness(rob, out / FIGURE_FILE)}")
+        return
+    summary = load_summary(db, models, None, None, protocol=protocol)
+    if baseline is None and candidate is None:
+        pair = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
+    else:
+        pair = (baseline or "B0", candidate or "M1")
+        absent = [m for m in pair if m not in summary.models]
+        if absent:
+            raise UserError(f"gap needs {' and '.join(absent)}, not in the selected data "
+                            f"(models: {', '.join(summary.models)})")
+    _make_dir(out)
+    paths = write_figures(summary, out, pair)
+    if per_task:
+        paths.append(plot_per_task(summary, open_store(db, read_only=True).task_names(), out / PER_TASK_FILE, pair))
+    for path in paths:
+        console.print(f"wrote {path}")

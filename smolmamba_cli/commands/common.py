@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Annotated
 
 import typer
@@ -25,16 +26,21 @@ def open_store(db: str | None, *, read_only: bool = False):
     return Store(db, read_only=read_only)
 
 
-def csv_list(value: str | None, cast=str) -> list | None:
-    """'a,b,c' -> [a, b, c]; None stays None (no filter)."""
-    if value is None:
-        return None
-    from ..errors import UserError
+def flag_errors(**flags: str):
+    """Decorate a command so that a library ParamError names the option's flag, not the library's parameter:
+    `--` + the parameter with dashes (max_steps: --max-steps), or as given (level="--ci")."""
 
-    try:
-        items = [cast(v.strip()) for v in value.split(",") if v.strip()]
-    except ValueError:
-        raise UserError(f"malformed list {value!r}") from None
-    if not items:
-        raise UserError(f"empty list {value!r}")
-    return items
+    def decorate(command):
+        @functools.wraps(command)  # typer reads the options from the wrapped signature
+        def run(*args, **kwargs):
+            from ..errors import ParamError, UserError
+
+            try:
+                return command(*args, **kwargs)
+            except ParamError as exc:
+                flag = flags.get(exc.param) or "--" + exc.param.replace("_", "-")
+                raise UserError(f"{flag} {exc.problem}") from None
+
+        return run
+
+    return decorate

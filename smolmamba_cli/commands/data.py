@@ -3,12 +3,12 @@ aggregated tables."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import typer
 
 from .analysis import (
+    SUMMARY_FLAGS,
     DEFAULT_SEED,
     BaselineOption,
     BootstrapOption,
@@ -26,80 +26,80 @@ from .analysis import (
     ResamplesOption,
     SeedOption,
     SuitesOption,
-    _summarize,
     inference_options,
+    load_summary,
 )
-from .common import DbOption, console, open_store
+from .common import DbOption, console, flag_errors, open_store
+
+IMPORT_HELP = "Bring rollouts from any LIBERO harness into the database."
+EXPORT_HELP = "Write rollouts, or the tables aggregated from them, out of the database."
 
 
-def register(app: typer.Typer) -> None:
-    import_app = typer.Typer(help="Bring rollouts from any LIBERO harness into the database.", no_args_is_help=True)
-    export_app = typer.Typer(help="Write rollouts, or the tables aggregated from them, out of the database.",
-                             no_args_is_help=True)
-    app.add_typer(import_app, name="import")
-    app.add_typer(export_app, name="export")
+def import_csv_cmd(file: Path = typer.Argument(..., help="CSV with a header; required columns: "
+                                               "model, seed, suite, task_id, horizon, trial, success."),
+                   db: DbOption = None):
+    """Import a rollout CSV. Every row is checked first; on any problem nothing is written."""
+    from ..results.csvio import import_csv
 
-    @import_app.command("csv")
-    def import_csv_cmd(file: Path = typer.Argument(..., help="CSV with a header; required columns: "
-                                                   "model, seed, suite, task_id, horizon, trial, success."),
-                       db: DbOption = None):
-        """Import a rollout CSV. Every row is checked first; on any problem nothing is written."""
-        from ..results.csvio import import_csv
+    n = import_csv(open_store(db), file)
+    console.print(f"imported {n} rollouts from {file}")
 
-        n = import_csv(open_store(db), file)
-        console.print(f"imported {n} rollouts from {file}")
 
-    @export_app.command("rollouts")
-    def export_rollouts_cmd(fmt: str = typer.Option("csv", "--format", "-f", help="csv, jsonl or parquet."),
-                            out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout; "
-                                                     "parquet needs a file)."),
-                            db: DbOption = None):
-        """Export every rollout with all its columns as CSV, JSON Lines or Parquet."""
-        _export(db, fmt, out)
+def export_rollouts_cmd(fmt: str = typer.Option("csv", "--format", "-f", help="csv, jsonl or parquet."),
+                        out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout; "
+                                                 "parquet needs a file)."),
+                        db: DbOption = None):
+    """Export every rollout with all its columns as CSV, JSON Lines or Parquet."""
+    _export(db, fmt, out)
 
-    @export_app.command("csv")
-    def export_csv_cmd(out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout)."),
-                       db: DbOption = None):
-        """Export every rollout as CSV; `smva import csv` of the file reproduces the rows."""
-        _export(db, "csv", out)
 
-    @export_app.command("stats")
-    def export_stats_cmd(
-        fmt: str = typer.Option("json", "--format", "-f", help="json, csv (one long table) or latex."),
-        out: OutFileOption = None,
-        db: DbOption = None,
-        models: ModelsOption = None,
-        suites: SuitesOption = None,
-        horizons: HorizonsOption = None,
-        paired: PairedOption = False,
-        baseline: BaselineOption = "B0",
-        candidate: CandidateOption = "M1",
-        resamples: ResamplesOption = 10_000,
-        ci: CiOption = 0.95,
-        seed: SeedOption = DEFAULT_SEED,
-        protocol: ProtocolOption = None,
-        bootstrap: BootstrapOption = "tasks",
-        interaction: InteractionOption = None,
-        by_suite: BySuiteOption = False,
-        interval: IntervalOption = "wilson",
-        per_task: PerTaskOption = False,
-    ):
-        """Export the aggregated tables of `smva stats` (cells, paired differences and tests, drops, intervals)."""
-        from ..errors import UserError
-        from ..report.formats import FORMATS, write
+def export_csv_cmd(out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout)."),
+                   db: DbOption = None):
+    """Export every rollout as CSV; `smva import csv` of the file reproduces the rows."""
+    _export(db, "csv", out)
 
-        if fmt not in FORMATS:
-            raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-        summary = _summarize(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                             resamples=resamples, level=ci, seed=seed, protocol=protocol,
-                             **inference_options(bootstrap, interval, interaction, by_suite, per_task))
-        write(summary, fmt, out)
-        if out is not None:
-            console.print(f"wrote {out}")
+
+@flag_errors(**SUMMARY_FLAGS)
+def export_stats_cmd(
+    fmt: str = typer.Option("json", "--format", "-f", help="json, csv (one long table) or latex."),
+    out: OutFileOption = None,
+    db: DbOption = None,
+    models: ModelsOption = None,
+    suites: SuitesOption = None,
+    horizons: HorizonsOption = None,
+    paired: PairedOption = False,
+    baseline: BaselineOption = "B0",
+    candidate: CandidateOption = "M1",
+    resamples: ResamplesOption = 10_000,
+    ci: CiOption = 0.95,
+    seed: SeedOption = DEFAULT_SEED,
+    protocol: ProtocolOption = None,
+    bootstrap: BootstrapOption = "tasks",
+    interaction: InteractionOption = None,
+    by_suite: BySuiteOption = False,
+    interval: IntervalOption = "wilson",
+    per_task: PerTaskOption = False,
+):
+    """Export the aggregated tables of `smva stats` (cells, paired differences and tests, drops, intervals)."""
+    from ..errors import UserError
+    from ..report.formats import FORMATS, write
+
+    if fmt not in FORMATS:
+        raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
+    summary = load_summary(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
+                         resamples=resamples, level=ci, seed=seed, protocol=protocol,
+                         **inference_options(bootstrap, interval, interaction, by_suite, per_task))
+    write(summary, fmt, out)
+    if out is not None:
+        console.print(f"wrote {out}")
 
 
 def _export(db: str | None, fmt: str, out: Path | None) -> None:
+    from ..errors import UserError
     from ..results.csvio import export_records
+
+    if fmt == "parquet" and out is None:
+        raise UserError("parquet needs --out FILE")
 
     store = open_store(db, read_only=True)
     n = export_records(store.records(), fmt, out, store.protocol_fields())

@@ -6,25 +6,22 @@ import typer
 
 from .common import DbOption, console
 
+DB_HELP = "Schema of the results database (Alembic migrations)."
 
-def register(app: typer.Typer) -> None:
-    db_app = typer.Typer(help="Schema of the results database (Alembic migrations).", no_args_is_help=True)
-    app.add_typer(db_app, name="db")
 
-    @db_app.command("upgrade")
-    def upgrade_cmd(db: DbOption = None, revision: str = typer.Option("head", help="Target revision.")):
-        """Upgrade the database to a revision (default: the newest). Opening a database does this too."""
-        from ..results.store import Store, current_revision, upgrade
+def upgrade_cmd(db: DbOption = None, revision: str = typer.Option("head", help="Target revision.")):
+    """Upgrade the database to a revision (default: the newest). Opening a database does this too."""
+    from ..results.store import Store, current_revision, upgrade
 
-        store = Store(db, migrate=False)
-        upgrade(store.engine, revision)
-        console.print(f"{store.url}: at revision {current_revision(store.engine)}")
+    store = Store(db, migrate=False)
+    upgrade(store.engine, revision)
+    console.print(f"{store.url}: at revision {current_revision(store.engine)}")
 
-    @db_app.command("current")
-    def current_cmd(db: DbOption = None):
-        """Print the database's revision and the newest one this smva knows."""
-        from ..results.store import Store, head_revision, known_revisions
 
-        store = Store(db, migrate=False, read_only=True)
-        newer = " (written by a newer smva)" if store.revision not in (None, *known_revisions()) else ""
-        console.print(f"{store.url}: revision {store.revision or '(empty)'}{newer}, newest {head_revision()}")
+def current_cmd(db: DbOption = None):
+    """Print the database's revision and the newest one this smva knows."""
+    from ..results.store import Store, head_revision, known_revisions
+
+    store = Store(db, migrate=False, read_only=True)
+    newer = " (written by a newer smva)" if store.revision not in (None, *known_revisions()) else ""
+    console.print(f"{store.url}: revision {store.revision or '(empty)'}{newer}, newest {head_revision()}")

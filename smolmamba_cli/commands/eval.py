@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from .common import DbOption, console, csv_list, err_console, open_store
+from ..specs import csv_list
+from .common import DbOption, console, err_console, flag_errors, open_store
 
 TasksOption = Annotated[str | None, typer.Option("--tasks", help="Task ids of each suite, e.g. 0-9 or 0,3,5 "
                                                  "(default: all).")]
@@ -28,53 +29,53 @@ AllowProtocolOption = Annotated[bool, typer.Option("--allow-protocol-change", he
                                                    "limits, noise seed, ...); stats then needs --protocol.")]
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("eval")
-    def eval_cmd(checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
-                 suite: Annotated[str, typer.Option("--suite", help="A usable suite of `smva suites`, e.g. "
-                                                    "libero_object, libero_90 or libero_goal_lan.")],
-                 horizon: Annotated[int, typer.Option("--horizon", help="Execution horizon N: actions executed "
-                                                      "per predicted chunk before replanning.")],
-                 tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
-                 video: Annotated[Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent "
-                                                            "view | wrist) to this directory.")] = None,
-                 noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
-                 allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
-        """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
-        _sweep(db, [str(checkpoint)], suite, tasks, str(horizon), trials, max_steps, video_dir=video,
-               noise_seed=noise_seed, allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
+@flag_errors()
+def eval_cmd(checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
+             suite: Annotated[str, typer.Option("--suite", help="A usable suite of `smva suites`, e.g. "
+                                                "libero_object, libero_90 or libero_goal_lan.")],
+             horizon: Annotated[int, typer.Option("--horizon", help="Execution horizon N: actions executed "
+                                                  "per predicted chunk before replanning.")],
+             tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
+             video: Annotated[Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent "
+                                                        "view | wrist) to this directory.")] = None,
+             noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
+             allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
+    """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
+    _sweep(db, [str(checkpoint)], suite, tasks, str(horizon), trials, max_steps, video_dir=video,
+           noise_seed=noise_seed, allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
 
-    @app.command("sweep")
-    def sweep_cmd(checkpoints: Annotated[str, typer.Option("--checkpoints", help="Checkpoint directories, "
-                                                           "comma-separated; each is one run (label + seed).")],
-                  horizons: Annotated[str, typer.Option("--horizons", help="Execution horizons, e.g. 1,25,50.")],
-                  suites: Annotated[str, typer.Option("--suites", help="Comma-separated suites and groups: all "
-                                                      "(the four base suites), pro:all (every usable LIBERO-PRO "
-                                                      "suite), pro:<family> (e.g. pro:lan, pro:swap, pro:with), "
-                                                      "@FILE (a file listing them). `smva suites` lists them.")]
-                  = "all",
-                  tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
-                  shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, "
-                                                            "e.g. 2/4.")] = None,
-                  workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
-                  retry_errors: Annotated[bool, typer.Option("--retry-errors", help="Rerun rollouts stored "
-                                                             "with a simulator error.")] = False,
-                  noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
-                  allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
-        """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
-        _sweep(db, csv_list(checkpoints), suites, tasks, horizons, trials, max_steps, shard=shard,
-               workers=workers, retry_errors=retry_errors, noise_seed=noise_seed,
-               allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
+
+@flag_errors()
+def sweep_cmd(checkpoints: Annotated[str, typer.Option("--checkpoints", help="Checkpoint directories, "
+                                                       "comma-separated; each is one run (label + seed).")],
+              horizons: Annotated[str, typer.Option("--horizons", help="Execution horizons, e.g. 1,25,50.")],
+              suites: Annotated[str, typer.Option("--suites", help="Comma-separated suites and groups: all "
+                                                  "(the four base suites), pro:all (every usable LIBERO-PRO "
+                                                  "suite), pro:<family> (e.g. pro:lan, pro:swap, pro:with), "
+                                                  "@FILE (a file listing them). `smva suites` lists them.")]
+              = "all",
+              tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
+              shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, "
+                                                        "e.g. 2/4.")] = None,
+              workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
+              retry_errors: Annotated[bool, typer.Option("--retry-errors", help="Rerun rollouts stored "
+                                                         "with a simulator error.")] = False,
+              noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
+              allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
+    """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
+    _sweep(db, csv_list(checkpoints), suites, tasks, horizons, trials, max_steps, shard=shard,
+           workers=workers, retry_errors=retry_errors, noise_seed=noise_seed,
+           allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
 
 
 def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard=None, workers=1,
            retry_errors=False, video_dir=None, noise_seed=0, allow_protocol_change=False,
            allow_sim_drift=False) -> None:
     from ..errors import UserError
-    from ..evaluation.libero_env import parse_ids
     from ..evaluation.suites import parse_suites
     from ..evaluation.sim_gate import PASS, gate
-    from ..evaluation.sweep import parse_horizons, parse_shard, prepare, run_sweep
+    from ..evaluation.sweep import prepare, run_sweep
+    from ..specs import parse_horizons, parse_ids, parse_shard
 
     suite_list, task_ids = parse_suites(suites), parse_ids(tasks, "task")
     horizon_list, shard_spec = parse_horizons(horizons), parse_shard(shard)
@@ -114,11 +115,11 @@ class SweepDisplay:
         self.live = Live(self._render(), console=console, refresh_per_second=2)
         self.live.start()
 
-    def rollout(self, ev) -> None:
-        c = self.counts.setdefault((ev.label, ev.horizon), [0, 0, 0])
-        c[0] += ev.success
+    def rollout(self, record, _stored: bool) -> None:
+        c = self.counts.setdefault((record.model, record.horizon), [0, 0, 0])
+        c[0] += record.success
         c[1] += 1
-        c[2] += ev.error is not None
+        c[2] += record.error is not None
         self.progress.advance(self.task)
         self.live.update(self._render())
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import typer
 
-from .common import DbOption, console, csv_list, open_store
+from ..specs import csv_list
+from .common import DbOption, console, flag_errors, open_store
 
 SHOWN_POSITIONS = (1, 10, 25, 50)  # 1-based positions printed in the summary table
 
@@ -50,44 +51,46 @@ def compare_table(results: list, positions=(1, 25, 50)):
     return table
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("probe", help="Where in the chunk predictions go wrong: per-position error against the "
-                 "demonstrated chunk. Per run and position: MSE of translation (dims 0-2), rotation (3-5) and "
-                 "gripper (6) in the dataset's action units, and gripper sign agreement, with bootstrap CIs "
-                 "over frames. Stored in the database; a re-run replaces the run's rows for the dataset and split.")
-    def probe_cmd(
-        checkpoints: str = typer.Option(..., "--checkpoints", help="Comma-separated checkpoint dirs (a "
-                                        "pretrained_model dir or a training output dir)."),
-        dataset: str = typer.Option(..., "--dataset", help="LeRobot dataset: a local root or a hub id."),
-        revision: str | None = typer.Option(None, "--revision", help="Hub revision of --dataset."),
-        episodes: str = typer.Option("all", "--episodes", help="Episodes to probe, e.g. held-out 40-49, "
-                                     "3,7,10-12 or last:10 (also the split name stored)."),
-        frames_per_episode: int = typer.Option(10, "--frames-per-episode", help="Frames per episode, evenly "
-                                               "spaced over those whose whole demonstrated chunk is in it."),
-        samples: int = typer.Option(4, "--samples", help="Predicted chunks per frame (noise samples)."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the noise and of the bootstrap."),
-        resamples: int = typer.Option(10_000, "--resamples", help="Bootstrap resamples of the frames."),
-        ci: float = typer.Option(0.95, "--ci", help="Confidence level of the bootstrap interval."),
-        batch_size: int = typer.Option(8, "--batch-size", help="Frames per forward pass."),
-        device: str | None = typer.Option(None, "--device", help="Torch device (default: cuda if available)."),
-        plot: Path | None = typer.Option(None, "--plot", help="PNG of error vs chunk position for every run "
-                                         "stored on this dataset and split."),
-        db: DbOption = None,
-    ):
-        from ..analysis.probe import curves_from_records, plot_curves
-        from ..data.datasets import resolve_source
-        from ..evaluation.probe import dataset_name, probe_checkpoints
+PROBE_HELP = ("Where in the chunk predictions go wrong: per-position error against the demonstrated chunk. Per run "
+              "and position: MSE of translation (dims 0-2), rotation (3-5) and gripper (6) in the dataset's action "
+              "units, and gripper sign agreement, with bootstrap CIs over frames. Stored in the database; a re-run "
+              "replaces the run's rows for the dataset and split.")
 
-        for result in probe_checkpoints(db, csv_list(checkpoints), dataset, revision, episodes=episodes,
-                                        frames_per_episode=frames_per_episode, samples=samples, seed=seed,
-                                        resamples=resamples, level=ci, batch_size=batch_size, device=device,
-                                        log=lambda msg: console.print(msg, highlight=False)):
-            console.print(summary_table(f"{result.label} seed {result.seed}", result.curves, ci))
 
-        if plot is not None:
-            source = resolve_source(dataset, revision)
-            split = episodes.strip()
-            store = open_store(db, read_only=True)
-            curves_by_run = curves_from_records(store.probe_rows(dataset=dataset_name(source, revision), split=split))
-            title = f"Chunk error vs position on {Path(source.name).name}, episodes {split} (shaded: {ci:.0%} CI)"
-            console.print(f"wrote {plot_curves(curves_by_run, plot, title)}")
+@flag_errors(level="--ci", per_episode="--frames-per-episode")
+def probe_cmd(
+    checkpoints: str = typer.Option(..., "--checkpoints", help="Comma-separated checkpoint dirs (a "
+                                    "pretrained_model dir or a training output dir)."),
+    dataset: str = typer.Option(..., "--dataset", help="LeRobot dataset: a local root or a hub id."),
+    revision: str | None = typer.Option(None, "--revision", help="Hub revision of --dataset."),
+    episodes: str = typer.Option("all", "--episodes", help="Episodes to probe, e.g. held-out 40-49, "
+                                 "3,7,10-12 or last:10 (also the split name stored)."),
+    frames_per_episode: int = typer.Option(10, "--frames-per-episode", help="Frames per episode, evenly "
+                                           "spaced over those whose whole demonstrated chunk is in it."),
+    samples: int = typer.Option(4, "--samples", help="Predicted chunks per frame (noise samples)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the noise and of the bootstrap."),
+    resamples: int = typer.Option(10_000, "--resamples", help="Bootstrap resamples of the frames."),
+    ci: float = typer.Option(0.95, "--ci", help="Confidence level of the bootstrap interval."),
+    batch_size: int = typer.Option(8, "--batch-size", help="Frames per forward pass."),
+    device: str | None = typer.Option(None, "--device", help="Torch device (default: cuda if available)."),
+    plot: Path | None = typer.Option(None, "--plot", help="PNG of error vs chunk position for every run "
+                                     "stored on this dataset and split."),
+    db: DbOption = None,
+):
+    from ..analysis.probe import curves_from_records, plot_curves
+    from ..data.datasets import resolve_source
+    from ..evaluation.probe import dataset_name, probe_checkpoints
+
+    for result in probe_checkpoints(db, csv_list(checkpoints), dataset, revision, episodes=episodes,
+                                    frames_per_episode=frames_per_episode, samples=samples, seed=seed,
+                                    resamples=resamples, level=ci, batch_size=batch_size, device=device,
+                                    log=lambda msg: console.print(msg, highlight=False)):
+        console.print(summary_table(f"{result.label} seed {result.seed}", result.curves, ci))
+
+    if plot is not None:
+        source = resolve_source(dataset, revision)
+        split = episodes.strip()
+        store = open_store(db, read_only=True)
+        curves_by_run = curves_from_records(store.probe_rows(dataset=dataset_name(source, revision), split=split))
+        title = f"Chunk error vs position on {Path(source.name).name}, episodes {split} (shaded: {ci:.0%} CI)"
+        console.print(f"wrote {plot_curves(curves_by_run, plot, title)}")

@@ -37,7 +37,3 @@ def protocols_cmd(db: DbOption = None, json_out: JsonOption = False):
     for row in rows:
         for line in describe(row):
             console.print(line, markup=False, highlight=False)
-
-
-def register(app) -> None:
-    app.command("protocols")(protocols_cmd)

@@ -11,13 +11,13 @@ instruction of a LIBERO-PRO instruction perturbation comes from its BDDL file (s
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import os
 
 import numpy as np
 
 from ..errors import UserError
+from ..results.records import Task
 from .suites import check_suite, instruction, load_benchmark
 
 # Before the first MuJoCo import: render off-screen (EGL) unless the user chose otherwise.
@@ -26,31 +26,6 @@ os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 SETTLE_STEPS = 10
 CAMERAS = ("agentview_image", "robot0_eye_in_hand_image")  # -> observation.images.image, .image2
-
-
-@dataclasses.dataclass(frozen=True)
-class Task:
-    suite: str
-    task_id: int
-    name: str
-    language: str
-
-
-def parse_ids(spec: str | None, what: str) -> list[int] | None:
-    """'0-9', '0,3,5-7' -> sorted unique ids; None or 'all' -> None (everything)."""
-    if spec is None or spec.strip() == "all":
-        return None
-    ids: set[int] = set()
-    try:
-        for part in (p.strip() for p in spec.split(",")):
-            lo, sep, hi = part.partition("-")
-            first, last = int(lo), int(hi) if sep else int(lo)
-            if first < 0 or last < first:
-                raise ValueError
-            ids.update(range(first, last + 1))
-    except ValueError:
-        raise UserError(f"malformed {what} list {spec!r} (expected e.g. 0-9 or 0,3,5-7)") from None
-    return sorted(ids)
 
 
 def suite_tasks(suite: str, task_ids: list[int] | None = None) -> list[Task]:

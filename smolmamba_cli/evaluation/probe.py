@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import ParamError, UserError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,14 +75,15 @@ def probe_checkpoints(db: str | None, checkpoints: list[str], dataset: str, revi
     """Probe each checkpoint on the selected episodes, replace its run's stored curve for (dataset, split)
     in the database `db`, and yield its curves. Everything that can fail cheaply fails before a model is
     loaded or the database is opened."""
-    from ..analysis.probe import chunk_starts, curve_rows, frame_errors, parse_episodes, position_curves
+    from ..analysis.probe import chunk_starts, curve_rows, frame_errors, position_curves
     from ..data.datasets import check_dataset, open_training_data, resolve_source
     from ..experts import load_pretrained, mixer_name, resolve_checkpoint
     from ..results.store import Store
+    from ..specs import parse_episodes
 
-    for name, value in (("--samples", samples), ("--batch-size", batch_size)):
+    for name, value in (("samples", samples), ("batch_size", batch_size)):
         if value < 1:
-            raise UserError(f"{name} must be >= 1, got {value}")
+            raise ParamError(name, f"must be >= 1, got {value}")
     ckpts = [resolve_checkpoint(c) for c in checkpoints]
     identities = [run_identity(c) for c in ckpts]
     source = resolve_source(dataset, revision)

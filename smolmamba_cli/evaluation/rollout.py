@@ -17,20 +17,11 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .libero_env import Task, policy_inputs, view_frame
+from ..results.records import RolloutRecord, Task
+from .libero_env import policy_inputs, view_frame
 from .noise import chunk_noise, scene_seed
 
 MAX_ERROR_CHARS = 500
-
-
-@dataclasses.dataclass(frozen=True)
-class RolloutResult:
-    trial: int  # also the init state it started from
-    success: bool
-    steps: int
-    policy_calls: int
-    wall_seconds: float  # its own resets and steps plus its share of the batched policy calls
-    error: str | None = None
 
 
 class ChunkPolicy:
@@ -87,15 +78,20 @@ def run_trials(
     max_steps: int,
     *,
     noise_seed: int = 0,
-    on_done: Callable[[RolloutResult], None] | None = None,
+    model: str = "",
+    seed: int = 0,
+    on_done: Callable[[RolloutRecord], None] | None = None,
     videos: dict | None = None,
     timings: Counter | None = None,
-) -> list[RolloutResult]:
-    """Run trial k from init state k in envs[i] for each (i, k); return the results in trial order.
+) -> list[RolloutRecord]:
+    """Run trial k from init state k in envs[i] for each (i, k); return the records in trial order.
+
+    `model` and `seed` name the run in the records (a sweep's checkpoint; a benchmark may leave them).
+    A record's wall_seconds are its own resets and steps plus its share of the batched policy calls.
 
     `policy(batch, noise)` is a ChunkPolicy (or acts like one, with its `noise_shape`); `noise_seed`
     is the seed of the common random numbers.
-    `on_done` gets each result as its rollout ends (to store it at once); `videos` maps a trial to a
+    `on_done` gets each record as its rollout ends (to store it at once); `videos` maps a trial to a
     `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs" and "policy".
     """
     import torch
@@ -103,7 +99,7 @@ def run_trials(
     if len(envs) < len(trials):
         raise ValueError(f"{len(trials)} trials need as many envs, got {len(envs)}")
     clock = timings if timings is not None else Counter()
-    results: dict[int, RolloutResult] = {}
+    results: dict[int, RolloutRecord] = {}
 
     def finish(ep: _Episode, success: bool, error: BaseException | None = None) -> None:
         ep.done = True
@@ -114,8 +110,9 @@ def run_trials(
                 ep.env.close()
             except Exception:
                 pass
-        res = RolloutResult(ep.trial, success, ep.steps, ep.calls, round(ep.wall, 3),
-                            None if error is None else error_message(error))
+        res = RolloutRecord(model, seed, task.suite, task.task_id, horizon, ep.trial, success, task_name=task.name,
+                            init_state=ep.trial, steps=ep.steps, policy_calls=ep.calls, wall_seconds=round(ep.wall, 3),
+                            error=None if error is None else error_message(error))
         results[ep.trial] = res
         if on_done is not None:
             on_done(res)

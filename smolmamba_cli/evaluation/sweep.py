@@ -12,74 +12,21 @@ caller allows a change. Scenes and sampler noise are common random numbers (eval
 from __future__ import annotations
 
 import dataclasses
-import json
 import queue
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from ..errors import UserError
+from ..errors import ParamError, UserError
 from ..results.protocols import describe_differences
-from .libero_env import EnvPool, Task, init_states, suite_tasks
+from ..results.records import RolloutRecord, Task
+from .libero_env import EnvPool, init_states, suite_tasks
 from .protocol import NOT_CHECKED, sweep_protocol
 from .suites import max_steps as suite_max_steps
 
-Key = tuple[str, int, int, int]  # (suite, task_id, horizon, trial), per run, as Store.done_keys
-
-
-@dataclasses.dataclass(frozen=True)
-class Checkpoint:
-    """What a sweep needs to know about a checkpoint before loading it."""
-
-    path: Path
-    label: str
-    seed: int
-    mixer: str | None
-    chunk_size: int
-    camera_size: tuple[int, int]
-
-
-def inspect_checkpoint(path: str | Path) -> Checkpoint:
-    """Read a checkpoint's smva_run.json and config.json (no weights); UserError if unusable."""
-    from ..experts import label_of, read_run_info, resolve_checkpoint
-
-    ckpt = resolve_checkpoint(path)
-    info = read_run_info(ckpt)
-    try:
-        config = json.loads((ckpt / "config.json").read_text())
-        chunk_size = int(config["chunk_size"])
-        image = next(f for k, f in config["input_features"].items() if k.startswith("observation.images."))
-        camera_size = (int(image["shape"][1]), int(image["shape"][2]))
-    except (OSError, ValueError, KeyError, TypeError, StopIteration, IndexError) as exc:
-        raise UserError(f"unreadable checkpoint config {ckpt / 'config.json'}: {type(exc).__name__}: {exc}") from None
-    mixer = info.get("mixer") or config.get("temporal_mixer")
-    label = info.get("label") or (label_of(mixer) if mixer else None)
-    if label is None or "seed" not in info:
-        raise UserError(f"{ckpt / 'smva_run.json'} must name the model label and training seed")
-    return Checkpoint(ckpt.resolve(), str(label), int(info["seed"]), mixer, chunk_size, camera_size)
-
-
-def parse_horizons(spec: str) -> list[int]:
-    try:
-        horizons = [int(h) for h in spec.split(",")]
-    except ValueError:
-        raise UserError(f"malformed horizons {spec!r} (expected e.g. 1,25,50)") from None
-    if len(set(horizons)) != len(horizons):
-        raise UserError(f"repeated horizon in {spec!r}")
-    return horizons
-
-
-def parse_shard(spec: str | None) -> tuple[int, int]:
-    """'I/N' (1 <= I <= N) -> (I, N); None -> (1, 1)."""
-    if spec is None:
-        return 1, 1
-    try:
-        index, count = (int(x) for x in spec.split("/"))
-    except ValueError:
-        raise UserError(f"malformed shard {spec!r} (expected I/N, e.g. 2/4)") from None
-    if not 1 <= index <= count:
-        raise UserError(f"shard {spec!r}: need 1 <= I <= N")
-    return index, count
+if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to plan a sweep
+    from ..experts.checkpoints import Checkpoint
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,27 +51,12 @@ def shard(jobs: Sequence[Job], index: int, count: int) -> list[Job]:
     return list(jobs[index - 1::count])
 
 
-def pending(job: Job, done: set[Key]) -> Job | None:
-    """The job without what is stored already; None if nothing is left."""
+def pending(job: Job, done: set[tuple]) -> Job | None:
+    """The job without what is stored already (`done`: the run's Store.done_keys); None if nothing is left."""
     t = job.task
     left = tuple((h, tuple(k for k in ks if (t.suite, t.task_id, h, k) not in done)) for h, ks in job.trials)
     left = tuple((h, ks) for h, ks in left if ks)
     return dataclasses.replace(job, trials=left) if left else None
-
-
-@dataclasses.dataclass(frozen=True)
-class RolloutEvent:
-    """A finished rollout, as reported to the progress display."""
-
-    label: str
-    seed: int
-    suite: str
-    task_id: int
-    horizon: int
-    trial: int
-    success: bool
-    error: str | None
-    stored: bool  # False if another process stored the same key first
 
 
 @dataclasses.dataclass
@@ -136,12 +68,12 @@ class SweepSummary:
     errors: int = 0
     outcomes: dict = dataclasses.field(default_factory=dict)  # (label, seed, horizon) -> [successes, rollouts]
 
-    def add(self, ev: RolloutEvent) -> None:
+    def add(self, record: RolloutRecord, stored: bool) -> None:
         self.ran += 1
-        self.stored += ev.stored
-        self.errors += ev.error is not None
-        counts = self.outcomes.setdefault((ev.label, ev.seed, ev.horizon), [0, 0])
-        counts[0] += ev.success
+        self.stored += stored
+        self.errors += record.error is not None
+        counts = self.outcomes.setdefault((record.model, record.seed, record.horizon), [0, 0])
+        counts[0] += record.success
         counts[1] += 1
 
 
@@ -162,8 +94,10 @@ def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: 
             horizons: Sequence[int], trials: int, max_steps: int | None,
             workers: int = 1) -> tuple[list[Checkpoint], list[Task]]:
     """Check every input (checkpoints, tasks, horizons vs chunk sizes, trials) before anything is written."""
+    from ..experts.checkpoints import inspect_checkpoint
+
     if workers < 1:
-        raise UserError(f"--workers must be at least 1, got {workers}")
+        raise ParamError("workers", f"must be at least 1, got {workers}")
     ckpts = [inspect_checkpoint(p) for p in checkpoints]
     if not ckpts:
         raise UserError("no checkpoint given")
@@ -180,17 +114,17 @@ def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: 
                 raise UserError(f"horizon N={n} is outside 1..{c.chunk_size} (chunk size of {c.path})")
     tasks = [t for s in suites for t in suite_tasks(s, task_ids)]
     if trials < 1:
-        raise UserError(f"--trials must be at least 1, got {trials}")
+        raise ParamError("trials", f"must be at least 1, got {trials}")
     for t in tasks:
         if trials > len(init_states(t)):
             raise UserError(f"{t.suite} task {t.task_id} has {len(init_states(t))} init states, "
                             f"fewer than {trials} trials (trial k starts from init state k)")
     if max_steps is not None and max_steps < 1:
-        raise UserError(f"--max-steps must be at least 1, got {max_steps}")
+        raise ParamError("max_steps", f"must be at least 1, got {max_steps}")
     if max_steps is None:
         unknown = [s for s in suites if suite_max_steps(s) is None]
         if unknown:
-            raise UserError(f"no step limit known for {', '.join(unknown)}: give --max-steps")
+            raise ParamError("max_steps", f"is needed: no step limit known for {', '.join(unknown)}")
     return ckpts, tasks
 
 
@@ -200,7 +134,7 @@ def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], t
               shard_spec: tuple[int, int] = (1, 1), workers: int = 1, retry_errors: bool = False,
               video_dir: str | Path | None = None, device: str | None = None, env_pool: EnvPool | None = None,
               on_start: Callable[[SweepSummary, list[Checkpoint]], None] | None = None,
-              on_rollout: Callable[[RolloutEvent], None] | None = None) -> SweepSummary:
+              on_rollout: Callable[[RolloutRecord, bool], None] | None = None) -> SweepSummary:
     """Run what is not stored yet of the grid (or of one shard of it) and return what happened.
 
     `max_steps` None means the suite's default; `device` None means CUDA when available. `noise_seed`
@@ -208,13 +142,14 @@ def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], t
     protocol. A run that has rollouts under another protocol is refused unless `allow_protocol_change`.
     An `env_pool`
     (single process only) is used and left open, so that consecutive sweeps share environments.
-    `on_start(summary, checkpoints)` is called once the plan is known, `on_rollout` per finished rollout.
+    `on_start(summary, checkpoints)` is called once the plan is known, `on_rollout(record, stored)` per
+    finished rollout (stored is False if another process stored the same key first).
     """
     ckpts, tasks = prepare(checkpoints, suites, task_ids, horizons, trials, max_steps, workers)
     protocols = [sweep_protocol(c, suites, max_steps, noise_seed, sim_check) for c in ckpts]
     if not allow_protocol_change:
         check_protocols(store, ckpts, protocols)
-    run_ids = [store.ensure_run(c.label, c.seed, mixer=c.mixer, checkpoint=str(c.path)).id for c in ckpts]
+    run_ids = [_ensure_run(store, c) for c in ckpts]
     protocol_ids = [store.ensure_protocol(p) for p in protocols]
     jobs = shard(plan(len(ckpts), tasks, horizons, trials), *shard_spec)
     done = [store.done_keys(r, include_errors=not retry_errors) for r in run_ids]
@@ -228,10 +163,10 @@ def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], t
     settings = _Settings(store.url, tuple(ckpts), tuple(run_ids), tuple(protocol_ids), max_steps, noise_seed,
                          retry_errors, Path(video_dir) if video_dir is not None else None, device)
 
-    def report(ev: RolloutEvent) -> None:
-        summary.add(ev)
+    def report(record: RolloutRecord, stored: bool) -> None:
+        summary.add(record, stored)
         if on_rollout is not None:
-            on_rollout(ev)
+            on_rollout(record, stored)
 
     workers = min(workers, len(todo))
     if workers <= 1:
@@ -263,10 +198,21 @@ def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequenc
                                 f"differs in {diff}: pass --allow-protocol-change to add rollouts under it anyway")
 
 
+def _ensure_run(store, ckpt: Checkpoint) -> int:
+    """The checkpoint's run row, with its parameter counts when it has none yet (an imported run)."""
+    run = store.ensure_run(ckpt.label, ckpt.seed, mixer=ckpt.mixer, checkpoint=str(ckpt.path))
+    if run.trainable_params is None or run.total_params is None:
+        from ..experts import checkpoint_param_counts
+
+        counts = checkpoint_param_counts(ckpt.path)
+        store.update_run(run.id, trainable_params=counts["trainable"], total_params=counts["total"])
+    return run.id
+
+
 class _Runner:
     """Runs jobs one after another, keeping the last policy (and, in the pool, the last task's envs)."""
 
-    def __init__(self, settings: _Settings, store, emit: Callable[[RolloutEvent], None], pool: EnvPool):
+    def __init__(self, settings: _Settings, store, emit: Callable[[RolloutRecord, bool], None], pool: EnvPool):
         self.s, self.store, self.emit, self.pool = settings, store, emit, pool
         self._policy_key = self._policy = None
 
@@ -274,15 +220,12 @@ class _Runner:
         if self._policy_key != index:
             import torch
 
-            from ..experts import load_pretrained, param_counts
+            from ..experts import load_pretrained
             from .rollout import ChunkPolicy
 
             device = self.s.device or ("cuda" if torch.cuda.is_available() else "cpu")
             self._policy = None  # free the previous one first: paper-size policies are large
             policy, pre, post, _info = load_pretrained(self.s.checkpoints[index].path, device)
-            counts = param_counts(policy)
-            self.store.update_run(self.s.run_ids[index], trainable_params=counts["trainable"],
-                                  total_params=counts["total"])
             self._policy, self._policy_key = ChunkPolicy(policy, pre, post), index
         return self._policy
 
@@ -300,20 +243,16 @@ class _Runner:
                                                              horizon)) for k in trials}
             try:
                 run_trials(envs, policy, task, trials, horizon, max_steps, noise_seed=self.s.noise_seed,
-                           videos=videos, on_done=lambda r, h=horizon: self.store_result(job, h, r))
+                           model=ckpt.label, seed=ckpt.seed, videos=videos,
+                           on_done=lambda r: self.store_record(job, r))
             finally:  # interrupted: drop the unfinished videos (finished ones are already in place)
                 for v in (videos or {}).values():
                     v.abort()
 
-    def store_result(self, job: Job, horizon: int, r) -> None:
-        ckpt, task = self.s.checkpoints[job.checkpoint], job.task
-        stored = self.store.add_rollout(
-            self.s.run_ids[job.checkpoint], replace_error=self.s.retry_errors, suite=task.suite,
-            task_id=task.task_id, task_name=task.name, horizon=horizon, trial=r.trial, init_state=r.trial,
-            success=r.success, steps=r.steps, policy_calls=r.policy_calls, wall_seconds=r.wall_seconds,
-            error=r.error, protocol_id=self.s.protocol_ids[job.checkpoint])
-        self.emit(RolloutEvent(ckpt.label, ckpt.seed, task.suite, task.task_id, horizon, r.trial, r.success,
-                               r.error, stored))
+    def store_record(self, job: Job, record: RolloutRecord) -> None:
+        record = dataclasses.replace(record, protocol_id=self.s.protocol_ids[job.checkpoint])
+        stored = self.store.add_record(self.s.run_ids[job.checkpoint], record, replace_error=self.s.retry_errors)
+        self.emit(record, stored)
 
 
 # ------------------------------------------------------------------------------ worker processes
@@ -343,7 +282,7 @@ def _run_in_processes(settings: _Settings, jobs: list[Job], workers: int, report
                     raise RuntimeError(f"sweep worker died (exit code {dead[0].exitcode})") from None
                 continue
             if kind == "rollout":
-                report(payload)
+                report(*payload)
             elif kind == "exit":
                 running -= 1
             elif kind == "user_error":
@@ -379,7 +318,7 @@ def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
     # Share the cores: W workers each running torch on all of them thrash (seconds per call on 2 busy cores).
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
     store, pool = Store(settings.url, migrate=False), EnvPool()
-    runner = _Runner(settings, store, lambda ev: event_q.put(("rollout", ev)), pool)
+    runner = _Runner(settings, store, lambda record, stored: event_q.put(("rollout", (record, stored))), pool)
     try:
         for job in iter(job_q.get, None):
             runner.run(job)
@@ -393,5 +332,4 @@ def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
         store.close()
 
 
-__all__ = ["Checkpoint", "Job", "RolloutEvent", "SweepSummary", "check_protocols", "inspect_checkpoint",
-           "parse_horizons", "parse_shard", "pending", "plan", "prepare", "run_sweep", "shard"]
+__all__ = ["Job", "SweepSummary", "check_protocols", "pending", "plan", "prepare", "run_sweep", "shard"]

@@ -3,6 +3,7 @@ VLM's config and tokenizer so that a checkpoint loads offline."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -14,7 +15,6 @@ from .factory import label_of, quiet
 RUN_INFO_FILE = "smva_run.json"
 PREPROCESSOR_FILE = "policy_preprocessor.json"
 POSTPROCESSOR_FILE = "policy_postprocessor.json"
-
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
@@ -66,6 +66,47 @@ def read_run_info(directory) -> dict:
         raise UserError(f"unreadable {f}: {exc}") from None
 
 
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    """What a checkpoint says about itself before its weights are loaded: the run it belongs to and the
+    shapes an evaluation needs."""
+
+    path: Path
+    label: str
+    seed: int
+    mixer: str | None
+    chunk_size: int
+    camera_size: tuple[int, int]  # (height, width) of the policy's camera inputs
+
+
+def inspect_checkpoint(path: str | os.PathLike) -> Checkpoint:
+    """Read a checkpoint's smva_run.json and config.json (no weights, no lerobot import); UserError if unusable.
+
+    The label falls back to the one of the mixer (B0 / M1); the training seed must be recorded."""
+    ckpt = resolve_checkpoint(path)
+    info = read_run_info(ckpt)
+    try:
+        config = json.loads((ckpt / "config.json").read_text())
+        chunk_size = int(config["chunk_size"])
+        image = next(f for k, f in config["input_features"].items() if k.startswith("observation.images."))
+        camera_size = (int(image["shape"][1]), int(image["shape"][2]))
+    except (OSError, ValueError, KeyError, TypeError, StopIteration, IndexError) as exc:
+        raise UserError(f"unreadable checkpoint config {ckpt / 'config.json'}: {type(exc).__name__}: {exc}") from None
+    mixer = info.get("mixer") or config.get("temporal_mixer")
+    label = info.get("label") or (label_of(mixer) if mixer else None)
+    if label is None or "seed" not in info:
+        raise UserError(f"{ckpt / RUN_INFO_FILE} must name the model label and training seed")
+    return Checkpoint(ckpt.resolve(), str(label), int(info["seed"]), mixer, chunk_size, camera_size)
+
+
+def checkpoint_param_counts(directory) -> dict:
+    """experts.param_counts of a checkpoint's policy, built on the meta device from its config (no weights)."""
+    from .factory import make_policy
+    from .params import param_counts
+
+    return param_counts(make_policy(_policy_config(resolve_checkpoint(directory), "cpu"), device="meta"))
+
+
 def load_pretrained(directory, device: str = "cpu"):
     """(policy, preprocessor, postprocessor, run_info) from a checkpoint written by `save_pretrained`.
 
@@ -82,13 +123,12 @@ def load_pretrained(directory, device: str = "cpu"):
         raise UserError(f"cannot load checkpoint {ckpt}: {type(exc).__name__}: {msg}") from exc
 
 
-def _load(ckpt: Path, device: str):
+def _policy_config(ckpt: Path, device: str):
+    """The checkpoint's SmolMambaConfig, its VLM resolved offline, set to build without the VLM's weights."""
     from lerobot.configs import PreTrainedConfig
-    from lerobot.policies.factory import make_pre_post_processors
 
-    from ..policies.smolmamba import SmolMambaConfig, SmolMambaPolicy
+    from ..policies.smolmamba import SmolMambaConfig
 
-    run_info = read_run_info(ckpt)
     with quiet():
         config = PreTrainedConfig.from_pretrained(ckpt)
     if not isinstance(config, SmolMambaConfig):
@@ -97,8 +137,18 @@ def _load(ckpt: Path, device: str):
         use_checkpoint_vlm(config, ckpt)
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
-    vlm = config.vlm_model_name
     config.device = device
+    return config
+
+
+def _load(ckpt: Path, device: str):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from ..policies.smolmamba import SmolMambaPolicy
+
+    run_info = read_run_info(ckpt)
+    config = _policy_config(ckpt, device)
+    vlm = config.vlm_model_name
     with quiet():
         policy = SmolMambaPolicy(config)
     model_file = ckpt / "model.safetensors"

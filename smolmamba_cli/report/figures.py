@@ -8,7 +8,7 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
-from ..fileio import atomic_path
+from ..fileio import save_figure
 from .tables import SUITE_LABELS, scope
 from ..analysis.stats import CellStats, Summary
 
@@ -50,12 +50,6 @@ def _gap_note(pair: tuple[str, str] | None) -> str:
     return f"; labels: {pair[1]}−{pair[0]} gap" if pair else ""
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI)
-    return path
-
-
 def plot_overall(summary: Summary, path: Path, pair: tuple[str, str] | None = None) -> Path:
     fig = Figure(figsize=(6, 4.2), layout="constrained")
     ax = fig.subplots()
@@ -65,7 +59,7 @@ def plot_overall(summary: Summary, path: Path, pair: tuple[str, str] | None = No
     ax.set_xlabel("execution horizon N (actions executed per chunk)")
     ax.set_ylabel("success rate (%)")
     ax.legend(loc="lower left")
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
 
 
 def plot_suites(summary: Summary, path: Path, pair: tuple[str, str] | None = None) -> Path:
@@ -87,7 +81,7 @@ def plot_suites(summary: Summary, path: Path, pair: tuple[str, str] | None = Non
         bottom.tick_params(labelbottom=True)  # sharex hid them if the panel below is an empty slot
     axes.flat[0].legend(loc="lower left")
     fig.suptitle(f"LIBERO success rate vs execution horizon (bands: ±1 std over seeds{_gap_note(pair)})")
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
 
 
 def write_figures(summary: Summary, out_dir: Path, pair: tuple[str, str] | None = None) -> list[Path]:

@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
-from ..fileio import atomic_path
+from ..fileio import save_figure
 from .tables import SUITE_LABELS
-from ..analysis.stats import Summary, Task, suite_order, task_means
+from ..analysis.stats import Summary, suite_order, task_means
+from ..results.records import Task
 
 PER_TASK_FILE = "success_per_task.png"
 DPI = 150
@@ -114,7 +115,4 @@ def plot_per_task(summary: Summary, names: dict[Task, str], path: str | Path,
         last.annotate(SUITE_LABELS.get(suite, suite), xy=(1.02, (first + end) / 2), xycoords=("axes fraction", "data"),
                       rotation=-90, va="center", ha="left", fontsize=9, fontweight="bold")
     fig.suptitle("LIBERO success per task", fontsize=11)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI)
-    return path
+    return save_figure(fig, path, DPI)

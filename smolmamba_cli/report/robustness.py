@@ -60,7 +60,8 @@ def robustness_table(rob: Robustness) -> Table:
 
 def plot_robustness(rob: Robustness, path: Path) -> Path:
     """A panel per perturbation family: each model's drop (points) against the horizon, with its CI."""
-    from .figures import _save
+    from ..fileio import save_figure
+    from .figures import DPI
 
     families = list(rob.families)
     fig = Figure(figsize=(3.2 * len(families) + 0.6, 3.4), layout="constrained")
@@ -87,4 +88,4 @@ def plot_robustness(rob: Robustness, path: Path) -> Path:
     axes[0].set_ylabel("drop under perturbation (points)")
     axes[-1].legend(loc="best")
     fig.suptitle(f"Success drop (base − perturbed) with {rob.level:.0%} bootstrap CI")
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)

@@ -12,7 +12,8 @@ from pathlib import Path
 from ..errors import UserError
 from ..evaluation import suites
 from .protocols import canonical_json
-from .store import RECORD_FIELDS, RolloutRecord, Store
+from .records import RECORD_FIELDS, RolloutRecord
+from .store import Store
 
 REQUIRED = ("model", "seed", "suite", "task_id", "horizon", "trial", "success")
 INT_FIELDS = {"seed", "task_id", "horizon", "trial", "init_state", "steps", "policy_calls", "protocol_id"}
@@ -207,7 +208,7 @@ def export_records(records: list[RolloutRecord], fmt: str, out: str | Path | Non
         raise UserError(f"unknown format {fmt!r} (known: {', '.join(EXPORT_FORMATS)})")
     if fmt == "parquet":
         if out is None:
-            raise UserError("parquet needs --out FILE")
+            raise UserError("parquet needs an output file")
         with atomic_path(out) as tmp:
             return write_parquet(records, tmp, protocols)
     writer = write_csv if fmt == "csv" else write_jsonl

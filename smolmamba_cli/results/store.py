@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from ..errors import UserError
 from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict
+from .records import PROBE_COLUMNS, RECORD_FIELDS, ROLLOUT_COLUMNS, TRIAL_KEY, ProbeRecord, RolloutRecord, Task
 from .schema import Info, ProbeError, Protocol, Rollout, Run, utcnow
 
 DEFAULT_DB = "results.db"
@@ -33,54 +34,6 @@ SQLITE_BUSY_TIMEOUT_MS = 60_000
 
 class StoreError(UserError):
     """A database problem worth one clear line to the user."""
-
-
-@dataclasses.dataclass(frozen=True)
-class RolloutRecord:
-    """A rollout as users see it: keyed by model label and seed rather than by internal run id."""
-
-    model: str
-    seed: int
-    suite: str
-    task_id: int
-    horizon: int
-    trial: int
-    success: bool
-    task_name: str | None = None
-    init_state: int | None = None
-    steps: int | None = None
-    policy_calls: int | None = None
-    wall_seconds: float | None = None
-    error: str | None = None
-    created_at: object | None = None
-    protocol_id: int | None = None  # None when storing: the unknown protocol
-
-    @property
-    def key(self) -> tuple:
-        return (self.model, self.seed, self.suite, self.task_id, self.horizon, self.trial)
-
-
-@dataclasses.dataclass(frozen=True)
-class ProbeRecord:
-    """A point of a run's chunk-error curve (see smolmamba_cli.analysis.probe), keyed by model label and seed."""
-
-    model: str
-    seed: int
-    dataset: str
-    split: str
-    position: int
-    metric: str
-    value: float
-    ci_low: float | None
-    ci_high: float | None
-    frames: int
-    samples: int
-    probe_seed: int | None
-
-
-RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(RolloutRecord))
-PROBE_COLUMNS = tuple(f.name for f in dataclasses.fields(ProbeRecord))[2:]  # those on probe_errors
-ROLLOUT_COLUMNS = RECORD_FIELDS[2:]  # the columns that live on the rollouts table
 
 
 def protocol_dict(row: Protocol) -> dict | None:
@@ -382,14 +335,18 @@ class Store:
         except IntegrityError:
             return False
 
+    def add_record(self, run_id: int, record: RolloutRecord, *, replace_error: bool = False) -> bool:
+        """add_rollout of a record (its model and seed are the run's)."""
+        fields = {k: getattr(record, k) for k in ROLLOUT_COLUMNS if k != "created_at" or record.created_at}
+        return self.add_rollout(run_id, replace_error=replace_error, **fields)
+
     @staticmethod
     def _key_clause(run_id: int, f: dict):
-        return (Rollout.run_id == run_id, Rollout.suite == f["suite"], Rollout.task_id == f["task_id"],
-                Rollout.horizon == f["horizon"], Rollout.trial == f["trial"])
+        return (Rollout.run_id == run_id, *(getattr(Rollout, k) == f[k] for k in TRIAL_KEY))
 
     def done_keys(self, run_id: int, *, include_errors: bool = True) -> set[tuple[str, int, int, int]]:
-        """(suite, task_id, horizon, trial) of every rollout stored for the run."""
-        q = select(Rollout.suite, Rollout.task_id, Rollout.horizon, Rollout.trial).where(Rollout.run_id == run_id)
+        """The trial key (records.TRIAL_KEY: suite, task_id, horizon, trial) of every rollout stored for the run."""
+        q = select(*(getattr(Rollout, k) for k in TRIAL_KEY)).where(Rollout.run_id == run_id)
         if not include_errors:
             q = q.where(Rollout.error.is_(None))
         with self.transaction() as s:
@@ -405,7 +362,7 @@ class Store:
             pairs = {(k[0], k[1]) for k in wanted}
             runs = s.execute(select(Run.id, Run.label, Run.seed).where(tuple_(Run.label, Run.seed).in_(pairs)))
             for run_id, label, seed in runs:
-                q = select(Rollout.suite, Rollout.task_id, Rollout.horizon, Rollout.trial).where(Rollout.run_id == run_id)
+                q = select(*(getattr(Rollout, k) for k in TRIAL_KEY)).where(Rollout.run_id == run_id)
                 found |= {(label, seed, *row) for row in s.execute(q)} & wanted
         return found
 
@@ -469,11 +426,12 @@ class Store:
                              f"with --protocol ID (see smva protocols)")
         return records
 
-    def task_names(self) -> dict[tuple[str, int], str]:
+    def task_names(self) -> dict[Task, str]:
         """(suite, task_id) -> the task's instruction, for tasks whose rollouts recorded one."""
         q = select(Rollout.suite, Rollout.task_id, Rollout.task_name).where(Rollout.task_name.is_not(None)).distinct()
         with self.transaction() as s:
-            return {(suite, task): name for suite, task, name in s.execute(q.order_by(Rollout.suite, Rollout.task_id))}
+            return {Task(suite, task, name): name
+                    for suite, task, name in s.execute(q.order_by(Rollout.suite, Rollout.task_id))}
 
     # --- chunk-error probe ------------------------------------------------------------------
 
@@ -521,5 +479,5 @@ class Store:
 
 
 __all__ = ["DEFAULT_DB", "PROBE_COLUMNS", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "ProbeRecord", "RolloutRecord",
-           "Store", "StoreError", "current_revision", "head_revision", "known_revisions", "migrations_dir",
+           "Task", "Store", "StoreError", "current_revision", "head_revision", "known_revisions", "migrations_dir",
            "protocol_dict", "resolve_url", "upgrade"]

@@ -67,7 +67,7 @@ def plot_loss_curves(log_paths: Iterable[str | os.PathLike], out_png: str | os.P
     import numpy as np
     from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
-    from ..fileio import atomic_path
+    from ..fileio import save_figure
 
     log_paths = [Path(p) for p in log_paths]
     if not log_paths:
@@ -94,7 +94,4 @@ def plot_loss_curves(log_paths: Iterable[str | os.PathLike], out_png: str | os.P
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    out_png = Path(out_png)
-    with atomic_path(out_png, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    return out_png
+    return save_figure(fig, out_png, dpi=120)

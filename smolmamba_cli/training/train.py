@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from .. import experts
-from ..errors import UserError
+from ..errors import ParamError, UserError
 from . import precision as precisions
 from .log import TrainingLog
 from .tracking import Tracking, TrackingOptions, open_tracking
@@ -115,26 +115,26 @@ def plan(opts: TrainOptions) -> _Plan:
     if opts.preset not in experts.PRESETS:
         raise UserError(f"unknown preset {opts.preset!r} (choose from {', '.join(experts.PRESETS)})")
     if opts.steps < 1:
-        raise UserError(f"--steps must be at least 1 (got {opts.steps})")
+        raise ParamError("steps", f"must be at least 1 (got {opts.steps})")
     if opts.batch_size < 1:
-        raise UserError(f"--batch-size must be at least 1 (got {opts.batch_size})")
+        raise ParamError("batch_size", f"must be at least 1 (got {opts.batch_size})")
     if opts.batch_size % _world_size():
-        raise UserError(f"--batch-size {opts.batch_size} does not split over {_world_size()} processes")
+        raise ParamError("batch_size", f"{opts.batch_size} does not split over {_world_size()} processes")
     if opts.save_every is not None and opts.save_every < 1:
-        raise UserError(f"--save-every must be at least 1 (got {opts.save_every})")
+        raise ParamError("save_every", f"must be at least 1 (got {opts.save_every})")
     if opts.num_workers is not None and opts.num_workers < 0:
-        raise UserError(f"--num-workers must be at least 0 (got {opts.num_workers})")
+        raise ParamError("num_workers", f"must be at least 0 (got {opts.num_workers})")
     check_tracking(opts.tracking)
     label = opts.name or experts.LABELS[mixer]
     if not label.strip() or len(label) > 64:
-        raise UserError(f"--name must be 1-64 characters (got {label!r})")
+        raise ParamError("name", f"must be 1-64 characters (got {label!r})")
     # Absolute: the database outlives the working directory the run was started from.
     output = (Path(opts.output).expanduser() if opts.output else _default_output(label, opts.seed)).absolute()
     resume_from = last_checkpoint(output)
     if opts.resume and resume_from is None:
         raise UserError(f"nothing to resume: {output} has no checkpoints/last")
     if not opts.resume and (output / "checkpoints").exists():
-        raise UserError(f"{output} already holds checkpoints: pass --resume to continue, or another --output")
+        raise UserError(f"{output} already holds checkpoints: resume that run, or choose another output directory")
 
     if opts.resume:
         _check_resumable(resume_from, mixer, label, opts)
@@ -175,7 +175,7 @@ def _check_resumable(ckpt: Path, mixer: str, label: str, opts: TrainOptions) -> 
         raise UserError(f"cannot resume {ckpt}: it was trained with " + ", ".join(diff))
     step = load_training_step(ckpt / TRAINING_STATE_DIR)
     if step > opts.steps:
-        raise UserError(f"cannot resume {ckpt} at step {step} to --steps {opts.steps}: that is behind it")
+        raise UserError(f"cannot resume {ckpt} at step {step} to {opts.steps} steps: that is behind it")
 
 
 # ---------------------------------------------------------------------------------------- the loop

@@ -1,0 +1,88 @@
+"""The pipeline's values, free of the database: a LIBERO task, a rollout, a point of a probe curve.
+
+results.schema holds the database rows; these are what the rest of the code passes around (the
+simulator loop returns RolloutRecords, the store reads and writes them, the statistics read them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from operator import itemgetter
+
+
+class Task(tuple):
+    """One LIBERO task. It is its key, the pair (suite, task_id): it compares, hashes, sorts and unpacks
+    as that pair (so ("libero_goal", 0) finds it in a dict), and carries the benchmark's name and
+    language instruction when it came from the benchmark."""
+
+    suite: str = property(itemgetter(0))  # type: ignore[assignment]
+    task_id: int = property(itemgetter(1))  # type: ignore[assignment]
+
+    def __new__(cls, suite: str, task_id: int, name: str | None = None, language: str | None = None):
+        task = super().__new__(cls, (suite, task_id))
+        task.name, task.language = name, language
+        return task
+
+    def __reduce__(self):  # pickled to sweep workers: keep the name and instruction
+        return Task, (*self, self.name, self.language)
+
+    def __repr__(self) -> str:
+        return f"Task({self.suite!r}, {self.task_id!r}, name={self.name!r})"
+
+
+# A rollout's key: which run (model, seed), then which trial of the run (Store.done_keys).
+RUN_KEY = ("model", "seed")
+TRIAL_KEY = ("suite", "task_id", "horizon", "trial")
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutRecord:
+    """A rollout as users see it: keyed by model label and seed rather than by internal run id."""
+
+    model: str
+    seed: int
+    suite: str
+    task_id: int
+    horizon: int
+    trial: int
+    success: bool
+    task_name: str | None = None
+    init_state: int | None = None
+    steps: int | None = None
+    policy_calls: int | None = None
+    wall_seconds: float | None = None
+    error: str | None = None
+    created_at: object | None = None
+    protocol_id: int | None = None  # None when storing: the unknown protocol
+
+    @property
+    def key(self) -> tuple:
+        """(model, seed, suite, task_id, horizon, trial): unique in the database."""
+        return tuple(getattr(self, f) for f in RUN_KEY + TRIAL_KEY)
+
+    @property
+    def task(self) -> Task:
+        return Task(self.suite, self.task_id, self.task_name)
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeRecord:
+    """A point of a run's chunk-error curve (see smolmamba_cli.analysis.probe), keyed by model label and seed."""
+
+    model: str
+    seed: int
+    dataset: str
+    split: str
+    position: int
+    metric: str
+    value: float
+    ci_low: float | None
+    ci_high: float | None
+    frames: int
+    samples: int
+    probe_seed: int | None
+
+
+RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(RolloutRecord))
+ROLLOUT_COLUMNS = RECORD_FIELDS[2:]  # the columns that live on the rollouts table
+PROBE_COLUMNS = tuple(f.name for f in dataclasses.fields(ProbeRecord))[2:]  # those on probe_errors

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from test_eval import FakeEnv, build_tiny_checkpoint
+from conftest import FakeEnv, build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import build_tiny_checkpoint
+from conftest import FakeEnv, build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task
@@ -20,28 +20,6 @@ TASK = Task("libero_object", 0, "pick_up_the_alphabet_soup_and_place_it_in_the_b
 
 
 # ----------------------------------------------------------------------------- the loop, on fake envs
-
-
-class FakeEnv:
-    """Records the actions it is given; succeeds or raises at a chosen step."""
-
-    def __init__(self, succeed_at=None, fail_at=None):
-        self.succeed_at, self.fail_at = succeed_at, fail_at
-        self.actions, self.closed, self.trial = [], False, None
-
-    def reset_to(self, k, seed=None):
-        self.trial, self.actions = k, []
-        return {"trial": k}
-
-    def step(self, action):
-        if len(self.actions) + 1 == self.fail_at:
-            raise RuntimeError("MuJoCo exploded\nsecond line")
-        self.actions.append(action.copy())
-        done = len(self.actions) == self.succeed_at
-        return {"trial": self.trial}, float(done), done, False, {"is_success": done}
-
-    def close(self):
-        self.closed = True
 
 
 class CountingPolicy:

@@ -81,7 +81,8 @@ def test_pooling_conflict_names_the_first_conflicting_pair():
 
 def test_a_sweep_refuses_a_run_with_rollouts_under_another_protocol(tmp_path):
     from smolmamba_cli.errors import UserError
-    from smolmamba_cli.evaluation.sweep import Checkpoint, check_protocols
+    from smolmamba_cli.evaluation.sweep import check_protocols
+    from smolmamba_cli.experts import Checkpoint
 
     store = Store(tmp_path / "s.db")
     ckpt = Checkpoint(tmp_path, "M1", 0, "mamba", 50, (256, 256))

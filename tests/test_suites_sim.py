@@ -50,7 +50,7 @@ def test_suite_runs_in_the_simulator(suite):
 @pytest.mark.sim
 @pytest.mark.slow
 def test_sweep_of_a_perturbed_suite_stores_its_rows(tmp_path):
-    from test_eval import build_tiny_checkpoint
+    from conftest import build_tiny_checkpoint
 
     from smolmamba_cli.evaluation.sweep import run_sweep
 

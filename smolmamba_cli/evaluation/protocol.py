@@ -43,7 +43,7 @@ def policy_dtype(checkpoint_dir) -> str:
 
 def sweep_protocol(checkpoint, suites: Sequence[str], max_steps: int | None, noise_seed: int,
                    sim_check: str = NOT_CHECKED) -> dict:
-    """The protocol fields of one checkpoint's rollouts in a sweep (a sweep.Checkpoint; max_steps None:
+    """The protocol fields of one checkpoint's rollouts in a sweep (an experts.Checkpoint; max_steps None:
     each suite's own limit)."""
     height, width = checkpoint.camera_size
     return {

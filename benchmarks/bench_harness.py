@@ -1,6 +1,7 @@
 """Where evaluation time goes, and what the harness itself costs.
 
-    python benchmarks/bench_harness.py [--suite libero_object] [--task 0] [--trials 2] [--steps 20] [--repeats 2] [--threads T]
+    python benchmarks/bench_harness.py [--suite libero_object] [--task 0] [--trials 2] [--steps 20] [--repeats 2]
+                                       [--threads T]
 
 1. Bare simulator: reset_to(k) + `steps` zero-action steps per trial, nothing else.
 2. The same rollouts through `run_sweep` (batching, observation conversion, one DB transaction per

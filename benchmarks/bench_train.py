@@ -59,7 +59,8 @@ def run_lerobot(args, work: Path, dataset: Path, vlm: Path, threads: int | None)
         "--dataset.repo_id=local/tiny-libero", f"--dataset.root={dataset}", f"--batch_size={args.batch_size}",
         f"--steps={args.steps}", "--log_freq=1", "--save_checkpoint=false", f"--num_workers={args.num_workers}",
         f"--output_dir={work / f'lerobot-{time.monotonic_ns()}'}", "--wandb.enable=false", "--seed=0",
-    ], check=True, capture_output=True, text=True, env={**os.environ, **({"OMP_NUM_THREADS": str(threads)} if threads else {})})
+    ], check=True, capture_output=True, text=True,
+        env={**os.environ, **({"OMP_NUM_THREADS": str(threads)} if threads else {})})
     wall = time.perf_counter() - t
     steps = {int(m[1]): float(m[2]) + float(m[3]) for m in LEROBOT_STEP.finditer(proc.stdout + proc.stderr)}
     if len(steps) != args.steps:
@@ -76,8 +77,8 @@ def main() -> None:
     args = ap.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-    from smolmamba_cli.experts.tiny_backbone import build_tiny_backbone
     from smolmamba_cli.data.tiny_dataset import build_tiny_dataset
+    from smolmamba_cli.experts.tiny_backbone import build_tiny_backbone
 
     dataset, vlm = build_tiny_dataset(), build_tiny_backbone()
     rates: dict[str, list[float]] = {"smva B0": [], LEROBOT: [], LEROBOT_1: [], "smva M1": []}
@@ -95,7 +96,8 @@ def main() -> None:
                 print(f"round {r + 1}: {name:22s} {statistics.median(sps):7.1f} samples/s  ({wall:.1f} s wall)",
                       flush=True)
 
-    summary = {name: {"samples_per_s": round(statistics.median(v), 2), "wall_s": round(statistics.median(walls[name]), 1)}
+    summary = {name: {"samples_per_s": round(statistics.median(v), 2),
+                      "wall_s": round(statistics.median(walls[name]), 1)}
                for name, v in rates.items()}
     ratio = summary["smva B0"]["samples_per_s"] / summary[LEROBOT]["samples_per_s"]
     ratio_1 = summary["smva B0"]["samples_per_s"] / summary[LEROBOT_1]["samples_per_s"]

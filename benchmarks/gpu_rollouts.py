@@ -59,7 +59,8 @@ def main() -> None:
     for mixer in ("attention", "mamba"):
         t0 = time.perf_counter()
         policy = build(mixer, preset, device)
-        policy(policy_inputs(first, task.language), torch.zeros(len(first), *policy.noise_shape))  # warm-up: CUDA context, kernels, allocator
+        # Warm-up: CUDA context, kernels, allocator.
+        policy(policy_inputs(first, task.language), torch.zeros(len(first), *policy.noise_shape))
         print(f"\n{experts.label_of(mixer)}: built in {time.perf_counter() - t0:.1f} s")
         for horizon in horizons:
             clock = Counter()
@@ -74,7 +75,8 @@ def main() -> None:
                    "ms_per_env_step": round(1000 * clock["step"] / max(1, sum(r.steps for r in results)), 1),
                    "errors": sum(r.error is not None for r in results)}
             rows.append(row)
-            print(f"  N={horizon:>2}: {row['s_per_rollout']:.2f} s per rollout, policy {100 * row['policy_share']:.0f}% "
+            print(f"  N={horizon:>2}: {row['s_per_rollout']:.2f} s per rollout, "
+                  f"policy {100 * row['policy_share']:.0f}% "
                   f"({calls} batched calls of {row['ms_per_batched_call']:.0f} ms), "
                   f"env step {row['ms_per_env_step']:.0f} ms, reset {clock['reset'] / len(trials):.1f} s/rollout")
             assert all(r.policy_calls == math.ceil(r.steps / horizon) for r in results)

@@ -6,8 +6,22 @@ import sys
 
 import typer
 
-from .commands import (analysis, common, data, db, doctor, eval, params, power, probe, protocols, quickstart, report,
-                       suites, train)
+from .commands import (
+    analysis,
+    common,
+    data,
+    db,
+    doctor,
+    eval,
+    params,
+    power,
+    probe,
+    protocols,
+    quickstart,
+    report,
+    suites,
+    train,
+)
 
 app = typer.Typer(
     name="smva",

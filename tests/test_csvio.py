@@ -3,10 +3,10 @@
 from pathlib import Path
 
 import pytest
-
 from conftest import make_records, smva
-from smolmamba_cli.results.csvio import ImportErrors, import_csv, read_records, write_csv
+
 from smolmamba_cli.errors import UserError
+from smolmamba_cli.results.csvio import ImportErrors, import_csv, read_records, write_csv
 from smolmamba_cli.results.store import Store
 
 HEADER = "model,seed,suite,task_id,horizon,trial,success\n"

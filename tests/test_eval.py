@@ -11,8 +11,8 @@ from conftest import FakeEnv, build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task
-from smolmamba_cli.results.store import Store
 from smolmamba_cli.evaluation.sweep import run_sweep
+from smolmamba_cli.results.store import Store
 
 SMVA = Path(sys.executable).with_name("smva")
 TASK = Task("libero_object", 0, "pick_up_the_alphabet_soup_and_place_it_in_the_basket",

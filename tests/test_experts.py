@@ -9,8 +9,8 @@ import torch
 
 from smolmamba_cli import experts as E
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.policies.smolmamba import MambaMixerLayer, SmolMambaConfig, SmolMambaPolicy
 from smolmamba_cli.experts.tiny_backbone import build_tiny_backbone
+from smolmamba_cli.policies.smolmamba import MambaMixerLayer, SmolMambaConfig, SmolMambaPolicy
 
 MIXERS = ("attention", "mamba")
 B = 2

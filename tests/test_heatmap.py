@@ -8,9 +8,9 @@ import numpy as np
 from conftest import HAND_TABLE, hand_records, png_size
 from typer.testing import CliRunner
 
+from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.heatmap import PER_TASK_FILE, plot_per_task, success_matrix, task_label, task_order
-from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.results.store import Store
 
 

@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 import pytest
-from scipy.stats import binomtest
 from conftest import HAND_TABLE, hand_records
+from scipy.stats import binomtest
 
 from smolmamba_cli.analysis.inference import (
     EXACT_MAX_TASKS,

@@ -10,9 +10,9 @@ import pytest
 from conftest import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
+from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.latex import escape, render, signed
-from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.results.store import Store
 
 

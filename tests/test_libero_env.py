@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from smolmamba_cli import specs
-from smolmamba_cli.evaluation import libero_env
 from smolmamba_cli.errors import UserError
+from smolmamba_cli.evaluation import libero_env
 from smolmamba_cli.evaluation.suites import BASE_SUITES
 
 

@@ -42,4 +42,5 @@ def test_table_and_errors():
         assert word in res.stdout
     res = runner.invoke(app, ["params", "--preset", "huge"])
     assert res.exit_code != 0
-    assert isinstance(res.exception, UserError) and str(res.exception) == "unknown preset 'huge' (choose from paper, tiny)"
+    assert isinstance(res.exception, UserError)
+    assert str(res.exception) == "unknown preset 'huge' (choose from paper, tiny)"

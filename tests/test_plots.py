@@ -5,10 +5,11 @@ from __future__ import annotations
 from conftest import HAND_TABLE, hand_records, png_size
 from typer.testing import CliRunner
 
+from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.figures import OVERALL_FILE, SUITES_FILE, write_figures
-from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.results.store import Store
+
 
 def test_figures_are_valid_pngs(tmp_path):
     paths = write_figures(summarize(hand_records()), tmp_path, pair=("B0", "M1"))

@@ -11,10 +11,10 @@ from conftest import smva as _smva
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.inference import bootstrap_ci
+from smolmamba_cli.analysis.selection import select_records, summarize_selection
 from smolmamba_cli.analysis.stats import summarize, task_rates
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.analysis.selection import select_records, summarize_selection
 from smolmamba_cli.results.records import RolloutRecord
 from smolmamba_cli.results.store import Store
 

@@ -7,8 +7,8 @@ import shutil
 import subprocess
 
 import pytest
-from scipy.stats import binomtest
 from conftest import hand_records
+from scipy.stats import binomtest
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize

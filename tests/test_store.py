@@ -3,10 +3,10 @@
 import datetime as dt
 
 import pytest
+from conftest import make_records
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
-from conftest import make_records
 from smolmamba_cli.results.store import Store, StoreError, current_revision, head_revision, resolve_url
 
 

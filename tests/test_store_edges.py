@@ -5,11 +5,20 @@ import sqlite3
 import sys
 
 import pytest
-
 from conftest import make_records
+
 from smolmamba_cli.cli import main
-from smolmamba_cli.results.store import (Store, StoreError, current_revision, head_revision, known_revisions,
-                                         make_engine, migrations_dir, resolve_url, upgrade)
+from smolmamba_cli.results.store import (
+    Store,
+    StoreError,
+    current_revision,
+    head_revision,
+    known_revisions,
+    make_engine,
+    migrations_dir,
+    resolve_url,
+    upgrade,
+)
 
 # Every command that only reads the database, with what it needs besides --db.
 READERS = {

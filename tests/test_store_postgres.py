@@ -1,9 +1,9 @@
 """The same store against a real PostgreSQL server on loopback."""
 
 import pytest
+from conftest import make_records
 from sqlalchemy import text
 
-from conftest import make_records
 from smolmamba_cli.results.csvio import import_csv, write_csv
 from smolmamba_cli.results.store import Store, current_revision, head_revision
 

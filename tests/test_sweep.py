@@ -14,11 +14,10 @@ from sqlalchemy import text
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.evaluation.libero_env import EnvPool, suite_tasks
-from smolmamba_cli.results.store import Store
-from smolmamba_cli.evaluation.sweep import pending, plan, prepare, run_sweep
+from smolmamba_cli.evaluation.sweep import pending, plan, prepare, run_sweep, shard
 from smolmamba_cli.experts import inspect_checkpoint
+from smolmamba_cli.results.store import Store
 from smolmamba_cli.specs import parse_horizons, parse_shard
-from smolmamba_cli.evaluation.sweep import shard
 
 SMVA = Path(sys.executable).with_name("smva")
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 from conftest import hand_records
 
 from smolmamba_cli.analysis.stats import summarize
-from smolmamba_cli.report.tables import (Drop, Horizon, Mean, MeanStd, Signed, Text, horizon_table, plain,
-                                         suite_table)
+from smolmamba_cli.report.tables import Drop, Horizon, Mean, MeanStd, Signed, Text, horizon_table, plain, suite_table
 
 
 def test_horizon_table_cells_and_bold():

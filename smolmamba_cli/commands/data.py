@@ -8,8 +8,8 @@ from pathlib import Path
 import typer
 
 from .analysis import (
-    SUMMARY_FLAGS,
     DEFAULT_SEED,
+    SUMMARY_FLAGS,
     BaselineOption,
     BootstrapOption,
     BySuiteOption,

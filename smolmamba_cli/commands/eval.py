@@ -72,8 +72,8 @@ def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard
            retry_errors=False, video_dir=None, noise_seed=0, allow_protocol_change=False,
            allow_sim_drift=False) -> None:
     from ..errors import UserError
-    from ..evaluation.suites import parse_suites
     from ..evaluation.sim_gate import PASS, gate
+    from ..evaluation.suites import parse_suites
     from ..evaluation.sweep import prepare, run_sweep
     from ..specs import parse_horizons, parse_ids, parse_shard
 
@@ -81,7 +81,8 @@ def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard
     horizon_list, shard_spec = parse_horizons(horizons), parse_shard(shard)
     if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
         raise UserError(f"--video {video_dir} is not a directory")
-    prepare(checkpoints, suite_list, task_ids, horizon_list, trials, max_steps, workers)  # before the database is touched
+    # Before the database is touched:
+    prepare(checkpoints, suite_list, task_ids, horizon_list, trials, max_steps, workers)
     verdict = gate(allow_sim_drift, notify=lambda m: err_console.print(m, highlight=False))  # also before it
     if verdict != PASS:
         err_console.print(f"[yellow]warning:[/] simulator {verdict}", highlight=False)
@@ -98,10 +99,17 @@ class SweepDisplay:
     """Live view of a sweep: rollouts done / total with ETA, and success rates per model and horizon."""
 
     def __init__(self):
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-        from rich.progress import TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
-        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(),
                                  TextColumn("ETA"), TimeRemainingColumn(), console=console)
         self.task = None
         self.counts: dict[tuple[str, int], list[int]] = {}  # (label, horizon) -> [successes, rollouts, errors]

@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 
 from ..errors import UserError
-from ..policies.smolmamba.configuration_smolmamba import BACKBONE_SUBDIR, use_checkpoint_vlm, vlm_available
+from ..policies.smolmamba.configuration_smolmamba import BACKBONE_SUBDIR, use_checkpoint_vlm
 from .factory import label_of, quiet
 
 RUN_INFO_FILE = "smva_run.json"

@@ -8,9 +8,9 @@ import matplotlib
 import numpy as np
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
+from ..analysis.stats import CellStats, Summary
 from ..fileio import save_figure
 from .tables import SUITE_LABELS, scope
-from ..analysis.stats import CellStats, Summary
 
 OVERALL_FILE = "success_vs_horizon.png"
 SUITES_FILE = "success_vs_horizon_per_suite.png"

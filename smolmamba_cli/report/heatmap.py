@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
-from ..fileio import save_figure
-from .tables import SUITE_LABELS
 from ..analysis.stats import Summary, suite_order, task_means
+from ..fileio import save_figure
 from ..results.records import Task
+from .tables import SUITE_LABELS
 
 PER_TASK_FILE = "success_per_task.png"
 DPI = 150

@@ -215,7 +215,8 @@ def to_policy_batch(batch: dict, preprocessor) -> dict:
     return preprocessor(batch)
 
 
-def update(policy, batch: dict, optimizer, scheduler, accelerator, grad_clip: float) -> tuple[torch.Tensor, torch.Tensor]:
+def update(policy, batch: dict, optimizer, scheduler, accelerator,
+           grad_clip: float) -> tuple[torch.Tensor, torch.Tensor]:
     """One optimizer step; SmolVLA samples the flow-matching noise and time inside `forward`."""
     with accelerator.autocast():
         loss, _ = policy.forward(batch)

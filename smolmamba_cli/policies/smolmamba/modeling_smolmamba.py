@@ -18,10 +18,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from torch import nn
-
 from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 from lerobot.policies.smolvla.smolvlm_with_expert import SmolVLMWithExpertModel
+from torch import nn
 
 from .configuration_smolmamba import SmolMambaConfig, use_checkpoint_vlm
 

@@ -187,7 +187,8 @@ class _SelectiveScan(torch.autograd.Function):
             dA_acc = torch.zeros_like(dh)  # sum over t of dL/d(delta_t A) * delta_t, per batch item
             m = min(CHUNK, L)
             dA, H = u.new_empty(m, b, n, d), u.new_empty(m + 1, b, n, d)
-            Cx, dyx, dux, Bx, deltax = C.unsqueeze(-1), dy.unsqueeze(2), du.unsqueeze(-1), B.unsqueeze(2), delta.unsqueeze(2)
+            Cx, dyx, dux = C.unsqueeze(-1), dy.unsqueeze(2), du.unsqueeze(-1)
+            Bx, deltax = B.unsqueeze(2), delta.unsqueeze(2)
             for c in reversed(range(ckpt.shape[0])):
                 s = c * CHUNK
                 m = min(CHUNK, L - s)

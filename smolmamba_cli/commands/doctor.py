@@ -17,7 +17,7 @@ def doctor_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="Settle only the scenes that moved under newer "
                                         "MuJoCo releases (libero_spatial 5 and libero_10 0, init state 0; "
                                         "about 1 min on 2 cores) instead of all 40 tasks x init states 0-9 "
-                                        "(about an hour on 2 cores).")] = False,
+                                        "(about 20 min on 2 cores).")] = False,
     tol_mm: Annotated[float | None, typer.Option("--tol-mm", min=0.0, help="Largest position difference "
                                                  "from the reference, in mm (default 2).")] = None,
     tol_deg: Annotated[float | None, typer.Option("--tol-deg", min=0.0, help="Largest orientation "

@@ -9,7 +9,10 @@ from setuptools import find_namespace_packages, setup
 
 setup(
     # Namespace discovery: data folders such as experts/presets/ are packages too, so their files ship.
-    packages=[*find_namespace_packages(include=["smolmamba_cli*"], exclude=["*__pycache__"]),
-              "smolmamba_cli.migrations", "smolmamba_cli.migrations.versions"],
+    packages=[
+        *find_namespace_packages(include=["smolmamba_cli*"], exclude=["*__pycache__"]),
+        "smolmamba_cli.migrations",
+        "smolmamba_cli.migrations.versions",
+    ],
     package_dir={"smolmamba_cli.migrations": "migrations"},
 )

@@ -93,8 +93,14 @@ def bench_preset(preset: str, repeats: int, batch_size: int, image_size: int, ca
         t = time.perf_counter()
         policy, pre, keys = _build(mixer, preset, image_size, cameras)
         batch = _batch(pre, keys, batch_size)
-        runs[label] = {"policy": policy, "batch": batch, "timer": _DenoiseTimer(policy.model),
-                       "build_s": time.perf_counter() - t, "chunk": [], "denoise": []}
+        runs[label] = {
+            "policy": policy,
+            "batch": batch,
+            "timer": _DenoiseTimer(policy.model),
+            "build_s": time.perf_counter() - t,
+            "chunk": [],
+            "denoise": [],
+        }
     # The same M1 model under the scan's training forward: its own lists of timings.
     runs["M1 before"] = {**runs["M1"], "chunk": [], "denoise": []}
     variants = [("B0", True), ("M1 before", False), ("M1", True)]
@@ -108,9 +114,13 @@ def bench_preset(preset: str, repeats: int, batch_size: int, image_size: int, ca
     out = {}
     for label, r in runs.items():
         chunk, denoise = statistics.median(r["chunk"]), statistics.median(r["denoise"])
-        out[label] = {"chunk_ms": 1e3 * chunk, "denoise_ms": 1e3 * denoise,
-                      "prefix_ms": 1e3 * statistics.median(c - d for c, d in zip(r["chunk"], r["denoise"])),
-                      "build_s": r["build_s"], "trainable": E.param_counts(r["policy"])["trainable"]}
+        out[label] = {
+            "chunk_ms": 1e3 * chunk,
+            "denoise_ms": 1e3 * denoise,
+            "prefix_ms": 1e3 * statistics.median(c - d for c, d in zip(r["chunk"], r["denoise"])),
+            "build_s": r["build_s"],
+            "trainable": E.param_counts(r["policy"])["trainable"],
+        }
     del runs
     gc.collect()
     return out
@@ -129,8 +139,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch_size}, "
-          f"load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch_size}, "
+        f"load average {os.getloadavg()[0]:.1f}"
+    )
     rows = []
     for preset in [p.strip() for p in args.presets.split(",") if p.strip()]:
         if preset not in ("tiny", "paper"):
@@ -140,9 +152,11 @@ def main(argv=None) -> int:
         size = 64 if preset == "tiny" else args.paper_image_size
         res = bench_preset(preset, repeats, args.batch_size, args.paper_image_size, cams)
         b0, before, m1 = res["B0"], res["M1 before"], res["M1"]
-        print(f"\n[{preset}] {cams} camera(s) at {size}x{size}, {repeats} timed chunks each; "
-              f"trainable B0 {b0['trainable']:,} / M1 {m1['trainable']:,}; build {b0['build_s']:.0f}s / "
-              f"{m1['build_s']:.0f}s")
+        print(
+            f"\n[{preset}] {cams} camera(s) at {size}x{size}, {repeats} timed chunks each; "
+            f"trainable B0 {b0['trainable']:,} / M1 {m1['trainable']:,}; build {b0['build_s']:.0f}s / "
+            f"{m1['build_s']:.0f}s"
+        )
         print(f"{'':18}{'B0 ms':>10}{'M1 before':>11}{'M1 ms':>10}{'M1/B0 before':>14}{'M1/B0':>8}")
         for key, name in (("chunk_ms", "chunk (total)"), ("prefix_ms", "prefix"), ("denoise_ms", "denoise x10")):
             r_before, r_m1 = (r[key] / b0[key] if b0[key] else float("nan") for r in (before, m1))

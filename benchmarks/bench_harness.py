@@ -88,12 +88,15 @@ def main() -> None:
         bare.append(time.perf_counter() - t0)
         store = Store(work / f"bench{rep}.db")  # a fresh database: nothing to skip
         t0 = time.perf_counter()
-        summary = sweep.run_sweep(store, [ckpt], [task.suite], [task.task_id], [1], trials=len(trials),
-                                  max_steps=steps, env_pool=pool)
+        summary = sweep.run_sweep(
+            store, [ckpt], [task.suite], [task.task_id], [1], trials=len(trials), max_steps=steps, env_pool=pool
+        )
         harness.append(time.perf_counter() - t0)
         assert summary.ran == len(trials) and summary.errors == 0
-    print(f"\nbare env (reset + steps): {min(bare):.1f} s; same rollouts via run_sweep, zero policy, N=1: "
-          f"{min(harness):.1f} s (best of {args.repeats}); overhead ratio {min(harness) / min(bare):.3f}")
+    print(
+        f"\nbare env (reset + steps): {min(bare):.1f} s; same rollouts via run_sweep, zero policy, N=1: "
+        f"{min(harness):.1f} s (best of {args.repeats}); overhead ratio {min(harness) / min(bare):.3f}"
+    )
 
     # Interleaved, so that a background load on a shared machine hits renders and steps alike.
     sim, cams, total = envs[0]._env.env.sim, [c.removesuffix("_image") for c in CAMERAS], Counter()
@@ -103,8 +106,10 @@ def main() -> None:
         total["step"] += timed(lambda: envs[0].step(zero))
     step, renders = total["step"] / 10, sum(total[c] for c in cams) / 10
     each = ", ".join(f"{c} {100 * total[c]:.0f} ms" for c in cams)  # 100 * (sum of 10) = mean in ms
-    print(f"\nper env step {1000 * step:.0f} ms: renders {each} ({100 * renders / step:.0f}%), "
-          f"physics + controller + rest {1000 * (step - renders):.0f} ms ({100 * (step - renders) / step:.0f}%)")
+    print(
+        f"\nper env step {1000 * step:.0f} ms: renders {each} ({100 * renders / step:.0f}%), "
+        f"physics + controller + rest {1000 * (step - renders):.0f} ms ({100 * (step - renders) / step:.0f}%)"
+    )
 
     from smolmamba_cli.experts import load_pretrained
 
@@ -118,19 +123,24 @@ def main() -> None:
         results = run_trials(envs, policy, task, trials, horizon, steps, timings=clocks[horizon])
         walls[horizon] = time.perf_counter() - t0
         n_steps += sum(r.steps for r in results)
-        split = ", ".join(f"{k} {100 * v / walls[horizon]:.0f}%"
-                          for k, v in sorted(clocks[horizon].items(), key=lambda kv: -kv[1]))
+        split = ", ".join(
+            f"{k} {100 * v / walls[horizon]:.0f}%" for k, v in sorted(clocks[horizon].items(), key=lambda kv: -kv[1])
+        )
         print(f"  N={horizon:>2}: {3600 * len(trials) / walls[horizon]:6.0f}/h ({split})")
     # Full-length estimate from the costs measured above, pooled over both runs.
     per_call = clocks[1]["policy"] / math.ceil(steps / 1)  # N=1: one batched call per step
     per_step = sum(c["step"] for c in clocks.values()) / n_steps
     reset = sum(c["reset"] for c in clocks.values()) / (2 * len(trials))
-    print(f"  costs: reset {reset:.1f} s, env step {1000 * per_step:.0f} ms, batched policy call "
-          f"{1000 * per_call:.0f} ms at B={len(trials)} (torch threads {torch.get_num_threads()})")
+    print(
+        f"  costs: reset {reset:.1f} s, env step {1000 * per_step:.0f} ms, batched policy call "
+        f"{1000 * per_call:.0f} ms at B={len(trials)} (torch threads {torch.get_num_threads()})"
+    )
     for horizon in (1, 50):
         per_rollout = reset + full * per_step + math.ceil(full / horizon) * per_call / len(trials)
-        print(f"  N={horizon:>2} at the full {full} steps: about {3600 / per_rollout:.0f}/h "
-              f"({per_rollout:.0f} s per rollout)")
+        print(
+            f"  N={horizon:>2} at the full {full} steps: about {3600 / per_rollout:.0f}/h "
+            f"({per_rollout:.0f} s per rollout)"
+        )
     pool.close()
     shutil.rmtree(work, ignore_errors=True)
 

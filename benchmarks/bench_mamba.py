@@ -21,16 +21,25 @@ from smolmamba_cli.policies.smolmamba.mamba import Mamba
 
 def linear_layers_only(m):
     """The block's four linear layers on the same shapes: a floor no scan can beat."""
+
     def run(u):
         x, z = m.in_proj(u).chunk(2, dim=-1)
         dt, _, _ = m.x_proj(x).split([m.dt_rank, m.d_state, m.d_state], dim=-1)
         return m.out_proj(x * z + m.dt_proj(dt))
+
     return run
 
 
 def transformers_mixer(m):
-    cfg = MambaConfig(hidden_size=m.d_model, state_size=m.d_state, conv_kernel=m.d_conv, expand=m.expand,
-                      time_step_rank=m.dt_rank, use_bias=False, use_conv_bias=True)
+    cfg = MambaConfig(
+        hidden_size=m.d_model,
+        state_size=m.d_state,
+        conv_kernel=m.d_conv,
+        expand=m.expand,
+        time_step_rank=m.dt_rank,
+        use_bias=False,
+        use_conv_bias=True,
+    )
     mixer = MambaMixer(cfg, layer_idx=0).to(m.in_proj.weight.device)
     mixer.load_state_dict(m.state_dict())
     return mixer
@@ -79,8 +88,10 @@ def main():
             if i >= 2:
                 times[name].append(t)
 
-    print(f"Mamba block fwd+bwd, d_model={args.d_model} B={args.batch} L={args.length} "
-          f"device={args.device} threads={args.threads} repeats={args.repeats}")
+    print(
+        f"Mamba block fwd+bwd, d_model={args.d_model} B={args.batch} L={args.length} "
+        f"device={args.device} threads={args.threads} repeats={args.repeats}"
+    )
     print(f"{'':36s}{'median ms':>11s}{'best ms':>10s}")
     med = {}
     for name, ts in times.items():

@@ -44,9 +44,11 @@ def main() -> None:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
         env.pop("PYTHONDONTWRITEBYTECODE", None)  # a user's first run writes the bytecode cache: so does the warm-up
         smva = [sys.executable, "-m", "smolmamba_cli", "stats", "--paired", "--db", str(db)]
-        commands = {"python -c pass": [sys.executable, "-c", "pass"],
-                    "smva stats --paired": smva,
-                    "smva stats --paired --json": [*smva, "--json"]}
+        commands = {
+            "python -c pass": [sys.executable, "-c", "pass"],
+            "smva stats --paired": smva,
+            "smva stats --paired --json": [*smva, "--json"],
+        }
         times = {name: [] for name in commands}
         for cmd in commands.values():
             run(cmd, env)  # warm-up: file caches, .pyc

@@ -65,16 +65,24 @@ def loop_full(records, baseline="B0", candidate="M1", resamples=RESAMPLES, level
         for _ in range(resamples):
             drawn = {m: [rng.choice(seeds[m]) for _ in seeds[m]] for m in seeds}
             picked = [rng.choice(tasks) for _ in tasks]
-            boot.append(sum(task_value(candidate, weights, t, drawn[candidate])
-                            - task_value(baseline, weights, t, drawn[baseline]) for t in picked) / len(picked))
+            boot.append(
+                sum(
+                    task_value(candidate, weights, t, drawn[candidate])
+                    - task_value(baseline, weights, t, drawn[baseline])
+                    for t in picked
+                )
+                / len(picked)
+            )
         boot.sort()
         return boot[int((1 - level) / 2 * resamples)], boot[int((1 + level) / 2 * resamples) - 1]
 
     out = {h: two_level({h: 1.0}) for h in horizons}
     weights = {horizons[0]: 1.0, horizons[-1]: -1.0}
     out["interaction"] = two_level(weights)
-    d = [task_value(candidate, weights, t, seeds[candidate]) - task_value(baseline, weights, t, seeds[baseline])
-         for t in tasks]
+    d = [
+        task_value(candidate, weights, t, seeds[candidate]) - task_value(baseline, weights, t, seeds[baseline])
+        for t in tasks
+    ]
     observed = abs(sum(d))
     hits = sum(abs(sum(v if rng.random() < 0.5 else -v for v in d)) >= observed for _ in range(resamples))
     out["p"] = (hits + 1) / (resamples + 1)
@@ -86,8 +94,10 @@ def loop_full(records, baseline="B0", candidate="M1", resamples=RESAMPLES, level
         if k[0] == baseline and (other := cand.get((rank[baseline][k[1]], *k[2:]))) is not None:
             counts[k[4]][0] += ok and not other
             counts[k[4]][1] += other and not ok
-    out["mcnemar"] = {h: min(1.0, 2 * sum(math.comb(b + c, i) for i in range(min(b, c) + 1)) / 2 ** (b + c))
-                      for h, (b, c) in counts.items()}
+    out["mcnemar"] = {
+        h: min(1.0, 2 * sum(math.comb(b + c, i) for i in range(min(b, c) + 1)) / 2 ** (b + c))
+        for h, (b, c) in counts.items()
+    }
     return out
 
 
@@ -103,8 +113,10 @@ def report(title: str, times: dict[str, list[tuple[float, float]]], baseline: st
     ref = statistics.median(cpu for _, cpu in times[baseline])
     for name, ts in times.items():
         wall, cpu = (statistics.median(t[i] for t in ts) for i in (0, 1))
-        print(f"  {name:<44} {wall:9.1f} ms wall (best {min(t[0] for t in ts):8.1f}), {cpu:8.1f} ms cpu  "
-              f"x{cpu / ref:6.2f} vs {baseline}")
+        print(
+            f"  {name:<44} {wall:9.1f} ms wall (best {min(t[0] for t in ts):8.1f}), {cpu:8.1f} ms cpu  "
+            f"x{cpu / ref:6.2f} vs {baseline}"
+        )
 
 
 def main():
@@ -124,17 +136,29 @@ def main():
         print(f"{len(records)} rollouts, {RESAMPLES} resamples, CSV {csv_path.stat().st_size / 1e6:.2f} MB")
 
         full, plain = "--paired, interaction, tasks+seeds (numpy)", "  the same, pure-Python loops"
-        stats = {"summarize + paired bootstrap (numpy)": [], "Store.records() (read the DB)": [],
-                 "paired bootstrap, pure-Python loop": [], full: [], plain: []}
-        imports = {"import_csv into a fresh SQLite DB": [], "  read_records (parse + validate)": [],
-                   "  existing_keys (clash check)": [], "  add_records (insert)": [], "csv.DictReader parse only": []}
+        stats = {
+            "summarize + paired bootstrap (numpy)": [],
+            "Store.records() (read the DB)": [],
+            "paired bootstrap, pure-Python loop": [],
+            full: [],
+            plain: [],
+        }
+        imports = {
+            "import_csv into a fresh SQLite DB": [],
+            "  read_records (parse + validate)": [],
+            "  existing_keys (clash check)": [],
+            "  add_records (insert)": [],
+            "csv.DictReader parse only": [],
+        }
         for i in range(args.repeats):
             stats["summarize + paired bootstrap (numpy)"].append(
-                ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0)))
+                ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0))
+            )
             stats["Store.records() (read the DB)"].append(ms(source.records))
             stats["paired bootstrap, pure-Python loop"].append(ms(lambda: loop_bootstrap(records)))
-            stats[full].append(ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0,
-                                                    bootstrap="tasks+seeds")))
+            stats[full].append(
+                ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0, bootstrap="tasks+seeds"))
+            )
             stats[plain].append(ms(lambda: loop_full(records)))
 
             with Store(tmp / f"import{i}.db") as store:  # migrations run here, outside the timing
@@ -147,8 +171,11 @@ def main():
                 imports["csv.DictReader parse only"].append(ms(lambda: list(csv.DictReader(f))))
         source.close()
 
-    report("statistics (smva stats --paired; with the interaction, McNemar and rate intervals)", stats,
-           "paired bootstrap, pure-Python loop")
+    report(
+        "statistics (smva stats --paired; with the interaction, McNemar and rate intervals)",
+        stats,
+        "paired bootstrap, pure-Python loop",
+    )
     report("the whole --paired --bootstrap tasks+seeds", {k: stats[k] for k in (full, plain)}, plain)
     report("CSV import (smva import csv)", imports, "csv.DictReader parse only")
 

@@ -38,10 +38,34 @@ def run_smva(mixer: str, args, work: Path, dataset: Path) -> tuple[list[float], 
 
     out = work / f"smva-{mixer}-{time.monotonic_ns()}"
     t = time.perf_counter()
-    subprocess.run([str(BIN / "smva"), "train", "--mixer", mixer, "--seed", "0", "--name", f"bench-{out.name}",
-                    "--preset", "tiny", "--steps", str(args.steps), "--batch-size", str(args.batch_size),
-                    "--num-workers", str(args.num_workers), "--dataset", str(dataset), "--output", str(out),
-                    "--db", str(work / "bench.db")], check=True, capture_output=True)
+    subprocess.run(
+        [
+            str(BIN / "smva"),
+            "train",
+            "--mixer",
+            mixer,
+            "--seed",
+            "0",
+            "--name",
+            f"bench-{out.name}",
+            "--preset",
+            "tiny",
+            "--steps",
+            str(args.steps),
+            "--batch-size",
+            str(args.batch_size),
+            "--num-workers",
+            str(args.num_workers),
+            "--dataset",
+            str(dataset),
+            "--output",
+            str(out),
+            "--db",
+            str(work / "bench.db"),
+        ],
+        check=True,
+        capture_output=True,
+    )
     wall = time.perf_counter() - t
     return [r["samples_per_s"] for r in read_log(out)][WARMUP:], wall
 
@@ -51,16 +75,34 @@ def run_lerobot(args, work: Path, dataset: Path, vlm: Path, threads: int | None)
 
     lr = PRESET_OVERRIDES["tiny"]
     t = time.perf_counter()
-    proc = subprocess.run([
-        str(BIN / "lerobot-train"), "--policy.type=smolvla", f"--policy.vlm_model_name={vlm}",
-        "--policy.load_vlm_weights=false", "--policy.push_to_hub=false", "--policy.device=cpu",
-        "--policy.resize_imgs_with_padding=[64,64]", "--policy.tokenizer_max_length=32",
-        f"--policy.optimizer_lr={lr['optimizer_lr']}", f"--policy.scheduler_decay_lr={lr['scheduler_decay_lr']}",
-        "--dataset.repo_id=local/tiny-libero", f"--dataset.root={dataset}", f"--batch_size={args.batch_size}",
-        f"--steps={args.steps}", "--log_freq=1", "--save_checkpoint=false", f"--num_workers={args.num_workers}",
-        f"--output_dir={work / f'lerobot-{time.monotonic_ns()}'}", "--wandb.enable=false", "--seed=0",
-    ], check=True, capture_output=True, text=True,
-        env={**os.environ, **({"OMP_NUM_THREADS": str(threads)} if threads else {})})
+    proc = subprocess.run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=smolvla",
+            f"--policy.vlm_model_name={vlm}",
+            "--policy.load_vlm_weights=false",
+            "--policy.push_to_hub=false",
+            "--policy.device=cpu",
+            "--policy.resize_imgs_with_padding=[64,64]",
+            "--policy.tokenizer_max_length=32",
+            f"--policy.optimizer_lr={lr['optimizer_lr']}",
+            f"--policy.scheduler_decay_lr={lr['scheduler_decay_lr']}",
+            "--dataset.repo_id=local/tiny-libero",
+            f"--dataset.root={dataset}",
+            f"--batch_size={args.batch_size}",
+            f"--steps={args.steps}",
+            "--log_freq=1",
+            "--save_checkpoint=false",
+            f"--num_workers={args.num_workers}",
+            f"--output_dir={work / f'lerobot-{time.monotonic_ns()}'}",
+            "--wandb.enable=false",
+            "--seed=0",
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+        env={**os.environ, **({"OMP_NUM_THREADS": str(threads)} if threads else {})},
+    )
     wall = time.perf_counter() - t
     steps = {int(m[1]): float(m[2]) + float(m[3]) for m in LEROBOT_STEP.finditer(proc.stdout + proc.stderr)}
     if len(steps) != args.steps:
@@ -93,21 +135,34 @@ def main() -> None:
                     sps, wall = run_smva("attention" if name.endswith("B0") else "mamba", args, work, dataset)
                 rates[name] += sps
                 walls[name].append(wall)
-                print(f"round {r + 1}: {name:22s} {statistics.median(sps):7.1f} samples/s  ({wall:.1f} s wall)",
-                      flush=True)
+                print(
+                    f"round {r + 1}: {name:22s} {statistics.median(sps):7.1f} samples/s  ({wall:.1f} s wall)",
+                    flush=True,
+                )
 
-    summary = {name: {"samples_per_s": round(statistics.median(v), 2),
-                      "wall_s": round(statistics.median(walls[name]), 1)}
-               for name, v in rates.items()}
+    summary = {
+        name: {"samples_per_s": round(statistics.median(v), 2), "wall_s": round(statistics.median(walls[name]), 1)}
+        for name, v in rates.items()
+    }
     ratio = summary["smva B0"]["samples_per_s"] / summary[LEROBOT]["samples_per_s"]
     ratio_1 = summary["smva B0"]["samples_per_s"] / summary[LEROBOT_1]["samples_per_s"]
-    print(f"\nCPU, tiny preset, batch {args.batch_size}, {args.steps} steps (first {WARMUP} excluded), "
-          f"{args.num_workers} workers, {args.rounds} rounds; median samples/s:")
+    print(
+        f"\nCPU, tiny preset, batch {args.batch_size}, {args.steps} steps (first {WARMUP} excluded), "
+        f"{args.num_workers} workers, {args.rounds} rounds; median samples/s:"
+    )
     for name, v in summary.items():
         print(f"  {name:22s} {v['samples_per_s']:7.1f}   wall {v['wall_s']:.1f} s")
     print(f"  ratio smva B0 / lerobot-train = {ratio:.2f} (defaults), {ratio_1:.2f} (both on 1 thread)")
-    print(json.dumps({"summary": summary, "ratio_b0_over_lerobot": round(ratio, 3),
-                      "ratio_b0_over_lerobot_1_thread": round(ratio_1, 3), "args": vars(args)}))
+    print(
+        json.dumps(
+            {
+                "summary": summary,
+                "ratio_b0_over_lerobot": round(ratio, 3),
+                "ratio_b0_over_lerobot_1_thread": round(ratio_1, 3),
+                "args": vars(args),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -74,8 +74,9 @@ def _build(mixer: str, args):
     if args.tiny:
         config = E.make_config(mixer, "tiny", device=args.device)
     else:
-        config = E.make_config(mixer, "paper-arch", device=args.device,
-                               resize_imgs_with_padding=(args.image_size, args.image_size))
+        config = E.make_config(
+            mixer, "paper-arch", device=args.device, resize_imgs_with_padding=(args.image_size, args.image_size)
+        )
     torch.manual_seed(0)
     policy = E.make_policy(config, device="cpu")
     if args.dtypes == "pretrained":
@@ -87,8 +88,10 @@ def _build(mixer: str, args):
 
 def _batch(pre, batch_size: int, cameras: int, with_action: bool):
     g = torch.Generator().manual_seed(0)
-    raw = {k: torch.rand(batch_size, 3, 256, 256, generator=g)
-           for k in ["observation.images.image", "observation.images.image2"][:cameras]}
+    raw = {
+        k: torch.rand(batch_size, 3, 256, 256, generator=g)
+        for k in ["observation.images.image", "observation.images.image2"][:cameras]
+    }
     raw["observation.state"] = torch.randn(batch_size, 8, generator=g)
     raw["task"] = [TASK] * batch_size
     if with_action:
@@ -119,11 +122,15 @@ def scan_figures(args, paths: list[str]) -> list[dict]:
         scan.set_scan_path(path)
         try:
             res = {"scan_path": path}
-            for key, batch, grad in (("scan_infer_ms", args.infer_batches[0], False),
-                                     ("scan_train_ms", args.train_batch, True)):
+            for key, batch, grad in (
+                ("scan_infer_ms", args.infer_batches[0], False),
+                ("scan_train_ms", args.train_batch, True),
+            ):
                 g = torch.Generator().manual_seed(0)
-                x = {k: torch.randn(batch, 50, n, generator=g).to(args.device, torch.bfloat16).requires_grad_(grad)
-                     for k, n in (("u", d_inner), ("delta", d_inner), ("z", d_inner), ("B", 16), ("C", 16))}
+                x = {
+                    k: torch.randn(batch, 50, n, generator=g).to(args.device, torch.bfloat16).requires_grad_(grad)
+                    for k, n in (("u", d_inner), ("delta", d_inner), ("z", d_inner), ("B", 16), ("C", 16))
+                }
                 A = -torch.rand(d_inner, 16, generator=g).mul(16).to(args.device).requires_grad_(grad)
                 D, bias = (torch.randn(d_inner, generator=g).to(args.device).requires_grad_(grad) for _ in range(2))
 
@@ -151,19 +158,24 @@ def bench(label: str, mixer: str, args, path: str | None = None) -> dict:
 
 def _bench(label: str, mixer: str, args) -> dict:
     device = args.device
-    autocast = (torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16)
-                if args.autocast else nullcontext())
+    autocast = (
+        torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16) if args.autocast else nullcontext()
+    )
     _reset_peak(device)
     config, policy, pre = _build(mixer, args)
     counts = E.param_counts(policy)
-    res = {"model": label, "trainable": counts["trainable"], "total": counts["total"],
-           "weights_gb": _peak_gb(device)}
+    res = {"model": label, "trainable": counts["trainable"], "total": counts["total"], "weights_gb": _peak_gb(device)}
 
     # ---- training step
     policy.train()
     params = [p for p in policy.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=config.optimizer_lr, betas=config.optimizer_betas,
-                            eps=config.optimizer_eps, weight_decay=config.optimizer_weight_decay)
+    opt = torch.optim.AdamW(
+        params,
+        lr=config.optimizer_lr,
+        betas=config.optimizer_betas,
+        eps=config.optimizer_eps,
+        weight_decay=config.optimizer_weight_decay,
+    )
     batch = _batch(pre, args.train_batch, args.cameras, with_action=True)
 
     def train_step():
@@ -228,8 +240,10 @@ def print_table(results: list[dict], infer_batches) -> None:
     for r in results:
         if r is not base:
             ratios = [r[k] / base[k] if base[k] and r[k] is not None else None for k, _, _ in cols]
-            print(f"{r['model']:6}{r['scan_path']:>11}{'':13}"
-                  + "".join(_fmt(v, f.split(".")[0] + ".2f") for v, (_, _, f) in zip(ratios, cols)))
+            print(
+                f"{r['model']:6}{r['scan_path']:>11}{'':13}"
+                + "".join(_fmt(v, f.split(".")[0] + ".2f") for v, (_, _, f) in zip(ratios, cols))
+            )
 
 
 def main(argv=None) -> int:
@@ -238,9 +252,12 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default=None, help="default: cuda if available, else cpu")
     ap.add_argument("--train-batch", type=int, default=None, help="default 64 (tiny: 4)")
     ap.add_argument("--infer-batches", default="1,10", help="chunk generation batch sizes, comma-separated")
-    ap.add_argument("--scan-paths", default=None,
-                    help="M1's selective scan implementations to time, comma-separated (mamba_ssm, triton, torch); "
-                         "default: all available on the device")
+    ap.add_argument(
+        "--scan-paths",
+        default=None,
+        help="M1's selective scan implementations to time, comma-separated (mamba_ssm, triton, torch); "
+        "default: all available on the device",
+    )
     ap.add_argument("--steps", type=int, default=None, help="timed iterations (default 10, tiny 2)")
     ap.add_argument("--warmup", type=int, default=None, help="default 3 (tiny 1)")
     ap.add_argument("--cameras", type=int, default=2, choices=(1, 2))
@@ -266,10 +283,12 @@ def main(argv=None) -> int:
         name = torch.cuda.get_device_name()
     else:
         name = f"CPU ({torch.get_num_threads()} threads)"
-    print(f"device {name}; torch {torch.__version__}; {'tiny' if args.tiny else 'paper'} size; "
-          f"train batch {args.train_batch}, infer batches {args.infer_batches}, {args.cameras} camera(s) at "
-          f"{64 if args.tiny else args.image_size}px; dtypes {args.dtypes}; "
-          f"bf16 autocast {'on' if args.autocast else 'off'}; median of {args.steps} after {args.warmup} warm-up")
+    print(
+        f"device {name}; torch {torch.__version__}; {'tiny' if args.tiny else 'paper'} size; "
+        f"train batch {args.train_batch}, infer batches {args.infer_batches}, {args.cameras} camera(s) at "
+        f"{64 if args.tiny else args.image_size}px; dtypes {args.dtypes}; "
+        f"bf16 autocast {'on' if args.autocast else 'off'}; median of {args.steps} after {args.warmup} warm-up"
+    )
     print(f"selective scan paths timed for M1: {', '.join(paths)} (available: {', '.join(available)})")
     mixers = {"B0": "attention", "M1": "mamba"}
     results = []
@@ -279,15 +298,23 @@ def main(argv=None) -> int:
     print_table(results, args.infer_batches)
     scans = scan_figures(args, paths)
     base = scans[-1] if paths[-1] == "torch" else scans[0]
-    print(f"\nselective scan alone (bf16 inputs): forward at batch {args.infer_batches[0]} under inference mode, "
-          f"forward + backward at batch {args.train_batch}; ratio to {base['scan_path']}")
+    print(
+        f"\nselective scan alone (bf16 inputs): forward at batch {args.infer_batches[0]} under inference mode, "
+        f"forward + backward at batch {args.train_batch}; ratio to {base['scan_path']}"
+    )
     for r in scans:
         infer, train = r["scan_infer_ms"], r["scan_train_ms"]
-        print(f"{r['scan_path']:>11}  infer {infer:9.3f} ms ({infer / base['scan_infer_ms']:.2f}x)"
-              f"  train {train:9.3f} ms ({train / base['scan_train_ms']:.2f}x)")
+        print(
+            f"{r['scan_path']:>11}  infer {infer:9.3f} ms ({infer / base['scan_infer_ms']:.2f}x)"
+            f"  train {train:9.3f} ms ({train / base['scan_train_ms']:.2f}x)"
+        )
     if args.json:
-        args.json.write_text(json.dumps({"device": name, "args": {k: str(v) for k, v in vars(args).items()},
-                                         "results": results, "scan": scans}, indent=2))
+        args.json.write_text(
+            json.dumps(
+                {"device": name, "args": {k: str(v) for k, v in vars(args).items()}, "results": results, "scan": scans},
+                indent=2,
+            )
+        )
     return 0
 
 

@@ -25,8 +25,10 @@ from smolmamba_cli.evaluation.suites import max_steps as suite_max_steps
 
 def build(mixer: str, preset: str, device: str) -> ChunkPolicy:
     config = experts.make_config(mixer, preset=preset, device=device)
-    stats = {"observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-             "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.3)}}
+    stats = {
+        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
+        "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.3)},
+    }
     pre, post = experts.make_processors(config, stats)
     return ChunkPolicy(experts.make_policy(config, device).eval(), pre, post)
 
@@ -47,8 +49,10 @@ def main() -> None:
     horizons = [int(h) for h in args.horizons.split(",")]
     task = suite_tasks(args.suite, [args.task])[0]
     gpu = torch.cuda.get_device_name() if device == "cuda" else "cpu"
-    print(f"{task.suite} task {task.task_id}: {len(trials)} trials, {max_steps} steps max, preset {preset}, "
-          f"device {gpu}, torch threads {torch.get_num_threads()}")
+    print(
+        f"{task.suite} task {task.task_id}: {len(trials)} trials, {max_steps} steps max, preset {preset}, "
+        f"device {gpu}, torch threads {torch.get_num_threads()}"
+    )
 
     pool = EnvPool()
     t0 = time.perf_counter()
@@ -68,17 +72,26 @@ def main() -> None:
             results = run_trials(envs, policy, task, trials, horizon, max_steps, timings=clock)
             wall = time.perf_counter() - t0
             calls = max(r.policy_calls for r in results)
-            row = {"model": experts.label_of(mixer), "horizon": horizon, "trials": len(trials), "device": gpu,
-                   "steps": sum(r.steps for r in results), "wall_s": round(wall, 2),
-                   "s_per_rollout": round(wall / len(trials), 2), "policy_share": round(clock["policy"] / wall, 3),
-                   "ms_per_batched_call": round(1000 * clock["policy"] / calls, 1),
-                   "ms_per_env_step": round(1000 * clock["step"] / max(1, sum(r.steps for r in results)), 1),
-                   "errors": sum(r.error is not None for r in results)}
+            row = {
+                "model": experts.label_of(mixer),
+                "horizon": horizon,
+                "trials": len(trials),
+                "device": gpu,
+                "steps": sum(r.steps for r in results),
+                "wall_s": round(wall, 2),
+                "s_per_rollout": round(wall / len(trials), 2),
+                "policy_share": round(clock["policy"] / wall, 3),
+                "ms_per_batched_call": round(1000 * clock["policy"] / calls, 1),
+                "ms_per_env_step": round(1000 * clock["step"] / max(1, sum(r.steps for r in results)), 1),
+                "errors": sum(r.error is not None for r in results),
+            }
             rows.append(row)
-            print(f"  N={horizon:>2}: {row['s_per_rollout']:.2f} s per rollout, "
-                  f"policy {100 * row['policy_share']:.0f}% "
-                  f"({calls} batched calls of {row['ms_per_batched_call']:.0f} ms), "
-                  f"env step {row['ms_per_env_step']:.0f} ms, reset {clock['reset'] / len(trials):.1f} s/rollout")
+            print(
+                f"  N={horizon:>2}: {row['s_per_rollout']:.2f} s per rollout, "
+                f"policy {100 * row['policy_share']:.0f}% "
+                f"({calls} batched calls of {row['ms_per_batched_call']:.0f} ms), "
+                f"env step {row['ms_per_env_step']:.0f} ms, reset {clock['reset'] / len(trials):.1f} s/rollout"
+            )
             assert all(r.policy_calls == math.ceil(r.steps / horizon) for r in results)
         del policy
         if device == "cuda":

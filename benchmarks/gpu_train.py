@@ -26,11 +26,17 @@ TASK = "put both the alphabet soup and the tomato sauce in the basket"
 
 
 def synthetic_batch(batch: int, image: int, chunk: int, generator: torch.Generator) -> dict:
-    cams = {k: torch.randint(0, 256, (batch, 3, image, image), dtype=torch.uint8, generator=generator)
-            for k in ("observation.images.image", "observation.images.image2")}
-    return {**cams, "observation.state": torch.randn(batch, 8, generator=generator),
-            "action": torch.randn(batch, chunk, 7, generator=generator),
-            "action_is_pad": torch.zeros(batch, chunk, dtype=torch.bool), "task": [TASK] * batch}
+    cams = {
+        k: torch.randint(0, 256, (batch, 3, image, image), dtype=torch.uint8, generator=generator)
+        for k in ("observation.images.image", "observation.images.image2")
+    }
+    return {
+        **cams,
+        "observation.state": torch.randn(batch, 8, generator=generator),
+        "action": torch.randn(batch, chunk, 7, generator=generator),
+        "action_is_pad": torch.zeros(batch, chunk, dtype=torch.bool),
+        "task": [TASK] * batch,
+    }
 
 
 def bench(mixer: str, args) -> dict:
@@ -44,8 +50,10 @@ def bench(mixer: str, args) -> dict:
     preset = "tiny" if args.tiny else "paper-arch"
     set_seed(0)
     config = experts.make_config(mixer, preset, device=device, **PRESET_OVERRIDES.get(preset, {}))
-    stats = {"observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-             "action": {"mean": torch.zeros(7), "std": torch.ones(7)}}
+    stats = {
+        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
+        "action": {"mean": torch.zeros(7), "std": torch.ones(7)},
+    }
     policy = experts.make_policy(config, device)
     policy.train()
     pre, _ = experts.make_processors(config, stats)
@@ -68,14 +76,21 @@ def bench(mixer: str, args) -> dict:
         times.append(time.perf_counter() - t)
     steady = times[WARMUP:] if len(times) > WARMUP else times
     out = {
-        "mixer": mixer, "label": experts.LABELS[mixer], "preset": preset, "device": device,
-        "device_name": torch.cuda.get_device_name() if cuda else "cpu", "batch_size": args.batch_size,
-        "steps": args.steps, "s_per_step_median": round(statistics.median(steady), 4),
+        "mixer": mixer,
+        "label": experts.LABELS[mixer],
+        "preset": preset,
+        "device": device,
+        "device_name": torch.cuda.get_device_name() if cuda else "cpu",
+        "batch_size": args.batch_size,
+        "steps": args.steps,
+        "s_per_step_median": round(statistics.median(steady), 4),
         "s_per_step_mean": round(statistics.fmean(steady), 4),
         "samples_per_s": round(args.batch_size / statistics.median(steady), 1),
         "peak_memory_gib": round(torch.cuda.max_memory_allocated() / 2**30, 2) if cuda else None,
-        "trainable_params": counts["trainable"], "total_params": counts["total"],
-        "first_loss": round(losses[0], 4), "last_loss": round(losses[-1], 4),
+        "trainable_params": counts["trainable"],
+        "total_params": counts["total"],
+        "first_loss": round(losses[0], 4),
+        "last_loss": round(losses[-1], 4),
         "mixed_precision": accelerator.mixed_precision,
     }
     del policy, optimizer, scheduler
@@ -102,9 +117,12 @@ def main() -> None:
         r = bench(mixer.strip(), args)
         results.append(r)
         mem = f", peak {r['peak_memory_gib']} GiB" if r["peak_memory_gib"] is not None else ""
-        print(f"{r['label']} ({r['preset']}, {r['device_name']}, batch {r['batch_size']}, {r['mixed_precision']}): "
-              f"{r['s_per_step_median']:.3f} s/step median, {r['samples_per_s']} samples/s{mem}; "
-              f"trainable {r['trainable_params']:,}", flush=True)
+        print(
+            f"{r['label']} ({r['preset']}, {r['device_name']}, batch {r['batch_size']}, {r['mixed_precision']}): "
+            f"{r['s_per_step_median']:.3f} s/step median, {r['samples_per_s']} samples/s{mem}; "
+            f"trainable {r['trainable_params']:,}",
+            flush=True,
+        )
     print(json.dumps(results))
     if args.json_out:
         with open(args.json_out, "w") as f:

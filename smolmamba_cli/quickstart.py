@@ -48,8 +48,18 @@ def train_models(opts: QuickstartOptions, log=print) -> dict[str, Path]:
         done = last_checkpoint(out)
         if done is None:
             log(f"training {label} ({mixer} mixer): {opts.steps} steps of batch {opts.batch_size}")
-            result = train(TrainOptions(mixer=mixer, seed=0, name=label, steps=opts.steps,
-                                        batch_size=opts.batch_size, output=out, preset="tiny", db=opts.db))
+            result = train(
+                TrainOptions(
+                    mixer=mixer,
+                    seed=0,
+                    name=label,
+                    steps=opts.steps,
+                    batch_size=opts.batch_size,
+                    output=out,
+                    preset="tiny",
+                    db=opts.db,
+                )
+            )
             log(f"  final loss {result.final_loss:.4f}")
         else:
             log(f"{label}: reusing {done}")
@@ -83,18 +93,46 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     paths = list(checkpoints.values())
     prepare(paths, [opts.suite], list(opts.tasks), opts.horizons, opts.trials, opts.max_steps)
     store = Store(opts.db)
-    log(f"sweeping {opts.suite} tasks {list(opts.tasks)} at N={list(opts.horizons)}, {opts.trials} trials, "
-        f"at most {opts.max_steps} steps each")
-    run_sweep(store, paths, [opts.suite], list(opts.tasks), list(opts.horizons), opts.trials, opts.max_steps,
-              on_start=on_start, on_rollout=on_rollout)
+    log(
+        f"sweeping {opts.suite} tasks {list(opts.tasks)} at N={list(opts.horizons)}, {opts.trials} trials, "
+        f"at most {opts.max_steps} steps each"
+    )
+    run_sweep(
+        store,
+        paths,
+        [opts.suite],
+        list(opts.tasks),
+        list(opts.horizons),
+        opts.trials,
+        opts.max_steps,
+        on_start=on_start,
+        on_rollout=on_rollout,
+    )
     log(f"probing the chunk error of both policies on {opts.probe_frames} frames per episode of the tiny dataset")
-    probes = list(probe_checkpoints(opts.db, [str(p) for p in paths], str(dataset),
-                                    frames_per_episode=opts.probe_frames, samples=1, resamples=RESAMPLES,
-                                    log=lambda msg: log(f"  {msg}")))
-    summary = summarize(store.records(models=list(MIXERS)), models=list(MIXERS), pair=tuple(MIXERS),
-                        resamples=RESAMPLES, seed=0)
+    probes = list(
+        probe_checkpoints(
+            opts.db,
+            [str(p) for p in paths],
+            str(dataset),
+            frames_per_episode=opts.probe_frames,
+            samples=1,
+            resamples=RESAMPLES,
+            log=lambda msg: log(f"  {msg}"),
+        )
+    )
+    summary = summarize(
+        store.records(models=list(MIXERS)), models=list(MIXERS), pair=tuple(MIXERS), resamples=RESAMPLES, seed=0
+    )
     log("writing the report")
-    html, _ = write(ReportOptions(db=opts.db, models=list(MIXERS), baseline="B0-tiny", candidate="M1-tiny",
-                                  resamples=RESAMPLES, title="smva quickstart (toy scale: the numbers mean nothing)"),
-                    opts.output / "report")
+    html, _ = write(
+        ReportOptions(
+            db=opts.db,
+            models=list(MIXERS),
+            baseline="B0-tiny",
+            candidate="M1-tiny",
+            resamples=RESAMPLES,
+            title="smva quickstart (toy scale: the numbers mean nothing)",
+        ),
+        opts.output / "report",
+    )
     return QuickstartResult(summary, probes, html)

@@ -46,23 +46,55 @@ def postgres_url():
     data, port = root / "data", _free_port()
     run = lambda *cmd: subprocess.run([*as_user, *cmd], check=True, capture_output=True, text=True)  # noqa: E731
     run(str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "--auth=trust", "-E", "UTF8")
-    run(str(bindir / "pg_ctl"), "-D", str(data), "-w", "-l", str(root / "log"), "-o",
-        f"-p {port} -k {root} -c listen_addresses=127.0.0.1", "start")
+    run(
+        str(bindir / "pg_ctl"),
+        "-D",
+        str(data),
+        "-w",
+        "-l",
+        str(root / "log"),
+        "-o",
+        f"-p {port} -k {root} -c listen_addresses=127.0.0.1",
+        "start",
+    )
     try:
         run(str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(port), "-U", "postgres", "smva_test")
         yield f"postgresql+psycopg://postgres@127.0.0.1:{port}/smva_test"
     finally:
-        subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
-                       capture_output=True)
+        subprocess.run(
+            [*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"], capture_output=True
+        )
         shutil.rmtree(root, ignore_errors=True)
 
 
-def make_records(models=("B0",), seeds=(0,), suites=("libero_goal",), tasks=(0, 1), horizons=(1,),
-                 trials=(0, 1), success=lambda *key: True) -> list[RolloutRecord]:
+def make_records(
+    models=("B0",),
+    seeds=(0,),
+    suites=("libero_goal",),
+    tasks=(0, 1),
+    horizons=(1,),
+    trials=(0, 1),
+    success=lambda *key: True,
+) -> list[RolloutRecord]:
     """A full grid of rollout records; `success(model, seed, suite, task, horizon, trial)` decides outcomes."""
-    return [RolloutRecord(model=m, seed=s, suite=su, task_id=t, horizon=h, trial=k,
-                          success=bool(success(m, s, su, t, h, k)), init_state=k)
-            for m in models for s in seeds for su in suites for t in tasks for h in horizons for k in trials]
+    return [
+        RolloutRecord(
+            model=m,
+            seed=s,
+            suite=su,
+            task_id=t,
+            horizon=h,
+            trial=k,
+            success=bool(success(m, s, su, t, h, k)),
+            init_state=k,
+        )
+        for m in models
+        for s in seeds
+        for su in suites
+        for t in tasks
+        for h in horizons
+        for k in trials
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -81,8 +113,9 @@ def db_of(tmp_path_factory):
 
 def smva(*args: str, cwd=None) -> subprocess.CompletedProcess:
     """`smva ARGS` in a fresh interpreter, through main(), which turns a UserError into one line and exit 2."""
-    return subprocess.run([sys.executable, "-m", "smolmamba_cli", *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "smolmamba_cli", *args], cwd=cwd, capture_output=True, text=True, timeout=120
+    )
 
 
 # --- a hand-made grid of outcomes (test_stats works its statistics out by hand) ----------------------------
@@ -110,9 +143,12 @@ HAND_TABLE = {
 
 
 def hand_records(table=HAND_TABLE, trials=TRIALS) -> list[RolloutRecord]:
-    return [RolloutRecord(model, seed, suite, task, h, trial, trial < wins)
-            for (model, seed, suite, task), by_h in table.items() for h, wins in by_h.items()
-            for trial in range(trials)]
+    return [
+        RolloutRecord(model, seed, suite, task, h, trial, trial < wins)
+        for (model, seed, suite, task), by_h in table.items()
+        for h, wins in by_h.items()
+        for trial in range(trials)
+    ]
 
 
 # --- files --------------------------------------------------------------------------------------------------
@@ -160,8 +196,10 @@ def build_tiny_checkpoint(path: Path, mixer: str = "mamba", seed: int = 0) -> Pa
 
     torch.manual_seed(seed)
     config = experts.make_config(mixer, preset="tiny")
-    stats = {"observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-             "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.3)}}
+    stats = {
+        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
+        "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.3)},
+    }
     pre, post = experts.make_processors(config, stats)
     return experts.save_pretrained(path, experts.make_policy(config), pre, post, {"seed": seed})
 
@@ -191,8 +229,14 @@ def write_stateless_dataset(root: Path) -> Path:
     feats = {k: v for k, v in features("lerobot").items() if k != STATE}
     ds = LeRobotDataset.create("local/nostate", fps=FPS, features=feats, root=root, use_videos=True)
     for _ in range(3):
-        ds.add_frame({IMAGE: np.zeros((64, 64, 3), np.uint8), IMAGE2: np.zeros((64, 64, 3), np.uint8),
-                      ACTION: np.zeros(7, np.float32), "task": "open the middle drawer of the cabinet"})
+        ds.add_frame(
+            {
+                IMAGE: np.zeros((64, 64, 3), np.uint8),
+                IMAGE2: np.zeros((64, 64, 3), np.uint8),
+                ACTION: np.zeros(7, np.float32),
+                "task": "open the middle drawer of the cabinet",
+            }
+        )
     ds.save_episode()
     ds.finalize()
     return root

@@ -20,8 +20,10 @@ for trial in range(n):
 
 def test_concurrent_writers_lose_nothing(tmp_path):
     db, workers, n = str(tmp_path / "shared.db"), 6, 40
-    procs = [subprocess.Popen([sys.executable, "-c", WRITER, db, str(w), str(n)], stderr=subprocess.PIPE,
-                              text=True) for w in range(workers)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", WRITER, db, str(w), str(n)], stderr=subprocess.PIPE, text=True)
+        for w in range(workers)
+    ]
     for p in procs:
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err

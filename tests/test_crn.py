@@ -19,8 +19,14 @@ def test_noise_is_a_function_of_its_key_only():
     assert a.dtype == torch.float32 and a.shape == (50, 32)
     torch.manual_seed(123)  # the global generator plays no part
     assert torch.equal(chunk_noise(**KEY, shape=(50, 32)), a)
-    for change in ({"noise_seed": 1}, {"suite": "libero_10"}, {"task_id": 1}, {"init_state": 4}, {"horizon": 50},
-                   {"step": 3}):
+    for change in (
+        {"noise_seed": 1},
+        {"suite": "libero_10"},
+        {"task_id": 1},
+        {"init_state": 4},
+        {"horizon": 50},
+        {"step": 3},
+    ):
         assert not torch.equal(chunk_noise(**(KEY | change), shape=(50, 32)), a), change
     seed = scene_seed(0, "libero_goal", 0, 3)
     assert seed == scene_seed(0, "libero_goal", 0, 3) != scene_seed(1, "libero_goal", 0, 3)
@@ -45,8 +51,11 @@ def test_b0_and_m1_draw_the_same_noise(tmp_path):
         for mixer in ("attention", "mamba"):
             policy = rollout.ChunkPolicy(*experts.load_pretrained(build_tiny_checkpoint(tmp_path / mixer, mixer))[:3])
             shapes.add(policy.noise_shape)
-            batch = {"observation.state": torch.zeros(1, 8), "task": ["x"],
-                     **{f"observation.images.{k}": torch.zeros(1, 3, 256, 256) for k in ("image", "image2")}}
+            batch = {
+                "observation.state": torch.zeros(1, 8),
+                "task": ["x"],
+                **{f"observation.images.{k}": torch.zeros(1, 3, 256, 256) for k in ("image", "image2")},
+            }
             noise = chunk_noise(**KEY, shape=policy.noise_shape)[None]
             policy(batch, noise)
     finally:
@@ -128,8 +137,9 @@ def test_rollout_is_the_same_alone_in_a_batch_after_resume_and_in_a_shard(tmp_pa
         run_sweep(second, *args, [TASK_ID], [HORIZON], trials=1, max_steps=MAX_STEPS, env_pool=pool)
         alone0 = recorded["actions"].pop(0), recorded["scenes"].pop(0)
         recorded.clear()
-        summary = run_sweep(second, *args, [TASK_ID, 1], [1, HORIZON], trials=2, max_steps=MAX_STEPS,
-                            env_pool=pool, shard_spec=(1, 2))
+        summary = run_sweep(
+            second, *args, [TASK_ID, 1], [1, HORIZON], trials=2, max_steps=MAX_STEPS, env_pool=pool, shard_spec=(1, 2)
+        )
     finally:
         pool.close()
     assert (summary.total, summary.skipped, summary.ran) == (4, 1, 3)

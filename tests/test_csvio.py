@@ -20,9 +20,20 @@ def write(path: Path, body: str, header: str = HEADER) -> Path:
 def test_round_trip_reproduces_every_column(tmp_path):
     src = Store(tmp_path / "a.db")
     run = src.ensure_run("M1", 1, mixer="mamba")
-    src.add_rollout(run.id, suite="libero_10", task_id=9, task_name="put both moka pots on the stove",
-                    horizon=50, trial=3, init_state=3, success=False, steps=520, policy_calls=11,
-                    wall_seconds=61.25, error="RuntimeError: boom")
+    src.add_rollout(
+        run.id,
+        suite="libero_10",
+        task_id=9,
+        task_name="put both moka pots on the stove",
+        horizon=50,
+        trial=3,
+        init_state=3,
+        success=False,
+        steps=520,
+        policy_calls=11,
+        wall_seconds=61.25,
+        error="RuntimeError: boom",
+    )
     src.add_records(make_records(models=("B0",), horizons=(1, 25)))
     out = tmp_path / "rollouts.csv"
     r = smva("export", "csv", "--out", str(out), "--db", str(tmp_path / "a.db"))
@@ -34,27 +45,43 @@ def test_round_trip_reproduces_every_column(tmp_path):
 
 
 def test_optional_columns_may_be_absent_or_in_any_order(tmp_path):
-    path = write(tmp_path / "x.csv", "1,libero_goal,B0,0,1,0,2,300\n",
-                 header="success,suite,model,seed,trial,task_id,horizon,steps\n")
+    path = write(
+        tmp_path / "x.csv",
+        "1,libero_goal,B0,0,1,0,2,300\n",
+        header="success,suite,model,seed,trial,task_id,horizon,steps\n",
+    )
     ((line, rec),) = read_records(path).values()
     assert line == 2
-    assert (rec.model, rec.seed, rec.suite, rec.task_id, rec.horizon, rec.trial, rec.success, rec.steps) == \
-        ("B0", 0, "libero_goal", 0, 2, 1, True, 300)
+    assert (rec.model, rec.seed, rec.suite, rec.task_id, rec.horizon, rec.trial, rec.success, rec.steps) == (
+        "B0",
+        0,
+        "libero_goal",
+        0,
+        2,
+        1,
+        True,
+        300,
+    )
     assert rec.error is None and rec.task_name is None
 
 
-@pytest.mark.parametrize("row, problem", [
-    ("B0,0,libero_gol,0,1,0,1", "line 3: unknown suite 'libero_gol'"),
-    ("B0,0,libero_object,99,1,0,1", "line 3: libero_object has tasks 0-9; no task 99"),
-    ("B0,0,libero_90,90,1,0,1", "line 3: libero_90 has tasks 0-89; no task 90"),
-    ("B0,0,libero_goal,0,0,0,1", "line 3: horizon must be >= 1, got 0"),
-    ("B0,0,libero_goal,0,1,0,yes", "line 3: success must be 0 or 1, got 'yes'"),
-    ("B0,0,libero_goal,0.5,1,0,1", "line 3: task_id must be an integer, got '0.5'"),
-    ("B0,zero,libero_goal,0,1,0,1", "line 3: seed must be an integer, got 'zero'"),
-    ("B0,0,libero_goal,0,1,,1", "line 3: missing trial"),
-    ("B0,0,libero_goal,0,1,0,1", "line 3: duplicate key model=B0 seed=0 suite=libero_goal task_id=0 "
-                                 "horizon=1 trial=0 (first on line 2)"),
-])
+@pytest.mark.parametrize(
+    "row, problem",
+    [
+        ("B0,0,libero_gol,0,1,0,1", "line 3: unknown suite 'libero_gol'"),
+        ("B0,0,libero_object,99,1,0,1", "line 3: libero_object has tasks 0-9; no task 99"),
+        ("B0,0,libero_90,90,1,0,1", "line 3: libero_90 has tasks 0-89; no task 90"),
+        ("B0,0,libero_goal,0,0,0,1", "line 3: horizon must be >= 1, got 0"),
+        ("B0,0,libero_goal,0,1,0,yes", "line 3: success must be 0 or 1, got 'yes'"),
+        ("B0,0,libero_goal,0.5,1,0,1", "line 3: task_id must be an integer, got '0.5'"),
+        ("B0,zero,libero_goal,0,1,0,1", "line 3: seed must be an integer, got 'zero'"),
+        ("B0,0,libero_goal,0,1,,1", "line 3: missing trial"),
+        (
+            "B0,0,libero_goal,0,1,0,1",
+            "line 3: duplicate key model=B0 seed=0 suite=libero_goal task_id=0 horizon=1 trial=0 (first on line 2)",
+        ),
+    ],
+)
 def test_bad_rows_are_reported_by_line_and_nothing_is_written(tmp_path, row, problem):
     db = tmp_path / "r.db"
     path = write(tmp_path / "bad.csv", f"B0,0,libero_goal,0,1,0,1\n{row}\nB0,0,libero_goal,1,1,0,1\n")
@@ -66,10 +93,17 @@ def test_bad_rows_are_reported_by_line_and_nothing_is_written(tmp_path, row, pro
 
 def test_any_registered_suite_is_accepted(tmp_path):
     # libero_90 and LIBERO-PRO suites, even one whose files are not shipped here (results made elsewhere).
-    path = write(tmp_path / "pro.csv", "B0,0,libero_90,89,1,0,1\nB0,0,libero_goal_lan,9,1,0,0\n"
-                 "B0,0,libero_object_not_matched_two_episodes,1,1,0,1\nB0,0,libero_goal_env,0,1,0,0\n")
+    path = write(
+        tmp_path / "pro.csv",
+        "B0,0,libero_90,89,1,0,1\nB0,0,libero_goal_lan,9,1,0,0\n"
+        "B0,0,libero_object_not_matched_two_episodes,1,1,0,1\nB0,0,libero_goal_env,0,1,0,0\n",
+    )
     assert sorted(rec.suite for _, rec in read_records(path).values()) == [
-        "libero_90", "libero_goal_env", "libero_goal_lan", "libero_object_not_matched_two_episodes"]
+        "libero_90",
+        "libero_goal_env",
+        "libero_goal_lan",
+        "libero_object_not_matched_two_episodes",
+    ]
 
 
 def test_every_problem_is_listed(tmp_path):

@@ -19,8 +19,9 @@ BOWL = ("libero_spatial", 5, 0, "akita_black_bowl_1_main")  # slides off its ram
 
 
 def test_pins_are_the_constraints():
-    pins = dict(line.strip().split("==") for line in (ROOT / "constraints.txt").read_text().splitlines()
-                if "==" in line)
+    pins = dict(
+        line.strip().split("==") for line in (ROOT / "constraints.txt").read_text().splitlines() if "==" in line
+    )
     assert {p: pins[p] for p in stack.PINNED} == stack.PINNED
 
 
@@ -47,8 +48,12 @@ def test_rendering_works_here_and_says_what_to_install():
 
 def test_reference_table_covers_four_suites_times_ten_init_states():
     ref, meta = sim_check.load_reference()
-    assert {s: len(t) for s, t in ref.items()} == {"libero_spatial": 10, "libero_object": 10, "libero_goal": 10,
-                                                  "libero_10": 10}
+    assert {s: len(t) for s, t in ref.items()} == {
+        "libero_spatial": 10,
+        "libero_object": 10,
+        "libero_goal": 10,
+        "libero_10": 10,
+    }
     assert all(set(states) == set(range(10)) for tasks in ref.values() for states in tasks.values())
     assert meta["stack"]["mujoco"] == stack.PINNED["mujoco"] and meta["settle_steps"] == 10
     suite, task, k, body = BOWL
@@ -107,8 +112,11 @@ def test_gate_caches_its_verdict_and_refuses_drift(cache, monkeypatch, perturbed
         again = sim_gate.quick_verdict()
     assert again.cached and again.ok and again.fingerprint == first.fingerprint
 
-    with pytest.raises(UserError, match="moves LIBERO's objects .* libero_spatial 5 .*akita_black_bowl_1_main "
-                                        r"48\.0 mm.*--allow-sim-drift"):
+    with pytest.raises(
+        UserError,
+        match="moves LIBERO's objects .* libero_spatial 5 .*akita_black_bowl_1_main "
+        r"48\.0 mm.*--allow-sim-drift",
+    ):
         sim_gate.gate(allow_drift=False, reference=perturbed_reference)
     allowed = sim_gate.gate(allow_drift=True, reference=perturbed_reference)  # cached: no second settle
     assert allowed.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")
@@ -118,8 +126,12 @@ def test_gate_caches_its_verdict_and_refuses_drift(cache, monkeypatch, perturbed
 @pytest.mark.sim
 @pytest.mark.slow
 def test_doctor_quick_passes_on_the_pinned_stack(tmp_path):
-    proc = subprocess.run([SMVA, "doctor", "--quick", "--json"], capture_output=True, text=True,
-                          env={**os.environ, "SMVA_CACHE": str(tmp_path)})
+    proc = subprocess.run(
+        [SMVA, "doctor", "--quick", "--json"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "SMVA_CACHE": str(tmp_path)},
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     report = json.loads(proc.stdout)
     assert report["ok"] and report["mode"] == "quick"
@@ -133,17 +145,24 @@ def test_doctor_quick_passes_on_the_pinned_stack(tmp_path):
 @pytest.mark.sim
 @pytest.mark.slow
 def test_doctor_exits_1_and_names_the_drifting_task(perturbed_reference):
-    proc = subprocess.run([SMVA, "doctor", "--quick", "--checks", "physics", "--reference", str(perturbed_reference)],
-                          capture_output=True, text=True, env={**os.environ, "COLUMNS": "300"})
+    proc = subprocess.run(
+        [SMVA, "doctor", "--quick", "--checks", "physics", "--reference", str(perturbed_reference)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "COLUMNS": "300"},
+    )
     assert proc.returncode == 1, proc.stdout + proc.stderr
-    assert "fail" in proc.stdout and "1 task(s) drift: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm" \
-        in proc.stdout, proc.stdout
+    assert (
+        "fail" in proc.stdout
+        and "1 task(s) drift: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm" in proc.stdout
+    ), proc.stdout
 
 
 def test_doctor_refuses_a_bad_reference(tmp_path):
     (tmp_path / "bad.json").write_text("{")
-    proc = subprocess.run([SMVA, "doctor", "--quick", "--reference", str(tmp_path / "bad.json")],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [SMVA, "doctor", "--quick", "--reference", str(tmp_path / "bad.json")], capture_output=True, text=True
+    )
     assert proc.returncode == 2 and "is not valid JSON" in proc.stderr, proc.stderr
     proc = subprocess.run([SMVA, "doctor", "--checks", "physics,gpu"], capture_output=True, text=True)
     assert proc.returncode == 2 and "unknown check(s) gpu" in proc.stderr, proc.stderr
@@ -161,8 +180,24 @@ def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, pert
     monkeypatch.setattr(sim_check, "REFERENCE_PATH", perturbed_reference)  # as if the simulator drifted
     ckpt = build_tiny_checkpoint(tmp_path / "b0", "attention", seed=0)
     db = tmp_path / "r.db"
-    argv = ["smva", "eval", "--checkpoint", str(ckpt), "--suite", "libero_object", "--tasks", "0", "--trials", "1",
-            "--horizon", "1", "--max-steps", "2", "--db", str(db)]
+    argv = [
+        "smva",
+        "eval",
+        "--checkpoint",
+        str(ckpt),
+        "--suite",
+        "libero_object",
+        "--tasks",
+        "0",
+        "--trials",
+        "1",
+        "--horizon",
+        "1",
+        "--max-steps",
+        "2",
+        "--db",
+        str(db),
+    ]
     monkeypatch.setattr(sys, "argv", argv)
     with pytest.raises(SystemExit) as exc:
         main()

@@ -15,8 +15,12 @@ from smolmamba_cli.evaluation.sweep import run_sweep
 from smolmamba_cli.results.store import Store
 
 SMVA = Path(sys.executable).with_name("smva")
-TASK = Task("libero_object", 0, "pick_up_the_alphabet_soup_and_place_it_in_the_basket",
-            "pick up the alphabet soup and place it in the basket")
+TASK = Task(
+    "libero_object",
+    0,
+    "pick_up_the_alphabet_soup_and_place_it_in_the_basket",
+    "pick up the alphabet soup and place it in the basket",
+)
 
 
 # ----------------------------------------------------------------------------- the loop, on fake envs
@@ -100,13 +104,17 @@ def pool():
 def test_eval_stores_rollouts_and_honours_n(checkpoint, pool, tmp_path, monkeypatch):
     calls = []
     real_call = rollout.ChunkPolicy.__call__
-    monkeypatch.setattr(rollout.ChunkPolicy, "__call__",
-                        lambda self, batch, noise: calls.append(len(batch["task"])) or real_call(self, batch, noise))
+    monkeypatch.setattr(
+        rollout.ChunkPolicy,
+        "__call__",
+        lambda self, batch, noise: calls.append(len(batch["task"])) or real_call(self, batch, noise),
+    )
     store = Store(tmp_path / "r.db")
     for horizon in (2, 1):
         calls.clear()
-        summary = run_sweep(store, [checkpoint], ["libero_object"], [0], [horizon], trials=2, max_steps=5,
-                            env_pool=pool)
+        summary = run_sweep(
+            store, [checkpoint], ["libero_object"], [0], [horizon], trials=2, max_steps=5, env_pool=pool
+        )
         assert (summary.ran, summary.stored, summary.errors) == (2, 2, 0)
         assert calls == [2] * math.ceil(5 / horizon)  # measured: one batched call per N steps
         envs = pool.get(TASK, (256, 256), 2)
@@ -114,7 +122,8 @@ def test_eval_stores_rollouts_and_honours_n(checkpoint, pool, tmp_path, monkeypa
         assert [e._env.env.timestep - libero_env.SETTLE_STEPS for e in envs] == [5, 5]
     rows = store.records()
     assert [(r.model, r.seed, r.suite, r.task_id, r.horizon, r.trial) for r in rows] == [
-        ("M1", 0, "libero_object", 0, h, k) for h in (1, 2) for k in (0, 1)]
+        ("M1", 0, "libero_object", 0, h, k) for h in (1, 2) for k in (0, 1)
+    ]
     for r in rows:
         assert r.init_state == r.trial and r.task_name == TASK.name and r.error is None
         assert r.steps == 5 and r.policy_calls == math.ceil(5 / r.horizon) and r.wall_seconds > 0
@@ -166,8 +175,17 @@ def test_video_of_each_rollout(checkpoint, pool, tmp_path):
     import av
 
     store = Store(tmp_path / "r.db")
-    run_sweep(store, [checkpoint], ["libero_object"], [0], [4], trials=1, max_steps=3,
-              video_dir=tmp_path / "videos", env_pool=pool)
+    run_sweep(
+        store,
+        [checkpoint],
+        ["libero_object"],
+        [0],
+        [4],
+        trials=1,
+        max_steps=3,
+        video_dir=tmp_path / "videos",
+        env_pool=pool,
+    )
     names = sorted(p.name for p in (tmp_path / "videos").iterdir())
     assert names == ["M1_seed0_libero_object_task0_trial0_N4.mp4"]  # no partial file left
     with av.open(str(tmp_path / "videos" / names[0])) as container:
@@ -182,21 +200,34 @@ def _smva(*args, cwd):
     return subprocess.run([str(SMVA), *args], cwd=cwd, capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--horizon", "0"], "horizon N=0 is outside 1..50"),
-    (["--horizon", "51"], "horizon N=51 is outside 1..50"),
-    (["--horizon", "1", "--suite", "libero_1000"], "unknown suite 'libero_1000'"),
-    (["--horizon", "1", "--suite", "libero_100"], "suite libero_100 is not usable here: no tasks registered"),
-    (["--horizon", "1", "--tasks", "10"], "no task 10"),
-    (["--horizon", "1", "--tasks", "0-"], "malformed task list"),
-    (["--horizon", "1", "--trials", "51"], "fewer than 51 trials"),
-    (["--horizon", "1", "--checkpoint", "missing"], "does not exist"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--horizon", "0"], "horizon N=0 is outside 1..50"),
+        (["--horizon", "51"], "horizon N=51 is outside 1..50"),
+        (["--horizon", "1", "--suite", "libero_1000"], "unknown suite 'libero_1000'"),
+        (["--horizon", "1", "--suite", "libero_100"], "suite libero_100 is not usable here: no tasks registered"),
+        (["--horizon", "1", "--tasks", "10"], "no task 10"),
+        (["--horizon", "1", "--tasks", "0-"], "malformed task list"),
+        (["--horizon", "1", "--trials", "51"], "fewer than 51 trials"),
+        (["--horizon", "1", "--checkpoint", "missing"], "does not exist"),
+    ],
+)
 def test_bad_input_exits_2_and_writes_nothing(checkpoint, tmp_path, monkeypatch, capsys, args, message):
     from smolmamba_cli.cli import main
 
-    argv = ["eval", "--checkpoint", str(checkpoint), "--suite", "libero_object", "--db", str(tmp_path / "r.db"),
-            "--video", str(tmp_path / "videos"), *args]
+    argv = [
+        "eval",
+        "--checkpoint",
+        str(checkpoint),
+        "--suite",
+        "libero_object",
+        "--db",
+        str(tmp_path / "r.db"),
+        "--video",
+        str(tmp_path / "videos"),
+        *args,
+    ]
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", ["smva", *argv])
     with pytest.raises(SystemExit) as exc:
@@ -211,7 +242,17 @@ def test_unreadable_checkpoint_exits_2(tmp_path):
     broken.mkdir()
     (broken / "config.json").write_text("{not json")
     (broken / "model.safetensors").write_bytes(b"")
-    res = _smva("eval", "--checkpoint", str(broken), "--suite", "libero_object", "--horizon", "1",
-                "--db", str(tmp_path / "r.db"), cwd=tmp_path)
+    res = _smva(
+        "eval",
+        "--checkpoint",
+        str(broken),
+        "--suite",
+        "libero_object",
+        "--horizon",
+        "1",
+        "--db",
+        str(tmp_path / "r.db"),
+        cwd=tmp_path,
+    )
     assert res.returncode == 2 and "unreadable" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "r.db").exists()

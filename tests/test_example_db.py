@@ -89,7 +89,8 @@ def test_reading_commands_leave_a_database_file_unchanged(copy):
 
     before = copy.read_bytes()
     for args in (["stats", "--paired", "--json"], ["export", "csv"], ["db", "current"], ["runs"]):
-        r = subprocess.run([sys.executable, "-m", "smolmamba_cli", *args, "--db", str(copy)],
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            [sys.executable, "-m", "smolmamba_cli", *args, "--db", str(copy)], capture_output=True, text=True
+        )
         assert r.returncode == 0, r.stderr
     assert copy.read_bytes() == before

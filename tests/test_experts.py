@@ -19,10 +19,18 @@ CHUNK = 50
 
 def _stats():
     return {
-        "observation.state": {"mean": torch.zeros(8), "std": torch.full((8,), 2.0),
-                              "min": -torch.ones(8), "max": torch.ones(8)},
-        "action": {"mean": torch.full((7,), 0.1), "std": torch.full((7,), 0.5),
-                   "min": -torch.ones(7), "max": torch.ones(7)},
+        "observation.state": {
+            "mean": torch.zeros(8),
+            "std": torch.full((8,), 2.0),
+            "min": -torch.ones(8),
+            "max": torch.ones(8),
+        },
+        "action": {
+            "mean": torch.full((7,), 0.1),
+            "std": torch.full((7,), 0.5),
+            "min": -torch.ones(7),
+            "max": torch.ones(7),
+        },
     }
 
 
@@ -67,8 +75,13 @@ def batch(configs):
 
 def _inputs(policy, batch):
     images, img_masks = policy.prepare_images(batch)
-    return images, img_masks, batch["observation.language.tokens"], \
-        batch["observation.language.attention_mask"], policy.prepare_state(batch)
+    return (
+        images,
+        img_masks,
+        batch["observation.language.tokens"],
+        batch["observation.language.attention_mask"],
+        policy.prepare_state(batch),
+    )
 
 
 def _velocity_full(model, inputs, x_t, t):
@@ -81,8 +94,12 @@ def _velocity_full(model, inputs, x_t, t):
     pad = torch.cat([prefix_pad, suffix_pad], dim=1)
     att = torch.cat([prefix_att, suffix_att], dim=1)
     (_, out), _ = model.vlm_with_expert.forward(
-        attention_mask=make_att_2d_masks(pad, att), position_ids=torch.cumsum(pad, dim=1) - 1,
-        past_key_values=None, inputs_embeds=[prefix, suffix], use_cache=False)
+        attention_mask=make_att_2d_masks(pad, att),
+        position_ids=torch.cumsum(pad, dim=1) - 1,
+        past_key_values=None,
+        inputs_embeds=[prefix, suffix],
+        use_cache=False,
+    )
     return model.action_out_proj(out[:, -CHUNK:].float())
 
 
@@ -92,8 +109,12 @@ def _prefill(model, inputs):
     images, img_masks, tokens, masks, state = inputs
     prefix, prefix_pad, prefix_att = model.embed_prefix(images, img_masks, tokens, masks, state=state)
     _, cache = model.vlm_with_expert.forward(
-        attention_mask=make_att_2d_masks(prefix_pad, prefix_att), position_ids=torch.cumsum(prefix_pad, dim=1) - 1,
-        past_key_values=None, inputs_embeds=[prefix, None], use_cache=True)
+        attention_mask=make_att_2d_masks(prefix_pad, prefix_att),
+        position_ids=torch.cumsum(prefix_pad, dim=1) - 1,
+        past_key_values=None,
+        inputs_embeds=[prefix, None],
+        use_cache=True,
+    )
     return prefix_pad, cache
 
 
@@ -132,8 +153,14 @@ def test_param_counts(policies):
 @pytest.mark.parametrize("mixer", MIXERS)
 def test_only_expert_and_projections_train(policies, mixer):
     trainable = {n for n, p in policies[mixer].named_parameters() if p.requires_grad}
-    allowed = ("model.vlm_with_expert.lm_expert.", "model.state_proj.", "model.action_in_proj.",
-               "model.action_out_proj.", "model.action_time_mlp_in.", "model.action_time_mlp_out.")
+    allowed = (
+        "model.vlm_with_expert.lm_expert.",
+        "model.state_proj.",
+        "model.action_in_proj.",
+        "model.action_out_proj.",
+        "model.action_time_mlp_in.",
+        "model.action_time_mlp_out.",
+    )
     assert trainable and all(n.startswith(allowed) for n in trainable)
     assert not any(p.requires_grad for p in policies[mixer].model.vlm_with_expert.vlm.parameters())
     assert all(p.requires_grad for p in policies[mixer].model.vlm_with_expert.lm_expert.parameters())
@@ -162,7 +189,7 @@ def test_causal_over_action_positions(policies, batch, mixer):
         v1, v2 = _velocity_full(model, inputs, x_t, t), _velocity_full(model, inputs, x2, t)
     torch.testing.assert_close(v1[:, :j], v2[:, :j], rtol=0, atol=1e-6)
     assert (v1[:, j] - v2[:, j]).abs().max() > 1e-4  # position j itself does see the change
-    assert (v1[:, j + 1:] - v2[:, j + 1:]).abs().max() > 1e-4
+    assert (v1[:, j + 1 :] - v2[:, j + 1 :]).abs().max() > 1e-4
 
 
 @pytest.mark.parametrize("mixer", MIXERS)
@@ -267,15 +294,25 @@ def test_save_load_round_trip(policies, configs, mixer, tmp_path):
     out = tmp_path / "run"
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     E.save_pretrained(ckpt, policy, pre, post, {"seed": 7, "dataset": "tiny"})
-    for f in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json",
-              "smva_run.json"):
+    for f in (
+        "config.json",
+        "model.safetensors",
+        "policy_preprocessor.json",
+        "policy_postprocessor.json",
+        "smva_run.json",
+    ):
         assert (ckpt / f).is_file(), f
     assert json.loads((ckpt / "config.json").read_text())["type"] == "smolmamba"
     assert json.loads((ckpt / "config.json").read_text())["temporal_mixer"] == mixer
     policy2, pre2, post2, info = E.load_pretrained(out)  # a training output dir resolves to the checkpoint
     assert isinstance(policy2, SmolMambaPolicy) and not policy2.training
-    assert info == {"seed": 7, "dataset": "tiny", "mixer": mixer, "label": E.label_of(mixer),
-                    "vlm_model_name": configs[mixer].vlm_model_name}
+    assert info == {
+        "seed": 7,
+        "dataset": "tiny",
+        "mixer": mixer,
+        "label": E.label_of(mixer),
+        "vlm_model_name": configs[mixer].vlm_model_name,
+    }
     noise = torch.randn(B, CHUNK, 32, generator=torch.Generator().manual_seed(5))
     raw = _raw_batch(seed=9, with_action=False)
     a1 = post(policy.predict_action_chunk(pre(dict(raw)), noise=noise))
@@ -334,8 +371,7 @@ def test_make_config_errors_and_presets(backbone):
     assert paper.temporal_mixer == "mamba" and paper.vlm_model_name == E.PAPER_VLM and paper.load_vlm_weights
     assert paper.chunk_size == 50 and paper.resize_imgs_with_padding == (512, 512)
     assert E.make_config("B0", "paper", vlm="/some/dir").vlm_model_name == "/some/dir"
-    assert set(paper.input_features) == {"observation.images.image", "observation.images.image2",
-                                         "observation.state"}
+    assert set(paper.input_features) == {"observation.images.image", "observation.images.image2", "observation.state"}
     assert paper.output_features["action"].shape == (7,)
     assert set(E.LIBERO_FEATURES) == set(paper.input_features) | {"action"}
     with pytest.raises(ValueError):
@@ -360,5 +396,7 @@ def test_load_keeps_saved_dtypes(configs, tmp_path):
     assert policy2.model.vlm_with_expert.lm_expert.layers[0].mixer.A_log.dtype == torch.float32
     noise = torch.randn(B, CHUNK, 32, generator=torch.Generator().manual_seed(8))
     raw = _raw_batch(seed=3, with_action=False)
-    assert torch.equal(post(policy.predict_action_chunk(pre(dict(raw)), noise=noise)),
-                       post2(policy2.predict_action_chunk(pre2(dict(raw)), noise=noise)))
+    assert torch.equal(
+        post(policy.predict_action_chunk(pre(dict(raw)), noise=noise)),
+        post2(policy2.predict_action_chunk(pre2(dict(raw)), noise=noise)),
+    )

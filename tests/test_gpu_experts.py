@@ -19,8 +19,29 @@ def _script():
 @pytest.mark.slow
 def test_tiny_run_prints_figures_and_ratios(tmp_path, capsys):
     out = tmp_path / "figures.json"
-    assert _script().main(["--tiny", "--device", "cpu", "--steps", "1", "--warmup", "0", "--train-batch", "2",
-                           "--infer-batches", "1,2", "--dtypes", "float32", "--no-autocast", "--json", str(out)]) == 0
+    assert (
+        _script().main(
+            [
+                "--tiny",
+                "--device",
+                "cpu",
+                "--steps",
+                "1",
+                "--warmup",
+                "0",
+                "--train-batch",
+                "2",
+                "--infer-batches",
+                "1,2",
+                "--dtypes",
+                "float32",
+                "--no-autocast",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "selective scan paths timed for M1: torch (available: torch)" in printed
     assert "ratio to B0:" in printed and "chunk@2 ms" in printed

@@ -56,6 +56,7 @@ def test_proportions_in_percent():
 
 # --- McNemar and Holm ----------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("b, c", [(0, 1), (1, 0), (3, 3), (5, 12), (12, 5), (0, 9), (151, 148), (193, 283)])
 def test_mcnemar_exact_matches_binomtest(b, c):
     assert mcnemar_p(b, c) == pytest.approx(binomtest(b, b + c, 0.5).pvalue, rel=1e-12)
@@ -79,11 +80,16 @@ def _trial(model, seed, task, trial, success, *, horizon=1, init=None, error=Non
 def test_trial_pairs_match_seed_index_task_and_trial():
     # B0 seeds 0, 1 pair with M1 seeds 3, 5 (the i-th of each, ascending).
     records = [
-        _trial("B0", 0, 0, 0, True), _trial("M1", 3, 0, 0, False),  # b
-        _trial("B0", 0, 0, 1, True), _trial("M1", 3, 0, 1, True),  # concordant
-        _trial("B0", 1, 0, 0, False), _trial("M1", 5, 0, 0, True, init=2),  # c
-        _trial("B0", 1, 1, 0, False, init=1), _trial("M1", 5, 1, 0, True, init=2),  # c, init states differ
-        _trial("B0", 1, 1, 1, True), _trial("M1", 5, 1, 1, False, error="crash"),  # crashed: no pair
+        _trial("B0", 0, 0, 0, True),
+        _trial("M1", 3, 0, 0, False),  # b
+        _trial("B0", 0, 0, 1, True),
+        _trial("M1", 3, 0, 1, True),  # concordant
+        _trial("B0", 1, 0, 0, False),
+        _trial("M1", 5, 0, 0, True, init=2),  # c
+        _trial("B0", 1, 1, 0, False, init=1),
+        _trial("M1", 5, 1, 0, True, init=2),  # c, init states differ
+        _trial("B0", 1, 1, 1, True),
+        _trial("M1", 5, 1, 1, False, error="crash"),  # crashed: no pair
         _trial("B0", 1, 2, 0, True),  # no partner
     ]
     pairs = trial_pairs(records, "B0", "M1")
@@ -95,8 +101,9 @@ def test_pairs_with_different_init_states_are_warned_about():
     records += [_trial("M1", 0, 0, k, False, init=(k + 1) % 3) for k in range(3)]
     summary = summarize(records, pair=("B0", "M1"))
     assert summary.mcnemar[1].b == 3
-    assert any("3 matched trial pair(s) of B0 and M1 have different recorded init states" in w
-               for w in summary.warnings)
+    assert any(
+        "3 matched trial pair(s) of B0 and M1 have different recorded init states" in w for w in summary.warnings
+    )
 
 
 def test_summary_mcnemar_with_holm_over_horizons_and_suites():
@@ -123,15 +130,24 @@ def test_summary_mcnemar_with_holm_over_horizons_and_suites():
 
 # --- sign-flip permutation test ------------------------------------------------------------------
 
+
 def _loop_sign_flip(values) -> float:
     observed = abs(sum(values))
-    hits = sum(abs(sum(s * v for s, v in zip(signs, values))) >= observed - 1e-9
-               for signs in itertools.product((1, -1), repeat=len(values)))
+    hits = sum(
+        abs(sum(s * v for s, v in zip(signs, values))) >= observed - 1e-9
+        for signs in itertools.product((1, -1), repeat=len(values))
+    )
     return hits / 2 ** len(values)
 
 
-@pytest.mark.parametrize("values", [[-12.5, -25, -37.5, -25], [3.0, -1.0, 2.5, 0.0, 4.0, -2.0, 1.5],
-                                    list(np.random.default_rng(1).normal(1.0, 3.0, size=12))])
+@pytest.mark.parametrize(
+    "values",
+    [
+        [-12.5, -25, -37.5, -25],
+        [3.0, -1.0, 2.5, 0.0, 4.0, -2.0, 1.5],
+        list(np.random.default_rng(1).normal(1.0, 3.0, size=12)),
+    ],
+)
 def test_sign_flip_exact_matches_a_plain_enumeration(values):
     test = sign_flip_test(np.array(values), np.random.default_rng(0))
     assert test.exact and test.permutations == 2 ** len(values)
@@ -146,6 +162,7 @@ def test_sign_flip_random_flips_beyond_the_exact_bound():
 
 
 # --- bootstrap of contrasts ----------------------------------------------------------------------
+
 
 def _quantile(sorted_values: list[float], q: float) -> float:
     """numpy's default (linear) quantile, by hand."""
@@ -171,8 +188,11 @@ def _loop_two_level(rates: list[TaskRate], weights: dict[int, float], resamples:
             value, ok = 0.0, True
             for model, sign in (("M1", 1), ("B0", -1)):
                 for h, w in weights.items():
-                    got = [rate[(model, h, tasks[t], seeds[model][s])] for s in seed_idx[model][r]
-                           if (model, h, tasks[t], seeds[model][s]) in rate]
+                    got = [
+                        rate[(model, h, tasks[t], seeds[model][s])]
+                        for s in seed_idx[model][r]
+                        if (model, h, tasks[t], seeds[model][s]) in rate
+                    ]
                     if not got:
                         ok = False
                         break
@@ -189,8 +209,11 @@ def _loop_two_level(rates: list[TaskRate], weights: dict[int, float], resamples:
 def test_two_level_bootstrap_matches_a_plain_loop(weights):
     records = hand_records()
     # B0 seed 1 did not run goal task 1 at N=50: a NaN in its grid, left out where it is drawn alone.
-    records = [r for r in records if not (r.model == "B0" and r.seed == 1 and r.suite == "libero_goal"
-                                          and r.task_id == 1 and r.horizon == 50)]
+    records = [
+        r
+        for r in records
+        if not (r.model == "B0" and r.seed == 1 and r.suite == "libero_goal" and r.task_id == 1 and r.horizon == 50)
+    ]
     rates = task_rates(records)
     c = contrast(rates, "B0", "M1", weights)
     got = contrast_ci(c, 2000, 0.95, "tasks+seeds", np.random.default_rng(5))
@@ -226,6 +249,7 @@ def test_two_level_interval_carries_seed_variance():
 
 # --- the interaction -----------------------------------------------------------------------------
 
+
 def test_interaction_matches_hand_values():
     # Per task (goal 0, goal 1, spatial 0, spatial 1), seeds averaged, N=1 minus N=50:
     #   B0 drops (37.5, 50, 37.5, 37.5) -> 40.625; M1 drops (0, 25, 25, 12.5) -> 15.625
@@ -244,8 +268,9 @@ def test_default_interaction_is_skipped_when_no_task_has_both_horizons():
     records += [RolloutRecord("M1", 0, "libero_goal", 9, 50, 0, True)]  # M1 at N=50 only on a task B0 lacks
     summary = summarize(records, pair=("B0", "M1"))
     assert summary.interaction is None and set(summary.paired) == {1}
-    assert any(w.startswith("no interaction: B0 and M1 have no task run at both N=1 and N=50")
-               for w in summary.warnings)
+    assert any(
+        w.startswith("no interaction: B0 and M1 have no task run at both N=1 and N=50") for w in summary.warnings
+    )
     with pytest.raises(UserError, match="no task run at both"):
         summarize(records, pair=("B0", "M1"), interaction_at=(1, 50))
 

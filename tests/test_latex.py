@@ -33,8 +33,7 @@ def test_table_1_rows(summary):
     tex = render(summary)
     assert r"Horizon & B0 & M1 & M1$-$B0 [95\% CI] \\" in tex
     assert _row(tex, "$N=1$ ") == r"$N=1$ & $\mathbf{81.2 \pm 0.0}$ & $78.1 \pm 3.1$ & $-3.1$ $[-12.5, +6.2]$ \\"
-    assert _row(tex, "$N=50$ ") == \
-        r"$N=50$ & $40.6 \pm 3.1$ & $\mathbf{62.5 \pm 0.0}$ & $+21.9$ $[+15.6, +25.0]$ \\"
+    assert _row(tex, "$N=50$ ") == r"$N=50$ & $40.6 \pm 3.1$ & $\mathbf{62.5 \pm 0.0}$ & $+21.9$ $[+15.6, +25.0]$ \\"
     assert _row(tex, "$N{=}1") == r"$N{=}1 \rightarrow 50$ drop & 40.6 & \textbf{15.6} & $-25.0$ \\"
     assert r"\label{tab:horizon}" in tex and "over 2 suites, 4 tasks" in tex and "over the 4 tasks" in tex
 
@@ -42,10 +41,14 @@ def test_table_1_rows(summary):
 def test_table_2_rows(summary):
     tex = render(summary)
     # A tie (Spatial N=1) is bold on both sides.
-    assert _row(tex, "Spatial") == (r"Spatial & $\mathbf{81.2 \pm 6.2}$ & $\mathbf{81.2 \pm 6.2}$ & "
-                                    r"$43.8 \pm 6.2$ & $\mathbf{62.5 \pm 0.0}$ & $+18.8$ \\")
-    assert _row(tex, "Goal") == (r"Goal & $\mathbf{81.2 \pm 6.2}$ & $75.0 \pm 0.0$ & $37.5 \pm 0.0$ & "
-                                 r"$\mathbf{62.5 \pm 0.0}$ & $+25.0$ \\")
+    assert _row(tex, "Spatial") == (
+        r"Spatial & $\mathbf{81.2 \pm 6.2}$ & $\mathbf{81.2 \pm 6.2}$ & "
+        r"$43.8 \pm 6.2$ & $\mathbf{62.5 \pm 0.0}$ & $+18.8$ \\"
+    )
+    assert _row(tex, "Goal") == (
+        r"Goal & $\mathbf{81.2 \pm 6.2}$ & $75.0 \pm 0.0$ & $37.5 \pm 0.0$ & "
+        r"$\mathbf{62.5 \pm 0.0}$ & $+25.0$ \\"
+    )
     # The Average row has means only, like the paper.
     assert _row(tex, "Average") == r"Average & \textbf{81.2} & 78.1 & 40.6 & \textbf{62.5} & $+21.9$ \\"
     assert r"\multicolumn{2}{c}{$N=1$} & \multicolumn{2}{c}{$N=50$} & gap \\" in tex
@@ -81,8 +84,10 @@ def test_any_number_of_models_missing_cells_and_escaping():
 
 
 def test_helpers():
-    assert escape(r"a_b%c$d#e&f{g}h~i^j\k") == \
-        r"a\_b\%c\$d\#e\&f\{g\}h\textasciitilde{}i\textasciicircum{}j\textbackslash{}k"
+    assert (
+        escape(r"a_b%c$d#e&f{g}h~i^j\k")
+        == r"a\_b\%c\$d\#e\&f\{g\}h\textasciitilde{}i\textasciicircum{}j\textbackslash{}k"
+    )
     assert [signed(x) for x in (3.04, -0.04, 0.0, -7.56)] == ["+3.0", r"\phantom{+}0.0", r"\phantom{+}0.0", "-7.6"]
 
 
@@ -91,8 +96,9 @@ def test_cli_writes_the_file(tmp_path, summary):
     with Store(db) as store:
         store.add_records(hand_records())
     out = tmp_path / "tables.tex"
-    result = CliRunner().invoke(app, ["stats", "--db", str(db), "--format", "latex", "--paired", "--seed", "7",
-                                      "--out", str(out)])
+    result = CliRunner().invoke(
+        app, ["stats", "--db", str(db), "--format", "latex", "--paired", "--seed", "7", "--out", str(out)]
+    )
     assert result.exit_code == 0, result.output
     assert out.read_text() == render(summary) and f"wrote {out}" in result.stdout
     result = CliRunner().invoke(app, ["stats", "--db", str(db), "--format", "latex"])
@@ -102,10 +108,17 @@ def test_cli_writes_the_file(tmp_path, summary):
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-recommended)")
 def test_compiles_with_pdflatex(tmp_path, summary):
     (tmp_path / "tables.tex").write_text(render(summary))
-    (tmp_path / "doc.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
-                                      "\\begin{document}\n\\input{tables.tex}\n\\end{document}\n")
-    proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
+    (tmp_path / "doc.tex").write_text(
+        "\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
+        "\\begin{document}\n\\input{tables.tex}\n\\end{document}\n"
+    )
+    proc = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:]
     assert (tmp_path / "doc.pdf").read_bytes()[:5] == b"%PDF-"
     log = (tmp_path / "doc.log").read_text(errors="replace")

@@ -65,11 +65,14 @@ def test_param_count_and_shapes():
     assert sum(p.numel() for p in m.parameters()) == 3_319_200
     shapes = {k: tuple(v.shape) for k, v in m.state_dict().items()}
     assert shapes == {
-        "A_log": (1440, 16), "D": (1440,),
+        "A_log": (1440, 16),
+        "D": (1440,),
         "in_proj.weight": (2880, 720),
-        "conv1d.weight": (1440, 1, 4), "conv1d.bias": (1440,),
+        "conv1d.weight": (1440, 1, 4),
+        "conv1d.bias": (1440,),
         "x_proj.weight": (77, 1440),
-        "dt_proj.weight": (1440, 45), "dt_proj.bias": (1440,),
+        "dt_proj.weight": (1440, 45),
+        "dt_proj.bias": (1440,),
         "out_proj.weight": (720, 1440),
     }
 
@@ -81,9 +84,9 @@ def test_init():
     assert m.A_log._no_weight_decay and m.D._no_weight_decay
     dt = F.softplus(m.dt_proj.bias)
     assert dt.min() >= 0.002 * (1 - 1e-4) and dt.max() <= 0.05 * (1 + 1e-4)
-    assert m.dt_proj.weight.abs().max() <= m.dt_rank ** -0.5
+    assert m.dt_proj.weight.abs().max() <= m.dt_rank**-0.5
     const = Mamba(64, dt_init="constant", dt_scale=2.0)
-    assert torch.all(const.dt_proj.weight == 2.0 * const.dt_rank ** -0.5)
+    assert torch.all(const.dt_proj.weight == 2.0 * const.dt_rank**-0.5)
 
 
 @pytest.mark.parametrize("L", [3, 2 * CHUNK + 3])
@@ -154,8 +157,16 @@ def mixer_like(m):
     from transformers import MambaConfig
     from transformers.models.mamba.modeling_mamba import MambaMixer
 
-    cfg = MambaConfig(hidden_size=m.d_model, state_size=m.d_state, conv_kernel=m.d_conv, expand=m.expand,
-                      time_step_rank=m.dt_rank, use_bias=False, use_conv_bias=True, hidden_act="silu")
+    cfg = MambaConfig(
+        hidden_size=m.d_model,
+        state_size=m.d_state,
+        conv_kernel=m.d_conv,
+        expand=m.expand,
+        time_step_rank=m.dt_rank,
+        use_bias=False,
+        use_conv_bias=True,
+        hidden_act="silu",
+    )
     return MambaMixer(cfg, layer_idx=0)
 
 

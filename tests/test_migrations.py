@@ -16,22 +16,39 @@ def test_upgrade_from_first_revision_keeps_data(tmp_path):
     upgrade(engine, "0001")
     assert current_revision(engine) == "0001"
     with engine.begin() as c:
-        c.execute(text("INSERT INTO runs (id, label, mixer, seed, trainable_params, created_at) "
-                       "VALUES (1, 'B0', 'attention', 0, 99880992, '2026-01-01 00:00:00')"))
+        c.execute(
+            text(
+                "INSERT INTO runs (id, label, mixer, seed, trainable_params, created_at) "
+                "VALUES (1, 'B0', 'attention', 0, 99880992, '2026-01-01 00:00:00')"
+            )
+        )
         for trial in range(3):
-            c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, task_name, horizon, trial, success, "
-                           "steps, created_at) VALUES (1, 'libero_goal', 4, 'open the drawer', 25, :t, :s, 99, "
-                           "'2026-01-01 00:00:00')"), {"t": trial, "s": trial % 2})
+            c.execute(
+                text(
+                    "INSERT INTO rollouts (run_id, suite, task_id, task_name, horizon, trial, success, "
+                    "steps, created_at) VALUES (1, 'libero_goal', 4, 'open the drawer', 25, :t, :s, 99, "
+                    "'2026-01-01 00:00:00')"
+                ),
+                {"t": trial, "s": trial % 2},
+            )
     engine.dispose()
 
     store = Store(db)  # opening upgrades
     assert current_revision(store.engine) == head_revision() != "0001"
     (run,) = store.runs()
-    assert (run.label, run.mixer, run.seed, run.trainable_params, run.status) == \
-        ("B0", "attention", 0, 99_880_992, "imported")
+    assert (run.label, run.mixer, run.seed, run.trainable_params, run.status) == (
+        "B0",
+        "attention",
+        0,
+        99_880_992,
+        "imported",
+    )
     recs = store.records()
-    assert [(r.trial, r.success, r.steps, r.task_name) for r in recs] == \
-        [(0, False, 99, "open the drawer"), (1, True, 99, "open the drawer"), (2, False, 99, "open the drawer")]
+    assert [(r.trial, r.success, r.steps, r.task_name) for r in recs] == [
+        (0, False, 99, "open the drawer"),
+        (1, True, 99, "open the drawer"),
+        (2, False, 99, "open the drawer"),
+    ]
     assert store.info() == {}
 
 
@@ -79,11 +96,20 @@ def test_upgrade_from_0003_marks_every_rollout_unknown(tmp_path):
     engine = make_engine(resolve_url(db))
     upgrade(engine, "0003")
     with engine.begin() as c:
-        c.execute(text("INSERT INTO runs (id, label, seed, status, created_at) "
-                       "VALUES (1, 'M1', 2, 'done', '2026-01-01 00:00:00')"))
+        c.execute(
+            text(
+                "INSERT INTO runs (id, label, seed, status, created_at) "
+                "VALUES (1, 'M1', 2, 'done', '2026-01-01 00:00:00')"
+            )
+        )
         for trial in range(2):
-            c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
-                           "VALUES (1, 'libero_10', 3, 50, :t, 1, '2026-01-01 00:00:00')"), {"t": trial})
+            c.execute(
+                text(
+                    "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
+                    "VALUES (1, 'libero_10', 3, 50, :t, 1, '2026-01-01 00:00:00')"
+                ),
+                {"t": trial},
+            )
     engine.dispose()
 
     store = Store(db)
@@ -97,5 +123,9 @@ def test_upgrade_from_0003_marks_every_rollout_unknown(tmp_path):
     assert (run.label, run.precision, run.param_dtypes) == ("M1", None, None)
     with store.engine.begin() as c:  # the column is required now and points at a protocol row
         with pytest.raises(IntegrityError):
-            c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at, "
-                           "protocol_id) VALUES (1, 'libero_10', 3, 50, 9, 1, '2026-01-01', 999)"))
+            c.execute(
+                text(
+                    "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at, "
+                    "protocol_id) VALUES (1, 'libero_10', 3, 50, 9, 1, '2026-01-01', 999)"
+                )
+            )

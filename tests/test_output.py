@@ -35,8 +35,16 @@ def test_descriptors_children_stderr_warnings_and_logging_go_to_the_log(tmp_path
     assert r.returncode == 0, r.stderr
     assert (r.stdout, r.stderr) == ("progress for the user\nafter\n", "stderr after\n")
     text = log.read_text()
-    for line in ("native stdout", "native stderr", "child out", "child err", "a deprecation",
-                 "some.library: a library's warning", "chatty's own handler", "a library's note"):
+    for line in (
+        "native stdout",
+        "native stderr",
+        "child out",
+        "child err",
+        "a deprecation",
+        "some.library: a library's warning",
+        "chatty's own handler",
+        "a library's note",
+    ):
         assert line in text
     assert "progress for the user" not in text
 

@@ -30,8 +30,12 @@ def draw_p(rng, studies, tasks, seeds, *, mean=50.0, effect=0.0, task_sd, diff_s
 def pilot_rates(rng, tasks, seeds, trials, **kwargs) -> tuple[list[TaskRate], float]:
     """One simulated pilot at one horizon as TaskRates, and its true mean p(1 - p) in points^2."""
     p = draw_p(rng, 1, tasks, seeds, **kwargs)
-    rates = [TaskRate(model, s, "libero_goal", t, 50, int(rng.binomial(trials, p[model][0, t, s])), trials)
-             for model in p for t in range(tasks) for s in range(seeds)]
+    rates = [
+        TaskRate(model, s, "libero_goal", t, 50, int(rng.binomial(trials, p[model][0, t, s])), trials)
+        for model in p
+        for t in range(tasks)
+        for s in range(seeds)
+    ]
     return rates, float(np.mean([1e4 * q * (1 - q) for q in p.values()]))
 
 
@@ -59,9 +63,16 @@ def _truth(within: float, **design):
     from smolmamba_cli.analysis.power import Components
 
     models = ("B0", "M1")
-    return Components(TRUE["diff_sd"] ** 2, {m: TRUE["seed_sd"] ** 2 for m in models},
-                      {m: TRUE["seed_task_sd"] ** 2 for m in models}, {m: within for m in models}, 0.0,
-                      design["tasks"], design["seeds"], design["trials"])
+    return Components(
+        TRUE["diff_sd"] ** 2,
+        {m: TRUE["seed_sd"] ** 2 for m in models},
+        {m: TRUE["seed_task_sd"] ** 2 for m in models},
+        {m: within for m in models},
+        0.0,
+        design["tasks"],
+        design["seeds"],
+        design["trials"],
+    )
 
 
 def test_predicted_spread_coverage_and_power_match_simulation():
@@ -79,7 +90,7 @@ def test_predicted_spread_coverage_and_power_match_simulation():
     assert np.mean(np.abs(estimate - effect) <= hw) == pytest.approx(0.95, abs=0.015)
     assert np.mean(np.abs(estimate) > hw) == pytest.approx(power(truth, effect, tasks, seeds, trials), abs=0.03)
     # Without the seed terms: the spread for fixed trained networks, smaller.
-    assert variance(truth, tasks, seeds, trials, "tasks") == pytest.approx(se ** 2 - 2 * TRUE["seed_sd"] ** 2 / seeds)
+    assert variance(truth, tasks, seeds, trials, "tasks") == pytest.approx(se**2 - 2 * TRUE["seed_sd"] ** 2 / seeds)
 
 
 def test_a_pilots_components_predict_the_half_width():
@@ -111,7 +122,7 @@ def test_needed_is_the_smallest_design_reaching_the_target():
     target = 0.8 * half_width(truth, **design)
     for n in needed(truth, target, **design):
         if n.value is None:
-            grown = {**design, n.factor: 10 ** 7}
+            grown = {**design, n.factor: 10**7}
             assert half_width(truth, **grown) > target and n.floor > target
             continue
         assert half_width(truth, **{**design, n.factor: n.value}) <= target
@@ -127,8 +138,9 @@ def test_given_rates_alone_give_the_binomial_half_width():
     assert c.estimate == pytest.approx(8.0) and c.notes
     expected = 1.959964 * math.sqrt((54 * 46 + 62 * 38) / 1200)
     assert half_width(c, 40, 3, 10) == pytest.approx(expected, rel=1e-5)
-    inter = assumed([76.0, 54.0, 76.0, 62.0], [1.0, -1.0], task_sd=2, seed_sd=1, baseline="B0", candidate="M1",
-                    design=(40, 3, 10))
+    inter = assumed(
+        [76.0, 54.0, 76.0, 62.0], [1.0, -1.0], task_sd=2, seed_sd=1, baseline="B0", candidate="M1", design=(40, 3, 10)
+    )
     assert inter.estimate == pytest.approx(-8.0)
     assert inter.within["B0"] == pytest.approx(76 * 24 + 54 * 46)
     with pytest.raises(UserError, match="--rates needs 4"):
@@ -148,12 +160,19 @@ def test_one_seed_pilot_is_noted():
 
 # --- the command ---------------------------------------------------------------------------------
 
+
 def _pilot(rng) -> list:
     from smolmamba_cli.results.store import RolloutRecord
 
     p = draw_p(rng, 1, 12, 3, effect=5.0, **TRUE)
-    return [RolloutRecord(model, s, "libero_goal", t, h, k, bool(rng.random() < p[model][0, t, s] - 0.2 * (h == 50)))
-            for model in p for t in range(12) for s in range(3) for h in (1, 50) for k in range(10)]
+    return [
+        RolloutRecord(model, s, "libero_goal", t, h, k, bool(rng.random() < p[model][0, t, s] - 0.2 * (h == 50)))
+        for model in p
+        for t in range(12)
+        for s in range(3)
+        for h in (1, 50)
+        for k in range(10)
+    ]
 
 
 def test_cli_power_from_a_pilot(db_of):
@@ -175,8 +194,11 @@ def test_cli_power_from_a_pilot(db_of):
     assert [(d["seeds"], d["trials"]) for d in out["designs"]] == [(3, 10), (3, 40), (6, 10), (6, 40)]
     assert out["designs"][0]["half_width"] == pytest.approx(half_width(est, 12, 3, 10))
     assert out["designs"][3]["power"] == pytest.approx(power(est, 8.0, 12, 6, 40))
-    assert set(out["needed"]) == {"trials", "seeds", "tasks"} and out["needed_with"] == {"tasks": 12, "seeds": 3,
-                                                                                          "trials": 10}
+    assert set(out["needed"]) == {"trials", "seeds", "tasks"} and out["needed_with"] == {
+        "tasks": 12,
+        "seeds": 3,
+        "trials": 10,
+    }
     text = CliRunner().invoke(app, [*args, "--interaction", "1,50"]).stdout
     assert "Variance components of M1−B0 drop N=1→50" in text and "Needed for a CI half-width of ±5.0" in text
 
@@ -196,12 +218,15 @@ def test_cli_power_from_given_rates():
     assert first["half_width"] == pytest.approx(1.959964 * math.sqrt((54 * 46 + 62 * 38) / 1200), rel=1e-5)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--rates", "50,60,70"], "--rates needs 2 percentages"),
-    (["--task-sd", "3"], "go with --rates"),
-    (["--rates", "50,60", "--interaction", "50,1"], "A < B"),
-    (["--rates", "50,60", "--bootstrap", "trials"], "unknown --bootstrap"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--rates", "50,60,70"], "--rates needs 2 percentages"),
+        (["--task-sd", "3"], "go with --rates"),
+        (["--rates", "50,60", "--interaction", "50,1"], "A < B"),
+        (["--rates", "50,60", "--bootstrap", "trials"], "unknown --bootstrap"),
+    ],
+)
 def test_cli_power_bad_input(args, message):
     from typer.testing import CliRunner
 

@@ -47,12 +47,18 @@ def _config(vlm=None):
 
 def _batch(config):
     g = torch.Generator().manual_seed(3)
-    raw = {"observation.images.image": torch.rand(B, 3, 256, 256, generator=g),
-           "observation.images.image2": torch.rand(B, 3, 256, 256, generator=g),
-           "observation.state": torch.randn(B, 8, generator=g), "action": torch.randn(B, 50, 7, generator=g),
-           "action_is_pad": torch.zeros(B, 50, dtype=torch.bool), "task": ["put the bowl on the plate"] * B}
-    stats = {"observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-             "action": {"mean": torch.zeros(7), "std": torch.ones(7)}}
+    raw = {
+        "observation.images.image": torch.rand(B, 3, 256, 256, generator=g),
+        "observation.images.image2": torch.rand(B, 3, 256, 256, generator=g),
+        "observation.state": torch.randn(B, 8, generator=g),
+        "action": torch.randn(B, 50, 7, generator=g),
+        "action_is_pad": torch.zeros(B, 50, dtype=torch.bool),
+        "task": ["put the bowl on the plate"] * B,
+    }
+    stats = {
+        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
+        "action": {"mean": torch.zeros(7), "std": torch.ones(7)},
+    }
     pre, _ = experts.make_processors(config, stats)
     return to_policy_batch(raw, pre)
 
@@ -92,8 +98,12 @@ def _lerobot_step(config, batch):
     cfg = SmolVLAConfig(**{f.name: getattr(config, f.name) for f in dataclasses.fields(SmolVLAConfig) if f.init})
     # lerobot_train.train: mixed precision from the config's `dtype`, else `use_amp` (SmolVLA: neither).
     assert not hasattr(cfg, "dtype") and not cfg.use_amp
-    acc = Accelerator(step_scheduler_with_optimizer=False, mixed_precision=None, cpu=True,
-                      kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
+    acc = Accelerator(
+        step_scheduler_with_optimizer=False,
+        mixed_precision=None,
+        cpu=True,
+        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)],
+    )
     torch.manual_seed(0)
     with experts.factory.quiet():
         policy = SmolVLAPolicy(cfg).to(cfg.device)
@@ -101,11 +111,21 @@ def _lerobot_step(config, batch):
     sched = cfg.get_scheduler_preset().build(opt, 100)
     policy, opt, sched = acc.prepare(policy, opt, sched)
     grads = _record_grads(policy)
-    metrics = MetricsTracker(B, 10, 1, {"loss": AverageMeter("loss", ":.3f"), "grad_norm": AverageMeter("g", ":.3f"),
-                                        "lr": AverageMeter("lr", ":.1e"), "update_s": AverageMeter("s", ":.3f")})
+    metrics = MetricsTracker(
+        B,
+        10,
+        1,
+        {
+            "loss": AverageMeter("loss", ":.3f"),
+            "grad_norm": AverageMeter("g", ":.3f"),
+            "lr": AverageMeter("lr", ":.1e"),
+            "update_s": AverageMeter("s", ":.3f"),
+        },
+    )
     torch.manual_seed(1)
-    metrics, _ = update_policy(metrics, policy, dict(batch), opt, cfg.get_optimizer_preset().grad_clip_norm, acc,
-                               lr_scheduler=sched)
+    metrics, _ = update_policy(
+        metrics, policy, dict(batch), opt, cfg.get_optimizer_preset().grad_clip_norm, acc, lr_scheduler=sched
+    )
     return policy, metrics.loss.val, grads
 
 
@@ -159,8 +179,10 @@ def test_bf16_mixed_runs_under_autocast():
 def test_unknown_precision_and_description():
     with pytest.raises(UserError, match="unknown precision 'fp16'"):
         precision.check_precision("fp16")
-    assert precision.describe("lerobot", {"trainable": {"bfloat16": 75_000_000, "float32": 1_234}}) == \
-        "lerobot (trainable bfloat16 75.0M, float32 1,234)"
+    assert (
+        precision.describe("lerobot", {"trainable": {"bfloat16": 75_000_000, "float32": 1_234}})
+        == "lerobot (trainable bfloat16 75.0M, float32 1,234)"
+    )
     assert precision.describe(None, None) == ""
 
 

@@ -51,9 +51,9 @@ def test_errors_are_exact_where_the_prediction_is_off_and_zero_elsewhere():
     assert set(err) == set(METRICS) and all(v.shape == (6, H) for v in err.values())
     expected = {m: np.zeros((6, H)) for m in METRICS}
     expected["gripper_agreement"] += 1
-    expected["mse_translation"][:, 3] = 0.2 ** 2
+    expected["mse_translation"][:, 3] = 0.2**2
     expected["mse_rotation"][:, 17] = np.mean((0.1 * np.arange(samples)) ** 2)  # averaged over the samples
-    expected["mse_gripper"][:, 40] = 2.0 ** 2  # -1 vs +1
+    expected["mse_gripper"][:, 40] = 2.0**2  # -1 vs +1
     expected["gripper_agreement"][:, 40] = 0
     expected["mse_translation"][:, 49] = (0.1 * np.arange(6)) ** 2
     for m in METRICS:
@@ -175,10 +175,19 @@ def tiny(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("probe")
     rng = np.random.default_rng(0)
-    episodes = [[{IMAGE: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
-                  IMAGE2: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
-                  STATE: rng.normal(size=8).astype(np.float32), ACTION: _action(e, t), "task": f"task {e}"}
-                 for t in range(n)] for e, n in enumerate(EPISODE_FRAMES)]
+    episodes = [
+        [
+            {
+                IMAGE: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                IMAGE2: rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                STATE: rng.normal(size=8).astype(np.float32),
+                ACTION: _action(e, t),
+                "task": f"task {e}",
+            }
+            for t in range(n)
+        ]
+        for e, n in enumerate(EPISODE_FRAMES)
+    ]
     ds = write_dataset(root / "ds", episodes)
     ckpts = {}
     for mixer in ("attention", "mamba"):
@@ -219,9 +228,27 @@ def test_predict_chunks_targets_noise_and_units(tiny):
 def test_smva_probe_end_to_end(tiny):
     root, ds, ckpts = tiny
     db, png = root / "r.db", root / "probe.png"
-    args = ["probe", "--checkpoints", f"{ckpts['attention']},{ckpts['mamba']}", "--dataset", str(ds),
-            "--episodes", "0-2", "--frames-per-episode", "2", "--samples", "2", "--resamples", "200",
-            "--device", "cpu", "--db", str(db), "--plot", str(png)]
+    args = [
+        "probe",
+        "--checkpoints",
+        f"{ckpts['attention']},{ckpts['mamba']}",
+        "--dataset",
+        str(ds),
+        "--episodes",
+        "0-2",
+        "--frames-per-episode",
+        "2",
+        "--samples",
+        "2",
+        "--resamples",
+        "200",
+        "--device",
+        "cpu",
+        "--db",
+        str(db),
+        "--plot",
+        str(png),
+    ]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "B0 seed 3: 4 frames from 3 episodes x 2 samples" in result.output and f"wrote {png}" in result.output
@@ -247,10 +274,21 @@ def test_probe_job_checks_its_counts_first(tmp_path):
 
 def test_smva_probe_refuses_bad_input_before_loading(tmp_path, tiny):
     _, ds, ckpts = tiny
-    result = CliRunner().invoke(app, ["probe", "--checkpoints", str(tmp_path / "nope"), "--dataset", str(ds),
-                                      "--db", str(tmp_path / "x.db")])
+    result = CliRunner().invoke(
+        app, ["probe", "--checkpoints", str(tmp_path / "nope"), "--dataset", str(ds), "--db", str(tmp_path / "x.db")]
+    )
     assert isinstance(result.exception, UserError) and "does not exist" in str(result.exception)
-    result = CliRunner().invoke(app, ["probe", "--checkpoints", str(ckpts["mamba"]), "--dataset",
-                                      str(tmp_path / "missing"), "--db", str(tmp_path / "x.db")])
+    result = CliRunner().invoke(
+        app,
+        [
+            "probe",
+            "--checkpoints",
+            str(ckpts["mamba"]),
+            "--dataset",
+            str(tmp_path / "missing"),
+            "--db",
+            str(tmp_path / "x.db"),
+        ],
+    )
     assert isinstance(result.exception, UserError) and "does not exist" in str(result.exception)
     assert not (tmp_path / "x.db").exists()

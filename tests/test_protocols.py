@@ -12,9 +12,17 @@ from smolmamba_cli.results.store import Store
 
 
 def protocol(**changes) -> dict:
-    base = {"versions": {"mujoco": "3.3.2", "torch": "2.7.1"}, "max_steps": {"libero_goal": 300},
-            "settle_steps": 10, "camera_size": "256x256", "policy_dtype": "float32", "precision": "fp32",
-            "noise_scheme": "crn-v1", "noise_seed": 0, "sim_check": "not-checked"}
+    base = {
+        "versions": {"mujoco": "3.3.2", "torch": "2.7.1"},
+        "max_steps": {"libero_goal": 300},
+        "settle_steps": 10,
+        "camera_size": "256x256",
+        "policy_dtype": "float32",
+        "precision": "fp32",
+        "noise_scheme": "crn-v1",
+        "noise_seed": 0,
+        "sim_check": "not-checked",
+    }
     return base | changes
 
 
@@ -35,8 +43,9 @@ def test_differences_name_nested_keys():
     assert describe_differences(protocol(), protocol()) == ""
     # Step limits of suites only one side evaluated do not conflict; a shared suite's do.
     assert describe_differences(protocol(), protocol(max_steps={"libero_10": 520})) == ""
-    assert describe_differences(protocol(), protocol(max_steps={"libero_goal": 20})) == \
-        "max_steps.libero_goal (300 vs 20)"
+    assert (
+        describe_differences(protocol(), protocol(max_steps={"libero_goal": 20})) == "max_steps.libero_goal (300 vs 20)"
+    )
 
 
 def test_ensure_protocol_is_get_or_create(tmp_path):
@@ -64,8 +73,12 @@ def test_an_export_carries_its_protocol_into_a_new_database(tmp_path):
     (new_pid,) = [p.id for p in dst.protocols() if p.fingerprint == fingerprint(protocol())]
     assert new_pid != pid
     got = {(r.task_id, r.trial): r.protocol_id for r in dst.records()}
-    assert got == {(0, 0): new_pid, (1, 0): new_pid, (0, 1): dst.unknown_protocol_id(),
-                   (1, 1): dst.unknown_protocol_id()}
+    assert got == {
+        (0, 0): new_pid,
+        (1, 0): new_pid,
+        (0, 1): dst.unknown_protocol_id(),
+        (1, 1): dst.unknown_protocol_id(),
+    }
     assert dst.protocol_fields()[new_pid] == protocol()
 
 
@@ -88,12 +101,22 @@ def test_a_sweep_refuses_a_run_with_rollouts_under_another_protocol(tmp_path):
     ckpt = Checkpoint(tmp_path, "M1", 0, "mamba", 50, (256, 256))
     check_protocols(store, [ckpt], [protocol()])  # no run yet
     run = store.ensure_run("M1", 0)
-    store.add_rollout(run.id, suite="libero_goal", task_id=0, horizon=1, trial=0, success=True,
-                      protocol_id=store.ensure_protocol(protocol()))
+    store.add_rollout(
+        run.id,
+        suite="libero_goal",
+        task_id=0,
+        horizon=1,
+        trial=0,
+        success=True,
+        protocol_id=store.ensure_protocol(protocol()),
+    )
     check_protocols(store, [ckpt], [protocol()])
     check_protocols(store, [ckpt], [protocol(max_steps={"libero_10": 520})])  # another suite
-    with pytest.raises(UserError, match=r"M1 seed 0 has rollouts under protocol 2 and this sweep's differs in "
-                                        r"versions.mujoco \(3.3.2 vs 3.17.0\): pass --allow-protocol-change"):
+    with pytest.raises(
+        UserError,
+        match=r"M1 seed 0 has rollouts under protocol 2 and this sweep's differs in "
+        r"versions.mujoco \(3.3.2 vs 3.17.0\): pass --allow-protocol-change",
+    ):
         check_protocols(store, [ckpt], [protocol(versions={"mujoco": "3.17.0", "torch": "2.7.1"})])
 
 
@@ -101,8 +124,12 @@ def stats_db(path, by_task) -> str:
     """A database of B0 rollouts on libero_goal tasks, each task's under the protocol by_task gives."""
     store = Store(path)
     ids = {t: store.ensure_protocol(p) if p else None for t, p in by_task.items()}
-    store.add_records([dataclasses.replace(r, protocol_id=ids[r.task_id])
-                       for r in make_records(tasks=tuple(by_task), seeds=(0, 1), success=lambda *k: k[5] % 2)])
+    store.add_records(
+        [
+            dataclasses.replace(r, protocol_id=ids[r.task_id])
+            for r in make_records(tasks=tuple(by_task), seeds=(0, 1), success=lambda *k: k[5] % 2)
+        ]
+    )
     store.close()
     return str(path)
 
@@ -116,8 +143,12 @@ def smva(*args):
 
 def test_stats_refuse_to_pool_protocols_and_select_one(tmp_path):
     db = stats_db(tmp_path / "a.db", {0: protocol(), 1: protocol(noise_seed=5)})
-    for cmd in (["stats"], ["export", "stats"], ["plot", "--out", str(tmp_path / "figs")],
-                ["report", "--out", str(tmp_path / "report")]):
+    for cmd in (
+        ["stats"],
+        ["export", "stats"],
+        ["plot", "--out", str(tmp_path / "figs")],
+        ["report", "--out", str(tmp_path / "report")],
+    ):
         r = smva(*cmd, "--db", db)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (cmd, r.stderr)
         assert "protocols 2 and 3 differ in noise_seed (0 vs 5)" in r.stderr and "--protocol" in r.stderr
@@ -140,8 +171,14 @@ def test_stats_print_the_same_interval_twice(tmp_path):
     store = Store(tmp_path / "ci.db")
     # Ten tasks whose M1 - B0 differences all differ, so the bootstrap interval depends on its seed.
     rate = {"B0": lambda t: t % 4, "M1": lambda t: (7 * t) % 5}
-    store.add_records(make_records(models=("B0", "M1"), tasks=tuple(range(10)), trials=tuple(range(5)),
-                                   success=lambda m, s, su, t, h, k: k < rate[m](t)))
+    store.add_records(
+        make_records(
+            models=("B0", "M1"),
+            tasks=tuple(range(10)),
+            trials=tuple(range(5)),
+            success=lambda m, s, su, t, h, k: k < rate[m](t),
+        )
+    )
     store.close()
     db = str(tmp_path / "ci.db")
     runs = [smva("stats", "--paired", "--format", "csv", "--db", db, *extra) for extra in ([], [], ["--seed", "7"])]

@@ -14,8 +14,26 @@ MAX_LINES = 100  # of stdout and stderr together; the tables (stats, probe) and 
 @pytest.mark.slow
 def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):
     db, out = tmp_path / "r.db", tmp_path / "qs"
-    args = [sys.executable, "-m", "smolmamba_cli", "quickstart", "--db", str(db), "--output", str(out),
-            "--steps", "2", "--tasks", "0", "--horizons", "1,3", "--trials", "1", "--max-steps", "3"]
+    args = [
+        sys.executable,
+        "-m",
+        "smolmamba_cli",
+        "quickstart",
+        "--db",
+        str(db),
+        "--output",
+        str(out),
+        "--steps",
+        "2",
+        "--tasks",
+        "0",
+        "--horizons",
+        "1,3",
+        "--trials",
+        "1",
+        "--max-steps",
+        "3",
+    ]
     r = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "mean nothing" in r.stdout and "smva sweep --checkpoints" in r.stdout
@@ -39,7 +57,8 @@ def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):
     assert runs == {("B0-tiny", "attention", "done"), ("M1-tiny", "mamba", "done")}
     recs = store.records()
     assert sorted((r.model, r.suite, r.task_id, r.horizon, r.trial) for r in recs) == [
-        (m, "libero_object", 0, n, 0) for m in ("B0-tiny", "M1-tiny") for n in (1, 3)]
+        (m, "libero_object", 0, n, 0) for m in ("B0-tiny", "M1-tiny") for n in (1, 3)
+    ]
     assert all(r.error is None and r.steps <= 3 for r in recs)
     assert {(r.horizon, r.policy_calls) for r in recs if r.steps == 3} <= {(1, 3), (3, 1)}
 

@@ -35,9 +35,13 @@ def test_command_and_its_options_are_in_the_readme(path):
     sections = _sections(path)
     assert sections, f"README.md never shows `smva {' '.join(path)}`"
     text = "\n".join(sections)
-    missing = [opt for param in COMMANDS[path].params if param.param_type_name == "option"
-               for opt in param.opts if opt.startswith("--") and opt not in COMMON
-               and not re.search(re.escape(opt) + r"(?![\w-])", text)]
+    missing = [
+        opt
+        for param in COMMANDS[path].params
+        if param.param_type_name == "option"
+        for opt in param.opts
+        if opt.startswith("--") and opt not in COMMON and not re.search(re.escape(opt) + r"(?![\w-])", text)
+    ]
     assert not missing, f"README's section on `smva {' '.join(path)}` lacks {', '.join(missing)}"
 
 

@@ -12,8 +12,11 @@ def test_a_task_is_its_key():
     assert task == ("libero_goal", 3) and {("libero_goal", 3): "x"}[task] == "x"
     suite, task_id = task
     assert (suite, task_id, task.suite, task.task_id) == ("libero_goal", 3, "libero_goal", 3)
-    assert sorted([Task("libero_object", 0), task, ("libero_goal", 1)]) == [("libero_goal", 1), task,
-                                                                             ("libero_object", 0)]
+    assert sorted([Task("libero_object", 0), task, ("libero_goal", 1)]) == [
+        ("libero_goal", 1),
+        task,
+        ("libero_object", 0),
+    ]
     again = pickle.loads(pickle.dumps(task))  # as a sweep hands it to a worker process
     assert (again, again.name, again.language) == (task, "open_the_drawer", "open the drawer")
 

@@ -19,8 +19,18 @@ def summary():
 
 def test_json_shape(summary):
     out = json.loads(json.dumps(to_json(summary)))  # plain JSON types only
-    assert list(out) == ["models", "horizons", "suites", "overall", "drop", "paired", "interaction", "mcnemar",
-                         "pooled", "methods"]
+    assert list(out) == [
+        "models",
+        "horizons",
+        "suites",
+        "overall",
+        "drop",
+        "paired",
+        "interaction",
+        "mcnemar",
+        "pooled",
+        "methods",
+    ]
     assert set(out["suites"]["libero_spatial"]["M1"]) == {"1", "50"}  # horizon keys are strings
     assert set(out["overall"]["B0"]["1"]) == {"mean", "std", "seeds"}
     assert set(out["paired"]["1"]) == {"baseline", "candidate", "diff", "ci_low", "ci_high", "n_tasks", "resamples"}

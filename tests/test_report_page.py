@@ -38,15 +38,22 @@ def db(tmp_path_factory):
     """Two models x 2 seeds on two suites, one rollout missing (a `smva stats` warning), a probe curve
     of each B0 seed, and a training log for B0 seed 0."""
     d = tmp_path_factory.mktemp("db")
-    records = make_records(models=("B0", "M1"), seeds=(0, 1), suites=("libero_object", "libero_goal"),
-                           tasks=(0, 1, 2), horizons=(1, 50), trials=(0, 1, 2), success=_outcome)
+    records = make_records(
+        models=("B0", "M1"),
+        seeds=(0, 1),
+        suites=("libero_object", "libero_goal"),
+        tasks=(0, 1, 2),
+        horizons=(1, 50),
+        trials=(0, 1, 2),
+        success=_outcome,
+    )
     store = Store(d / "r.db")
     store.add_records(records[1:])
     out = d / "train" / "B0_seed0"
     (out / "checkpoints" / "000040" / "pretrained_model").mkdir(parents=True)
     log = TrainingLog(out)
     for step in range(1, 41):
-        log.append({"step": step, "loss": 2.0 / step ** 0.5, "lr": 1e-3})
+        log.append({"step": step, "loss": 2.0 / step**0.5, "lr": 1e-3})
     store.update_run(store.find_run("B0", 0).id, checkpoint=str(out / "checkpoints" / "000040" / "pretrained_model"))
     rng = np.random.default_rng(0)
     for seed in (0, 1):
@@ -96,8 +103,13 @@ def test_html_is_self_contained_and_markdown_references_its_pngs(report_dir):
     assert "<script" not in text and "http://" not in text and "https://" not in text
     images = re.findall(r'<img alt="([^"]*)" src="data:image/png;base64,([^"]+)"', text)
     titles = [alt for alt, _ in images]
-    assert titles == ["Success rate vs execution horizon", "Success rate vs execution horizon, per suite",
-                      "Success per task", "Training loss", "Chunk error vs position on tiny-libero-v2, episodes all"]
+    assert titles == [
+        "Success rate vs execution horizon",
+        "Success rate vs execution horizon, per suite",
+        "Success per task",
+        "Training loss",
+        "Chunk error vs position on tiny-libero-v2, episodes all",
+    ]
     assert all(base64.b64decode(data).startswith(PNG) for _, data in images)
     md = (report_dir / "report.md").read_text()
     files = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
@@ -137,9 +149,24 @@ window.addEventListener("load", () => {
 
 
 def chromium(*args, profile):
-    return subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                           "--disable-component-update", "--disable-sync", "--no-first-run", "--hide-scrollbars",
-                           f"--user-data-dir={profile}", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [
+            CHROMIUM,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            "--hide-scrollbars",
+            f"--user-data-dir={profile}",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 @pytest.mark.skipif(CHROMIUM is None and not os.environ.get("CI"), reason="chromium not installed (make setup)")
@@ -156,8 +183,12 @@ def test_chromium_renders_every_image_without_errors(report_dir, tmp_path):
     assert all(i["complete"] and i["width"] > 100 for i in attrs["images"]), attrs["images"]
 
     shot = tmp_path / "shot.png"
-    r = chromium("--window-size=1200,2400", f"--screenshot={shot}", (report_dir / "report.html").as_uri(),
-                 profile=tmp_path / "p2")
+    r = chromium(
+        "--window-size=1200,2400",
+        f"--screenshot={shot}",
+        (report_dir / "report.html").as_uri(),
+        profile=tmp_path / "p2",
+    )
     assert shot.is_file(), r.stderr[-2000:]
     from PIL import Image
 

@@ -14,19 +14,31 @@ from smolmamba_cli.results.store import RolloutRecord, Store
 
 # Successes out of 2 trials: (model, seed, suite, task) -> successes, all at N=1.
 WINS = {
-    ("X", 0, "B", 0): 2, ("X", 0, "B", 1): 1, ("X", 0, "B", 2): 2,
-    ("X", 0, "P", 0): 1, ("X", 0, "P", 1): 0, ("X", 0, "P", 2): 2, ("X", 0, "P", 3): 2,
+    ("X", 0, "B", 0): 2,
+    ("X", 0, "B", 1): 1,
+    ("X", 0, "B", 2): 2,
+    ("X", 0, "P", 0): 1,
+    ("X", 0, "P", 1): 0,
+    ("X", 0, "P", 2): 2,
+    ("X", 0, "P", 3): 2,
     ("X", 0, "Q", 0): 0,
     **{("Y", s, "B", t): 2 for s in (0, 1) for t in (0, 1, 2)},
-    ("Y", 0, "P", 0): 2, ("Y", 0, "P", 1): 0, ("Y", 0, "P", 2): 2,
-    ("Y", 1, "P", 0): 2, ("Y", 1, "P", 1): 2, ("Y", 1, "P", 2): 2,  # Y's P task 1: 0% and 100% -> 50%
+    ("Y", 0, "P", 0): 2,
+    ("Y", 0, "P", 1): 0,
+    ("Y", 0, "P", 2): 2,
+    ("Y", 1, "P", 0): 2,
+    ("Y", 1, "P", 1): 2,
+    ("Y", 1, "P", 2): 2,  # Y's P task 1: 0% and 100% -> 50%
 }
 PERTURBATIONS = [Perturbation("P", "B", "lan", {0: 0, 1: 1, 2: 2}), Perturbation("Q", "B", "lan", {0: 2})]
 
 
 def _records():
-    return [RolloutRecord(model=m, seed=s, suite=su, task_id=t, horizon=1, trial=k, success=k < wins)
-            for (m, s, su, t), wins in WINS.items() for k in range(2)]
+    return [
+        RolloutRecord(model=m, seed=s, suite=su, task_id=t, horizon=1, trial=k, success=k < wins)
+        for (m, s, su, t), wins in WINS.items()
+        for k in range(2)
+    ]
 
 
 def test_drops_and_their_difference_match_hand_values():
@@ -57,7 +69,8 @@ def test_json_shape():
 
 def test_suite_without_its_base_is_left_out_with_a_warning():
     recs = [r for r in _records() if r.suite != "B"] + [
-        RolloutRecord(model="X", seed=0, suite="B2", task_id=0, horizon=1, trial=0, success=True)]
+        RolloutRecord(model="X", seed=0, suite="B2", task_id=0, horizon=1, trial=0, success=True)
+    ]
     with pytest.raises(Exception, match="no perturbed suite with rollouts of its base suite"):
         robustness(task_rates(recs), PERTURBATIONS)
 
@@ -71,33 +84,55 @@ def test_stats_and_plot_robustness_end_to_end(tmp_path):
     db = str(tmp_path / "r.db")
     suites = ("libero_goal", "libero_goal_lan", "libero_goal_swap")
     # Perturbed tasks fail for B0 at N=25 only; M1 never fails.
-    Store(db).add_records(make_records(models=("B0", "M1"), suites=suites, tasks=(0, 1), horizons=(1, 25),
-                                       success=lambda m, s, su, t, h, k: not (m == "B0" and su != "libero_goal"
-                                                                               and h == 25)))
+    Store(db).add_records(
+        make_records(
+            models=("B0", "M1"),
+            suites=suites,
+            tasks=(0, 1),
+            horizons=(1, 25),
+            success=lambda m, s, su, t, h, k: not (m == "B0" and su != "libero_goal" and h == 25),
+        )
+    )
     smva = [sys.executable, "-m", "smolmamba_cli"]
-    r = subprocess.run([*smva, "stats", "--robustness", "--json", "--db", db, "--seed", "0"], capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [*smva, "stats", "--robustness", "--json", "--db", db, "--seed", "0"], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     rob = json.loads(r.stdout)["robustness"]
     assert list(rob) == ["libero_goal_lan", "libero_goal_swap"]
     lan = rob["libero_goal_lan"]
     assert (lan["base"], lan["family"]) == ("libero_goal", "lan")
-    assert lan["B0"]["25"] == {"rate": 0.0, "base_rate": 100.0, "drop": 100.0, "ci_low": 100.0, "ci_high": 100.0,
-                               "n_tasks": 2}
+    assert lan["B0"]["25"] == {
+        "rate": 0.0,
+        "base_rate": 100.0,
+        "drop": 100.0,
+        "ci_low": 100.0,
+        "ci_high": 100.0,
+        "n_tasks": 2,
+    }
     assert lan["M1"]["1"]["drop"] == 0.0 and lan["drop_difference"]["25"]["diff"] == -100.0
     r = subprocess.run([*smva, "stats", "--robustness", "--db", db], capture_output=True, text=True)
     assert r.returncode == 0 and "libero_goal_swap" in r.stdout and "family lan" in r.stdout, r.stderr
     tex = tmp_path / "rob.tex"
-    r = subprocess.run([*smva, "stats", "--robustness", "-f", "latex", "-o", str(tex), "--db", db],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [*smva, "stats", "--robustness", "-f", "latex", "-o", str(tex), "--db", db], capture_output=True, text=True
+    )
     assert r.returncode == 0 and "\\label{tab:robustness}" in tex.read_text()
     if shutil.which("pdflatex"):
-        (tmp_path / "doc.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
-                                          "\\begin{document}\n\\input{rob.tex}\n\\end{document}\n")
-        proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
-                              capture_output=True, text=True, timeout=120)
+        (tmp_path / "doc.tex").write_text(
+            "\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
+            "\\begin{document}\n\\input{rob.tex}\n\\end{document}\n"
+        )
+        proc = subprocess.run(
+            ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert proc.returncode == 0, proc.stdout[-3000:]
-    r = subprocess.run([*smva, "plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [*smva, "plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db], capture_output=True, text=True
+    )
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "fig" / "robustness_drop.png").stat().st_size > 10_000

@@ -26,13 +26,19 @@ sys.__stderr__.write("HEAVY=" + json.dumps(heavy) + "\\n")
 """
 
 
-@pytest.mark.parametrize("args", [["stats", "--paired", "--json"], ["stats", "--paired"], ["runs"],
-                                  ["db", "current"], ["export", "csv"]])
+@pytest.mark.parametrize(
+    "args", [["stats", "--paired", "--json"], ["stats", "--paired"], ["runs"], ["db", "current"], ["export", "csv"]]
+)
 def test_reading_commands_load_no_heavy_stack(args, tmp_path):
     db = tmp_path / "r.db"
     shutil.copyfile(ROOT / "results.db.example", db)
-    r = subprocess.run([sys.executable, "-c", RUN, *args, "--db", str(db)], capture_output=True, text=True,
-                       env={**os.environ, "HEAVY": json.dumps(HEAVY)}, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-c", RUN, *args, "--db", str(db)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "HEAVY": json.dumps(HEAVY)},
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     (line,) = [x for x in r.stderr.splitlines() if x.startswith("HEAVY=")]
     assert json.loads(line.removeprefix("HEAVY=")) == []

@@ -62,8 +62,11 @@ def test_suite_and_overall_cells_match_hand_values(summary):
 
 def test_std_is_population_std_like_the_paper():
     # The paper's Object B0 N=1: seeds {90, 93, 93} is reported as 92.0 +- 1.4.
-    records = [RolloutRecord("B0", seed, "libero_object", 0, 1, t, t < wins)
-               for seed, wins in enumerate((90, 93, 93)) for t in range(100)]
+    records = [
+        RolloutRecord("B0", seed, "libero_object", 0, 1, t, t < wins)
+        for seed, wins in enumerate((90, 93, 93))
+        for t in range(100)
+    ]
     cell = summarize(records).suites["libero_object"]["B0"][1]
     assert cell.mean == pytest.approx(92.0)
     assert cell.std == pytest.approx(np.sqrt(2)) and round(cell.std, 1) == 1.4
@@ -102,8 +105,11 @@ def test_error_rows_are_excluded_and_counted():
 def test_unbalanced_data_is_warned_about():
     table = dict(HAND_TABLE)
     del table[("M1", 1, "libero_goal", 1)]  # a task missing for M1 seed 1 at both horizons
-    records = [r for r in hand_records(table) if not (r.model == "B0" and r.seed == 1 and r.suite == "libero_spatial"
-                                                      and r.horizon == 50)]  # B0 spatial N=50: one seed only
+    records = [
+        r
+        for r in hand_records(table)
+        if not (r.model == "B0" and r.seed == 1 and r.suite == "libero_spatial" and r.horizon == 50)
+    ]  # B0 spatial N=50: one seed only
     records += [RolloutRecord("B0", 0, "libero_goal", 0, 1, 4, True)]  # a fifth trial
     warnings = "\n".join(summarize(records).warnings)
     assert "different numbers of seeds (most have 2): B0 libero_spatial N=50 has 1" in warnings
@@ -116,8 +122,14 @@ def test_task_rates_table_keeps_every_task():
     rates = task_rates(hand_records())
     assert len(rates) == len(HAND_TABLE) * 2
     first = rates[0]
-    assert (first.model, first.seed, first.suite, first.task_id, first.horizon, first.rate) == \
-        ("B0", 0, "libero_goal", 0, 1, 100.0)
+    assert (first.model, first.seed, first.suite, first.task_id, first.horizon, first.rate) == (
+        "B0",
+        0,
+        "libero_goal",
+        0,
+        1,
+        100.0,
+    )
 
 
 def test_bad_inputs_raise_user_errors():
@@ -131,6 +143,7 @@ def test_bad_inputs_raise_user_errors():
 
 # --- the command ---------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def db(tmp_path_factory):
     path = tmp_path_factory.mktemp("stats") / "hand.db"
@@ -143,30 +156,62 @@ def test_cli_json_end_to_end(db):
     result = CliRunner().invoke(app, ["stats", "--db", db, "--json", "--paired", "--seed", "7"])
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)
-    assert set(out) == {"models", "horizons", "suites", "overall", "drop", "paired", "interaction", "mcnemar", "pooled",
-                        "methods"}
+    assert set(out) == {
+        "models",
+        "horizons",
+        "suites",
+        "overall",
+        "drop",
+        "paired",
+        "interaction",
+        "mcnemar",
+        "pooled",
+        "methods",
+    }
     assert out["models"] == ["B0", "M1"] and out["horizons"] == [1, 50]
     assert out["suites"]["libero_goal"]["B0"]["50"] == {"mean": 37.5, "std": 0.0, "seeds": 2}
     assert out["overall"]["B0"]["50"] == {"mean": 40.625, "std": 3.125, "seeds": 2}
     assert out["drop"] == {"B0": 40.625, "M1": 15.625}
-    assert out["paired"]["50"] == {"baseline": 40.625, "candidate": 62.5, "diff": 21.875, "ci_low": 15.625,
-                                   "ci_high": 25.0, "n_tasks": 4, "resamples": 10_000}
+    assert out["paired"]["50"] == {
+        "baseline": 40.625,
+        "candidate": 62.5,
+        "diff": 21.875,
+        "ci_low": 15.625,
+        "ci_high": 25.0,
+        "n_tasks": 4,
+        "resamples": 10_000,
+    }
     # The interaction and its exact sign-flip p as worked out in test_inference.test_interaction_matches_hand_values.
-    assert out["interaction"]["1-50"] == {"baseline_drop": 40.625, "candidate_drop": 15.625, "diff": -25.0,
-                                          "ci_low": -34.375, "ci_high": -15.625, "p": 0.125, "resamples": 10_000,
-                                          "bootstrap": "tasks", "n_tasks": 4, "permutations": 16, "exact": True}
+    assert out["interaction"]["1-50"] == {
+        "baseline_drop": 40.625,
+        "candidate_drop": 15.625,
+        "diff": -25.0,
+        "ci_low": -34.375,
+        "ci_high": -15.625,
+        "p": 0.125,
+        "resamples": 10_000,
+        "bootstrap": "tasks",
+        "n_tasks": 4,
+        "permutations": 16,
+        "exact": True,
+    }
     # Trials t < wins succeed, so a (seed, task) has |wins_B0 - wins_M1| discordant pairs. N=1: seed 1 spatial 1
     # and goal 0 give b = 1 each, seed 1 spatial 0 gives c = 1; N=50: M1 wins one more on 7 of the 8.
     assert {h: (m["b"], m["c"], m["n_pairs"]) for h, m in out["mcnemar"].items()} == {"1": (2, 1, 32), "50": (0, 7, 32)}
-    assert out["pooled"]["overall"]["B0"]["50"] == {"successes": 13, "trials": 32, "rate": 40.625,
-                                                    "low": pytest.approx(25.5, abs=0.1),
-                                                    "high": pytest.approx(57.7, abs=0.1)}
+    assert out["pooled"]["overall"]["B0"]["50"] == {
+        "successes": 13,
+        "trials": 32,
+        "rate": 40.625,
+        "low": pytest.approx(25.5, abs=0.1),
+        "high": pytest.approx(57.7, abs=0.1),
+    }
     assert out["methods"]["bootstrap"] == "tasks" and out["methods"]["seed"] == 7 and out["methods"]["level"] == 0.95
 
 
 def test_cli_filters(db):
-    result = CliRunner().invoke(app, ["stats", "--db", db, "--json", "--models", "M1", "--suites", "libero_goal",
-                                      "--horizons", "50"])
+    result = CliRunner().invoke(
+        app, ["stats", "--db", db, "--json", "--models", "M1", "--suites", "libero_goal", "--horizons", "50"]
+    )
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)
     assert out["models"] == ["M1"] and list(out["suites"]) == ["libero_goal"] and out["horizons"] == [50]
@@ -185,10 +230,16 @@ def test_cli_tables(db):
     assert "+21.9 [+15.6, +25.0]" in result.stdout and "Average" in result.stdout
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--models", "B0,X9"], "error: unknown model(s) X9 (known: B0, M1)"),
-    (["--paired", "--baseline", "Z0"], "error: paired comparison needs Z0, not in the selected data (models: B0, M1)"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--models", "B0,X9"], "error: unknown model(s) X9 (known: B0, M1)"),
+        (
+            ["--paired", "--baseline", "Z0"],
+            "error: paired comparison needs Z0, not in the selected data (models: B0, M1)",
+        ),
+    ],
+)
 def test_cli_bad_input_exits_2_with_one_line(db, args, message):
     proc = _smva("stats", "--db", db, *args)
     assert proc.returncode == 2

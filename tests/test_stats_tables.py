@@ -41,12 +41,24 @@ def test_comparison_table_rows(summary):
     assert [plain(c.label) for c in table.columns] == ["Comparison", "M1−B0 [95% CI]", "b", "c", "pairs", "p", "p Holm"]
     rows, (drop,) = table.sections
     m = summary.mcnemar[50]
-    assert rows[1] == [Horizon(50), Signed(21.875, (15.625, 25.0)), Count(0), Count(7), Count(32), PValue(m.p),
-                       PValue(m.p_holm)]
+    assert rows[1] == [
+        Horizon(50),
+        Signed(21.875, (15.625, 25.0)),
+        Count(0),
+        Count(7),
+        Count(32),
+        PValue(m.p),
+        PValue(m.p_holm),
+    ]
     assert drop == [Drop(1, 50), Signed(-25.0, (-34.375, -15.625)), None, None, None, PValue(0.125), None]
     text = " ".join(table.notes)
-    for named in ("percentile bootstrap over tasks", "10,000 resamples, seed 7", "i-th seed",
-                  "Holm-adjusted over the 2", "all 16 sign patterns"):
+    for named in (
+        "percentile bootstrap over tasks",
+        "10,000 resamples, seed 7",
+        "i-th seed",
+        "Holm-adjusted over the 2",
+        "all 16 sign patterns",
+    ):
         assert named in text
 
 
@@ -68,8 +80,12 @@ def test_pooled_and_per_task_tables(summary):
     assert overall[0] == Text("All tasks") and overall[3].value == 40.625  # B0 at N=50: 13 of 32
     assert overall[3].low == pytest.approx(100 * 0.2551, abs=0.01)
     per_task = per_task_table(summary)
-    assert [row[0] for section in per_task.sections for row in section] == \
-        [Text("Spatial 0"), Text("Spatial 1"), Text("Goal 0"), Text("Goal 1")]
+    assert [row[0] for section in per_task.sections for row in section] == [
+        Text("Spatial 0"),
+        Text("Spatial 1"),
+        Text("Goal 0"),
+        Text("Goal 1"),
+    ]
     ci = binomtest(5, 8).proportion_ci(0.95, method="wilson")  # B0, goal task 1, N=1: 2 + 3 of 8 trials
     assert per_task.sections[1][1][1] == Rate(62.5, pytest.approx(100 * ci.low), pytest.approx(100 * ci.high))
 
@@ -101,8 +117,20 @@ def _json(db, *args) -> dict:
 
 
 def test_cli_options_reach_the_json(db):
-    out = _json(db, "--paired", "--seed", "3", "--bootstrap", "tasks+seeds", "--by-suite", "--per-task",
-                "--interval", "exact", "--ci", "0.9")
+    out = _json(
+        db,
+        "--paired",
+        "--seed",
+        "3",
+        "--bootstrap",
+        "tasks+seeds",
+        "--by-suite",
+        "--per-task",
+        "--interval",
+        "exact",
+        "--ci",
+        "0.9",
+    )
     assert out["interaction"]["1-50"]["bootstrap"] == "tasks+seeds"
     assert out["methods"]["bootstrap"] == "tasks+seeds" and out["methods"]["seed"] == 3
     assert out["methods"]["interval"] == "exact" and out["methods"]["level"] == 0.9
@@ -112,8 +140,26 @@ def test_cli_options_reach_the_json(db):
     assert {seed: t["successes"] for seed, t in task["seeds"].items()} == {"0": 1, "1": 2}
     ci = binomtest(3, 8).proportion_ci(0.9, method="exact")
     assert (task["low"], task["high"]) == pytest.approx((100 * ci.low, 100 * ci.high))
-    export = CliRunner().invoke(app, ["export", "stats", "--db", db, "--paired", "--seed", "3", "--bootstrap",
-                                      "tasks+seeds", "--by-suite", "--per-task", "--interval", "exact", "--ci", "0.9"])
+    export = CliRunner().invoke(
+        app,
+        [
+            "export",
+            "stats",
+            "--db",
+            db,
+            "--paired",
+            "--seed",
+            "3",
+            "--bootstrap",
+            "tasks+seeds",
+            "--by-suite",
+            "--per-task",
+            "--interval",
+            "exact",
+            "--ci",
+            "0.9",
+        ],
+    )
     assert json.loads(export.stdout) == out
 
 
@@ -125,14 +171,17 @@ def test_cli_tables_name_their_methods(db):
     assert "10,000 resamples, seed 7" in text and "Wilson score 95% intervals" in text
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--interaction", "1,50"], "--interaction needs --paired"),
-    (["--paired", "--interaction", "50,1"], "needs A < B"),
-    (["--paired", "--interaction", "1"], "needs two horizons"),
-    (["--paired", "--bootstrap", "seeds"], "unknown --bootstrap"),
-    (["--interval", "agresti"], "unknown --interval"),
-    (["--by-suite"], "--by-suite needs --paired"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--interaction", "1,50"], "--interaction needs --paired"),
+        (["--paired", "--interaction", "50,1"], "needs A < B"),
+        (["--paired", "--interaction", "1"], "needs two horizons"),
+        (["--paired", "--bootstrap", "seeds"], "unknown --bootstrap"),
+        (["--interval", "agresti"], "unknown --interval"),
+        (["--by-suite"], "--by-suite needs --paired"),
+    ],
+)
 def test_cli_bad_options(db, args, message):
     from smolmamba_cli.errors import UserError
 
@@ -143,10 +192,18 @@ def test_cli_bad_options(db, args, message):
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-recommended)")
 def test_every_table_compiles_with_pdflatex(tmp_path, summary):
     (tmp_path / "tables.tex").write_text(render(summary))
-    (tmp_path / "doc.tex").write_text("\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
-                                      "\\begin{document}\n\\input{tables.tex}\n\\end{document}\n")
-    proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120, check=False)
+    (tmp_path / "doc.tex").write_text(
+        "\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
+        "\\begin{document}\n\\input{tables.tex}\n\\end{document}\n"
+    )
+    proc = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:]
     log = (tmp_path / "doc.log").read_text(errors="replace")
     assert "Undefined control sequence" not in log and "Missing $" not in log

@@ -45,8 +45,13 @@ def test_run_is_unique_on_label_and_seed_and_updates(store):
     again = store.ensure_run("M1", 2, checkpoint="/ckpt", status="done")
     assert again.id == run.id
     got = store.find_run("M1", 2)
-    assert (got.mixer, got.checkpoint, got.trainable_params, got.config, got.status) == \
-        ("mamba", "/ckpt", 76_293_792, {"a": 1}, "done")
+    assert (got.mixer, got.checkpoint, got.trainable_params, got.config, got.status) == (
+        "mamba",
+        "/ckpt",
+        76_293_792,
+        {"a": 1},
+        "done",
+    )
     assert got.created_at.tzinfo is not None
     assert store.ensure_run("M1", 3).id != run.id
     assert [(r.label, r.seed) for r in store.runs()] == [("M1", 2), ("M1", 3)]
@@ -96,8 +101,9 @@ def test_records_filter_and_order(store):
     assert {r.model for r in store.records(models=["M1"])} == {"M1"}
     assert {r.horizon for r in store.records(horizons=[50])} == {50}
     assert {r.suite for r in store.records(suites=["libero_10"])} == {"libero_10"}
-    assert store.existing_keys([("M1", 0, "libero_10", 0, 1, 0), ("M1", 9, "libero_10", 0, 1, 0)]) == \
-        {("M1", 0, "libero_10", 0, 1, 0)}
+    assert store.existing_keys([("M1", 0, "libero_10", 0, 1, 0), ("M1", 9, "libero_10", 0, 1, 0)]) == {
+        ("M1", 0, "libero_10", 0, 1, 0)
+    }
 
 
 def test_deleting_a_run_cascades_to_its_rollouts(store):

@@ -102,8 +102,10 @@ def test_a_database_of_a_newer_smva_is_one_line(name, newer_db, tmp_path, monkey
     before = digest(newer_db)
     code, _, err = smva(monkeypatch, capsys, [*{**READERS, **WRITERS}[name], "--db", str(newer_db)], tmp_path)
     assert code == 2
-    assert err.strip() == (f"error: the database {newer_db} was written by a newer smva (revision 0999; this one "
-                           f"knows up to {head_revision()}): upgrade smva to use it")
+    assert err.strip() == (
+        f"error: the database {newer_db} was written by a newer smva (revision 0999; this one "
+        f"knows up to {head_revision()}): upgrade smva to use it"
+    )
     assert digest(newer_db) == before
 
 
@@ -119,10 +121,15 @@ def test_a_reader_reads_an_older_database_without_changing_it(tmp_path, monkeypa
     upgrade(engine, "0001")
     engine.dispose()
     with sqlite3.connect(db) as conn:
-        conn.execute("INSERT INTO runs (id, label, mixer, seed, created_at) VALUES (1, 'B0', 'attention', 0, "
-                     "'2026-01-01 00:00:00')")
-        conn.executemany("INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
-                         "VALUES (1, 'libero_goal', 0, 1, ?, ?, '2026-01-01 00:00:00')", [(0, 1), (1, 0)])
+        conn.execute(
+            "INSERT INTO runs (id, label, mixer, seed, created_at) VALUES (1, 'B0', 'attention', 0, "
+            "'2026-01-01 00:00:00')"
+        )
+        conn.executemany(
+            "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
+            "VALUES (1, 'libero_goal', 0, 1, ?, ?, '2026-01-01 00:00:00')",
+            [(0, 1), (1, 0)],
+        )
     conn.close()
     before = digest(db)
     with Store(db, read_only=True) as store:
@@ -156,7 +163,9 @@ def test_opening_an_up_to_date_database_does_not_load_alembic(tmp_path):
 
     db = tmp_path / "r.db"
     Store(db).close()
-    code = ("import sys; from smolmamba_cli.results.store import Store; Store(sys.argv[1], read_only=True).records(); "
-            "Store(sys.argv[1]).records(); assert 'alembic' not in sys.modules, 'alembic was imported'")
+    code = (
+        "import sys; from smolmamba_cli.results.store import Store; Store(sys.argv[1], read_only=True).records(); "
+        "Store(sys.argv[1]).records(); assert 'alembic' not in sys.modules, 'alembic was imported'"
+    )
     r = subprocess.run([sys.executable, "-c", code, str(db)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

@@ -53,8 +53,12 @@ def test_postgres_import_is_one_transaction(pg, tmp_path):
 def test_postgres_protocols(pg):
     from smolmamba_cli.results.protocols import PROTOCOL_FIELDS
 
-    fields = dict.fromkeys(PROTOCOL_FIELDS) | {"versions": {"mujoco": "3.3.2"}, "max_steps": {"libero_10": 520},
-                                               "noise_seed": 0, "noise_scheme": "crn-v1"}
+    fields = dict.fromkeys(PROTOCOL_FIELDS) | {
+        "versions": {"mujoco": "3.3.2"},
+        "max_steps": {"libero_10": 520},
+        "noise_seed": 0,
+        "noise_scheme": "crn-v1",
+    }
     pid = pg.ensure_protocol(fields)
     assert pg.ensure_protocol(dict(fields)) == pid != pg.unknown_protocol_id()
     run = pg.ensure_run("B0", 0, precision="lerobot", param_dtypes={"float32": 10})
@@ -79,8 +83,12 @@ def test_postgres_upgrade_from_0003_with_data(postgres_url):
     upgrade(engine, "0003")
     with engine.begin() as c:
         c.execute(text("INSERT INTO runs (label, seed, status, created_at) VALUES ('B0', 0, 'done', now())"))
-        c.execute(text("INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
-                       "VALUES (1, 'libero_goal', 0, 1, 0, true, now())"))
+        c.execute(
+            text(
+                "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
+                "VALUES (1, 'libero_goal', 0, 1, 0, true, now())"
+            )
+        )
     engine.dispose()
     store = Store(f"{base}/smva_v3")
     assert current_revision(store.engine) == head_revision()

@@ -60,24 +60,32 @@ def test_groups_and_spec_parsing(tmp_path):
     assert suites.parse_suites("pro:lan") == [f"{b}_lan" for b in suites.BASE_SUITES]
     assert suites.parse_suites("pro:swap") == [f"{b}_swap" for b in suites.BASE_SUITES]
     pro = suites.parse_suites("pro:all")
-    assert len(pro) == len(set(pro)) and all(suites.suite_info(s).usable and suites.suite_info(s).perturbed
-                                             for s in pro)
+    assert len(pro) == len(set(pro)) and all(
+        suites.suite_info(s).usable and suites.suite_info(s).perturbed for s in pro
+    )
     assert "libero_goal_with_milk" in pro and "libero_spatial_env" not in pro and "libero_goal_with_red_box" not in pro
     assert suites.parse_suites("libero_90,libero_goal,libero_90") == ["libero_90", "libero_goal"]
     listed = tmp_path / "suites.txt"
     listed.write_text("# the study\nlibero_goal  pro:lan\nlibero_90, libero_goal\n")
-    assert suites.parse_suites(f"@{listed},libero_10") == ["libero_goal", *suites.parse_suites("pro:lan"),
-                                                           "libero_90", "libero_10"]
+    assert suites.parse_suites(f"@{listed},libero_10") == [
+        "libero_goal",
+        *suites.parse_suites("pro:lan"),
+        "libero_90",
+        "libero_10",
+    ]
 
 
-@pytest.mark.parametrize("spec, message", [
-    ("libero_spatial_env", "suite libero_spatial_env is not usable here: BDDL file(s) missing for all 10 tasks"),
-    ("libero_gol", "unknown suite 'libero_gol'"),
-    ("pro:nope", "unknown group 'pro:nope'"),
-    ("pro:env", "group pro:env has no usable suite here"),
-    ("@/nonexistent/list", "cannot read suite list /nonexistent/list"),
-    (" , ", "empty suite list"),
-])
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("libero_spatial_env", "suite libero_spatial_env is not usable here: BDDL file(s) missing for all 10 tasks"),
+        ("libero_gol", "unknown suite 'libero_gol'"),
+        ("pro:nope", "unknown group 'pro:nope'"),
+        ("pro:env", "group pro:env has no usable suite here"),
+        ("@/nonexistent/list", "cannot read suite list /nonexistent/list"),
+        (" , ", "empty suite list"),
+    ],
+)
 def test_bad_specs_are_named(spec, message):
     with pytest.raises(UserError, match=message.replace("(", r"\(").replace(")", r"\)")):
         suites.parse_suites(spec)
@@ -109,8 +117,16 @@ def test_smva_suites_lists_every_benchmark():
     rows = {row["name"]: row for row in json.loads(r.stdout)["suites"]}
     assert len(rows) == 83
     assert rows["libero_goal_with_milk"] == {
-        "name": "libero_goal_with_milk", "base": "libero_goal", "family": "with", "variant": "milk",
-        "tasks": 10, "init_states": 10, "max_steps": 300, "usable": True, "problem": None}
+        "name": "libero_goal_with_milk",
+        "base": "libero_goal",
+        "family": "with",
+        "variant": "milk",
+        "tasks": 10,
+        "init_states": 10,
+        "max_steps": 300,
+        "usable": True,
+        "problem": None,
+    }
     assert rows["libero_10_env"]["usable"] is False and "BDDL" in rows["libero_10_env"]["problem"]
     r = subprocess.run([sys.executable, "-m", "smolmamba_cli", "suites"], capture_output=True, text=True)
     assert r.returncode == 0 and "libero_object_with_trigger" in r.stdout and "pro:lan" in r.stdout

@@ -25,8 +25,17 @@ class ScriptedPolicy:
 
 @pytest.mark.sim
 @pytest.mark.slow
-@pytest.mark.parametrize("suite", ["libero_goal_lan", "libero_object_object", "libero_spatial_swap", "libero_10_task",
-                                   "libero_goal_with_milk", "libero_90"])
+@pytest.mark.parametrize(
+    "suite",
+    [
+        "libero_goal_lan",
+        "libero_object_object",
+        "libero_spatial_swap",
+        "libero_10_task",
+        "libero_goal_with_milk",
+        "libero_90",
+    ],
+)
 def test_suite_runs_in_the_simulator(suite):
     info = suites.check_suite(suite)
     assert info.perturbed or suite == "libero_90"

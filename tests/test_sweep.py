@@ -43,8 +43,16 @@ def test_grid_order_and_shards_partition_it():
 
 def test_pending_drops_stored_keys():
     job = plan(1, suite_tasks("libero_10", [4]), [1, 50], 3)[0]
-    left = pending(job, {("libero_10", 4, 1, 0), ("libero_10", 4, 1, 1), ("libero_10", 4, 1, 2),
-                         ("libero_10", 4, 50, 1), ("libero_10", 5, 50, 0)})
+    left = pending(
+        job,
+        {
+            ("libero_10", 4, 1, 0),
+            ("libero_10", 4, 1, 1),
+            ("libero_10", 4, 1, 2),
+            ("libero_10", 4, 50, 1),
+            ("libero_10", 5, 50, 0),
+        },
+    )
     assert left.trials == ((50, (0, 2)),) and left.size == 2
     assert pending(left, {("libero_10", 4, 50, 0), ("libero_10", 4, 50, 2)}) is None
 
@@ -82,24 +90,32 @@ def test_param_counts_from_the_config_equal_the_loaded_policy(checkpoints):
     assert checkpoint_param_counts(checkpoints[1]) == param_counts(load_pretrained(checkpoints[1])[0])
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--horizons", "1,x"], "malformed horizons"),
-    (["--horizons", "1", "--shard", "5/4"], "need 1 <= I <= N"),
-    (["--horizons", "1", "--shard", "1-4"], "malformed shard"),
-    (["--horizons", "1", "--workers", "0"], "--workers must be at least 1"),
-    (["--horizons", "1", "--suites", "all,libero_9"], "unknown suite 'libero_9'"),
-    (["--horizons", "1", "--suites", "all,libero_goal_env"], "suite libero_goal_env is not usable here: BDDL"),
-    (["--horizons", "1", "--suites", "pro:env"], "group pro:env has no usable suite here"),
-    (["--horizons", "1", "--suites", "pro:lan,libero_goal_with_milk", "--trials", "11"],
-     "libero_goal_with_milk task 0 has 10 init states, fewer than 11 trials"),
-    (["--horizons", "1", "--suites", "libero_study_table"], "no step limit known for libero_study_table"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--horizons", "1,x"], "malformed horizons"),
+        (["--horizons", "1", "--shard", "5/4"], "need 1 <= I <= N"),
+        (["--horizons", "1", "--shard", "1-4"], "malformed shard"),
+        (["--horizons", "1", "--workers", "0"], "--workers must be at least 1"),
+        (["--horizons", "1", "--suites", "all,libero_9"], "unknown suite 'libero_9'"),
+        (["--horizons", "1", "--suites", "all,libero_goal_env"], "suite libero_goal_env is not usable here: BDDL"),
+        (["--horizons", "1", "--suites", "pro:env"], "group pro:env has no usable suite here"),
+        (
+            ["--horizons", "1", "--suites", "pro:lan,libero_goal_with_milk", "--trials", "11"],
+            "libero_goal_with_milk task 0 has 10 init states, fewer than 11 trials",
+        ),
+        (["--horizons", "1", "--suites", "libero_study_table"], "no step limit known for libero_study_table"),
+    ],
+)
 def test_sweep_bad_input(checkpoints, tmp_path, monkeypatch, capsys, args, message):
     from smolmamba_cli.cli import main
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", ["smva", "sweep", "--checkpoints", ",".join(map(str, checkpoints)),
-                                      "--db", str(tmp_path / "r.db"), *args])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["smva", "sweep", "--checkpoints", ",".join(map(str, checkpoints)), "--db", str(tmp_path / "r.db"), *args],
+    )
     with pytest.raises(SystemExit) as exc:
         main()
     err = capsys.readouterr().err.strip()
@@ -110,8 +126,10 @@ def test_sweep_bad_input(checkpoints, tmp_path, monkeypatch, capsys, args, messa
 def _rows(db: Path) -> list[tuple]:
     try:
         with sqlite3.connect(db, timeout=30) as c:
-            return c.execute("SELECT label, seed, suite, task_id, horizon, trial, rollouts.id, rollouts.created_at "
-                             "FROM rollouts JOIN runs ON runs.id = run_id").fetchall()
+            return c.execute(
+                "SELECT label, seed, suite, task_id, horizon, trial, rollouts.id, rollouts.created_at "
+                "FROM rollouts JOIN runs ON runs.id = run_id"
+            ).fetchall()
     except sqlite3.OperationalError:  # not created yet
         return []
 
@@ -128,8 +146,24 @@ def _children(pid: int) -> list[int]:
 @pytest.mark.timeout(600)
 def test_sigkilled_sweep_completes_on_rerun_exactly_once(checkpoints, tmp_path):
     db = tmp_path / "r.db"
-    cmd = [str(SMVA), "sweep", "--checkpoints", ",".join(map(str, checkpoints)), "--suites", "libero_object",
-           "--tasks", "0", "--horizons", "1,2", "--trials", "1", "--max-steps", "3", "--db", str(db)]
+    cmd = [
+        str(SMVA),
+        "sweep",
+        "--checkpoints",
+        ",".join(map(str, checkpoints)),
+        "--suites",
+        "libero_object",
+        "--tasks",
+        "0",
+        "--horizons",
+        "1,2",
+        "--trials",
+        "1",
+        "--max-steps",
+        "3",
+        "--db",
+        str(db),
+    ]
     proc = subprocess.Popen([*cmd, "--workers", "2"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 400
@@ -168,7 +202,9 @@ def test_sweep_on_postgres(checkpoints, postgres_url):
         assert summary.outcomes == {("B0", 1, 2): [0, 1], ("B0", 1, 50): [0, 1]}
         rows = store.records(models=["B0"])
         assert [(r.suite, r.task_id, r.horizon, r.trial, r.steps, r.policy_calls) for r in rows] == [
-            ("libero_object", 1, 2, 0, 3, 2), ("libero_object", 1, 50, 0, 3, 1)]
+            ("libero_object", 1, 2, 0, 3, 2),
+            ("libero_object", 1, 50, 0, 3, 1),
+        ]
         assert run_sweep(*args, trials=1, max_steps=3, env_pool=pool).skipped == 2
     finally:
         pool.close()

@@ -20,8 +20,12 @@ def test_horizon_table_cells_and_bold():
 
 def test_suite_table_groups_and_average_row():
     table = suite_table(summarize(hand_records(), pair=("B0", "M1"), resamples=100, seed=1))
-    assert [(plain(g.label) if g.label else None, g.span, g.rule) for g in table.groups] == \
-        [(None, 1, False), ("N=1", 2, True), ("N=50", 2, True), ("gap", 1, False)]
+    assert [(plain(g.label) if g.label else None, g.span, g.rule) for g in table.groups] == [
+        (None, 1, False),
+        ("N=1", 2, True),
+        ("N=50", 2, True),
+        ("gap", 1, False),
+    ]
     assert table.group_of(3).label == Horizon(50) and table.columns[-1].label == Horizon(50, at=True)
     suites, (average,) = table.sections
     assert [row[0] for row in suites] == [Text("Spatial"), Text("Goal")]

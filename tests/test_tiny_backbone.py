@@ -42,7 +42,12 @@ def test_tiny_config_and_tokenizer(tiny):
     assert cfg.model_type == "smolvlm" and cfg.scale_factor == 2
     t, v = cfg.text_config, cfg.vision_config
     assert (t.hidden_size, t.num_hidden_layers, t.num_attention_heads, t.num_key_value_heads, t.head_dim) == (
-        64, 4, 4, 2, 16)
+        64,
+        4,
+        4,
+        2,
+        16,
+    )
     assert (v.hidden_size, v.num_hidden_layers, v.image_size, v.patch_size) == (32, 2, 64, 8)
     tok = AutoTokenizer.from_pretrained(tiny)
     assert cfg.image_token_id == tok.convert_tokens_to_ids("<image>")
@@ -57,8 +62,13 @@ def test_tiny_config_and_tokenizer(tiny):
 def test_lerobot_accepts_it(tiny):
     from lerobot.policies.smolvla.smolvlm_with_expert import SmolVLMWithExpertModel
 
-    m = SmolVLMWithExpertModel(model_id=str(tiny), load_vlm_weights=False, attention_mode="cross_attn",
-                               self_attn_every_n_layers=2, expert_width_multiplier=0.75)
+    m = SmolVLMWithExpertModel(
+        model_id=str(tiny),
+        load_vlm_weights=False,
+        attention_mode="cross_attn",
+        self_attn_every_n_layers=2,
+        expert_width_multiplier=0.75,
+    )
     assert m.expert_hidden_size == 48 and len(m.lm_expert.layers) == 4
     assert isinstance(m.processor.tokenizer.fake_image_token_id, int)
 
@@ -70,11 +80,24 @@ def test_paper_arch_dir(tmp_path):
     assert sorted(p.name for p in d.iterdir()) == sorted(REQUIRED_FILES)
     cfg = AutoConfig.from_pretrained(d)
     t, v = cfg.text_config, cfg.vision_config
-    assert (t.hidden_size, t.intermediate_size, t.num_hidden_layers, t.num_attention_heads,
-            t.num_key_value_heads, t.head_dim, t.vocab_size) == (960, 2560, 32, 15, 5, 64, 49280)
+    assert (
+        t.hidden_size,
+        t.intermediate_size,
+        t.num_hidden_layers,
+        t.num_attention_heads,
+        t.num_key_value_heads,
+        t.head_dim,
+        t.vocab_size,
+    ) == (960, 2560, 32, 15, 5, 64, 49280)
     assert t.rope_parameters["rope_theta"] == 100000
-    assert (v.hidden_size, v.num_hidden_layers, v.num_attention_heads, v.intermediate_size, v.image_size,
-            v.patch_size) == (768, 12, 12, 3072, 512, 16)
+    assert (
+        v.hidden_size,
+        v.num_hidden_layers,
+        v.num_attention_heads,
+        v.intermediate_size,
+        v.image_size,
+        v.patch_size,
+    ) == (768, 12, 12, 3072, 512, 16)
     assert (cfg.scale_factor, cfg.image_token_id) == (4, 49190)
     assert json.loads((d / "processor_config.json").read_text())["image_seq_len"] == 64
 

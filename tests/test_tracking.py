@@ -13,8 +13,17 @@ from smolmamba_cli.training.train import TrainOptions, train
 
 
 def tiny(tmp_path, root, **kw) -> TrainOptions:
-    base = dict(mixer="mamba", seed=3, steps=4, batch_size=4, preset="tiny", dataset=str(root),
-                output=tmp_path / "out", db=str(tmp_path / "r.db"), progress=False)
+    base = dict(
+        mixer="mamba",
+        seed=3,
+        steps=4,
+        batch_size=4,
+        preset="tiny",
+        dataset=str(root),
+        output=tmp_path / "out",
+        db=str(tmp_path / "r.db"),
+        progress=False,
+    )
     return TrainOptions(**{**base, **kw})
 
 
@@ -30,10 +39,10 @@ def wandb_records(path):
         if block - pos % block < 7:  # a block's tail too short for a header is zero padding
             pos += block - pos % block
             continue
-        _crc, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        _crc, length, kind = struct.unpack("<IHB", data[pos : pos + 7])
         if kind == 0:
             break
-        chunks += data[pos + 7:pos + 7 + length]
+        chunks += data[pos + 7 : pos + 7 + length]
         pos += 7 + length
         if kind in (1, 4):  # FULL or LAST: a record is complete
             record = pb.Record()
@@ -65,8 +74,16 @@ def test_missing_backends_are_named_before_anything_runs(monkeypatch, tmp_path):
         check(TrackingOptions(wandb=True))
     monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
     with pytest.raises(UserError, match="^--tensorboard needs the tensorboard package"):
-        train(TrainOptions(mixer="attention", seed=0, preset="tiny", output=tmp_path / "out", db=str(tmp_path / "r.db"),
-                           tracking=TrackingOptions(tensorboard=tmp_path / "tb")))
+        train(
+            TrainOptions(
+                mixer="attention",
+                seed=0,
+                preset="tiny",
+                output=tmp_path / "out",
+                db=str(tmp_path / "r.db"),
+                tracking=TrackingOptions(tensorboard=tmp_path / "tb"),
+            )
+        )
     assert not (tmp_path / "out").exists() and not (tmp_path / "r.db").exists()
     with pytest.raises(UserError, match="--wandb-mode must be one of online, offline"):
         check(TrackingOptions(wandb=True, wandb_mode="cloud"))
@@ -82,8 +99,9 @@ def test_wandb_offline_and_tensorboard_get_every_step(tmp_path, tiny_root, monke
     monkeypatch.setenv("WANDB_DIR", str(tmp_path / "wb"))
     monkeypatch.setenv("WANDB_SILENT", "true")
     (tmp_path / "wb").mkdir()
-    tracking = TrackingOptions(wandb=True, wandb_project="smva-test", wandb_mode="offline", wandb_artifacts=True,
-                               tensorboard=tmp_path / "tb")
+    tracking = TrackingOptions(
+        wandb=True, wandb_project="smva-test", wandb_mode="offline", wandb_artifacts=True, tensorboard=tmp_path / "tb"
+    )
     result = train(tiny(tmp_path, tiny_root, save_every=2, tracking=tracking))
     log = read_log(result.output_dir)
     assert [r["step"] for r in log] == [1, 2, 3, 4]

@@ -26,8 +26,17 @@ pytestmark = pytest.mark.slow
 
 
 def tiny(tmp_path, tiny_root, **kw) -> TrainOptions:
-    base = dict(mixer="attention", seed=0, steps=20, batch_size=8, preset="tiny", dataset=str(tiny_root),
-                output=tmp_path / "out", db=str(tmp_path / "r.db"), progress=False)
+    base = dict(
+        mixer="attention",
+        seed=0,
+        steps=20,
+        batch_size=8,
+        preset="tiny",
+        dataset=str(tiny_root),
+        output=tmp_path / "out",
+        db=str(tmp_path / "r.db"),
+        progress=False,
+    )
     return TrainOptions(**{**base, **kw})
 
 
@@ -53,8 +62,14 @@ def test_twenty_steps_lower_the_loss(trained, mixer):
 def test_run_row_and_checkpoint(trained, mixer):
     result, d = trained[mixer]
     (run,) = Store(d / "r.db").runs()
-    assert (run.id, run.label, run.mixer, run.seed, run.status, run.steps) == \
-        (result.run_id, experts.LABELS[mixer], mixer, 0, "done", 20)
+    assert (run.id, run.label, run.mixer, run.seed, run.status, run.steps) == (
+        result.run_id,
+        experts.LABELS[mixer],
+        mixer,
+        0,
+        "done",
+        20,
+    )
     assert Path(run.checkpoint) == result.checkpoint and result.checkpoint.name == "pretrained_model"
     assert (result.output_dir / "checkpoints" / "last").resolve() == result.checkpoint.parent
     assert {"torch", "lerobot", "transformers", "smva"} <= set(run.versions)
@@ -68,15 +83,22 @@ def test_run_row_and_checkpoint(trained, mixer):
     # The default precision is lerobot-train's: with the tiny (random) backbone, every weight fp32.
     frozen = run.total_params - run.trainable_params
     assert run.precision == info["precision"] == run.config["train"]["precision"] == "lerobot"
-    assert run.param_dtypes == info["param_dtypes"] == {"trainable": {"float32": run.trainable_params},
-                                                        "frozen": {"float32": frozen}}
+    assert (
+        run.param_dtypes
+        == info["param_dtypes"]
+        == {"trainable": {"float32": run.trainable_params}, "frozen": {"float32": frozen}}
+    )
     assert info.get("scan_path") == ("torch" if mixer == "mamba" else None)  # the selective scan M1 trained with
     if mixer == "mamba":
         assert run.trainable_params < Store(trained["attention"][1] / "r.db").runs()[0].trainable_params
-    batch = pre({
-        "observation.images.image": torch.rand(3, 64, 64), "observation.images.image2": torch.rand(3, 64, 64),
-        "observation.state": torch.zeros(8), "task": "pick up the alphabet soup and place it in the basket",
-    })
+    batch = pre(
+        {
+            "observation.images.image": torch.rand(3, 64, 64),
+            "observation.images.image2": torch.rand(3, 64, 64),
+            "observation.state": torch.zeros(8),
+            "task": "pick up the alphabet soup and place it in the basket",
+        }
+    )
     with torch.no_grad():
         chunk = post(policy.predict_action_chunk(batch))
     assert chunk.shape == (1, 50, 7) and torch.isfinite(chunk).all()
@@ -96,8 +118,9 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, tiny_root):
     (cut / "checkpoints" / "last").symlink_to("000018")
     lines = (cut / "train_log.jsonl").read_text().splitlines()
     (cut / "train_log.jsonl").write_text("\n".join(lines[:21]) + "\n")
-    resumed = train(tiny(tmp_path / "b", tiny_root, steps=24, save_every=9, resume=True, num_workers=2,
-                         db=str(tmp_path / "b.db")))
+    resumed = train(
+        tiny(tmp_path / "b", tiny_root, steps=24, save_every=9, resume=True, num_workers=2, db=str(tmp_path / "b.db"))
+    )
 
     a, b = read_log(full.output_dir), read_log(resumed.output_dir)
     assert [r["step"] for r in b] == list(range(1, 25))
@@ -124,24 +147,36 @@ def test_output_and_resume_guards(trained, tiny_root):
         train(tiny(d, tiny_root, output=d / "elsewhere"))
     # Resuming a finished run is a no-op that reports it again.
     again = train(tiny(d, tiny_root, resume=True))
-    assert (again.step, again.status, again.checkpoint, again.final_loss) == \
-        (20, "done", result.checkpoint, result.final_loss)
+    assert (again.step, again.status, again.checkpoint, again.final_loss) == (
+        20,
+        "done",
+        result.checkpoint,
+        result.final_loss,
+    )
 
 
 def _smva(*args, env=None, **kw):
     return subprocess.run([SMVA, *args], capture_output=True, text=True, env={**os.environ, **(env or {})}, **kw)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--steps", "0"], "--steps must be at least 1"),
-    (["--mixer", "transformer"], "unknown mixer 'transformer'"),
-    (["--batch-size", "0"], "--batch-size must be at least 1"),
-    (["--precision", "fp16"], "unknown precision 'fp16'"),
-    (["--dataset", "/nonexistent/libero"], "dataset directory /nonexistent/libero does not exist"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--steps", "0"], "--steps must be at least 1"),
+        (["--mixer", "transformer"], "unknown mixer 'transformer'"),
+        (["--batch-size", "0"], "--batch-size must be at least 1"),
+        (["--precision", "fp16"], "unknown precision 'fp16'"),
+        (["--dataset", "/nonexistent/libero"], "dataset directory /nonexistent/libero does not exist"),
+    ],
+)
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, message):
-    base = {"--mixer": "attention", "--seed": "0", "--preset": "tiny", "--output": str(tmp_path / "out"),
-            "--db": str(tmp_path / "r.db")}
+    base = {
+        "--mixer": "attention",
+        "--seed": "0",
+        "--preset": "tiny",
+        "--output": str(tmp_path / "out"),
+        "--db": str(tmp_path / "r.db"),
+    }
     given = dict(zip(args[::2], args[1::2]))
     argv = [x for k, v in {**base, **given}.items() for x in (k, v)]
     proc = _smva("train", *argv)
@@ -152,18 +187,57 @@ def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, message):
 
 def test_dataset_without_state_exits_2(tmp_path):
     write_stateless_dataset(tmp_path / "nostate")
-    proc = _smva("train", "--mixer", "mamba", "--seed", "0", "--preset", "tiny", "--dataset",
-                 str(tmp_path / "nostate"), "--db", str(tmp_path / "r.db"), "--output", str(tmp_path / "out"))
+    proc = _smva(
+        "train",
+        "--mixer",
+        "mamba",
+        "--seed",
+        "0",
+        "--preset",
+        "tiny",
+        "--dataset",
+        str(tmp_path / "nostate"),
+        "--db",
+        str(tmp_path / "r.db"),
+        "--output",
+        str(tmp_path / "out"),
+    )
     assert proc.returncode == 2 and "has no 'observation.state' feature" in proc.stderr, proc.stderr
     assert not (tmp_path / "r.db").exists() and not (tmp_path / "out").exists()
 
 
 def test_ctrl_c_saves_a_checkpoint_and_runs_lists_it(tmp_path, tiny_root):
     out, db = tmp_path / "out", str(tmp_path / "r.db")
-    proc = subprocess.Popen([SMVA, "train", "--mixer", "mamba", "--seed", "3", "--name", "M1-test", "--preset",
-                             "tiny", "--steps", "500", "--batch-size", "4", "--num-workers", "2", "--dataset",
-                             str(tiny_root), "--output", str(out), "--db", db],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            SMVA,
+            "train",
+            "--mixer",
+            "mamba",
+            "--seed",
+            "3",
+            "--name",
+            "M1-test",
+            "--preset",
+            "tiny",
+            "--steps",
+            "500",
+            "--batch-size",
+            "4",
+            "--num-workers",
+            "2",
+            "--dataset",
+            str(tiny_root),
+            "--output",
+            str(out),
+            "--db",
+            db,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     log = out / "train_log.jsonl"
     deadline = time.time() + 240
     while not (log.is_file() and len(log.read_text().splitlines()) >= 3):
@@ -181,8 +255,9 @@ def test_ctrl_c_saves_a_checkpoint_and_runs_lists_it(tmp_path, tiny_root):
     assert json.loads((last / "training_state" / "training_step.json").read_text())["step"] == step
 
     listed = json.loads(_smva("runs", "--db", db, "--json").stdout)
-    assert [(r["label"], r["mixer"], r["seed"], r["status"], r["steps"]) for r in listed] == \
-        [("M1-test", "mamba", 3, "interrupted", step)]
+    assert [(r["label"], r["mixer"], r["seed"], r["status"], r["steps"]) for r in listed] == [
+        ("M1-test", "mamba", 3, "interrupted", step)
+    ]
     assert listed[0]["checkpoint"] == str(out / "checkpoints" / last.name / "pretrained_model")
     assert listed[0]["precision"] == "lerobot" and listed[0]["param_dtypes"]["trainable"]["float32"] > 0
     table = _smva("runs", "--db", db, env={"COLUMNS": "250"})
@@ -193,8 +268,9 @@ def test_ctrl_c_saves_a_checkpoint_and_runs_lists_it(tmp_path, tiny_root):
 def test_loss_curves_plot(trained, tmp_path):
     from smolmamba_cli.training.log import plot_loss_curves
 
-    png = plot_loss_curves([trained[m][0].output_dir for m in ("attention", "mamba")], tmp_path / "loss.png",
-                           labels=["B0", "M1"], smooth=5)
+    png = plot_loss_curves(
+        [trained[m][0].output_dir for m in ("attention", "mamba")], tmp_path / "loss.png", labels=["B0", "M1"], smooth=5
+    )
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(UserError, match="does not exist"):
         plot_loss_curves([tmp_path / "nowhere"], tmp_path / "x.png")

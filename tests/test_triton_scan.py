@@ -30,8 +30,14 @@ def test_under_triton_interpreter():
     env = {**os.environ, "TRITON_INTERPRET": "1"}
     root = os.path.dirname(os.path.dirname(os.path.abspath(smolmamba_cli.__file__)))  # this checkout, not another
     env["PYTHONPATH"] = os.pathsep.join([root, os.path.dirname(__file__), env.get("PYTHONPATH", "")])
-    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__],
-                         check=False, env=env, capture_output=True, text=True, timeout=600)
+    run = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__],
+        check=False,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stdout[-6000:] + run.stderr[-3000:]
     assert " passed" in run.stdout and "skipped" in run.stdout  # the interpreted tests ran, this one not
 
@@ -69,8 +75,9 @@ def test_triton_scan_matches_float64_reference(case):
         inputs["delta"] = 0.05 + 0.1 * inputs["delta"].abs()
     grad_out = torch.randn(b, L, d)
     y, grads = scan_grads(lambda **kw: ts.selective_scan_triton(**kw, delta_softplus=softplus), inputs, grad_out)
-    y_ref, grads_ref = scan_grads(lambda **kw: ref_scan(**kw, delta_softplus=softplus),
-                                  {k: v.double() for k, v in inputs.items()}, grad_out)
+    y_ref, grads_ref = scan_grads(
+        lambda **kw: ref_scan(**kw, delta_softplus=softplus), {k: v.double() for k, v in inputs.items()}, grad_out
+    )
     assert y.dtype == torch.float32
     assert_close(y, y_ref)
     assert set(grads) == set(inputs)
@@ -85,8 +92,11 @@ def test_triton_scan_bf16_inputs():
         inputs[k] = inputs[k].bfloat16()
     grad_out = torch.randn(1, 9, 8)
     y, grads = scan_grads(lambda **kw: ts.selective_scan_triton(**kw, delta_softplus=True), inputs, grad_out)
-    y_ref, grads_ref = scan_grads(lambda **kw: ref_scan(**kw, delta_softplus=True),
-                                  {k: v.double() for k, v in inputs.items()}, grad_out.bfloat16())
+    y_ref, grads_ref = scan_grads(
+        lambda **kw: ref_scan(**kw, delta_softplus=True),
+        {k: v.double() for k, v in inputs.items()},
+        grad_out.bfloat16(),
+    )
     assert y.dtype == torch.bfloat16
     assert_close(y, y_ref, tol=1e-2)
     for name, grad in grads.items():

@@ -16,8 +16,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def _source_files() -> list[str]:
     """The files of the working tree that a release would hold: tracked, or new and not ignored."""
-    out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     return [f for f in out.splitlines() if (ROOT / f).is_file()]
 
 
@@ -29,8 +34,23 @@ def wheel(tmp_path_factory) -> Path:
     for f in _source_files():
         (src / f).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / f, src / f)
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                        "-w", str(tmp / "dist"), str(src)], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp / "dist"),
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     (whl,) = (tmp / "dist").glob("smolmamba_cli-*.whl")
     return whl
@@ -39,8 +59,11 @@ def wheel(tmp_path_factory) -> Path:
 @pytest.mark.slow
 def test_wheel_holds_migrations_and_every_data_file(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    migrations = [f"smolmamba_cli/migrations/{p.relative_to(ROOT / 'migrations')}"
-                  for p in (ROOT / "migrations").rglob("*") if p.is_file() and "__pycache__" not in p.parts]
+    migrations = [
+        f"smolmamba_cli/migrations/{p.relative_to(ROOT / 'migrations')}"
+        for p in (ROOT / "migrations").rglob("*")
+        if p.is_file() and "__pycache__" not in p.parts
+    ]
     assert {"smolmamba_cli/migrations/env.py", "smolmamba_cli/migrations/script.py.mako"} <= set(migrations)
     assert any(m.startswith("smolmamba_cli/migrations/versions/0001") for m in migrations)
     assert set(migrations) <= names, sorted(set(migrations) - names)
@@ -53,8 +76,12 @@ def test_wheel_holds_migrations_and_every_data_file(wheel):
 @pytest.mark.slow
 def test_an_install_of_the_wheel_opens_a_database(wheel, tmp_path):
     site = tmp_path / "site"
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     # Only the install on the path (the project's dependencies come from this interpreter's venv); run
     # outside the checkout so that neither its smolmamba_cli/ nor its migrations/ can be found.
@@ -63,8 +90,12 @@ def test_an_install_of_the_wheel_opens_a_database(wheel, tmp_path):
     def run(*args):
         return subprocess.run(args, capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
 
-    r = run(sys.executable, "-c", "import smolmamba_cli; from smolmamba_cli.results.store import migrations_dir; "
-                                  "print(smolmamba_cli.__file__); print(migrations_dir())")
+    r = run(
+        sys.executable,
+        "-c",
+        "import smolmamba_cli; from smolmamba_cli.results.store import migrations_dir; "
+        "print(smolmamba_cli.__file__); print(migrations_dir())",
+    )
     assert r.returncode == 0, r.stderr
     package, migrations = r.stdout.split()
     assert Path(package).is_relative_to(site) and Path(migrations) == site / "smolmamba_cli" / "migrations"
@@ -73,8 +104,9 @@ def test_an_install_of_the_wheel_opens_a_database(wheel, tmp_path):
     db = tmp_path / "r.db"
     r = run(smva, "db", "upgrade", "--db", str(db))
     assert r.returncode == 0, r.stderr
-    (tmp_path / "in.csv").write_text("model,seed,suite,task_id,horizon,trial,success\n"
-                                     "B0,0,libero_goal,0,1,0,1\nB0,0,libero_goal,0,1,1,0\n")
+    (tmp_path / "in.csv").write_text(
+        "model,seed,suite,task_id,horizon,trial,success\nB0,0,libero_goal,0,1,0,1\nB0,0,libero_goal,0,1,1,0\n"
+    )
     r = run(smva, "import", "csv", str(tmp_path / "in.csv"), "--db", str(tmp_path / "fresh.db"))
     assert r.returncode == 0 and "imported 2 rollouts" in r.stdout, r.stderr
     r = run(smva, "stats", "--json", "--db", str(tmp_path / "fresh.db"))

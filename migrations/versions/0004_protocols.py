@@ -35,8 +35,9 @@ def upgrade() -> None:
     )
     # Nothing is known about how the rollouts stored so far were produced: they all get this row.
     op.bulk_insert(protocols, [{"fingerprint": UNKNOWN, "created_at": dt.datetime.now(dt.UTC)}])
-    unknown_id = op.get_bind().execute(sa.text("SELECT id FROM protocols WHERE fingerprint = :f"),
-                                       {"f": UNKNOWN}).scalar_one()
+    unknown_id = (
+        op.get_bind().execute(sa.text("SELECT id FROM protocols WHERE fingerprint = :f"), {"f": UNKNOWN}).scalar_one()
+    )
     with op.batch_alter_table("rollouts") as batch:
         batch.add_column(sa.Column("protocol_id", sa.Integer))
     op.execute(sa.text(f"UPDATE rollouts SET protocol_id = {int(unknown_id)}"))

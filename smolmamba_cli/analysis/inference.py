@@ -19,8 +19,10 @@ import numpy as np
 from ..errors import ParamError, UserError
 
 BOOTSTRAPS = ("tasks", "tasks+seeds")
-BOOTSTRAP_NAMES = {"tasks": "percentile bootstrap over tasks",
-                   "tasks+seeds": "two-level percentile bootstrap (tasks, then each model's seeds)"}
+BOOTSTRAP_NAMES = {
+    "tasks": "percentile bootstrap over tasks",
+    "tasks+seeds": "two-level percentile bootstrap (tasks, then each model's seeds)",
+}
 EXACT_MAX_TASKS = 16  # up to 2^16 = 65,536 sign patterns are enumerated; beyond that, random flips
 FLIPS = 10_000
 
@@ -34,8 +36,7 @@ def check_bootstrap(resamples: int, level: float, bootstrap: str) -> None:
         raise UserError(f"unknown --bootstrap {bootstrap!r} (known: {', '.join(BOOTSTRAPS)})")
 
 
-def bootstrap_ci(values: np.ndarray, resamples: int, level: float,
-                 rng: np.random.Generator) -> tuple[float, float]:
+def bootstrap_ci(values: np.ndarray, resamples: int, level: float, rng: np.random.Generator) -> tuple[float, float]:
     """Percentile bootstrap CI of the mean: all resamples drawn at once as an (R, n) index matrix."""
     idx = rng.integers(0, len(values), size=(resamples, len(values)))
     return _percentiles(values[idx].mean(axis=1), level)
@@ -47,6 +48,7 @@ def _percentiles(stats: np.ndarray, level: float) -> tuple[float, float]:
 
 
 # --- task x seed grids ---------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Contrast:
@@ -89,8 +91,11 @@ def contrast(rates: Iterable, baseline: str, candidate: str, weights: dict[int, 
     for m, by_key in cells.items():
         for h, task, _ in by_key:
             covered[m][task].add(h)
-    tasks = sorted(t for t in covered[baseline].keys() & covered[candidate].keys()
-                   if all(len(covered[m][t]) == len(horizons) for m in cells))
+    tasks = sorted(
+        t
+        for t in covered[baseline].keys() & covered[candidate].keys()
+        if all(len(covered[m][t]) == len(horizons) for m in cells)
+    )
     if not tasks:
         return None
 
@@ -105,12 +110,14 @@ def contrast(rates: Iterable, baseline: str, candidate: str, weights: dict[int, 
                 out[hi[h], ti[task], si[seed]] = rate
         return out
 
-    return Contrast(tasks, np.array([weights[h] for h in horizons], dtype=float), horizons,
-                    grid(baseline), grid(candidate))
+    return Contrast(
+        tasks, np.array([weights[h] for h in horizons], dtype=float), horizons, grid(baseline), grid(candidate)
+    )
 
 
-def contrast_ci(c: Contrast, resamples: int, level: float, bootstrap: str,
-                rng: np.random.Generator) -> tuple[float, float]:
+def contrast_ci(
+    c: Contrast, resamples: int, level: float, bootstrap: str, rng: np.random.Generator
+) -> tuple[float, float]:
     """Percentile CI of the mean contrast; the same task resample serves both models and every horizon.
 
     "tasks": the tasks' seed-averaged contrasts are resampled. "tasks+seeds": in every resample each
@@ -149,6 +156,7 @@ def contrast_ci(c: Contrast, resamples: int, level: float, bootstrap: str,
 
 # --- sign-flip permutation test ------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class SignFlip:
     p: float
@@ -166,7 +174,7 @@ def sign_flip_test(values: np.ndarray, rng: np.random.Generator, flips: int = FL
     n = len(values)
     exact = n <= EXACT_MAX_TASKS
     if exact:
-        signs = 1 - 2 * ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1)
+        signs = 1 - 2 * ((np.arange(2**n)[:, None] >> np.arange(n)) & 1)
     else:
         signs = rng.choice(np.array([-1, 1]), size=(flips, n))
     observed = abs(values.sum())
@@ -177,6 +185,7 @@ def sign_flip_test(values: np.ndarray, rng: np.random.Generator, flips: int = FL
 
 
 # --- McNemar's exact test on matched trials ------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class McNemar:
@@ -195,7 +204,7 @@ def mcnemar_p(b: int, c: int) -> float:
     if n == 0:
         return 1.0
     tail = sum(math.comb(n, k) for k in range(min(b, c) + 1))
-    return min(1.0, 2 * tail / 2 ** n)
+    return min(1.0, 2 * tail / 2**n)
 
 
 def holm(pvalues: list[float]) -> list[float]:

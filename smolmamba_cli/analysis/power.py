@@ -106,36 +106,61 @@ def components(rates: list, baseline: str, candidate: str, weights: dict[int, fl
         seed[model] = max(0.0, (ms_seed - ms_res) / x.shape[0])
         seed_task[model] = max(0.0, ms_res - binomial)
         if ms_res < binomial:
-            notes.append(f"{model}'s rates vary less between seeds than independent trials would: the binomial "
-                         "part is kept whole, so the plan errs on the safe side")
+            notes.append(
+                f"{model}'s rates vary less between seeds than independent trials would: the binomial "
+                "part is kept whole, so the plan errs on the safe side"
+            )
         # What the prediction assumes each model adds to the spread of the task means.
         residual_share += (seed_task[model] + binomial) / x.shape[1]
     spread = float(np.var(task_values[candidate] - task_values[baseline], ddof=1))
     n_seeds = min(c.base.shape[2], c.cand.shape[2])
     return Components(
         between_tasks=max(0.0, spread - residual_share),
-        seed=seed, seed_task=seed_task, within={m: float(np.mean(v)) for m, v in within.items()},
+        seed=seed,
+        seed_task=seed_task,
+        within={m: float(np.mean(v)) for m, v in within.items()},
         estimate=float((task_values[candidate] - task_values[baseline]).mean()),
-        tasks=len(tasks), seeds=n_seeds, trials=int(np.bincount(trials).argmax()), notes=notes)
+        tasks=len(tasks),
+        seeds=n_seeds,
+        trials=int(np.bincount(trials).argmax()),
+        notes=notes,
+    )
 
 
-def assumed(rates: list[float], weights: list[float], *, task_sd: float, seed_sd: float,
-            baseline: str, candidate: str, design: tuple[int, int, int]) -> Components:
+def assumed(
+    rates: list[float],
+    weights: list[float],
+    *,
+    task_sd: float,
+    seed_sd: float,
+    baseline: str,
+    candidate: str,
+    design: tuple[int, int, int],
+) -> Components:
     """Components from given rates (%, baseline's then candidate's at each weighted horizon) and assumed
     spreads: the binomial part follows from the rates; `task_sd` is the sd over tasks of the true
     difference, `seed_sd` that of a model's mean between seeds (points)."""
     k = len(weights)
     if len(rates) != 2 * k or any(not 0 <= r <= 100 for r in rates):
-        raise UserError(f"--rates needs {2 * k} percentages (baseline then candidate"
-                        f"{' at each horizon' if k > 1 else ''}), got {', '.join(map(str, rates)) or 'none'}")
+        raise UserError(
+            f"--rates needs {2 * k} percentages (baseline then candidate"
+            f"{' at each horizon' if k > 1 else ''}), got {', '.join(map(str, rates)) or 'none'}"
+        )
     if task_sd < 0 or seed_sd < 0:
         raise UserError("--task-sd and --seed-sd must be >= 0")
     per_model = {baseline: rates[:k], candidate: rates[k:]}
     within = {m: sum(w * w * p * (100 - p) for w, p in zip(weights, ps)) for m, ps in per_model.items()}
     estimate = sum(w * (c - b) for w, b, c in zip(weights, per_model[baseline], per_model[candidate]))
     notes = [] if task_sd or seed_sd else ["no task or seed spread given: the binomial part alone, a best case"]
-    return Components(task_sd ** 2, {m: seed_sd ** 2 for m in per_model}, {m: 0.0 for m in per_model}, within,
-                      estimate, *design, notes=notes)
+    return Components(
+        task_sd**2,
+        {m: seed_sd**2 for m in per_model},
+        {m: 0.0 for m in per_model},
+        within,
+        estimate,
+        *design,
+        notes=notes,
+    )
 
 
 def _z(level: float) -> float:
@@ -153,14 +178,22 @@ def variance(c: Components, tasks: int, seeds: int, trials: int, bootstrap: str 
     return c.between_tasks / tasks + seed_term + cell / (seeds * tasks)
 
 
-def half_width(c: Components, tasks: int, seeds: int, trials: int, level: float = 0.95,
-               bootstrap: str = "tasks+seeds") -> float:
+def half_width(
+    c: Components, tasks: int, seeds: int, trials: int, level: float = 0.95, bootstrap: str = "tasks+seeds"
+) -> float:
     """The normal-approximation CI half-width (points) of the paired contrast."""
     return _z(level) * math.sqrt(variance(c, tasks, seeds, trials, bootstrap))
 
 
-def power(c: Components, effect: float, tasks: int, seeds: int, trials: int, level: float = 0.95,
-          bootstrap: str = "tasks+seeds") -> float:
+def power(
+    c: Components,
+    effect: float,
+    tasks: int,
+    seeds: int,
+    trials: int,
+    level: float = 0.95,
+    bootstrap: str = "tasks+seeds",
+) -> float:
     """Chance that a two-sided test at 1 - level rejects when the true contrast is `effect` points."""
     se = math.sqrt(variance(c, tasks, seeds, trials, bootstrap))
     if se == 0:
@@ -178,8 +211,15 @@ class Needed:
     floor: float  # the half-width as that factor grows without bound
 
 
-def needed(c: Components, target: float, tasks: int, seeds: int, trials: int, level: float = 0.95,
-           bootstrap: str = "tasks+seeds") -> list[Needed]:
+def needed(
+    c: Components,
+    target: float,
+    tasks: int,
+    seeds: int,
+    trials: int,
+    level: float = 0.95,
+    bootstrap: str = "tasks+seeds",
+) -> list[Needed]:
     """For each factor in turn, its smallest value for a half-width <= target, the other two fixed."""
     if target <= 0:
         raise UserError(f"--target must be > 0 points, got {target}")
@@ -218,14 +258,31 @@ class Design:
         return self.tasks * self.seeds * self.trials
 
 
-def designs(c: Components, tasks: list[int], seeds: list[int], trials: list[int], *, level: float = 0.95,
-            bootstrap: str = "tasks+seeds", effect: float | None = None) -> list[Design]:
+def designs(
+    c: Components,
+    tasks: list[int],
+    seeds: list[int],
+    trials: list[int],
+    *,
+    level: float = 0.95,
+    bootstrap: str = "tasks+seeds",
+    effect: float | None = None,
+) -> list[Design]:
     """Every combination of the given design factors, with its half-width and power."""
     if not 0 < level < 1:
         raise UserError(f"--ci must be between 0 and 1 (exclusive), got {level}")
-    return [Design(t, s, k, half_width(c, t, s, k, level, bootstrap),
-                   None if effect is None else power(c, effect, t, s, k, level, bootstrap))
-            for t in tasks for s in seeds for k in trials]
+    return [
+        Design(
+            t,
+            s,
+            k,
+            half_width(c, t, s, k, level, bootstrap),
+            None if effect is None else power(c, effect, t, s, k, level, bootstrap),
+        )
+        for t in tasks
+        for s in seeds
+        for k in trials
+    ]
 
 
 @dataclass(frozen=True)
@@ -244,11 +301,24 @@ class Plan:
     effect: float | None
 
 
-def plan(rates: list | None, *, baseline: str, candidate: str, horizon: int | None = None,
-         interaction: tuple[int, int] | None = None, given: list[float] | None = None, task_sd: float = 0.0,
-         seed_sd: float = 0.0, tasks: list[int] | None = None, seeds: list[int] | None = None,
-         trials: list[int] | None = None, target: float | None = None, effect: float | None = None,
-         level: float = 0.95, bootstrap: str = "tasks+seeds") -> Plan:
+def plan(
+    rates: list | None,
+    *,
+    baseline: str,
+    candidate: str,
+    horizon: int | None = None,
+    interaction: tuple[int, int] | None = None,
+    given: list[float] | None = None,
+    task_sd: float = 0.0,
+    seed_sd: float = 0.0,
+    tasks: list[int] | None = None,
+    seeds: list[int] | None = None,
+    trials: list[int] | None = None,
+    target: float | None = None,
+    effect: float | None = None,
+    level: float = 0.95,
+    bootstrap: str = "tasks+seeds",
+) -> Plan:
     """From pilot `rates` (stats.TaskRate) or, without them, from `given` rates and assumed spreads (the
     paper's design, 40 tasks x 3 seeds x 10 trials, is then the default): the paired difference at
     `horizon` (default: the pilot's largest) or the `interaction` A -> B."""
@@ -261,8 +331,15 @@ def plan(rates: list | None, *, baseline: str, candidate: str, horizon: int | No
         weight_list = [1.0, -1.0] if interaction is not None or len(given) == 4 else [1.0]
         if interaction is None:
             contrast = f"{candidate}−{baseline}" + (" drop" if len(weight_list) == 2 else "")
-        c = assumed(given, weight_list, task_sd=task_sd, seed_sd=seed_sd, baseline=baseline, candidate=candidate,
-                    design=(40, 3, 10))
+        c = assumed(
+            given,
+            weight_list,
+            task_sd=task_sd,
+            seed_sd=seed_sd,
+            baseline=baseline,
+            candidate=candidate,
+            design=(40, 3, 10),
+        )
         source = f"from given rates {', '.join(f'{r:g}' for r in given)}% (task sd {task_sd:g}, seed sd {seed_sd:g})"
     else:
         if interaction is None:
@@ -276,6 +353,15 @@ def plan(rates: list | None, *, baseline: str, candidate: str, horizon: int | No
     tasks, seeds = tasks or [c.tasks], seeds or [c.seeds]
     trials = trials or [c.trials, 2 * c.trials, 5 * c.trials]
     first = (tasks[0], seeds[0], trials[0])
-    return Plan(c, contrast, source, designs(c, tasks, seeds, trials, level=level, bootstrap=bootstrap, effect=effect),
-                None if target is None else needed(c, target, *first, level=level, bootstrap=bootstrap),
-                target, first, level, bootstrap, effect)
+    return Plan(
+        c,
+        contrast,
+        source,
+        designs(c, tasks, seeds, trials, level=level, bootstrap=bootstrap, effect=effect),
+        None if target is None else needed(c, target, *first, level=level, bootstrap=bootstrap),
+        target,
+        first,
+        level,
+        bootstrap,
+        effect,
+    )

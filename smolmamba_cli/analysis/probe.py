@@ -57,8 +57,9 @@ def frame_errors(pred: np.ndarray, target: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def position_curves(errors: dict[str, np.ndarray], *, resamples: int = 10_000, level: float = 0.95,
-                    seed: int | None = 0) -> dict[str, Curve]:
+def position_curves(
+    errors: dict[str, np.ndarray], *, resamples: int = 10_000, level: float = 0.95, seed: int | None = 0
+) -> dict[str, Curve]:
     """metric -> Curve from frame_errors' (F, H) arrays.
 
     Every position (and every metric) is bootstrapped with a generator freshly seeded the same way,
@@ -73,17 +74,29 @@ def position_curves(errors: dict[str, np.ndarray], *, resamples: int = 10_000, l
         frames, horizon = values.shape
         if frames == 0:
             raise UserError("no frames to probe")
-        cis = np.array([bootstrap_ci(values[:, p], resamples, level, np.random.default_rng(seed))
-                        for p in range(horizon)])
+        cis = np.array(
+            [bootstrap_ci(values[:, p], resamples, level, np.random.default_rng(seed)) for p in range(horizon)]
+        )
         curves[metric] = Curve(values.mean(axis=0), cis[:, 0], cis[:, 1], frames)
     return curves
 
 
 def curve_rows(curves: dict[str, Curve], samples: int, probe_seed: int | None) -> list[dict]:
     """The rows Store.replace_probe stores: one per (metric, position)."""
-    return [{"position": p, "metric": metric, "value": float(c.value[p]), "ci_low": float(c.ci_low[p]),
-             "ci_high": float(c.ci_high[p]), "frames": c.frames, "samples": samples, "probe_seed": probe_seed}
-            for metric, c in curves.items() for p in range(len(c.value))]
+    return [
+        {
+            "position": p,
+            "metric": metric,
+            "value": float(c.value[p]),
+            "ci_low": float(c.ci_low[p]),
+            "ci_high": float(c.ci_high[p]),
+            "frames": c.frames,
+            "samples": samples,
+            "probe_seed": probe_seed,
+        }
+        for metric, c in curves.items()
+        for p in range(len(c.value))
+    ]
 
 
 def curves_from_records(records: Iterable) -> dict[str, dict[str, Curve]]:
@@ -94,8 +107,9 @@ def curves_from_records(records: Iterable) -> dict[str, dict[str, Curve]]:
     out: dict[str, dict[str, Curve]] = {}
     for (name, metric), rows in points.items():
         rows.sort(key=lambda r: r.position)
-        value, low, high = (np.array([getattr(r, f) for r in rows], dtype=float)
-                            for f in ("value", "ci_low", "ci_high"))
+        value, low, high = (
+            np.array([getattr(r, f) for r in rows], dtype=float) for f in ("value", "ci_low", "ci_high")
+        )
         out.setdefault(name, {})[metric] = Curve(value, low, high, rows[0].frames)
     return out
 
@@ -103,8 +117,9 @@ def curves_from_records(records: Iterable) -> dict[str, dict[str, Curve]]:
 # --------------------------------------------------------------------------------------- frame choice
 
 
-def chunk_starts(episode_from: Sequence[int], episode_to: Sequence[int], episodes: Iterable[int],
-                 per_episode: int, horizon: int) -> list[int]:
+def chunk_starts(
+    episode_from: Sequence[int], episode_to: Sequence[int], episodes: Iterable[int], per_episode: int, horizon: int
+) -> list[int]:
     """Up to `per_episode` frames per episode, evenly spaced over those whose whole demonstrated chunk
     lies inside the episode (so every position is measured on the same frames, with no padding)."""
     if per_episode < 1:
@@ -146,7 +161,7 @@ def plot_curves(curves: dict[str, dict[str, Curve]], path: str | Path, title: st
         ax.set_ylabel("fraction of samples" if metric == "gripper_agreement" else "MSE (action units)")
         ax.set_ylim(0, 1.01 if metric == "gripper_agreement" else None)
         ax.grid(True, alpha=0.3)
-    for ax in axes.flat[len(metrics):]:
+    for ax in axes.flat[len(metrics) :]:
         ax.set_visible(False)
     for column in axes.T:
         bottom = [ax for ax in column if ax.get_visible()][-1]

@@ -69,8 +69,11 @@ Pair = tuple[tuple[str, int], tuple[str, int]]  # ((suite, task), (base suite, b
 
 def _pairs(p: Perturbation, rated: dict) -> list[Pair]:
     """The suite's (perturbed task, base task) pairs where both have a rate."""
-    return [((p.suite, t), (p.base, b)) for t, b in sorted(p.task_map.items())
-            if (p.suite, t) in rated and (p.base, b) in rated]
+    return [
+        ((p.suite, t), (p.base, b))
+        for t, b in sorted(p.task_map.items())
+        if (p.suite, t) in rated and (p.base, b) in rated
+    ]
 
 
 def _drop(pairs: list[Pair], means: dict, resamples: int, level: float, seed: int | None) -> Drop:
@@ -80,17 +83,23 @@ def _drop(pairs: list[Pair], means: dict, resamples: int, level: float, seed: in
     return Drop(float(pert.mean()), float(base.mean()), float((base - pert).mean()), low, high, len(pairs))
 
 
-def _diff(pairs: list[Pair], means_b: dict, means_c: dict, resamples: int, level: float,
-          seed: int | None) -> DropDiff:
+def _diff(pairs: list[Pair], means_b: dict, means_c: dict, resamples: int, level: float, seed: int | None) -> DropDiff:
     drop_b = np.array([means_b[b] - means_b[a] for a, b in pairs])
     drop_c = np.array([means_c[b] - means_c[a] for a, b in pairs])
     low, high = bootstrap_ci(drop_c - drop_b, resamples, level, np.random.default_rng(seed))
     return DropDiff(float((drop_c - drop_b).mean()), low, high, len(pairs))
 
 
-def robustness(rates: list[TaskRate], perturbations: Iterable[Perturbation], *, models: list[str] | None = None,
-               pair: tuple[str, str] | None = None, resamples: int = 10_000, level: float = 0.95,
-               seed: int | None = None) -> Robustness:
+def robustness(
+    rates: list[TaskRate],
+    perturbations: Iterable[Perturbation],
+    *,
+    models: list[str] | None = None,
+    pair: tuple[str, str] | None = None,
+    resamples: int = 10_000,
+    level: float = 0.95,
+    seed: int | None = None,
+) -> Robustness:
     """Each perturbed suite against its base suite, per model and horizon (see the module docstring)."""
     check_bootstrap(resamples, level, "tasks")
     means = task_means(rates)  # (model, horizon) -> (suite, task) -> rate over seeds
@@ -109,12 +118,16 @@ def robustness(rates: list[TaskRate], perturbations: Iterable[Perturbation], *, 
         tasks = sorted({r.task_id for r in rates if r.suite == p.suite})
         unmapped = [t for t in tasks if t not in p.task_map]
         if unmapped:
-            warnings.append(f"{p.suite}: task(s) {', '.join(map(str, unmapped))} map to no {p.base} task, "
-                            "left out of the paired comparison")
+            warnings.append(
+                f"{p.suite}: task(s) {', '.join(map(str, unmapped))} map to no {p.base} task, "
+                "left out of the paired comparison"
+            )
         suites[p.suite] = p
     if not suites:
-        raise UserError("no perturbed suite with rollouts of its base suite in the selection "
-                        "(--suites must include both, e.g. all,pro:all)")
+        raise UserError(
+            "no perturbed suite with rollouts of its base suite in the selection "
+            "(--suites must include both, e.g. all,pro:all)"
+        )
     if pair is not None and not set(pair) <= present_models:
         absent = [m for m in pair if m not in present_models]
         raise UserError(f"drop difference needs {' and '.join(absent)}, not in the selected data")
@@ -144,14 +157,16 @@ def robustness(rates: list[TaskRate], perturbations: Iterable[Perturbation], *, 
                     diffs.setdefault(s, {})[h] = _diff(pairs, mb, mc, resamples, level, seed)
                     by_family.setdefault((p.family, h), []).extend(pairs)
         for (f, h), pairs in by_family.items():
-            diffs.setdefault(f"family:{f}", {})[h] = _diff(pairs, means[(pair[0], h)], means[(pair[1], h)],
-                                                          resamples, level, seed)
+            diffs.setdefault(f"family:{f}", {})[h] = _diff(
+                pairs, means[(pair[0], h)], means[(pair[1], h)], resamples, level, seed
+            )
     return Robustness(order, horizons, suites, drops, families, pair, diffs, warnings, level)
 
 
 def to_json(rob: Robustness) -> dict:
     """`"robustness": {suite: {"base", "family", model: {N: {rate, base_rate, drop, ci_low, ci_high, n_tasks}}}}`,
     plus, with a pair, `"drop_difference"` per suite, and `"robustness_families"` with the pooled rows."""
+
     def cells(by_model: dict) -> dict:
         return {m: {str(h): d.__dict__.copy() for h, d in by_h.items()} for m, by_h in by_model.items()}
 
@@ -159,18 +174,30 @@ def to_json(rob: Robustness) -> dict:
     for s, p in rob.suites.items():
         entry = {"base": p.base, "family": p.family, **cells(rob.drops.get(s, {}))}
         if rob.pair is not None and s in rob.diffs:
-            entry["drop_difference"] = {"baseline": rob.pair[0], "candidate": rob.pair[1],
-                                        **{str(h): d.__dict__.copy() for h, d in rob.diffs[s].items()}}
+            entry["drop_difference"] = {
+                "baseline": rob.pair[0],
+                "candidate": rob.pair[1],
+                **{str(h): d.__dict__.copy() for h, d in rob.diffs[s].items()},
+            }
         suites[s] = entry
     families = {}
     for f, by_model in rob.families.items():
         entry = cells(by_model)
         if rob.pair is not None and f"family:{f}" in rob.diffs:
-            entry["drop_difference"] = {"baseline": rob.pair[0], "candidate": rob.pair[1],
-                                        **{str(h): d.__dict__.copy() for h, d in rob.diffs[f"family:{f}"].items()}}
+            entry["drop_difference"] = {
+                "baseline": rob.pair[0],
+                "candidate": rob.pair[1],
+                **{str(h): d.__dict__.copy() for h, d in rob.diffs[f"family:{f}"].items()},
+            }
         families[f] = entry
-    return {"models": rob.models, "horizons": rob.horizons, "level": rob.level, "robustness": suites,
-            "robustness_families": families, "warnings": rob.warnings}
+    return {
+        "models": rob.models,
+        "horizons": rob.horizons,
+        "level": rob.level,
+        "robustness": suites,
+        "robustness_families": families,
+        "warnings": rob.warnings,
+    }
 
 
 def registry_perturbations(suites: Iterable[str]) -> list[Perturbation]:

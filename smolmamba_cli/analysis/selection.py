@@ -8,9 +8,13 @@ from ..results.records import RolloutRecord
 from .stats import Summary, summarize
 
 
-def select_records(db, models: list[str] | None = None, suites: list[str] | None = None,
-                   horizons: list[int] | None = None, protocol: int | None = None
-                   ) -> tuple[list[RolloutRecord], list[str]]:
+def select_records(
+    db,
+    models: list[str] | None = None,
+    suites: list[str] | None = None,
+    horizons: list[int] | None = None,
+    protocol: int | None = None,
+) -> tuple[list[RolloutRecord], list[str]]:
     """The rollouts of these models, suites, horizons and protocol in the database `db` (as Store takes
     it), and the stored suites that the default leaves out. None selects everything, except for suites:
     the paper's four base suites, as its tables mean. UserError if a model is unknown, nothing matches,
@@ -25,17 +29,26 @@ def select_records(db, models: list[str] | None = None, suites: list[str] | None
         bad = [m for m in models if m not in known]
         if bad:
             raise UserError(f"unknown model(s) {', '.join(bad)} (known: {', '.join(sorted(known)) or 'none'})")
-    records = store.poolable_records(protocol, models=models, suites=list(BASE_SUITES) if suites is None else suites,
-                                     horizons=horizons)
+    records = store.poolable_records(
+        protocol, models=models, suites=list(BASE_SUITES) if suites is None else suites, horizons=horizons
+    )
     if not records:
-        raise UserError("no rollouts match the selection" if models or suites or horizons or protocol is not None
-                        else f"no rollouts of the four base suites in {store.url}")
+        raise UserError(
+            "no rollouts match the selection"
+            if models or suites or horizons or protocol is not None
+            else f"no rollouts of the four base suites in {store.url}"
+        )
     return records, others
 
 
-def summarize_selection(db, models: list[str] | None = None, suites: list[str] | None = None,
-                        horizons: list[int] | None = None, protocol: int | None = None,
-                        **kwargs) -> tuple[Summary, list[str]]:
+def summarize_selection(
+    db,
+    models: list[str] | None = None,
+    suites: list[str] | None = None,
+    horizons: list[int] | None = None,
+    protocol: int | None = None,
+    **kwargs,
+) -> tuple[Summary, list[str]]:
     """stats.summarize of the selection (`models` also fixes the column order), and the suites left out
     (select_records). kwargs go to summarize."""
     records, others = select_records(db, models, suites, horizons, protocol)

@@ -136,14 +136,21 @@ class Summary:
         """Every method and parameter behind the numbers, so a table can be cited as it stands."""
         out = {"level": self.level, "interval": self.interval, "interval_method": INTERVAL_NAMES[self.interval]}
         if self.pair is not None:
-            out |= {"baseline": self.pair[0], "candidate": self.pair[1], "bootstrap": self.bootstrap,
-                    "bootstrap_method": BOOTSTRAP_NAMES[self.bootstrap], "resamples": self.resamples,
-                    "seed": self.seed, "pairing": "tasks averaged over seeds (bootstrap, permutation); trials "
-                    "matched by seed index (i-th seed of each, ascending), suite, task and trial (McNemar)",
-                    "permutation": f"sign flips of the per-task contrasts: exact up to {EXACT_MAX_TASKS} tasks, "
-                    f"else {FLIPS} random flips", "mcnemar": "exact two-sided (binomial on the discordant pairs)",
-                    "holm": "across horizons" + (", and across suites x horizons for --by-suite"
-                                                 if self.mcnemar_by_suite is not None else "")}
+            out |= {
+                "baseline": self.pair[0],
+                "candidate": self.pair[1],
+                "bootstrap": self.bootstrap,
+                "bootstrap_method": BOOTSTRAP_NAMES[self.bootstrap],
+                "resamples": self.resamples,
+                "seed": self.seed,
+                "pairing": "tasks averaged over seeds (bootstrap, permutation); trials "
+                "matched by seed index (i-th seed of each, ascending), suite, task and trial (McNemar)",
+                "permutation": f"sign flips of the per-task contrasts: exact up to {EXACT_MAX_TASKS} tasks, "
+                f"else {FLIPS} random flips",
+                "mcnemar": "exact two-sided (binomial on the discordant pairs)",
+                "holm": "across horizons"
+                + (", and across suites x horizons for --by-suite" if self.mcnemar_by_suite is not None else ""),
+            }
         return out
 
 
@@ -180,8 +187,16 @@ def drops(overall: dict[str, dict[int, CellStats]]) -> dict[str, float]:
     return {m: cells[min(cells)].mean - cells[max(cells)].mean for m, cells in overall.items() if len(cells) > 1}
 
 
-def paired_diffs(rates: list[TaskRate], baseline: str, candidate: str, *, resamples: int = 10_000,
-                 level: float = 0.95, seed: int | None = None, bootstrap: str = "tasks") -> dict[int, PairedDiff]:
+def paired_diffs(
+    rates: list[TaskRate],
+    baseline: str,
+    candidate: str,
+    *,
+    resamples: int = 10_000,
+    level: float = 0.95,
+    seed: int | None = None,
+    bootstrap: str = "tasks",
+) -> dict[int, PairedDiff]:
     """Per horizon, candidate - baseline over the tasks both ran, with a bootstrap CI over tasks."""
     check_bootstrap(resamples, level, bootstrap)
     out: dict[int, PairedDiff] = {}
@@ -192,16 +207,25 @@ def paired_diffs(rates: list[TaskRate], baseline: str, candidate: str, *, resamp
         # A fresh generator per horizon: a horizon's CI does not depend on which others were selected.
         low, high = contrast_ci(c, resamples, level, bootstrap, np.random.default_rng(seed))
         b, d = c.model_values(c.base), c.per_task
-        out[h] = PairedDiff(float(b.mean()), float(c.model_values(c.cand).mean()), float(d.mean()), low, high,
-                            len(c.tasks), resamples)
+        out[h] = PairedDiff(
+            float(b.mean()), float(c.model_values(c.cand).mean()), float(d.mean()), low, high, len(c.tasks), resamples
+        )
     if not out:
         raise UserError(f"{baseline} and {candidate} have no task at a common horizon to compare")
     return out
 
 
-def interaction(rates: list[TaskRate], baseline: str, candidate: str, horizons: tuple[int, int], *,
-                resamples: int = 10_000, level: float = 0.95, seed: int | None = None,
-                bootstrap: str = "tasks") -> Interaction:
+def interaction(
+    rates: list[TaskRate],
+    baseline: str,
+    candidate: str,
+    horizons: tuple[int, int],
+    *,
+    resamples: int = 10_000,
+    level: float = 0.95,
+    seed: int | None = None,
+    bootstrap: str = "tasks",
+) -> Interaction:
     """The difference of drops from horizon A to B over the tasks both models ran at both.
 
     CI: the bootstrap of `bootstrap`; p: the sign-flip permutation test of the per-task contrasts."""
@@ -213,8 +237,19 @@ def interaction(rates: list[TaskRate], baseline: str, candidate: str, horizons: 
     low, high = contrast_ci(c, resamples, level, bootstrap, np.random.default_rng(seed))
     d = c.per_task
     test = sign_flip_test(d, np.random.default_rng(seed))
-    return Interaction(float(c.model_values(c.base).mean()), float(c.model_values(c.cand).mean()), float(d.mean()),
-                       low, high, test.p, resamples, bootstrap, len(c.tasks), test.permutations, test.exact)
+    return Interaction(
+        float(c.model_values(c.base).mean()),
+        float(c.model_values(c.cand).mean()),
+        float(d.mean()),
+        low,
+        high,
+        test.p,
+        resamples,
+        bootstrap,
+        len(c.tasks),
+        test.permutations,
+        test.exact,
+    )
 
 
 def _listing(items: list[str]) -> str:
@@ -254,11 +289,18 @@ def balance_warnings(records: list, rates: list[TaskRate]) -> list[str]:
     seeds_of = defaultdict(set)
     for r in rates:
         seeds_of[r.model].add(r.seed)
-    missing = [f"{m} seed {s} N={h} {suite} task {t}" for m in sorted(seeds_of) for s in sorted(seeds_of[m])
-               for h in horizons for suite, t in tasks if (m, s, h, (suite, t)) not in present]
+    missing = [
+        f"{m} seed {s} N={h} {suite} task {t}"
+        for m in sorted(seeds_of)
+        for s in sorted(seeds_of[m])
+        for h in horizons
+        for suite, t in tasks
+        if (m, s, h, (suite, t)) not in present
+    ]
     if missing:
-        warnings.append(f"{len(missing)} (model, seed, horizon, task) combination(s) have no outcomes: "
-                        f"{_listing(missing)}")
+        warnings.append(
+            f"{len(missing)} (model, seed, horizon, task) combination(s) have no outcomes: {_listing(missing)}"
+        )
     return warnings
 
 
@@ -298,15 +340,27 @@ def interaction_horizons(horizons: list[int], asked: tuple[int, int] | None) -> 
         raise UserError(f"--interaction A,B needs A < B, got {a},{b}")
     absent = [str(h) for h in asked if h not in horizons]
     if absent:
-        raise UserError(f"--interaction horizon(s) {', '.join(absent)} not in the selected data "
-                        f"(horizons: {', '.join(map(str, horizons))})")
+        raise UserError(
+            f"--interaction horizon(s) {', '.join(absent)} not in the selected data "
+            f"(horizons: {', '.join(map(str, horizons))})"
+        )
     return asked
 
 
-def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str, str] | None = None,
-              resamples: int = 10_000, level: float = 0.95, seed: int | None = None, bootstrap: str = "tasks",
-              interval: str = "wilson", interaction_at: tuple[int, int] | None = None, by_suite: bool = False,
-              per_task: bool = False) -> Summary:
+def summarize(
+    records: list,
+    *,
+    models: list[str] | None = None,
+    pair: tuple[str, str] | None = None,
+    resamples: int = 10_000,
+    level: float = 0.95,
+    seed: int | None = None,
+    bootstrap: str = "tasks",
+    interval: str = "wilson",
+    interaction_at: tuple[int, int] | None = None,
+    by_suite: bool = False,
+    per_task: bool = False,
+) -> Summary:
     """Tables 1 and 2 from rollout records, the intervals of every rate and, with `pair` = (baseline,
     candidate), the paired differences, the interaction and McNemar's tests. `models` fixes the column
     order (default: sorted)."""
@@ -318,8 +372,9 @@ def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str
     if pair is not None:
         absent = [m for m in pair if m not in present]
         if absent:
-            raise UserError(f"paired comparison needs {' and '.join(absent)}, not in the selected data "
-                            f"(models: {', '.join(order)})")
+            raise UserError(
+                f"paired comparison needs {' and '.join(absent)}, not in the selected data (models: {', '.join(order)})"
+            )
     elif interaction_at is not None or by_suite:
         raise UserError(f"{'--interaction' if interaction_at is not None else '--by-suite'} needs --paired")
     check_bootstrap(resamples, level, bootstrap)
@@ -327,18 +382,21 @@ def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str
 
     by_suite_cells = _nest(seed_cells(rates, lambda r: (r.suite, r.model, r.horizon)))
     by_model = _nest(seed_cells(rates, lambda r: (r.model, r.horizon)))
-    suites = {s: {m: by_suite_cells[s][m] for m in order if m in by_suite_cells[s]}
-              for s in suite_order(by_suite_cells)}
+    suites = {
+        s: {m: by_suite_cells[s][m] for m in order if m in by_suite_cells[s]} for s in suite_order(by_suite_cells)
+    }
     overall = {m: by_model[m] for m in order}
     pooled_suite = _nest(proportions(pooled_counts(rates, lambda r: (r.suite, r.model, r.horizon)), level, interval))
     pooled_model = _nest(proportions(pooled_counts(rates, lambda r: (r.model, r.horizon)), level, interval))
     warnings = balance_warnings(records, rates)
     extra: dict = {}
     if per_task:
-        extra["per_task"] = proportions(pooled_counts(rates, lambda r: (r.model, r.suite, r.task_id, r.horizon)),
-                                        level, interval)
-        extra["per_task_seed"] = proportions({(r.model, r.seed, r.suite, r.task_id, r.horizon): (r.successes, r.trials)
-                                              for r in rates}, level, interval)
+        extra["per_task"] = proportions(
+            pooled_counts(rates, lambda r: (r.model, r.suite, r.task_id, r.horizon)), level, interval
+        )
+        extra["per_task_seed"] = proportions(
+            {(r.model, r.seed, r.suite, r.task_id, r.horizon): (r.successes, r.trials) for r in rates}, level, interval
+        )
     if pair is not None:
         options = {"resamples": resamples, "level": level, "seed": seed, "bootstrap": bootstrap}
         extra["paired"] = paired_diffs(rates, *pair, **options)
@@ -357,14 +415,19 @@ def summarize(records: list, *, models: list[str] | None = None, pair: tuple[str
         extra["mcnemar"] = mcnemar_tests(per_horizon, sorted(per_horizon))
         if by_suite:
             tests = mcnemar_tests(pairs.counts, pairs.counts)
-            extra["mcnemar_by_suite"] = {s: {h: t for (s2, h), t in tests.items() if s2 == s}
-                                         for s in suite_order({s for s, _ in tests})}
+            extra["mcnemar_by_suite"] = {
+                s: {h: t for (s2, h), t in tests.items() if s2 == s} for s in suite_order({s for s, _ in tests})
+            }
         if pairs.init_mismatch:
-            warnings.append(f"{pairs.init_mismatch} matched trial pair(s) of {pair[0]} and {pair[1]} have different "
-                            "recorded init states: McNemar's pairing assumes they share one")
+            warnings.append(
+                f"{pairs.init_mismatch} matched trial pair(s) of {pair[0]} and {pair[1]} have different "
+                "recorded init states: McNemar's pairing assumes they share one"
+            )
         if not pairs.counts:
-            warnings.append(f"no trial of {pair[0]} matches one of {pair[1]} (seed index, suite, task, horizon, "
-                            "trial): no McNemar test")
+            warnings.append(
+                f"no trial of {pair[0]} matches one of {pair[1]} (seed index, suite, task, horizon, "
+                "trial): no McNemar test"
+            )
     return Summary(
         models=order,
         horizons=horizons,

@@ -11,53 +11,104 @@ from ..specs import csv_list
 from .common import DbOption, JsonOption, console, err_console, flag_errors, open_store
 
 ModelsOption = Annotated[str | None, typer.Option("--models", help="Comma-separated model labels (default: all).")]
-SuitesOption = Annotated[str | None, typer.Option("--suites", help="Suites, groups (all, pro:all, pro:<family>) or "
-                                                  "@FILE, comma-separated (default: the four base suites).")]
+SuitesOption = Annotated[
+    str | None,
+    typer.Option(
+        "--suites",
+        help="Suites, groups (all, pro:all, pro:<family>) or @FILE, comma-separated (default: the four base suites).",
+    ),
+]
 HorizonsOption = Annotated[str | None, typer.Option("--horizons", help="Comma-separated horizons N, e.g. 1,25,50.")]
 # The options of a summary, shared with `smva export stats`.
-PairedOption = Annotated[bool, typer.Option("--paired", help="Add candidate - baseline per horizon, paired by task "
-                                            "(each task averaged over seeds), with a bootstrap CI over tasks; the "
-                                            "interaction (difference of drops) with its CI and sign-flip p; "
-                                            "McNemar's exact test on matched trials per horizon, Holm-adjusted.")]
+PairedOption = Annotated[
+    bool,
+    typer.Option(
+        "--paired",
+        help="Add candidate - baseline per horizon, paired by task "
+        "(each task averaged over seeds), with a bootstrap CI over tasks; the "
+        "interaction (difference of drops) with its CI and sign-flip p; "
+        "McNemar's exact test on matched trials per horizon, Holm-adjusted.",
+    ),
+]
 BaselineOption = Annotated[str, typer.Option("--baseline", help="Baseline model of --paired.")]
 CandidateOption = Annotated[str, typer.Option("--candidate", help="Candidate model of --paired.")]
 ResamplesOption = Annotated[int, typer.Option("--resamples", help="Bootstrap resamples of the tasks.")]
 CiOption = Annotated[float, typer.Option("--ci", help="Confidence level of every interval (bootstrap and rates).")]
-BootstrapOption = Annotated[str, typer.Option("--bootstrap", help="What the bootstrap resamples: 'tasks', or "
-                                              "'tasks+seeds' (also each model's training seeds in every task "
-                                              "resample, so the CI carries seed-to-seed variance).")]
-InteractionOption = Annotated[str | None, typer.Option("--interaction", metavar="A,B", help="Horizons A<B of the "
-                                                       "interaction of --paired (default: smallest,largest).")]
-BySuiteOption = Annotated[bool, typer.Option("--by-suite", help="With --paired: McNemar per suite and horizon too, "
-                                             "Holm-adjusted over all of them.")]
-IntervalOption = Annotated[str, typer.Option("--interval", help="Interval on every rate: 'wilson' (score) or 'exact' "
-                                             "(Clopper-Pearson, conservative).")]
-PerTaskOption = Annotated[bool, typer.Option("--per-task", help="Add every task's rate with its interval (over "
-                                             "seeds in the table; per seed too in JSON and CSV).")]
+BootstrapOption = Annotated[
+    str,
+    typer.Option(
+        "--bootstrap",
+        help="What the bootstrap resamples: 'tasks', or "
+        "'tasks+seeds' (also each model's training seeds in every task "
+        "resample, so the CI carries seed-to-seed variance).",
+    ),
+]
+InteractionOption = Annotated[
+    str | None,
+    typer.Option(
+        "--interaction", metavar="A,B", help="Horizons A<B of the interaction of --paired (default: smallest,largest)."
+    ),
+]
+BySuiteOption = Annotated[
+    bool,
+    typer.Option(
+        "--by-suite", help="With --paired: McNemar per suite and horizon too, Holm-adjusted over all of them."
+    ),
+]
+IntervalOption = Annotated[
+    str,
+    typer.Option(
+        "--interval", help="Interval on every rate: 'wilson' (score) or 'exact' (Clopper-Pearson, conservative)."
+    ),
+]
+PerTaskOption = Annotated[
+    bool,
+    typer.Option(
+        "--per-task",
+        help="Add every task's rate with its interval (over seeds in the table; per seed too in JSON and CSV).",
+    ),
+]
 DEFAULT_SEED = 0  # a fixed default: the same command prints the same intervals and p-values every time
-SeedOption = Annotated[int, typer.Option("--seed", help="Seed of the bootstrap and of the random sign flips "
-                                         "(fixed by default, so intervals and p-values repeat exactly).")]
-ProtocolOption = Annotated[int | None, typer.Option("--protocol", help="Only rollouts of this evaluation protocol "
-                                                    "(ids: smva protocols); rollouts of protocols that differ are "
-                                                    "never pooled.")]
+SeedOption = Annotated[
+    int,
+    typer.Option(
+        "--seed",
+        help="Seed of the bootstrap and of the random sign flips "
+        "(fixed by default, so intervals and p-values repeat exactly).",
+    ),
+]
+ProtocolOption = Annotated[
+    int | None,
+    typer.Option(
+        "--protocol",
+        help="Only rollouts of this evaluation protocol "
+        "(ids: smva protocols); rollouts of protocols that differ are "
+        "never pooled.",
+    ),
+]
 OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output file (default: stdout).")]
 SUMMARY_FLAGS = {"level": "--ci"}  # summarize's parameters whose option has another name
 
 
-def inference_options(bootstrap: str, interval: str, interaction: str | None, by_suite: bool,
-                      per_task: bool) -> dict:
+def inference_options(bootstrap: str, interval: str, interaction: str | None, by_suite: bool, per_task: bool) -> dict:
     """The summarize() keywords of the options shared by `smva stats` and `smva export stats`."""
     from ..errors import UserError
 
     pair = csv_list(interaction, int)
     if pair is not None and len(pair) != 2:
         raise UserError(f"--interaction needs two horizons A,B, got {interaction!r}")
-    return {"bootstrap": bootstrap, "interval": interval, "interaction_at": None if pair is None else tuple(pair),
-            "by_suite": by_suite, "per_task": per_task}
+    return {
+        "bootstrap": bootstrap,
+        "interval": interval,
+        "interaction_at": None if pair is None else tuple(pair),
+        "by_suite": by_suite,
+        "per_task": per_task,
+    }
 
 
-def load_summary(db, models: str | None, suites: str | None, horizons: str | None, protocol: int | None = None,
-                 **kwargs):
+def load_summary(
+    db, models: str | None, suites: str | None, horizons: str | None, protocol: int | None = None, **kwargs
+):
     """The summary of the selected rollouts (analysis.selection), its notes and warnings printed to stderr.
 
     `suites`: any registered suite or group (evaluation.suites.parse_suites); None: the paper's four."""
@@ -67,21 +118,29 @@ def load_summary(db, models: str | None, suites: str | None, horizons: str | Non
     from ..evaluation.suites import parse_suites
 
     suite_list = None if suites is None else parse_suites(suites, usable_only=False)
-    summary, others = summarize_selection(db, csv_list(models), suite_list, csv_list(horizons, int), protocol,
-                                          **kwargs)
+    summary, others = summarize_selection(db, csv_list(models), suite_list, csv_list(horizons, int), protocol, **kwargs)
     if others:
-        err_console.print(f"note: the database also holds {len(others)} other suite(s) ({_few(others)}), "
-                          "left out: --suites names them (e.g. --suites all,pro:all)", highlight=False)
+        err_console.print(
+            f"note: the database also holds {len(others)} other suite(s) ({_few(others)}), "
+            "left out: --suites names them (e.g. --suites all,pro:all)",
+            highlight=False,
+        )
     for warning in summary.warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
     return summary
 
 
-RobustnessOption = Annotated[bool, typer.Option("--robustness", help="Instead: each LIBERO-PRO suite's success "
-                                               "against its base suite per model and horizon, paired over the "
-                                               "tasks it perturbs, the drop with a bootstrap CI, and the "
-                                               "--candidate minus --baseline difference in the drop (default "
-                                               "--suites all,pro:all).")]
+RobustnessOption = Annotated[
+    bool,
+    typer.Option(
+        "--robustness",
+        help="Instead: each LIBERO-PRO suite's success "
+        "against its base suite per model and horizon, paired over the "
+        "tasks it perturbs, the drop with a bootstrap CI, and the "
+        "--candidate minus --baseline difference in the drop (default "
+        "--suites all,pro:all).",
+    ),
+]
 
 
 def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples, level, seed, protocol=None):
@@ -101,15 +160,15 @@ def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples,
     # A perturbed suite needs its base suite's rollouts, selected or not.
     perturbations = registry_perturbations(wanted)
     wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
-    records = (store.poolable_records(protocol, models=model_list, suites=wanted, horizons=horizon_list)
-               if wanted else [])
+    records = (
+        store.poolable_records(protocol, models=model_list, suites=wanted, horizons=horizon_list) if wanted else []
+    )
     if not records:
         raise UserError(f"no rollouts of the selected suites in {store.url}")
     rates = task_rates(records)
     present = {r.model for r in rates}
     pair = (baseline, candidate) if {baseline, candidate} <= present else None
-    rob = robustness(rates, perturbations, models=model_list, pair=pair, resamples=resamples, level=level,
-                     seed=seed)
+    rob = robustness(rates, perturbations, models=model_list, pair=pair, resamples=resamples, level=level, seed=seed)
     for warning in rob.warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
     return rob
@@ -132,8 +191,10 @@ def _write_robustness(rob, fmt: str, out: Path | None) -> None:
 
         text = json.dumps(to_json(rob), indent=2) + "\n"
     elif fmt == "latex":
-        text = "% Generated by `smva stats --robustness --format latex`; needs \\usepackage{booktabs,amsmath}.\n" + \
-            render_table(robustness_table(rob))
+        text = (
+            "% Generated by `smva stats --robustness --format latex`; needs \\usepackage{booktabs,amsmath}.\n"
+            + render_table(robustness_table(rob))
+        )
     elif fmt == "table":
         import io
 
@@ -187,9 +248,14 @@ def stats_cmd(
     by_suite: BySuiteOption = False,
     interval: IntervalOption = "wilson",
     per_task: PerTaskOption = False,
-    fmt: str = typer.Option("table", "--format", "-f", help="table, json, csv or latex (the paper's two "
-                            "booktabs tables, ready to \\input; --paired adds the difference and gap, and "
-                            "the tests table; then the rates with their intervals)."),
+    fmt: str = typer.Option(
+        "table",
+        "--format",
+        "-f",
+        help="table, json, csv or latex (the paper's two "
+        "booktabs tables, ready to \\input; --paired adds the difference and gap, and "
+        "the tests table; then the rates with their intervals).",
+    ),
     out: OutFileOption = None,
     robustness: RobustnessOption = False,
 ):
@@ -204,15 +270,34 @@ def stats_cmd(
             raise UserError(f"--json contradicts --format {fmt}")
         fmt = "json"
     if robustness:
-        rob = _robustness(db, models, suites, horizons, baseline, candidate, resamples=resamples, level=ci,
-                          seed=seed, protocol=protocol)
+        rob = _robustness(
+            db,
+            models,
+            suites,
+            horizons,
+            baseline,
+            candidate,
+            resamples=resamples,
+            level=ci,
+            seed=seed,
+            protocol=protocol,
+        )
         _write_robustness(rob, fmt, out)
         return
     if fmt != "table" and fmt not in FORMATS:
         raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
-    summary = load_summary(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                         resamples=resamples, level=ci, seed=seed, protocol=protocol,
-                         **inference_options(bootstrap, interval, interaction, by_suite, per_task))
+    summary = load_summary(
+        db,
+        models,
+        suites,
+        horizons,
+        pair=(baseline, candidate) if paired else None,
+        resamples=resamples,
+        level=ci,
+        seed=seed,
+        protocol=protocol,
+        **inference_options(bootstrap, interval, interaction, by_suite, per_task),
+    )
     if fmt != "table":
         write(summary, fmt, out)
     elif out is None:
@@ -231,14 +316,25 @@ def plot_cmd(
     models: ModelsOption = None,
     baseline: str | None = typer.Option(None, help="Baseline of the annotated gap (default B0 if present)."),
     candidate: str | None = typer.Option(None, help="Candidate of the annotated gap (default M1 if present)."),
-    per_task: bool = typer.Option(False, "--per-task", help="Also a heatmap of each task's success per model "
-                                  "and horizon (and the gap), rows labelled with the task instructions."),
-    loss: str | None = typer.Option(None, "--loss", help="Instead: training loss curves of these training "
-                                    "output dirs (or train_log.jsonl files), comma-separated."),
+    per_task: bool = typer.Option(
+        False,
+        "--per-task",
+        help="Also a heatmap of each task's success per model "
+        "and horizon (and the gap), rows labelled with the task instructions.",
+    ),
+    loss: str | None = typer.Option(
+        None,
+        "--loss",
+        help="Instead: training loss curves of these training output dirs (or train_log.jsonl files), comma-separated.",
+    ),
     smooth: int = typer.Option(50, "--smooth", help="Moving-average window of --loss curves (0: raw only)."),
-    robustness: bool = typer.Option(False, "--robustness", help="Instead: the drop under each LIBERO-PRO "
-                                    "perturbation family (base suite minus perturbed, with a 95% bootstrap "
-                                    "CI) per model against the horizon, one panel per family."),
+    robustness: bool = typer.Option(
+        False,
+        "--robustness",
+        help="Instead: the drop under each LIBERO-PRO "
+        "perturbation family (base suite minus perturbed, with a 95% bootstrap "
+        "CI) per model against the horizon, one panel per family.",
+    ),
     protocol: ProtocolOption = None,
 ):
     """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
@@ -255,8 +351,18 @@ def plot_cmd(
     if robustness:
         from ..report.robustness import FIGURE_FILE, plot_robustness
 
-        rob = _robustness(db, models, None, None, baseline or "B0", candidate or "M1", resamples=10_000,
-                          level=0.95, seed=0, protocol=protocol)
+        rob = _robustness(
+            db,
+            models,
+            None,
+            None,
+            baseline or "B0",
+            candidate or "M1",
+            resamples=10_000,
+            level=0.95,
+            seed=0,
+            protocol=protocol,
+        )
         _make_dir(out)
         console.print(f"wrote {plot_robustness(rob, out / FIGURE_FILE)}")
         return
@@ -267,8 +373,9 @@ def plot_cmd(
         pair = (baseline or "B0", candidate or "M1")
         absent = [m for m in pair if m not in summary.models]
         if absent:
-            raise UserError(f"gap needs {' and '.join(absent)}, not in the selected data "
-                            f"(models: {', '.join(summary.models)})")
+            raise UserError(
+                f"gap needs {' and '.join(absent)}, not in the selected data (models: {', '.join(summary.models)})"
+            )
     _make_dir(out)
     paths = write_figures(summary, out, pair)
     if per_task:

@@ -13,8 +13,12 @@ err_console = Console(stderr=True, soft_wrap=True)
 
 DbOption = Annotated[
     str | None,
-    typer.Option("--db", envvar="SMVA_DB", help="Results database: a file path (SQLite) or an SQLAlchemy URL "
-                 "such as postgresql+psycopg://user@host/db. Default: results.db"),
+    typer.Option(
+        "--db",
+        envvar="SMVA_DB",
+        help="Results database: a file path (SQLite) or an SQLAlchemy URL "
+        "such as postgresql+psycopg://user@host/db. Default: results.db",
+    ),
 ]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")]
 

@@ -35,9 +35,12 @@ IMPORT_HELP = "Bring rollouts from any LIBERO harness into the database."
 EXPORT_HELP = "Write rollouts, or the tables aggregated from them, out of the database."
 
 
-def import_csv_cmd(file: Path = typer.Argument(..., help="CSV with a header; required columns: "
-                                               "model, seed, suite, task_id, horizon, trial, success."),
-                   db: DbOption = None):
+def import_csv_cmd(
+    file: Path = typer.Argument(
+        ..., help="CSV with a header; required columns: model, seed, suite, task_id, horizon, trial, success."
+    ),
+    db: DbOption = None,
+):
     """Import a rollout CSV. Every row is checked first; on any problem nothing is written."""
     from ..results.csvio import import_csv
 
@@ -45,16 +48,18 @@ def import_csv_cmd(file: Path = typer.Argument(..., help="CSV with a header; req
     console.print(f"imported {n} rollouts from {file}")
 
 
-def export_rollouts_cmd(fmt: str = typer.Option("csv", "--format", "-f", help="csv, jsonl or parquet."),
-                        out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout; "
-                                                 "parquet needs a file)."),
-                        db: DbOption = None):
+def export_rollouts_cmd(
+    fmt: str = typer.Option("csv", "--format", "-f", help="csv, jsonl or parquet."),
+    out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout; parquet needs a file)."),
+    db: DbOption = None,
+):
     """Export every rollout with all its columns as CSV, JSON Lines or Parquet."""
     _export(db, fmt, out)
 
 
-def export_csv_cmd(out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout)."),
-                   db: DbOption = None):
+def export_csv_cmd(
+    out: Path = typer.Option(None, "--out", "-o", help="Output file (default: stdout)."), db: DbOption = None
+):
     """Export every rollout as CSV; `smva import csv` of the file reproduces the rows."""
     _export(db, "csv", out)
 
@@ -86,9 +91,18 @@ def export_stats_cmd(
 
     if fmt not in FORMATS:
         raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-    summary = load_summary(db, models, suites, horizons, pair=(baseline, candidate) if paired else None,
-                         resamples=resamples, level=ci, seed=seed, protocol=protocol,
-                         **inference_options(bootstrap, interval, interaction, by_suite, per_task))
+    summary = load_summary(
+        db,
+        models,
+        suites,
+        horizons,
+        pair=(baseline, candidate) if paired else None,
+        resamples=resamples,
+        level=ci,
+        seed=seed,
+        protocol=protocol,
+        **inference_options(bootstrap, interval, interaction, by_suite, per_task),
+    )
     write(summary, fmt, out)
     if out is not None:
         console.print(f"wrote {out}")

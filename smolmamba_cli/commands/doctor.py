@@ -14,19 +14,42 @@ from .common import JsonOption, console, err_console, flag_errors
 
 @flag_errors()
 def doctor_cmd(
-    quick: Annotated[bool, typer.Option("--quick", help="Settle only the scenes that moved under newer "
-                                        "MuJoCo releases (libero_spatial 5 and libero_10 0, init state 0; "
-                                        "about 1 min on 2 cores) instead of all 40 tasks x init states 0-9 "
-                                        "(about 20 min on 2 cores).")] = False,
-    tol_mm: Annotated[float | None, typer.Option("--tol-mm", min=0.0, help="Largest position difference "
-                                                 "from the reference, in mm (default 2).")] = None,
-    tol_deg: Annotated[float | None, typer.Option("--tol-deg", min=0.0, help="Largest orientation "
-                                                  "difference from the reference, in degrees (default 2).")] = None,
-    reference: Annotated[Path | None, typer.Option("--reference", help="Pose table to compare with "
-                                                   "(default: the one shipped with smva; make one with "
-                                                   "scripts/make_reference_poses.py).")] = None,
-    checks: Annotated[str | None, typer.Option("--checks", help="Run only these checks, comma-separated: "
-                                               "versions, rendering, orientation, physics (default: all).")] = None,
+    quick: Annotated[
+        bool,
+        typer.Option(
+            "--quick",
+            help="Settle only the scenes that moved under newer "
+            "MuJoCo releases (libero_spatial 5 and libero_10 0, init state 0; "
+            "about 1 min on 2 cores) instead of all 40 tasks x init states 0-9 "
+            "(about 20 min on 2 cores).",
+        ),
+    ] = False,
+    tol_mm: Annotated[
+        float | None,
+        typer.Option("--tol-mm", min=0.0, help="Largest position difference from the reference, in mm (default 2)."),
+    ] = None,
+    tol_deg: Annotated[
+        float | None,
+        typer.Option(
+            "--tol-deg", min=0.0, help="Largest orientation difference from the reference, in degrees (default 2)."
+        ),
+    ] = None,
+    reference: Annotated[
+        Path | None,
+        typer.Option(
+            "--reference",
+            help="Pose table to compare with "
+            "(default: the one shipped with smva; make one with "
+            "scripts/make_reference_poses.py).",
+        ),
+    ] = None,
+    checks: Annotated[
+        str | None,
+        typer.Option(
+            "--checks",
+            help="Run only these checks, comma-separated: versions, rendering, orientation, physics (default: all).",
+        ),
+    ] = None,
     json_out: JsonOption = False,
 ):
     """Check package pins, headless rendering (EGL, then OSMesa), the orientation of the images the policy
@@ -37,8 +60,15 @@ def doctor_cmd(
     from ..evaluation import doctor, sim_check
 
     scenes = sum(len(ks) for _, ks in sim_check.plan(not quick))
-    with Progress(TextColumn("settling scenes"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  console=err_console, transient=True, disable=json_out) as bar:
+    with Progress(
+        TextColumn("settling scenes"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+        disable=json_out,
+    ) as bar:
         task = bar.add_task("physics", total=scenes)
         opts = {k: v for k, v in (("tol_mm", tol_mm), ("tol_deg", tol_deg)) if v is not None}
         if checks is not None:
@@ -54,7 +84,8 @@ def doctor_cmd(
             table.add_column(col, justify="right" if col == "s" else "left")
         style = {"ok": "green", "warn": "yellow", "fail": "bold red"}
         for c in report["checks"]:
-            table.add_row(c["name"], f"[{style[c['status']]}]{c['status']}[/]", c["detail"],
-                          f"{report['seconds'][c['name']]:.0f}")
+            table.add_row(
+                c["name"], f"[{style[c['status']]}]{c['status']}[/]", c["detail"], f"{report['seconds'][c['name']]:.0f}"
+            )
         console.print(table)
     raise typer.Exit(0 if report["ok"] else 1)

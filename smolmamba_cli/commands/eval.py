@@ -10,67 +10,161 @@ import typer
 from ..specs import csv_list
 from .common import DbOption, console, err_console, flag_errors, open_store
 
-TasksOption = Annotated[str | None, typer.Option("--tasks", help="Task ids of each suite, e.g. 0-9 or 0,3,5 "
-                                                 "(default: all).")]
-TrialsOption = Annotated[int, typer.Option("--trials", help="Rollouts per task; trial k starts from init state k "
-                                           "(at most the suite's init states: 50, or 10 for some LIBERO-PRO suites).")]
-MaxStepsOption = Annotated[int | None, typer.Option("--max-steps", help="Step limit per rollout (default: the "
-                                                    "suite's, 280/280/300/520, libero_90 400, a LIBERO-PRO suite "
-                                                    "its base suite's; `smva suites` lists them).")]
-NoiseSeedOption = Annotated[int, typer.Option("--noise-seed", help="Seed of the common random numbers: each "
-                                              "policy call's sampler noise and each reset's scene come from "
-                                              "(suite, task, init state[, horizon, replanning step]) and this seed, "
-                                              "never from the model or the batch; part of the protocol.")]
-AllowDriftOption = Annotated[bool, typer.Option("--allow-sim-drift", help="Evaluate even if the simulator "
-                                                "check finds LIBERO's objects away from the reference scenes "
-                                                "(see smva doctor); the verdict is recorded in the protocol.")]
-AllowProtocolOption = Annotated[bool, typer.Option("--allow-protocol-change", help="Add rollouts to a run that "
-                                                   "already has rollouts under another protocol (versions, step "
-                                                   "limits, noise seed, ...); stats then needs --protocol.")]
+TasksOption = Annotated[
+    str | None, typer.Option("--tasks", help="Task ids of each suite, e.g. 0-9 or 0,3,5 (default: all).")
+]
+TrialsOption = Annotated[
+    int,
+    typer.Option(
+        "--trials",
+        help="Rollouts per task; trial k starts from init state k "
+        "(at most the suite's init states: 50, or 10 for some LIBERO-PRO suites).",
+    ),
+]
+MaxStepsOption = Annotated[
+    int | None,
+    typer.Option(
+        "--max-steps",
+        help="Step limit per rollout (default: the "
+        "suite's, 280/280/300/520, libero_90 400, a LIBERO-PRO suite "
+        "its base suite's; `smva suites` lists them).",
+    ),
+]
+NoiseSeedOption = Annotated[
+    int,
+    typer.Option(
+        "--noise-seed",
+        help="Seed of the common random numbers: each "
+        "policy call's sampler noise and each reset's scene come from "
+        "(suite, task, init state[, horizon, replanning step]) and this seed, "
+        "never from the model or the batch; part of the protocol.",
+    ),
+]
+AllowDriftOption = Annotated[
+    bool,
+    typer.Option(
+        "--allow-sim-drift",
+        help="Evaluate even if the simulator "
+        "check finds LIBERO's objects away from the reference scenes "
+        "(see smva doctor); the verdict is recorded in the protocol.",
+    ),
+]
+AllowProtocolOption = Annotated[
+    bool,
+    typer.Option(
+        "--allow-protocol-change",
+        help="Add rollouts to a run that "
+        "already has rollouts under another protocol (versions, step "
+        "limits, noise seed, ...); stats then needs --protocol.",
+    ),
+]
 
 
 @flag_errors()
-def eval_cmd(checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
-             suite: Annotated[str, typer.Option("--suite", help="A usable suite of `smva suites`, e.g. "
-                                                "libero_object, libero_90 or libero_goal_lan.")],
-             horizon: Annotated[int, typer.Option("--horizon", help="Execution horizon N: actions executed "
-                                                  "per predicted chunk before replanning.")],
-             tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
-             video: Annotated[Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent "
-                                                        "view | wrist) to this directory.")] = None,
-             noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
-             allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
+def eval_cmd(
+    checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
+    suite: Annotated[
+        str,
+        typer.Option(
+            "--suite", help="A usable suite of `smva suites`, e.g. libero_object, libero_90 or libero_goal_lan."
+        ),
+    ],
+    horizon: Annotated[
+        int,
+        typer.Option("--horizon", help="Execution horizon N: actions executed per predicted chunk before replanning."),
+    ],
+    tasks: TasksOption = None,
+    trials: TrialsOption = 10,
+    max_steps: MaxStepsOption = None,
+    video: Annotated[
+        Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent view | wrist) to this directory.")
+    ] = None,
+    noise_seed: NoiseSeedOption = 0,
+    allow_protocol_change: AllowProtocolOption = False,
+    allow_sim_drift: AllowDriftOption = False,
+    db: DbOption = None,
+):
     """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
-    _sweep(db, [str(checkpoint)], suite, tasks, str(horizon), trials, max_steps, video_dir=video,
-           noise_seed=noise_seed, allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
+    _sweep(
+        db,
+        [str(checkpoint)],
+        suite,
+        tasks,
+        str(horizon),
+        trials,
+        max_steps,
+        video_dir=video,
+        noise_seed=noise_seed,
+        allow_protocol_change=allow_protocol_change,
+        allow_sim_drift=allow_sim_drift,
+    )
 
 
 @flag_errors()
-def sweep_cmd(checkpoints: Annotated[str, typer.Option("--checkpoints", help="Checkpoint directories, "
-                                                       "comma-separated; each is one run (label + seed).")],
-              horizons: Annotated[str, typer.Option("--horizons", help="Execution horizons, e.g. 1,25,50.")],
-              suites: Annotated[str, typer.Option("--suites", help="Comma-separated suites and groups: all "
-                                                  "(the four base suites), pro:all (every usable LIBERO-PRO "
-                                                  "suite), pro:<family> (e.g. pro:lan, pro:swap, pro:with), "
-                                                  "@FILE (a file listing them). `smva suites` lists them.")]
-              = "all",
-              tasks: TasksOption = None, trials: TrialsOption = 10, max_steps: MaxStepsOption = None,
-              shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, "
-                                                        "e.g. 2/4.")] = None,
-              workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
-              retry_errors: Annotated[bool, typer.Option("--retry-errors", help="Rerun rollouts stored "
-                                                         "with a simulator error.")] = False,
-              noise_seed: NoiseSeedOption = 0, allow_protocol_change: AllowProtocolOption = False,
-              allow_sim_drift: AllowDriftOption = False, db: DbOption = None):
+def sweep_cmd(
+    checkpoints: Annotated[
+        str,
+        typer.Option("--checkpoints", help="Checkpoint directories, comma-separated; each is one run (label + seed)."),
+    ],
+    horizons: Annotated[str, typer.Option("--horizons", help="Execution horizons, e.g. 1,25,50.")],
+    suites: Annotated[
+        str,
+        typer.Option(
+            "--suites",
+            help="Comma-separated suites and groups: all "
+            "(the four base suites), pro:all (every usable LIBERO-PRO "
+            "suite), pro:<family> (e.g. pro:lan, pro:swap, pro:with), "
+            "@FILE (a file listing them). `smva suites` lists them.",
+        ),
+    ] = "all",
+    tasks: TasksOption = None,
+    trials: TrialsOption = 10,
+    max_steps: MaxStepsOption = None,
+    shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, e.g. 2/4.")] = None,
+    workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
+    retry_errors: Annotated[
+        bool, typer.Option("--retry-errors", help="Rerun rollouts stored with a simulator error.")
+    ] = False,
+    noise_seed: NoiseSeedOption = 0,
+    allow_protocol_change: AllowProtocolOption = False,
+    allow_sim_drift: AllowDriftOption = False,
+    db: DbOption = None,
+):
     """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
-    _sweep(db, csv_list(checkpoints), suites, tasks, horizons, trials, max_steps, shard=shard,
-           workers=workers, retry_errors=retry_errors, noise_seed=noise_seed,
-           allow_protocol_change=allow_protocol_change, allow_sim_drift=allow_sim_drift)
+    _sweep(
+        db,
+        csv_list(checkpoints),
+        suites,
+        tasks,
+        horizons,
+        trials,
+        max_steps,
+        shard=shard,
+        workers=workers,
+        retry_errors=retry_errors,
+        noise_seed=noise_seed,
+        allow_protocol_change=allow_protocol_change,
+        allow_sim_drift=allow_sim_drift,
+    )
 
 
-def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard=None, workers=1,
-           retry_errors=False, video_dir=None, noise_seed=0, allow_protocol_change=False,
-           allow_sim_drift=False) -> None:
+def _sweep(
+    db,
+    checkpoints,
+    suites,
+    tasks,
+    horizons,
+    trials,
+    max_steps,
+    *,
+    shard=None,
+    workers=1,
+    retry_errors=False,
+    video_dir=None,
+    noise_seed=0,
+    allow_protocol_change=False,
+    allow_sim_drift=False,
+) -> None:
     from ..errors import UserError
     from ..evaluation.sim_gate import PASS, gate
     from ..evaluation.suites import parse_suites
@@ -87,12 +181,28 @@ def _sweep(db, checkpoints, suites, tasks, horizons, trials, max_steps, *, shard
     if verdict != PASS:
         err_console.print(f"[yellow]warning:[/] simulator {verdict}", highlight=False)
     with SweepDisplay() as display:
-        summary = run_sweep(open_store(db), checkpoints, suite_list, task_ids, horizon_list, trials, max_steps,
-                            noise_seed=noise_seed, allow_protocol_change=allow_protocol_change, sim_check=verdict,
-                            shard_spec=shard_spec, workers=workers, retry_errors=retry_errors,
-                            video_dir=video_dir, on_start=display.start, on_rollout=display.rollout)
-    console.print(f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "
-                  f"{summary.total} in the grid" + (f" (shard {shard})" if shard else ""))
+        summary = run_sweep(
+            open_store(db),
+            checkpoints,
+            suite_list,
+            task_ids,
+            horizon_list,
+            trials,
+            max_steps,
+            noise_seed=noise_seed,
+            allow_protocol_change=allow_protocol_change,
+            sim_check=verdict,
+            shard_spec=shard_spec,
+            workers=workers,
+            retry_errors=retry_errors,
+            video_dir=video_dir,
+            on_start=display.start,
+            on_rollout=display.rollout,
+        )
+    console.print(
+        f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "
+        f"{summary.total} in the grid" + (f" (shard {shard})" if shard else "")
+    )
 
 
 class SweepDisplay:
@@ -108,9 +218,15 @@ class SweepDisplay:
             TimeRemainingColumn,
         )
 
-        self.progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                 TimeElapsedColumn(),
-                                 TextColumn("ETA"), TimeRemainingColumn(), console=console)
+        self.progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=console,
+        )
         self.task = None
         self.counts: dict[tuple[str, int], list[int]] = {}  # (label, horizon) -> [successes, rollouts, errors]
         self.live = None

@@ -11,8 +11,12 @@ from .common import JsonOption, console
 
 
 def params_cmd(
-    preset: Annotated[str, typer.Option("--preset", help="paper (SmolVLM2-500M architecture, as in the "
-                                        "paper) or tiny (the test backbone).")] = "paper",
+    preset: Annotated[
+        str,
+        typer.Option(
+            "--preset", help="paper (SmolVLM2-500M architecture, as in the paper) or tiny (the test backbone)."
+        ),
+    ] = "paper",
     json_out: JsonOption = False,
 ):
     """Count the parameters of both experts (built on the meta device: no weights, no download)."""
@@ -38,15 +42,28 @@ def params_cmd(
         b = m1["components"].get(name, {"trainable": 0, "total": 0})
         frozen = a["total"] and not a["trainable"] and not b["trainable"]
         layers = f"{a['layers']} -> {b.get('layers', 0)}" if "layers" in a else ""
-        table.add_row(name + (" (frozen)" if frozen else ""), layers, f"{a['total']:,}", f"{b['total']:,}",
-                      change(a["total"], b["total"]))
+        table.add_row(
+            name + (" (frozen)" if frozen else ""),
+            layers,
+            f"{a['total']:,}",
+            f"{b['total']:,}",
+            change(a["total"], b["total"]),
+        )
     for key in ("trainable", "total"):
-        table.add_row(f"[bold]{key}[/]", "", f"[bold]{b0[key]:,}[/]", f"[bold]{m1[key]:,}[/]",
-                      f"[bold]{change(b0[key], m1[key])}[/]")
+        table.add_row(
+            f"[bold]{key}[/]",
+            "",
+            f"[bold]{b0[key]:,}[/]",
+            f"[bold]{m1[key]:,}[/]",
+            f"[bold]{change(b0[key], m1[key])}[/]",
+        )
     console.print(table)
     per = []
-    for name, c in (("self_attn", b0["components"].get("self_attn")), ("mamba", m1["components"].get("mamba")),
-                    ("cross_attn", b0["components"].get("cross_attn"))):
+    for name, c in (
+        ("self_attn", b0["components"].get("self_attn")),
+        ("mamba", m1["components"].get("mamba")),
+        ("cross_attn", b0["components"].get("cross_attn")),
+    ):
         if c and c.get("layers"):
             per.append(f"{name} {c['total'] // c['layers']:,}")
     if per:

@@ -18,30 +18,53 @@ def power_cmd(
     baseline: str = typer.Option("B0", "--baseline", help="Baseline model."),
     candidate: str = typer.Option("M1", "--candidate", help="Candidate model."),
     suites: SuitesOption = None,
-    horizon: int | None = typer.Option(None, "--horizon", help="Plan the paired difference at this horizon "
-                                       "(default: the pilot's largest)."),
-    interaction: Annotated[str | None, typer.Option("--interaction", metavar="A,B", help="Plan the interaction "
-                                                    "(difference of drops from A to B) instead.")] = None,
-    rates: str | None = typer.Option(None, "--rates", help="No pilot: success rates in %, baseline then "
-                                     "candidate at the horizon (2 values), or baseline at A, B then candidate "
-                                     "at A, B for the interaction (4 values)."),
-    task_sd: float = typer.Option(0.0, "--task-sd", help="With --rates: sd over tasks of the true "
-                                  "candidate - baseline difference (points)."),
-    seed_sd: float = typer.Option(0.0, "--seed-sd", help="With --rates: sd of a model's mean between training "
-                                  "seeds (points)."),
-    tasks: str | None = typer.Option(None, "--tasks", help="Task counts to try, comma-separated (default: the "
-                                     "pilot's; 40 with --rates)."),
+    horizon: int | None = typer.Option(
+        None, "--horizon", help="Plan the paired difference at this horizon (default: the pilot's largest)."
+    ),
+    interaction: Annotated[
+        str | None,
+        typer.Option(
+            "--interaction", metavar="A,B", help="Plan the interaction (difference of drops from A to B) instead."
+        ),
+    ] = None,
+    rates: str | None = typer.Option(
+        None,
+        "--rates",
+        help="No pilot: success rates in %, baseline then "
+        "candidate at the horizon (2 values), or baseline at A, B then candidate "
+        "at A, B for the interaction (4 values).",
+    ),
+    task_sd: float = typer.Option(
+        0.0, "--task-sd", help="With --rates: sd over tasks of the true candidate - baseline difference (points)."
+    ),
+    seed_sd: float = typer.Option(
+        0.0, "--seed-sd", help="With --rates: sd of a model's mean between training seeds (points)."
+    ),
+    tasks: str | None = typer.Option(
+        None, "--tasks", help="Task counts to try, comma-separated (default: the pilot's; 40 with --rates)."
+    ),
     seeds: str | None = typer.Option(None, "--seeds", help="Seeds per model to try (default: the pilot's; 3)."),
-    trials: str | None = typer.Option(None, "--trials", help="Trials per task and seed to try (default: the "
-                                      "pilot's K, 2K and 5K; K = 10 with --rates)."),
-    target: float | None = typer.Option(None, "--target", help="A CI half-width in points: also print the "
-                                        "trials, seeds or tasks needed (each alone, the others at the first "
-                                        "value tried)."),
-    effect: float | None = typer.Option(None, "--effect", help="A true difference in points: add the power to "
-                                        "detect it."),
+    trials: str | None = typer.Option(
+        None,
+        "--trials",
+        help="Trials per task and seed to try (default: the pilot's K, 2K and 5K; K = 10 with --rates).",
+    ),
+    target: float | None = typer.Option(
+        None,
+        "--target",
+        help="A CI half-width in points: also print the "
+        "trials, seeds or tasks needed (each alone, the others at the first "
+        "value tried).",
+    ),
+    effect: float | None = typer.Option(
+        None, "--effect", help="A true difference in points: add the power to detect it."
+    ),
     ci: float = typer.Option(0.95, "--ci", help="Confidence level of the planned CI (and 1 - the test's level)."),
-    bootstrap: str = typer.Option("tasks+seeds", "--bootstrap", help="'tasks+seeds': generalise over "
-                                  "retraining too (the seed terms count); 'tasks': for these trained seeds."),
+    bootstrap: str = typer.Option(
+        "tasks+seeds",
+        "--bootstrap",
+        help="'tasks+seeds': generalise over retraining too (the seed terms count); 'tasks': for these trained seeds.",
+    ),
 ):
     """Trials per task, seeds and tasks needed for a CI half-width, or the power to detect an effect."""
     import json
@@ -59,10 +82,23 @@ def power_cmd(
     if given is None and (task_sd or seed_sd):
         raise UserError("--task-sd and --seed-sd go with --rates (a pilot gives its own)")
     pilot = None if given is not None else load_summary(db, f"{baseline},{candidate}", suites, None).rates
-    result = plan(pilot, baseline=baseline, candidate=candidate, horizon=horizon,
-                  interaction=None if pair is None else tuple(pair), given=given, task_sd=task_sd, seed_sd=seed_sd,
-                  tasks=csv_list(tasks, int), seeds=csv_list(seeds, int), trials=csv_list(trials, int),
-                  target=target, effect=effect, level=ci, bootstrap=bootstrap)
+    result = plan(
+        pilot,
+        baseline=baseline,
+        candidate=candidate,
+        horizon=horizon,
+        interaction=None if pair is None else tuple(pair),
+        given=given,
+        task_sd=task_sd,
+        seed_sd=seed_sd,
+        tasks=csv_list(tasks, int),
+        seeds=csv_list(seeds, int),
+        trials=csv_list(trials, int),
+        target=target,
+        effect=effect,
+        level=ci,
+        bootstrap=bootstrap,
+    )
     if json_out:
         console.out(json.dumps(plan_json(result), indent=2), highlight=False)
         return

@@ -8,8 +8,16 @@ from .common import DbOption, JsonOption, console, open_store
 def protocol_rows(store) -> list[dict]:
     """One dict per protocol: id, fingerprint, rollouts, and its fields (None for the unknown protocol)."""
     counts, fields = store.protocol_counts(), store.protocol_fields()
-    return [{"id": p.id, "fingerprint": p.fingerprint, "rollouts": counts.get(p.id, 0),
-             "created_at": p.created_at.isoformat(), "fields": fields[p.id]} for p in store.protocols()]
+    return [
+        {
+            "id": p.id,
+            "fingerprint": p.fingerprint,
+            "rollouts": counts.get(p.id, 0),
+            "created_at": p.created_at.isoformat(),
+            "fields": fields[p.id],
+        }
+        for p in store.protocols()
+    ]
 
 
 def describe(row: dict) -> list[str]:
@@ -20,9 +28,13 @@ def describe(row: dict) -> list[str]:
         return [head, "  unknown: stored before protocols were recorded, or imported without one"]
     versions = ", ".join(f"{k} {v}" for k, v in (f["versions"] or {}).items())
     steps = ", ".join(f"{s} {n}" for s, n in (f["max_steps"] or {}).items())
-    return [head, f"  versions: {versions or '-'}", f"  max steps: {steps or '-'}; settle steps: {f['settle_steps']}; "
-            f"camera: {f['camera_size']}", f"  policy: {f['policy_dtype']}, {f['precision']}; noise: "
-            f"{f['noise_scheme']} seed {f['noise_seed']}; sim check: {f['sim_check']}"]
+    return [
+        head,
+        f"  versions: {versions or '-'}",
+        f"  max steps: {steps or '-'}; settle steps: {f['settle_steps']}; camera: {f['camera_size']}",
+        f"  policy: {f['policy_dtype']}, {f['precision']}; noise: "
+        f"{f['noise_scheme']} seed {f['noise_seed']}; sim check: {f['sim_check']}",
+    ]
 
 
 def protocols_cmd(db: DbOption = None, json_out: JsonOption = False):

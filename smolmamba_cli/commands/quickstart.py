@@ -13,16 +13,21 @@ from .common import DbOption, console, flag_errors
 @flag_errors()
 def quickstart_cmd(
     db: DbOption = None,
-    output: Path = typer.Option(Path("outputs/quickstart"), "--output", help="Where the tiny checkpoints and "
-                                "the report go."),
+    output: Path = typer.Option(
+        Path("outputs/quickstart"), "--output", help="Where the tiny checkpoints and the report go."
+    ),
     steps: int = typer.Option(30, "--steps", help="Training steps of each tiny policy."),
     suite: str = typer.Option("libero_object", "--suite", help="LIBERO suite of the sweep."),
     tasks: str = typer.Option("0,1", "--tasks", help="Task ids of the sweep."),
     horizons: str = typer.Option("1,50", "--horizons", help="Execution horizons of the sweep."),
     trials: int = typer.Option(2, "--trials", help="Rollouts per task and horizon."),
     max_steps: int = typer.Option(30, "--max-steps", help="Step cap of each rollout (toy scale)."),
-    verbose: bool = typer.Option(False, "--verbose", help="Show the libraries' output (video encoder, "
-                                 "simulator, warnings) here instead of in OUTPUT/quickstart.log."),
+    verbose: bool = typer.Option(
+        False,
+        "--verbose",
+        help="Show the libraries' output (video encoder, "
+        "simulator, warnings) here instead of in OUTPUT/quickstart.log.",
+    ),
 ):
     """The whole pipeline at toy scale, offline on the CPU (what `make demo` runs).
 
@@ -37,8 +42,16 @@ def quickstart_cmd(
     from .eval import SweepDisplay
     from .probe import compare_table
 
-    opts = QuickstartOptions(db=db, output=output, steps=steps, suite=suite, tasks=tuple(csv_list(tasks, int)),
-                             horizons=tuple(csv_list(horizons, int)), trials=trials, max_steps=max_steps)
+    opts = QuickstartOptions(
+        db=db,
+        output=output,
+        steps=steps,
+        suite=suite,
+        tasks=tuple(csv_list(tasks, int)),
+        horizons=tuple(csv_list(horizons, int)),
+        trials=trials,
+        max_steps=max_steps,
+    )
     log = lambda msg: console.print(f"[bold]quickstart:[/] {msg}")  # noqa: E731
     log_file = output / LOG_FILE
     if not verbose:
@@ -47,7 +60,10 @@ def quickstart_cmd(
         result = run(opts, log, on_start=display.start, on_rollout=display.rollout)
     print_tables(console, result.summary)
     console.print(compare_table(result.probes))
-    console.print("[bold yellow]These are tiny random policies trained for seconds on a toy dataset, "
-                  f"with rollouts capped at {max_steps} steps: their success rates mean nothing.[/]\n"
-                  "They show that every piece runs end to end.\n\n" + REAL_EXPERIMENT, highlight=False)
+    console.print(
+        "[bold yellow]These are tiny random policies trained for seconds on a toy dataset, "
+        f"with rollouts capped at {max_steps} steps: their success rates mean nothing.[/]\n"
+        "They show that every piece runs end to end.\n\n" + REAL_EXPERIMENT,
+        highlight=False,
+    )
     console.print(f"\n[bold]report:[/] {result.report.absolute()}", highlight=False)

@@ -13,18 +13,25 @@ from .common import DbOption, console, flag_errors
 
 @flag_errors()
 def report_cmd(
-    out: Path = typer.Option(Path("outputs/report"), "--out", help="Directory for report.html, report.md "
-                             "and the figures' PNG files (which the Markdown references)."),
+    out: Path = typer.Option(
+        Path("outputs/report"),
+        "--out",
+        help="Directory for report.html, report.md and the figures' PNG files (which the Markdown references).",
+    ),
     db: DbOption = None,
     models: ModelsOption = None,
-    baseline: str = typer.Option("B0", "--baseline", help="Baseline of the paired comparison (skipped when "
-                                 "it or the candidate is not in the data)."),
+    baseline: str = typer.Option(
+        "B0",
+        "--baseline",
+        help="Baseline of the paired comparison (skipped when it or the candidate is not in the data).",
+    ),
     candidate: str = typer.Option("M1", "--candidate", help="Candidate of the paired comparison."),
     resamples: ResamplesOption = 10_000,
     ci: CiOption = 0.95,
     seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap (the report shows it in its commands)."),
-    title: str = typer.Option("SmolVLA action experts on LIBERO: attention vs Mamba-1", "--title",
-                              help="Heading of the page."),
+    title: str = typer.Option(
+        "SmolVLA action experts on LIBERO: attention vs Mamba-1", "--title", help="Heading of the page."
+    ),
 ):
     """One shareable page from the database: the paper's two tables with their CIs, the figures
     (success vs horizon, per suite, per task, chunk-error probe and training loss when recorded), the
@@ -32,6 +39,17 @@ def report_cmd(
     command that reproduces each table and figure. No server, no network: the HTML embeds its images."""
     from ..report.page import ReportOptions, write
 
-    html, md = write(ReportOptions(db=db, models=csv_list(models), baseline=baseline, candidate=candidate,
-                                   resamples=resamples, level=ci, seed=seed, title=title), out)
+    html, md = write(
+        ReportOptions(
+            db=db,
+            models=csv_list(models),
+            baseline=baseline,
+            candidate=candidate,
+            resamples=resamples,
+            level=ci,
+            seed=seed,
+            title=title,
+        ),
+        out,
+    )
     console.print(f"wrote {html}\nwrote {md}", highlight=False)

@@ -12,66 +12,120 @@ from .common import DbOption, JsonOption, console, err_console, flag_errors, ope
 
 @flag_errors()
 def train_cmd(
-    mixer: str = typer.Option(..., "--mixer", help="Temporal mixer of the action expert: attention (B0) or "
-                              "mamba (M1)."),
+    mixer: str = typer.Option(
+        ..., "--mixer", help="Temporal mixer of the action expert: attention (B0) or mamba (M1)."
+    ),
     seed: int = typer.Option(..., "--seed", help="Fixes initialization, data order and noise/time sampling."),
     name: str = typer.Option(None, "--name", help="Model label stored with the run (default B0 / M1)."),
-    dataset: str = typer.Option(None, "--dataset", help="LeRobot dataset: a local root or a hub id "
-                                "(default lerobot/libero; the tiny preset records its own)."),
-    revision: str = typer.Option(None, "--revision", help="Hub revision (branch, tag or commit) of the dataset "
-                                 "(default: lerobot's dataset-format tag, v3.0)."),
+    dataset: str = typer.Option(
+        None,
+        "--dataset",
+        help="LeRobot dataset: a local root or a hub id (default lerobot/libero; the tiny preset records its own).",
+    ),
+    revision: str = typer.Option(
+        None,
+        "--revision",
+        help="Hub revision (branch, tag or commit) of the dataset (default: lerobot's dataset-format tag, v3.0).",
+    ),
     steps: int = typer.Option(30_000, "--steps", help="Optimizer updates."),
     batch_size: int = typer.Option(64, "--batch-size", help="Global batch, split over the processes."),
     output: Path = typer.Option(None, "--output", help="Output dir (default outputs/train/LABEL_seedS)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUTPUT/checkpoints/last, exactly."),
-    preset: str = typer.Option("paper", "--preset", help="paper (SmolVLM2-500M, 512x512), paper-arch "
-                               "(same architecture, random backbone) or tiny (CPU, seconds)."),
-    save_every: int = typer.Option(None, "--save-every", help="Checkpoint every K steps (default 5000; "
-                                   "always at the end and on Ctrl-C)."),
+    preset: str = typer.Option(
+        "paper",
+        "--preset",
+        help="paper (SmolVLM2-500M, 512x512), paper-arch (same architecture, random backbone) or tiny (CPU, seconds).",
+    ),
+    save_every: int = typer.Option(
+        None, "--save-every", help="Checkpoint every K steps (default 5000; always at the end and on Ctrl-C)."
+    ),
     num_workers: int = typer.Option(None, "--num-workers", help="DataLoader workers per process."),
-    vlm: str = typer.Option(None, "--vlm", help="Backbone: a local SmolVLM2 dir or hub id (default: the "
-                            "preset's)."),
-    precision: str = typer.Option("lerobot", "--precision", help="lerobot: exactly lerobot-train's (no "
-                                  "autocast; weights in the dtypes lerobot builds, i.e. a bf16 expert with "
-                                  "pretrained VLM weights, fp32 with a random backbone). fp32: all trainable "
-                                  "weights fp32, no autocast. bf16-mixed: fp32 master weights under bf16 "
-                                  "autocast. A resumed run keeps its precision."),
-    wandb: bool = typer.Option(False, "--wandb", help="Log to Weights & Biases: run LABEL_seedS, config and "
-                               "parameter counts as run config, loss/lr/grad norm/samples per second each step "
-                               "(needs the tracking extra).", rich_help_panel="Tracking"),
-    wandb_project: str = typer.Option("smva", "--wandb-project", help="W&B project.",
-                                      rich_help_panel="Tracking"),
-    wandb_entity: str = typer.Option(None, "--wandb-entity", help="W&B entity (user or team; default: yours).",
-                                     rich_help_panel="Tracking"),
-    wandb_mode: str = typer.Option("online", "--wandb-mode", help="online, or offline (files under the output "
-                                   "dir or $WANDB_DIR; upload later with `wandb sync`).",
-                                   rich_help_panel="Tracking"),
-    wandb_artifacts: bool = typer.Option(False, "--wandb-artifacts", help="Also upload each checkpoint as a "
-                                         "W&B model artifact.", rich_help_panel="Tracking"),
-    tensorboard: Path = typer.Option(None, "--tensorboard", help="Write TensorBoard events to DIR/LABEL_seedS "
-                                     "(needs the tracking extra).", rich_help_panel="Tracking"),
+    vlm: str = typer.Option(None, "--vlm", help="Backbone: a local SmolVLM2 dir or hub id (default: the preset's)."),
+    precision: str = typer.Option(
+        "lerobot",
+        "--precision",
+        help="lerobot: exactly lerobot-train's (no "
+        "autocast; weights in the dtypes lerobot builds, i.e. a bf16 expert with "
+        "pretrained VLM weights, fp32 with a random backbone). fp32: all trainable "
+        "weights fp32, no autocast. bf16-mixed: fp32 master weights under bf16 "
+        "autocast. A resumed run keeps its precision.",
+    ),
+    wandb: bool = typer.Option(
+        False,
+        "--wandb",
+        help="Log to Weights & Biases: run LABEL_seedS, config and "
+        "parameter counts as run config, loss/lr/grad norm/samples per second each step "
+        "(needs the tracking extra).",
+        rich_help_panel="Tracking",
+    ),
+    wandb_project: str = typer.Option("smva", "--wandb-project", help="W&B project.", rich_help_panel="Tracking"),
+    wandb_entity: str = typer.Option(
+        None, "--wandb-entity", help="W&B entity (user or team; default: yours).", rich_help_panel="Tracking"
+    ),
+    wandb_mode: str = typer.Option(
+        "online",
+        "--wandb-mode",
+        help="online, or offline (files under the output dir or $WANDB_DIR; upload later with `wandb sync`).",
+        rich_help_panel="Tracking",
+    ),
+    wandb_artifacts: bool = typer.Option(
+        False,
+        "--wandb-artifacts",
+        help="Also upload each checkpoint as a W&B model artifact.",
+        rich_help_panel="Tracking",
+    ),
+    tensorboard: Path = typer.Option(
+        None,
+        "--tensorboard",
+        help="Write TensorBoard events to DIR/LABEL_seedS (needs the tracking extra).",
+        rich_help_panel="Tracking",
+    ),
     db: DbOption = None,
 ):
     """Train one action expert; the run is recorded in the database (running -> done | interrupted)."""
     from ..training.tracking import TrackingOptions
     from ..training.train import TrainOptions, train
 
-    tracking = TrackingOptions(wandb=wandb, wandb_project=wandb_project, wandb_entity=wandb_entity,
-                               wandb_mode=wandb_mode, wandb_artifacts=wandb_artifacts, tensorboard=tensorboard)
-    result = train(TrainOptions(
-        mixer=mixer, seed=seed, name=name, dataset=dataset, revision=revision, steps=steps,
-        batch_size=batch_size, output=output, resume=resume, preset=preset, save_every=save_every,
-        num_workers=num_workers, vlm=vlm, precision=precision, db=db, tracking=tracking,
-    ))
+    tracking = TrackingOptions(
+        wandb=wandb,
+        wandb_project=wandb_project,
+        wandb_entity=wandb_entity,
+        wandb_mode=wandb_mode,
+        wandb_artifacts=wandb_artifacts,
+        tensorboard=tensorboard,
+    )
+    result = train(
+        TrainOptions(
+            mixer=mixer,
+            seed=seed,
+            name=name,
+            dataset=dataset,
+            revision=revision,
+            steps=steps,
+            batch_size=batch_size,
+            output=output,
+            resume=resume,
+            preset=preset,
+            save_every=save_every,
+            num_workers=num_workers,
+            vlm=vlm,
+            precision=precision,
+            db=db,
+            tracking=tracking,
+        )
+    )
     if result.run_id is None:  # a non-main process of `accelerate launch`
         return
     loss = f"{result.final_loss:.4f}" if result.final_loss is not None else "n/a"
     if result.status == "interrupted":
-        err_console.print(f"interrupted at step {result.step}: checkpoint {result.checkpoint} "
-                          "(continue with --resume)", highlight=False)
+        err_console.print(
+            f"interrupted at step {result.step}: checkpoint {result.checkpoint} (continue with --resume)",
+            highlight=False,
+        )
         raise typer.Exit(130)
-    console.print(f"run {result.run_id}: {result.step} steps, final loss {loss}, checkpoint "
-                  f"{result.checkpoint}", highlight=False)
+    console.print(
+        f"run {result.run_id}: {result.step} steps, final loss {loss}, checkpoint {result.checkpoint}", highlight=False
+    )
 
 
 def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
@@ -79,22 +133,53 @@ def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
     (with the trainable parameters' dtypes), checkpoint."""
     runs = open_store(db, read_only=True).runs()
     if json_out:
-        rows = [{c: getattr(r, c) for c in ("id", "label", "mixer", "seed", "status", "steps",
-                                            "trainable_params", "total_params", "precision", "param_dtypes",
-                                            "dataset", "dataset_revision",
-                                            "checkpoint", "versions", "config", "created_at", "updated_at")}
-                for r in runs]
+        rows = [
+            {
+                c: getattr(r, c)
+                for c in (
+                    "id",
+                    "label",
+                    "mixer",
+                    "seed",
+                    "status",
+                    "steps",
+                    "trainable_params",
+                    "total_params",
+                    "precision",
+                    "param_dtypes",
+                    "dataset",
+                    "dataset_revision",
+                    "checkpoint",
+                    "versions",
+                    "config",
+                    "created_at",
+                    "updated_at",
+                )
+            }
+            for r in runs
+        ]
         console.print_json(json.dumps(rows, default=str))
         return
     from rich.table import Column, Table
 
     from ..training.precision import describe
 
-    table = Table(*(Column(c, no_wrap=True) for c in ("label", "mixer", "seed", "status", "steps", "trainable")),
-                  Column("precision", overflow="fold"), Column("dataset", overflow="fold"),
-                  Column("checkpoint", overflow="fold"))
+    table = Table(
+        *(Column(c, no_wrap=True) for c in ("label", "mixer", "seed", "status", "steps", "trainable")),
+        Column("precision", overflow="fold"),
+        Column("dataset", overflow="fold"),
+        Column("checkpoint", overflow="fold"),
+    )
     for r in runs:
-        table.add_row(r.label, r.mixer or "", str(r.seed), r.status, "" if r.steps is None else str(r.steps),
-                      "" if r.trainable_params is None else f"{r.trainable_params:,}",
-                      describe(r.precision, r.param_dtypes), r.dataset or "", r.checkpoint or "")
+        table.add_row(
+            r.label,
+            r.mixer or "",
+            str(r.seed),
+            r.status,
+            "" if r.steps is None else str(r.steps),
+            "" if r.trainable_params is None else f"{r.trainable_params:,}",
+            describe(r.precision, r.param_dtypes),
+            r.dataset or "",
+            r.checkpoint or "",
+        )
     console.print(table)

@@ -151,9 +151,12 @@ def open_training_data(source: DatasetSource, config, video_backend: str | None 
 
     meta, mapping = check_dataset(source)
     dataset = LeRobotDataset(
-        source.repo_id, root=source.root, revision=source.revision,
+        source.repo_id,
+        root=source.root,
+        revision=source.revision,
         delta_timestamps=delta_timestamps(mapping, config, meta.fps),
-        video_backend=video_backend, return_uint8=True,  # uint8 crosses worker pipes 4x cheaper
+        video_backend=video_backend,
+        return_uint8=True,  # uint8 crosses worker pipes 4x cheaper
     )
     stats = {mapping[k]: v for k, v in (dataset.meta.stats or {}).items() if k in mapping}
     missing = [k for k in (STATE, ACTION) if k not in stats]
@@ -161,8 +164,12 @@ def open_training_data(source: DatasetSource, config, video_backend: str | None 
         raise UserError(f"dataset {source.name} has no normalization statistics for {', '.join(missing)}")
     episodes = dataset.meta.episodes
     return TrainingData(
-        source=source, revision=dataset_revision(source, dataset.meta), dataset=PolicyView(dataset, mapping),
-        stats=stats, episode_from=list(episodes["dataset_from_index"]), episode_to=list(episodes["dataset_to_index"]),
+        source=source,
+        revision=dataset_revision(source, dataset.meta),
+        dataset=PolicyView(dataset, mapping),
+        stats=stats,
+        episode_from=list(episodes["dataset_from_index"]),
+        episode_to=list(episodes["dataset_to_index"]),
     )
 
 

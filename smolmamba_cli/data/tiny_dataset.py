@@ -78,10 +78,15 @@ def record_episodes(seed: int = 0) -> Iterator[list[dict]]:
                     start = state[:3]
                     goal = start + rng.uniform(-0.08, 0.08, size=3)
                 action = _scripted_action(state, goal, closing=t >= FRAMES_PER_EPISODE // 2, rng=rng)
-                frames.append({
-                    IMAGE: _to_uint8_hwc(inputs[IMAGE][0]), IMAGE2: _to_uint8_hwc(inputs[IMAGE2][0]),
-                    STATE: state, ACTION: action, "task": task.language,
-                })
+                frames.append(
+                    {
+                        IMAGE: _to_uint8_hwc(inputs[IMAGE][0]),
+                        IMAGE2: _to_uint8_hwc(inputs[IMAGE2][0]),
+                        STATE: state,
+                        ACTION: action,
+                        "task": task.language,
+                    }
+                )
                 obs = env.step(action)[0]
             yield frames
     finally:
@@ -143,8 +148,9 @@ def write_dataset(root: Path, episodes: Iterable[list[dict]], layout: str = "ler
         for frames in episodes:
             if ds is None:
                 size = tuple(frames[0][IMAGE].shape[:2])
-                ds = LeRobotDataset.create(f"local/{root.name}", fps=FPS, features=features(layout, size),
-                                           root=tmp / "d", use_videos=True)
+                ds = LeRobotDataset.create(
+                    f"local/{root.name}", fps=FPS, features=features(layout, size), root=tmp / "d", use_videos=True
+                )
             for frame in frames:
                 ds.add_frame({**{names[k]: v for k, v in frame.items() if k != "task"}, "task": frame["task"]})
             ds.save_episode()

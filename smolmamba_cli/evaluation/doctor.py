@@ -53,16 +53,18 @@ def check_versions(found: dict[str, str | None] | None = None) -> Check:
     if not bad:
         return Check("versions", "ok", ", ".join(f"{p} {v}" for p, v in stack.PINNED.items()), data)
     parts = [f"{p} {have or 'not installed'} (pinned {want})" for p, (want, have) in bad.items()]
-    return Check("versions", "fail", "; ".join(parts) + ": install the pins with "
-                 "`pip install -c constraints.txt -e .`", data)
+    return Check(
+        "versions", "fail", "; ".join(parts) + ": install the pins with `pip install -c constraints.txt -e .`", data
+    )
 
 
 def probe_backend(backend: str, timeout: float = 60.0) -> str | None:
     """None if MuJoCo renders through `backend` in a fresh process, else the last line of its error."""
     env = {**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend}
     try:
-        r = subprocess.run([sys.executable, "-c", _RENDER_PROBE], env=env, capture_output=True, text=True,
-                           timeout=timeout)
+        r = subprocess.run(
+            [sys.executable, "-c", _RENDER_PROBE], env=env, capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return f"timed out after {timeout:.0f} s"
     if r.returncode == 0:
@@ -77,15 +79,30 @@ def check_rendering(probe=probe_backend) -> Check:
     working = [b for b, e in errors.items() if e is None]
     data = {"selected": chosen, "errors": errors}
     if not working:
-        return Check("rendering", "fail", "no headless rendering: EGL failed ({egl}), OSMesa failed ({osmesa}); "
-                     "install `apt-get install {pk}` (EGL) or `apt-get install {po}` (OSMesa)".format(
-                         pk=GL_PACKAGES["egl"], po=GL_PACKAGES["osmesa"], **errors), data)
+        return Check(
+            "rendering",
+            "fail",
+            "no headless rendering: EGL failed ({egl}), OSMesa failed ({osmesa}); "
+            "install `apt-get install {pk}` (EGL) or `apt-get install {po}` (OSMesa)".format(
+                pk=GL_PACKAGES["egl"], po=GL_PACKAGES["osmesa"], **errors
+            ),
+            data,
+        )
     if chosen in working:
-        return Check("rendering", "ok", f"MUJOCO_GL={chosen} renders"
-                     + ("" if len(working) == len(errors) else f" ({', '.join(set(errors) - set(working))} does not)"),
-                     data)
-    return Check("rendering", "warn", f"MUJOCO_GL={chosen} does not render ({errors.get(chosen, 'unknown backend')}); "
-                 f"set MUJOCO_GL={working[0]} PYOPENGL_PLATFORM={working[0]}", data)
+        return Check(
+            "rendering",
+            "ok",
+            f"MUJOCO_GL={chosen} renders"
+            + ("" if len(working) == len(errors) else f" ({', '.join(set(errors) - set(working))} does not)"),
+            data,
+        )
+    return Check(
+        "rendering",
+        "warn",
+        f"MUJOCO_GL={chosen} does not render ({errors.get(chosen, 'unknown backend')}); "
+        f"set MUJOCO_GL={working[0]} PYOPENGL_PLATFORM={working[0]}",
+        data,
+    )
 
 
 def agentview_depth_rows() -> tuple[float, float]:
@@ -126,14 +143,25 @@ def check_orientation() -> Check:
     top, bottom = agentview_depth_rows()
     data = {"top_depth_m": round(top, 3), "bottom_depth_m": round(bottom, 3)}
     if bottom < top:
-        return Check("orientation", "ok", f"processed agent view upright: table near the camera at the bottom "
-                     f"(depth {bottom:.2f} m bottom vs {top:.2f} m top)", data)
-    return Check("orientation", "fail", f"processed agent view is upside down (depth {bottom:.2f} m at the bottom, "
-                 f"{top:.2f} m at the top): the policy would see images flipped unlike its training data", data)
+        return Check(
+            "orientation",
+            "ok",
+            f"processed agent view upright: table near the camera at the bottom "
+            f"(depth {bottom:.2f} m bottom vs {top:.2f} m top)",
+            data,
+        )
+    return Check(
+        "orientation",
+        "fail",
+        f"processed agent view is upside down (depth {bottom:.2f} m at the bottom, "
+        f"{top:.2f} m at the top): the policy would see images flipped unlike its training data",
+        data,
+    )
 
 
-def check_physics(full: bool, reference=None, tol_mm: float = sim_check.TOL_MM, tol_deg: float = sim_check.TOL_DEG,
-                  progress=None) -> Check:
+def check_physics(
+    full: bool, reference=None, tol_mm: float = sim_check.TOL_MM, tol_deg: float = sim_check.TOL_DEG, progress=None
+) -> Check:
     ref = reference if reference is not None else sim_check.load_reference()[0]
     scenes = sim_check.plan(full)
     measured = sim_check.measure(scenes, progress)
@@ -141,8 +169,9 @@ def check_physics(full: bool, reference=None, tol_mm: float = sim_check.TOL_MM, 
     n = sum(len(ks) for _, ks in scenes)
     data = {"scenes": n, "tol_mm": tol_mm, "tol_deg": tol_deg, "drifts": [dataclasses.asdict(d) for d in drifts]}
     if not drifts:
-        return Check("physics", "ok", f"{n} settled scene(s) match the reference within {tol_mm:g} mm / "
-                     f"{tol_deg:g} deg", data)
+        return Check(
+            "physics", "ok", f"{n} settled scene(s) match the reference within {tol_mm:g} mm / {tol_deg:g} deg", data
+        )
     return Check("physics", "fail", f"{len(drifted_tasks(drifts))} task(s) drift: " + summarize(drifts), data)
 
 
@@ -168,8 +197,14 @@ def summarize(drifts: list[sim_check.Drift]) -> str:
 CHECKS = ("versions", "rendering", "orientation", "physics")
 
 
-def run(full: bool = True, reference=None, tol_mm: float = sim_check.TOL_MM, tol_deg: float = sim_check.TOL_DEG,
-        progress=None, only: tuple[str, ...] = CHECKS) -> dict:
+def run(
+    full: bool = True,
+    reference=None,
+    tol_mm: float = sim_check.TOL_MM,
+    tol_deg: float = sim_check.TOL_DEG,
+    progress=None,
+    only: tuple[str, ...] = CHECKS,
+) -> dict:
     """The checks named in `only`; a JSON-ready report with ok = no check failed. `reference`: a pose
     table's path."""
     unknown = sorted(set(only) - set(CHECKS))
@@ -178,13 +213,21 @@ def run(full: bool = True, reference=None, tol_mm: float = sim_check.TOL_MM, tol
     t0 = time.monotonic()
     ref = sim_check.load_reference(reference or sim_check.REFERENCE_PATH)[0]  # a bad table fails first
     checks, timings = [], {}
-    fns = {"versions": check_versions, "rendering": check_rendering, "orientation": check_orientation,
-           "physics": lambda: check_physics(full, ref, tol_mm, tol_deg, progress)}
+    fns = {
+        "versions": check_versions,
+        "rendering": check_rendering,
+        "orientation": check_orientation,
+        "physics": lambda: check_physics(full, ref, tol_mm, tol_deg, progress),
+    }
     for name in (c for c in CHECKS if c in only):
         fn = fns[name]
         t = time.monotonic()
         checks.append(fn())
         timings[name] = round(time.monotonic() - t, 1)
-    return {"ok": all(c.status != "fail" for c in checks), "mode": "full" if full else "quick",
-            "fingerprint": stack.fingerprint(), "checks": [dataclasses.asdict(c) for c in checks],
-            "seconds": {**timings, "total": round(time.monotonic() - t0, 1)}}
+    return {
+        "ok": all(c.status != "fail" for c in checks),
+        "mode": "full" if full else "quick",
+        "fingerprint": stack.fingerprint(),
+        "checks": [dataclasses.asdict(c) for c in checks],
+        "seconds": {**timings, "total": round(time.monotonic() - t0, 1)},
+    }

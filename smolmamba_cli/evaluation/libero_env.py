@@ -53,10 +53,15 @@ def _libero_env_class():
 
         def __init__(self, task: Task, camera_size: tuple[int, int]):
             super().__init__(
-                task_suite=load_benchmark(task.suite), task_id=task.task_id, task_suite_name=task.suite,
-                camera_name=list(CAMERAS), obs_type="pixels_agent_pos",
-                observation_height=camera_size[0], observation_width=camera_size[1],
-                init_states=False, num_steps_wait=SETTLE_STEPS,
+                task_suite=load_benchmark(task.suite),
+                task_id=task.task_id,
+                task_suite_name=task.suite,
+                camera_name=list(CAMERAS),
+                obs_type="pixels_agent_pos",
+                observation_height=camera_size[0],
+                observation_width=camera_size[1],
+                init_states=False,
+                num_steps_wait=SETTLE_STEPS,
             )
             self.init_states = True  # lerobot's reset() then applies these, see the module docstring
             self._init_states = init_states(task)
@@ -65,8 +70,10 @@ def _libero_env_class():
         def reset_to(self, k: int, seed: int | None = None) -> dict:
             """`seed` seeds the scene: LIBERO places its fixtures at random on every reset."""
             if not 0 <= k < len(self._init_states):
-                raise UserError(f"{self.spec_task.suite} task {self.spec_task.task_id} has "
-                                f"{len(self._init_states)} init states; no init state {k}")
+                raise UserError(
+                    f"{self.spec_task.suite} task {self.spec_task.task_id} has "
+                    f"{len(self._init_states)} init states; no init state {k}"
+                )
             self.init_state_id = k
             return self.reset(seed=seed)[0]
 

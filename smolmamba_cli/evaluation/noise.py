@@ -25,13 +25,15 @@ def scene_seed(noise_seed: int, suite: str, task_id: int, init_state: int) -> in
     return _key_seed(NOISE_SCHEME, "scene", noise_seed, suite, task_id, init_state) % 2**32
 
 
-def chunk_noise(noise_seed: int, suite: str, task_id: int, init_state: int, horizon: int, step: int,
-                shape: tuple[int, ...]):
+def chunk_noise(
+    noise_seed: int, suite: str, task_id: int, init_state: int, horizon: int, step: int, shape: tuple[int, ...]
+):
     """The sampler noise of one episode's policy call number `step` (0-based), a float32 CPU tensor."""
     import torch
 
-    generator = torch.Generator().manual_seed(_key_seed(NOISE_SCHEME, "noise", noise_seed, suite, task_id,
-                                                        init_state, horizon, step))
+    generator = torch.Generator().manual_seed(
+        _key_seed(NOISE_SCHEME, "noise", noise_seed, suite, task_id, init_state, horizon, step)
+    )
     return torch.randn(shape, generator=generator, dtype=torch.float32)
 
 

@@ -36,8 +36,9 @@ def run_identity(ckpt: Path) -> tuple[str, int, dict]:
     return str(info["label"]), int(info["seed"]), info
 
 
-def predict_chunks(policy, preprocessor, postprocessor, dataset, starts: list[int], samples: int, seed: int,
-                   batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+def predict_chunks(
+    policy, preprocessor, postprocessor, dataset, starts: list[int], samples: int, seed: int, batch_size: int
+) -> tuple[np.ndarray, np.ndarray]:
     """(predictions (F, K, H, D), demonstrations (F, H, D)), both in the dataset's action units.
 
     The noise of frame f, sample k is drawn from one generator seeded with `seed`, whatever the batch
@@ -49,12 +50,13 @@ def predict_chunks(policy, preprocessor, postprocessor, dataset, starts: list[in
     from ..training.train import to_policy_batch
 
     cfg = policy.config
-    noise = torch.randn((len(starts), samples, cfg.chunk_size, cfg.max_action_dim),
-                        generator=torch.Generator().manual_seed(seed))
+    noise = torch.randn(
+        (len(starts), samples, cfg.chunk_size, cfg.max_action_dim), generator=torch.Generator().manual_seed(seed)
+    )
     device = next(policy.parameters()).device
     preds, targets = [], []
     for i in range(0, len(starts), batch_size):
-        items = [dataset[j] for j in starts[i:i + batch_size]]
+        items = [dataset[j] for j in starts[i : i + batch_size]]
         targets.append(torch.stack([item[ACTION] for item in items]).numpy())
         inputs = default_collate([{k: v for k, v in item.items() if not k.startswith(ACTION)} for item in items])
         inputs = to_policy_batch(inputs, preprocessor)
@@ -62,16 +64,28 @@ def predict_chunks(policy, preprocessor, postprocessor, dataset, starts: list[in
         with torch.inference_mode():
             for k in range(samples):
                 # predict_action_chunk rewrites the camera entries of its batch: give it a fresh dict.
-                actions = policy.predict_action_chunk(dict(inputs), noise=noise[i:i + batch_size, k].to(device))
+                actions = policy.predict_action_chunk(dict(inputs), noise=noise[i : i + batch_size, k].to(device))
                 chunk.append(postprocessor(actions).float().cpu().numpy())
         preds.append(np.stack(chunk, axis=1))
     return np.concatenate(preds), np.concatenate(targets)
 
 
-def probe_checkpoints(db: str | None, checkpoints: list[str], dataset: str, revision: str | None = None, *,
-                      episodes: str = "all", frames_per_episode: int = 10, samples: int = 4, seed: int = 0,
-                      resamples: int = 10_000, level: float = 0.95, batch_size: int = 8, device: str | None = None,
-                      log: Callable[[str], None] = print) -> Iterator[ProbeResult]:
+def probe_checkpoints(
+    db: str | None,
+    checkpoints: list[str],
+    dataset: str,
+    revision: str | None = None,
+    *,
+    episodes: str = "all",
+    frames_per_episode: int = 10,
+    samples: int = 4,
+    seed: int = 0,
+    resamples: int = 10_000,
+    level: float = 0.95,
+    batch_size: int = 8,
+    device: str | None = None,
+    log: Callable[[str], None] = print,
+) -> Iterator[ProbeResult]:
     """Probe each checkpoint on the selected episodes, replace its run's stored curve for (dataset, split)
     in the database `db`, and yield its curves. Everything that can fail cheaply fails before a model is
     loaded or the database is opened."""
@@ -96,15 +110,18 @@ def probe_checkpoints(db: str | None, checkpoints: list[str], dataset: str, revi
             policy, pre, post, _ = load_pretrained(ckpt, device)
             data = open_training_data(source, policy.config)
             chosen = parse_episodes(split, len(data.episode_from))
-            starts = chunk_starts(data.episode_from, data.episode_to, chosen, frames_per_episode,
-                                  policy.config.chunk_size)
-            log(f"{label} seed {run_seed}: {len(starts)} frames from {len(chosen)} episodes x {samples} samples "
-                f"on {device}")
+            starts = chunk_starts(
+                data.episode_from, data.episode_to, chosen, frames_per_episode, policy.config.chunk_size
+            )
+            log(
+                f"{label} seed {run_seed}: {len(starts)} frames from {len(chosen)} episodes x {samples} samples "
+                f"on {device}"
+            )
             pred, target = predict_chunks(policy, pre, post, data.dataset, starts, samples, seed, batch_size)
             curves = position_curves(frame_errors(pred, target), resamples=resamples, level=level, seed=seed)
             run = store.find_run(label, run_seed) or store.ensure_run(
-                label, run_seed, mixer=mixer_name(info.get("mixer", policy.config.temporal_mixer)),
-                checkpoint=str(ckpt))
+                label, run_seed, mixer=mixer_name(info.get("mixer", policy.config.temporal_mixer)), checkpoint=str(ckpt)
+            )
             store.replace_probe(run.id, name, split, curve_rows(curves, samples, seed))
             del policy  # free the device before the next checkpoint
             yield ProbeResult(label, run_seed, curves)

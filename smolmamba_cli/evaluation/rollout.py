@@ -46,8 +46,8 @@ class ChunkPolicy:
         with torch.inference_mode():
             for i in range(len(noise)):
                 # Per-env entries (tensors, the task strings) are sliced; scalars such as next.reward are shared.
-                one = {k: v[i:i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
-                chunk = self.policy.predict_action_chunk(self.preprocessor(one), noise=noise[i:i + 1].to(device))
+                one = {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
+                chunk = self.policy.predict_action_chunk(self.preprocessor(one), noise=noise[i : i + 1].to(device))
                 rows.append(self.postprocessor(chunk).float().cpu().numpy())
         return np.concatenate(rows)
 
@@ -110,9 +110,21 @@ def run_trials(
                 ep.env.close()
             except Exception:
                 pass
-        res = RolloutRecord(model, seed, task.suite, task.task_id, horizon, ep.trial, success, task_name=task.name,
-                            init_state=ep.trial, steps=ep.steps, policy_calls=ep.calls, wall_seconds=round(ep.wall, 3),
-                            error=None if error is None else error_message(error))
+        res = RolloutRecord(
+            model,
+            seed,
+            task.suite,
+            task.task_id,
+            horizon,
+            ep.trial,
+            success,
+            task_name=task.name,
+            init_state=ep.trial,
+            steps=ep.steps,
+            policy_calls=ep.calls,
+            wall_seconds=round(ep.wall, 3),
+            error=None if error is None else error_message(error),
+        )
         results[ep.trial] = res
         if on_done is not None:
             on_done(res)
@@ -136,8 +148,12 @@ def run_trials(
     while live:
         t0 = time.perf_counter()
         batch = policy_inputs([ep.obs for ep in live], task.language)
-        noise = torch.stack([chunk_noise(noise_seed, task.suite, task.task_id, ep.trial, horizon, ep.calls,
-                                    policy.noise_shape) for ep in live])
+        noise = torch.stack(
+            [
+                chunk_noise(noise_seed, task.suite, task.task_id, ep.trial, horizon, ep.calls, policy.noise_shape)
+                for ep in live
+            ]
+        )
         t1 = time.perf_counter()
         chunk = policy(batch, noise)
         t2 = time.perf_counter()

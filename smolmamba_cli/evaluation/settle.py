@@ -42,8 +42,9 @@ class PhysicsEnv:
         bench_task = _task_record(task)
         bddl = os.path.join(get_libero_path("bddl_files"), bench_task.problem_folder, bench_task.bddl_file)
         # Same arguments as lerobot's OffScreenRenderEnv, minus the renderer.
-        self._env = ControlEnv(bddl_file_name=bddl, control_freq=20, hard_reset=True,
-                               has_offscreen_renderer=False, use_camera_obs=False)
+        self._env = ControlEnv(
+            bddl_file_name=bddl, control_freq=20, hard_reset=True, has_offscreen_renderer=False, use_camera_obs=False
+        )
         self._states = init_states(task)
         self.task = task
 

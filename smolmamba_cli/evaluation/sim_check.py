@@ -43,8 +43,9 @@ class Drift:
     deg: float | None
 
 
-def measure(scenes: Iterable[tuple[Task, list[int]]],
-            progress: Callable[[Task, int, int], None] | None = None) -> Scenes:
+def measure(
+    scenes: Iterable[tuple[Task, list[int]]], progress: Callable[[Task, int, int], None] | None = None
+) -> Scenes:
     """Settle each task's init states in one physics-only env per task; poses by suite/task/init state."""
     out: Scenes = {}
     for task, ks in scenes:
@@ -90,23 +91,39 @@ def compare(reference: Scenes, measured: Scenes, tol_mm: float = TOL_MM, tol_deg
 
 def to_json(scenes: Scenes) -> dict:
     # Micrometres and 1e-6 of a quaternion: far below the tolerance, and a table that diffs well.
-    return {suite: {str(t): {str(k): {body: [round(v, 6) for v in (*p.pos, *p.quat)]
-                                      for body, p in sorted(poses.items())}
-                             for k, poses in sorted(states.items())}
-                    for t, states in sorted(tasks.items())}
-            for suite, tasks in scenes.items()}
+    return {
+        suite: {
+            str(t): {
+                str(k): {body: [round(v, 6) for v in (*p.pos, *p.quat)] for body, p in sorted(poses.items())}
+                for k, poses in sorted(states.items())
+            }
+            for t, states in sorted(tasks.items())
+        }
+        for suite, tasks in scenes.items()
+    }
 
 
 def from_json(doc: dict) -> Scenes:
-    return {suite: {int(t): {int(k): {body: Pose(tuple(v[:3]), tuple(v[3:])) for body, v in poses.items()}
-                             for k, poses in states.items()}
-                    for t, states in tasks.items()}
-            for suite, tasks in doc.items()}
+    return {
+        suite: {
+            int(t): {
+                int(k): {body: Pose(tuple(v[:3]), tuple(v[3:])) for body, v in poses.items()}
+                for k, poses in states.items()
+            }
+            for t, states in tasks.items()
+        }
+        for suite, tasks in doc.items()
+    }
 
 
 def reference_document(scenes: Scenes, stack: dict[str, str]) -> dict:
-    return {"format": REFERENCE_FORMAT, "stack": stack, "settle_steps": SETTLE_STEPS,
-            "scene_seed": "sha256('suite/task/init_state')[:4], little-endian", "scenes": to_json(scenes)}
+    return {
+        "format": REFERENCE_FORMAT,
+        "stack": stack,
+        "settle_steps": SETTLE_STEPS,
+        "scene_seed": "sha256('suite/task/init_state')[:4], little-endian",
+        "scenes": to_json(scenes),
+    }
 
 
 def load_reference(path: Path = REFERENCE_PATH) -> tuple[Scenes, dict]:

@@ -31,13 +31,16 @@ class Verdict:
 
 def fingerprint(reference: Path, tol_mm: float, tol_deg: float) -> str:
     ref_hash = hashlib.sha256(Path(reference).read_bytes()).hexdigest()
-    blob = json.dumps({"stack": stack.versions(), "reference": ref_hash, "tol": [tol_mm, tol_deg],
-                       "scenes": sim_check.QUICK_SCENES}, sort_keys=True).encode()
+    blob = json.dumps(
+        {"stack": stack.versions(), "reference": ref_hash, "tol": [tol_mm, tol_deg], "scenes": sim_check.QUICK_SCENES},
+        sort_keys=True,
+    ).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def quick_verdict(reference: Path | None = None, tol_mm: float = sim_check.TOL_MM,
-                  tol_deg: float = sim_check.TOL_DEG, notify=None) -> Verdict:
+def quick_verdict(
+    reference: Path | None = None, tol_mm: float = sim_check.TOL_MM, tol_deg: float = sim_check.TOL_DEG, notify=None
+) -> Verdict:
     """The quick physics check's verdict for this stack (default reference: the shipped table): from the
     cache, or measured and cached; `notify(message)` is told before a measurement."""
     from .doctor import summarize
@@ -69,7 +72,9 @@ def gate(allow_drift: bool, reference: Path | None = None, notify=None) -> str:
     if v.ok:
         return PASS
     if not allow_drift:
-        raise UserError(f"the simulator moves LIBERO's objects away from the reference scenes: {v.summary}. "
-                        "Install the pinned stack (pip install -c constraints.txt -e .; see `smva doctor`), "
-                        "or pass --allow-sim-drift to evaluate anyway (recorded with the results)")
+        raise UserError(
+            f"the simulator moves LIBERO's objects away from the reference scenes: {v.summary}. "
+            "Install the pinned stack (pip install -c constraints.txt -e .; see `smva doctor`), "
+            "or pass --allow-sim-drift to evaluate anyway (recorded with the results)"
+        )
     return f"{DRIFT_ALLOWED}: {v.summary}"

@@ -22,8 +22,11 @@ def versions() -> dict[str, str | None]:
     """The protocol's package versions (evaluation.protocol.PACKAGES), plus the Python and machine."""
     from .protocol import package_versions
 
-    return {**package_versions(), "python": platform.python_version(),
-            "machine": f"{platform.system()}-{platform.machine()}"}
+    return {
+        **package_versions(),
+        "python": platform.python_version(),
+        "machine": f"{platform.system()}-{platform.machine()}",
+    }
 
 
 def mismatches(found: dict[str, str | None]) -> dict[str, tuple[str, str | None]]:

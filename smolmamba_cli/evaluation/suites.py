@@ -71,11 +71,11 @@ def classify(name: str) -> tuple[str | None, str | None, str | None]:
     base = next((b for b in sorted(BASE_SUITES, key=len, reverse=True) if name.startswith(b + "_")), None)
     if base is None:
         return None, None, None
-    suffix = name[len(base) + 1:]
+    suffix = name[len(base) + 1 :]
     if suffix in FAMILIES:
         return base, suffix, None
     if suffix.startswith("with_"):
-        return base, "with", suffix[len("with_"):]
+        return base, "with", suffix[len("with_") :]
     return base, None, None
 
 
@@ -107,8 +107,11 @@ def lerobot_max_steps() -> dict[str, int]:
 
     source = Path(find_spec("lerobot").origin).parent / "envs" / "libero.py"
     for node in ast.parse(source.read_text(encoding="utf-8")).body:
-        target = node.target if isinstance(node, ast.AnnAssign) else (node.targets[0] if isinstance(node, ast.Assign)
-                                                                      else None)
+        target = (
+            node.target
+            if isinstance(node, ast.AnnAssign)
+            else (node.targets[0] if isinstance(node, ast.Assign) else None)
+        )
         if isinstance(target, ast.Name) and target.id == "TASK_SUITE_MAX_STEPS":
             return ast.literal_eval(node.value)
     raise RuntimeError(f"TASK_SUITE_MAX_STEPS not found in {source}")
@@ -172,9 +175,17 @@ def _tasks(ids: list[int], n: int) -> str:
 
 def suite_json(info: SuiteInfo) -> dict:
     """A suite's row of `smva suites --json`: init_states is the fewest over its tasks."""
-    return {"name": info.name, "base": info.base, "family": info.family, "variant": info.variant,
-            "tasks": info.n_tasks, "init_states": info.min_init_states, "max_steps": info.max_steps,
-            "usable": info.usable, "problem": info.problem}
+    return {
+        "name": info.name,
+        "base": info.base,
+        "family": info.family,
+        "variant": info.variant,
+        "tasks": info.n_tasks,
+        "init_states": info.min_init_states,
+        "max_steps": info.max_steps,
+        "usable": info.usable,
+        "problem": info.problem,
+    }
 
 
 def _order(info: SuiteInfo) -> tuple:
@@ -261,7 +272,7 @@ def _bddl_block(text: str, key: str) -> str | None:
     for end in range(start, len(text)):
         depth += {"(": 1, ")": -1}.get(text[end], 0)
         if depth == 0:
-            return " ".join(text[start + len(key) + 1:end].split())
+            return " ".join(text[start + len(key) + 1 : end].split())
     return None
 
 
@@ -280,8 +291,11 @@ def _task_keys(suite: str, task_id: int) -> tuple[str, str | None, str | None]:
     """(registry instruction, BDDL instruction, BDDL goal) of a task, instructions lower-cased."""
     text = _bddl(suite, task_id)[1]
     language = _bddl_language(text)
-    return (load_benchmark(suite).get_task(task_id).language.lower(), language and language.lower(),
-            _bddl_block(text, ":goal"))
+    return (
+        load_benchmark(suite).get_task(task_id).language.lower(),
+        language and language.lower(),
+        _bddl_block(text, ":goal"),
+    )
 
 
 @functools.cache
@@ -321,7 +335,24 @@ def instruction(suite: str, task_id: int) -> str:
     return load_benchmark(suite).get_task(task_id).language
 
 
-__all__ = ["BASE_SUITES", "FAMILIES", "GROUP_PREFIX", "INSTRUCTION_FAMILIES", "SuiteInfo", "all_suites",
-           "base_task_map", "check_suite", "classify", "groups", "instruction", "known_suite", "lerobot_max_steps",
-           "load_benchmark", "max_steps", "parse_suites", "registry_names", "suite_info",
-           "suite_json"]
+__all__ = [
+    "BASE_SUITES",
+    "FAMILIES",
+    "GROUP_PREFIX",
+    "INSTRUCTION_FAMILIES",
+    "SuiteInfo",
+    "all_suites",
+    "base_task_map",
+    "check_suite",
+    "classify",
+    "groups",
+    "instruction",
+    "known_suite",
+    "lerobot_max_steps",
+    "load_benchmark",
+    "max_steps",
+    "parse_suites",
+    "registry_names",
+    "suite_info",
+    "suite_json",
+]

@@ -48,7 +48,7 @@ def plan(n_checkpoints: int, tasks: Sequence[Task], horizons: Sequence[int], tri
 
 def shard(jobs: Sequence[Job], index: int, count: int) -> list[Job]:
     """The I-th of N disjoint parts of the grid (1-based), whole jobs each."""
-    return list(jobs[index - 1::count])
+    return list(jobs[index - 1 :: count])
 
 
 def pending(job: Job, done: set[tuple]) -> Job | None:
@@ -90,9 +90,15 @@ class _Settings:
     device: str | None
 
 
-def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: list[int] | None,
-            horizons: Sequence[int], trials: int, max_steps: int | None,
-            workers: int = 1) -> tuple[list[Checkpoint], list[Task]]:
+def prepare(
+    checkpoints: Sequence[str | Path],
+    suites: Sequence[str],
+    task_ids: list[int] | None,
+    horizons: Sequence[int],
+    trials: int,
+    max_steps: int | None,
+    workers: int = 1,
+) -> tuple[list[Checkpoint], list[Task]]:
     """Check every input (checkpoints, tasks, horizons vs chunk sizes, trials) before anything is written."""
     from ..experts.checkpoints import inspect_checkpoint
 
@@ -117,8 +123,10 @@ def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: 
         raise ParamError("trials", f"must be at least 1, got {trials}")
     for t in tasks:
         if trials > len(init_states(t)):
-            raise UserError(f"{t.suite} task {t.task_id} has {len(init_states(t))} init states, "
-                            f"fewer than {trials} trials (trial k starts from init state k)")
+            raise UserError(
+                f"{t.suite} task {t.task_id} has {len(init_states(t))} init states, "
+                f"fewer than {trials} trials (trial k starts from init state k)"
+            )
     if max_steps is not None and max_steps < 1:
         raise ParamError("max_steps", f"must be at least 1, got {max_steps}")
     if max_steps is None:
@@ -128,13 +136,27 @@ def prepare(checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: 
     return ckpts, tasks
 
 
-def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], task_ids: list[int] | None,
-              horizons: Sequence[int], trials: int = 10, max_steps: int | None = None, *,
-              noise_seed: int = 0, allow_protocol_change: bool = False, sim_check: str = NOT_CHECKED,
-              shard_spec: tuple[int, int] = (1, 1), workers: int = 1, retry_errors: bool = False,
-              video_dir: str | Path | None = None, device: str | None = None, env_pool: EnvPool | None = None,
-              on_start: Callable[[SweepSummary, list[Checkpoint]], None] | None = None,
-              on_rollout: Callable[[RolloutRecord, bool], None] | None = None) -> SweepSummary:
+def run_sweep(
+    store,
+    checkpoints: Sequence[str | Path],
+    suites: Sequence[str],
+    task_ids: list[int] | None,
+    horizons: Sequence[int],
+    trials: int = 10,
+    max_steps: int | None = None,
+    *,
+    noise_seed: int = 0,
+    allow_protocol_change: bool = False,
+    sim_check: str = NOT_CHECKED,
+    shard_spec: tuple[int, int] = (1, 1),
+    workers: int = 1,
+    retry_errors: bool = False,
+    video_dir: str | Path | None = None,
+    device: str | None = None,
+    env_pool: EnvPool | None = None,
+    on_start: Callable[[SweepSummary, list[Checkpoint]], None] | None = None,
+    on_rollout: Callable[[RolloutRecord, bool], None] | None = None,
+) -> SweepSummary:
     """Run what is not stored yet of the grid (or of one shard of it) and return what happened.
 
     `max_steps` None means the suite's default; `device` None means CUDA when available. `noise_seed`
@@ -160,8 +182,17 @@ def run_sweep(store, checkpoints: Sequence[str | Path], suites: Sequence[str], t
         on_start(summary, ckpts)
     if video_dir is not None:
         Path(video_dir).mkdir(parents=True, exist_ok=True)
-    settings = _Settings(store.url, tuple(ckpts), tuple(run_ids), tuple(protocol_ids), max_steps, noise_seed,
-                         retry_errors, Path(video_dir) if video_dir is not None else None, device)
+    settings = _Settings(
+        store.url,
+        tuple(ckpts),
+        tuple(run_ids),
+        tuple(protocol_ids),
+        max_steps,
+        noise_seed,
+        retry_errors,
+        Path(video_dir) if video_dir is not None else None,
+        device,
+    )
 
     def report(record: RolloutRecord, stored: bool) -> None:
         summary.add(record, stored)
@@ -194,8 +225,10 @@ def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequenc
         for pid in sorted(store.run_protocols(run.id)):
             diff = describe_differences(stored[pid], fields)
             if diff:
-                raise UserError(f"{ckpt.label} seed {ckpt.seed} has rollouts under protocol {pid} and this sweep's "
-                                f"differs in {diff}: pass --allow-protocol-change to add rollouts under it anyway")
+                raise UserError(
+                    f"{ckpt.label} seed {ckpt.seed} has rollouts under protocol {pid} and this sweep's "
+                    f"differs in {diff}: pass --allow-protocol-change to add rollouts under it anyway"
+                )
 
 
 def _ensure_run(store, ckpt: Checkpoint) -> int:
@@ -238,13 +271,30 @@ class _Runner:
         max_steps = self.s.max_steps or suite_max_steps(task.suite)
         for horizon, trials in job.trials:
             envs = self.pool.get(task, ckpt.camera_size, len(trials))
-            videos = None if self.s.video_dir is None else {
-                k: VideoWriter(self.s.video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k,
-                                                             horizon)) for k in trials}
+            videos = (
+                None
+                if self.s.video_dir is None
+                else {
+                    k: VideoWriter(
+                        self.s.video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k, horizon)
+                    )
+                    for k in trials
+                }
+            )
             try:
-                run_trials(envs, policy, task, trials, horizon, max_steps, noise_seed=self.s.noise_seed,
-                           model=ckpt.label, seed=ckpt.seed, videos=videos,
-                           on_done=lambda r: self.store_record(job, r))
+                run_trials(
+                    envs,
+                    policy,
+                    task,
+                    trials,
+                    horizon,
+                    max_steps,
+                    noise_seed=self.s.noise_seed,
+                    model=ckpt.label,
+                    seed=ckpt.seed,
+                    videos=videos,
+                    on_done=lambda r: self.store_record(job, r),
+                )
             finally:  # interrupted: drop the unfinished videos (finished ones are already in place)
                 for v in (videos or {}).values():
                     v.abort()
@@ -267,8 +317,7 @@ def _run_in_processes(settings: _Settings, jobs: list[Job], workers: int, report
         job_q.put(job)
     for _ in range(workers):
         job_q.put(None)
-    procs = [ctx.Process(target=_worker, args=(settings, workers, job_q, event_q), daemon=True)
-             for _ in range(workers)]
+    procs = [ctx.Process(target=_worker, args=(settings, workers, job_q, event_q), daemon=True) for _ in range(workers)]
     for p in procs:
         p.start()
     try:

@@ -52,4 +52,3 @@ class VideoWriter:
             self._container.close()
             self._container = None
         self._tmp.unlink(missing_ok=True)
-

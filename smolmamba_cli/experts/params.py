@@ -29,7 +29,6 @@ def reduction(b0: int, m1: int) -> float:
     return 100.0 * (m1 - b0) / b0 if b0 else 0.0
 
 
-
 def param_counts(policy) -> dict:
     """Trainable and total parameters of a policy, overall and per component.
 
@@ -79,8 +78,11 @@ def param_counts(policy) -> dict:
             rest_tr += p.numel() if p.requires_grad else 0
     if rest_tot:
         comps["other"] = {"trainable": rest_tr, "total": rest_tot}
-    ordered = {k: comps[k] for k in ("vlm", "self_attn", "mamba", "cross_attn", "expert_norm", "projections", "other")
-               if k in comps}
+    ordered = {
+        k: comps[k]
+        for k in ("vlm", "self_attn", "mamba", "cross_attn", "expert_norm", "projections", "other")
+        if k in comps
+    }
     return {
         "trainable": sum(p.numel() for p in policy.parameters() if p.requires_grad),
         "total": sum(p.numel() for p in policy.parameters()),

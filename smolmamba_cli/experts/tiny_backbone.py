@@ -186,9 +186,7 @@ def _write(target: Path, spec: dict) -> None:
     config = SmolVLMConfig(text_config=text, vision_config=spec.pop("vision_config"), **spec)
 
     edge = {"longest_edge": proc["image_longest_edge"]}
-    image_processor = SmolVLMImageProcessor(
-        size=edge, max_image_size=edge, do_image_splitting=False, do_resize=True
-    )
+    image_processor = SmolVLMImageProcessor(size=edge, max_image_size=edge, do_image_splitting=False, do_resize=True)
     video_processor = SmolVLMVideoProcessor(size=edge, max_image_size=edge, do_image_splitting=False)
     processor = SmolVLMProcessor(
         image_processor=image_processor,

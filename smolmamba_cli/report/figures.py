@@ -35,8 +35,16 @@ def _draw(ax, cells: dict[str, dict[int, CellStats]], models: list[str], pair: t
             low, high = sorted((base[h].mean, cand[h].mean))
             ax.vlines(h, low, high, colors="0.4", linestyles=":", linewidth=1)
             gap = f"{cand[h].mean - base[h].mean:+.1f}".replace("-", "−")  # a typographic minus
-            ax.annotate(gap, (h, high), xytext=(0, 8), textcoords="offset points", ha="center", fontsize=9,
-                        color="0.2", bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
+            ax.annotate(
+                gap,
+                (h, high),
+                xytext=(0, 8),
+                textcoords="offset points",
+                ha="center",
+                fontsize=9,
+                color="0.2",
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+            )
     horizons = sorted({h for m in models for h in cells.get(m, {})})
     ax.set_xticks(horizons)
     ax.set_xticklabels([f"N={h}" for h in horizons])
@@ -54,8 +62,7 @@ def plot_overall(summary: Summary, path: Path, pair: tuple[str, str] | None = No
     fig = Figure(figsize=(6, 4.2), layout="constrained")
     ax = fig.subplots()
     _draw(ax, summary.overall, summary.models, pair)
-    ax.set_title(f"Mean success rate over {scope(summary)}\nbands: ±1 std over seeds{_gap_note(pair)}",
-                 fontsize=10)
+    ax.set_title(f"Mean success rate over {scope(summary)}\nbands: ±1 std over seeds{_gap_note(pair)}", fontsize=10)
     ax.set_xlabel("execution horizon N (actions executed per chunk)")
     ax.set_ylabel("success rate (%)")
     ax.legend(loc="lower left")
@@ -71,7 +78,7 @@ def plot_suites(summary: Summary, path: Path, pair: tuple[str, str] | None = Non
     for ax, suite in zip(axes.flat, suites):
         _draw(ax, summary.suites[suite], summary.models, pair)
         ax.set_title(SUITE_LABELS.get(suite, suite))
-    for ax in axes.flat[len(suites):]:
+    for ax in axes.flat[len(suites) :]:
         ax.set_visible(False)
     for ax in axes[:, 0]:
         ax.set_ylabel("success rate (%)")

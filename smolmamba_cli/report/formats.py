@@ -17,8 +17,27 @@ from ..analysis.stats import CellStats, Summary
 from ..errors import UserError
 
 FORMATS = ("json", "csv", "latex")
-CSV_FIELDS = ("table", "suite", "model", "horizon", "mean", "std", "seeds", "ci_low", "ci_high", "n_tasks",
-              "task_id", "seed", "successes", "trials", "b", "c", "n_pairs", "p", "p_holm")
+CSV_FIELDS = (
+    "table",
+    "suite",
+    "model",
+    "horizon",
+    "mean",
+    "std",
+    "seeds",
+    "ci_low",
+    "ci_high",
+    "n_tasks",
+    "task_id",
+    "seed",
+    "successes",
+    "trials",
+    "b",
+    "c",
+    "n_pairs",
+    "p",
+    "p_holm",
+)
 
 
 def _cell_json(cells: dict[int, CellStats]) -> dict:
@@ -41,11 +60,15 @@ def to_json(summary: Summary) -> dict:
     if summary.mcnemar is not None:
         out["mcnemar"] = {str(h): dataclasses.asdict(m) for h, m in summary.mcnemar.items()}
     if summary.mcnemar_by_suite is not None:
-        out["mcnemar_by_suite"] = {s: {str(h): dataclasses.asdict(m) for h, m in by_h.items()}
-                                   for s, by_h in summary.mcnemar_by_suite.items()}
-    out["pooled"] = {"suites": {s: {m: _rates_json(cells) for m, cells in models.items()}
-                                for s, models in summary.pooled_suites.items()},
-                     "overall": {m: _rates_json(cells) for m, cells in summary.pooled_overall.items()}}
+        out["mcnemar_by_suite"] = {
+            s: {str(h): dataclasses.asdict(m) for h, m in by_h.items()} for s, by_h in summary.mcnemar_by_suite.items()
+        }
+    out["pooled"] = {
+        "suites": {
+            s: {m: _rates_json(cells) for m, cells in models.items()} for s, models in summary.pooled_suites.items()
+        },
+        "overall": {m: _rates_json(cells) for m, cells in summary.pooled_overall.items()},
+    }
     if summary.per_task is not None:
         out["per_task"] = _per_task_json(summary)
     out["methods"] = summary.methods()
@@ -93,35 +116,81 @@ def csv_rows(summary: Summary) -> list[dict]:
     rows = []
     for suite, models in summary.suites.items():
         for model, cells in models.items():
-            rows += [{"table": "suite", "suite": suite, "model": model, "horizon": h, "mean": c.mean, "std": c.std,
-                      "seeds": c.seeds} for h, c in cells.items()]
+            rows += [
+                {
+                    "table": "suite",
+                    "suite": suite,
+                    "model": model,
+                    "horizon": h,
+                    "mean": c.mean,
+                    "std": c.std,
+                    "seeds": c.seeds,
+                }
+                for h, c in cells.items()
+            ]
     for model, cells in summary.overall.items():
-        rows += [{"table": "overall", "model": model, "horizon": h, "mean": c.mean, "std": c.std, "seeds": c.seeds}
-                 for h, c in cells.items()]
+        rows += [
+            {"table": "overall", "model": model, "horizon": h, "mean": c.mean, "std": c.std, "seeds": c.seeds}
+            for h, c in cells.items()
+        ]
     if summary.paired is not None:
         name = f"{summary.pair[1]}-{summary.pair[0]}"
-        rows += [{"table": "paired", "model": name, "horizon": h, "mean": p.diff, "ci_low": p.ci_low,
-                  "ci_high": p.ci_high, "n_tasks": p.n_tasks} for h, p in summary.paired.items()]
+        rows += [
+            {
+                "table": "paired",
+                "model": name,
+                "horizon": h,
+                "mean": p.diff,
+                "ci_low": p.ci_low,
+                "ci_high": p.ci_high,
+                "n_tasks": p.n_tasks,
+            }
+            for h, p in summary.paired.items()
+        ]
     rows += [{"table": "drop", "model": m, "mean": d} for m, d in summary.drop.items()]
     if summary.pair is not None:
         name = f"{summary.pair[1]}-{summary.pair[0]}"
-        rows += [{"table": "interaction", "model": name, "horizon": f"{a}-{b}", "mean": it.diff, "ci_low": it.ci_low,
-                  "ci_high": it.ci_high, "n_tasks": it.n_tasks, "p": it.p}
-                 for (a, b), it in (summary.interaction or {}).items()]
+        rows += [
+            {
+                "table": "interaction",
+                "model": name,
+                "horizon": f"{a}-{b}",
+                "mean": it.diff,
+                "ci_low": it.ci_low,
+                "ci_high": it.ci_high,
+                "n_tasks": it.n_tasks,
+                "p": it.p,
+            }
+            for (a, b), it in (summary.interaction or {}).items()
+        ]
         tests = [("", h, m) for h, m in summary.mcnemar.items()]
         tests += [(s, h, m) for s, by_h in (summary.mcnemar_by_suite or {}).items() for h, m in by_h.items()]
-        rows += [{"table": "mcnemar", "suite": s, "model": name, "horizon": h, **dataclasses.asdict(m)}
-                 for s, h, m in tests]
+        rows += [
+            {"table": "mcnemar", "suite": s, "model": name, "horizon": h, **dataclasses.asdict(m)} for s, h, m in tests
+        ]
 
     def rate(table: str, p: Proportion, **key) -> dict:
-        return {"table": table, **key, "mean": p.rate, "ci_low": p.low, "ci_high": p.high, "successes": p.successes,
-                "trials": p.trials}
+        return {
+            "table": table,
+            **key,
+            "mean": p.rate,
+            "ci_low": p.low,
+            "ci_high": p.high,
+            "successes": p.successes,
+            "trials": p.trials,
+        }
 
     for suite, models in summary.pooled_suites.items():
-        rows += [rate("pooled_suite", p, suite=suite, model=m, horizon=h) for m, cells in models.items()
-                 for h, p in cells.items()]
-    rows += [rate("pooled_overall", p, model=m, horizon=h) for m, cells in summary.pooled_overall.items()
-             for h, p in cells.items()]
+        rows += [
+            rate("pooled_suite", p, suite=suite, model=m, horizon=h)
+            for m, cells in models.items()
+            for h, p in cells.items()
+        ]
+    rows += [
+        rate("pooled_overall", p, model=m, horizon=h)
+        for m, cells in summary.pooled_overall.items()
+        for h, p in cells.items()
+    ]
     for (model, suite, task, h), p in (summary.per_task or {}).items():
         rows.append(rate("per_task", p, suite=suite, model=model, task_id=task, horizon=h))
     for (model, seed, suite, task, h), p in (summary.per_task_seed or {}).items():

@@ -74,8 +74,9 @@ def _frame(ax, tasks: list[Task], xlabels: list[str], blocks) -> None:
         spine.set_visible(False)
 
 
-def plot_per_task(summary: Summary, names: dict[Task, str], path: str | Path,
-                  pair: tuple[str, str] | None = None) -> Path:
+def plot_per_task(
+    summary: Summary, names: dict[Task, str], path: str | Path, pair: tuple[str, str] | None = None
+) -> Path:
     tasks = task_order(summary)
     grid, columns = success_matrix(summary, tasks)
     blocks = _suite_bounds(tasks)
@@ -112,7 +113,15 @@ def plot_per_task(summary: Summary, names: dict[Task, str], path: str | Path,
         fig.colorbar(im, ax=last, location="bottom", shrink=0.9, aspect=15, pad=0.01)
     # Suite names on the right, centred on their block of rows.
     for suite, first, end in blocks:
-        last.annotate(SUITE_LABELS.get(suite, suite), xy=(1.02, (first + end) / 2), xycoords=("axes fraction", "data"),
-                      rotation=-90, va="center", ha="left", fontsize=9, fontweight="bold")
+        last.annotate(
+            SUITE_LABELS.get(suite, suite),
+            xy=(1.02, (first + end) / 2),
+            xycoords=("axes fraction", "data"),
+            rotation=-90,
+            va="center",
+            ha="left",
+            fontsize=9,
+            fontweight="bold",
+        )
     fig.suptitle("LIBERO success per task", fontsize=11)
     return save_figure(fig, path, DPI)

@@ -41,24 +41,36 @@ def table_html(table: Table) -> str:
     """A table of report.tables: header groups as a first header row (colspan), a <tbody> per section."""
     head = []
     if table.groups:
-        row = "".join(f'<th class="group" colspan="{g.span}">{escape(plain(g.label)) if g.label else ""}</th>'
-                      for g in table.groups)
+        row = "".join(
+            f'<th class="group" colspan="{g.span}">{escape(plain(g.label)) if g.label else ""}</th>'
+            for g in table.groups
+        )
         head.append(f"<tr>{row}</tr>")
     head.append("<tr>" + "".join(_cell(c.label, "th", c.numeric) for c in table.columns) + "</tr>")
-    bodies = ["<tbody>" + "".join(
-        "<tr>" + "".join(_cell(v, "td", col.numeric) for v, col in zip(row, table.columns, strict=True)) + "</tr>"
-        for row in section) + "</tbody>" for section in table.sections]
+    bodies = [
+        "<tbody>"
+        + "".join(
+            "<tr>" + "".join(_cell(v, "td", col.numeric) for v, col in zip(row, table.columns, strict=True)) + "</tr>"
+            for row in section
+        )
+        + "</tbody>"
+        for section in table.sections
+    ]
     notes = "".join(f'<p class="note">{escape(n)}</p>' for n in [table.caption, *table.notes])
-    return (f'<table id="table-{escape(table.name)}"><caption>{escape(table.title)}</caption>'
-            f"<thead>{''.join(head)}</thead>{''.join(bodies)}</table>{notes}")
+    return (
+        f'<table id="table-{escape(table.name)}"><caption>{escape(table.title)}</caption>'
+        f"<thead>{''.join(head)}</thead>{''.join(bodies)}</table>{notes}"
+    )
 
 
 def _listing(listing: Listing) -> str:
     head = "".join(f"<th>{escape(c)}</th>" for c in listing.columns)
     rows = "".join("<tr>" + "".join(f"<td>{escape(v)}</td>" for v in row) + "</tr>" for row in listing.rows)
     empty = "" if listing.rows else '<p class="note">none recorded</p>'
-    return (f'<table class="listing"><caption>{escape(listing.title)}</caption><thead><tr>{head}</tr></thead>'
-            f"<tbody>{rows}</tbody></table>{empty}")
+    return (
+        f'<table class="listing"><caption>{escape(listing.title)}</caption><thead><tr>{head}</tr></thead>'
+        f"<tbody>{rows}</tbody></table>{empty}"
+    )
 
 
 def _image(path: Path, alt: str) -> str:
@@ -83,8 +95,10 @@ def _block(kind: str, value, out: Path) -> str:
         case "command":
             return _command(value)
         case "figure":
-            return (f"<figure><figcaption>{escape(value.title)}</figcaption>{_image(out / value.file, value.title)}"
-                    f"{_command(value.command)}</figure>")
+            return (
+                f"<figure><figcaption>{escape(value.title)}</figcaption>{_image(out / value.file, value.title)}"
+                f"{_command(value.command)}</figure>"
+            )
         case "listing":
             return _listing(value)
     raise ValueError(f"unknown block {kind!r}")
@@ -93,6 +107,8 @@ def _block(kind: str, value, out: Path) -> str:
 def render(report: Report, out: Path) -> str:
     """The page; the figures' PNGs are read from `out`, where page.build wrote them."""
     body = "\n".join(_block(kind, value, out) for kind, value in blocks(report))
-    return ('<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-            '<meta name="viewport" content="width=device-width, initial-scale=1">'
-            f"<title>{escape(report.title)}</title><style>{STYLE}</style></head>\n<body>\n{body}\n</body></html>\n")
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">'
+        f"<title>{escape(report.title)}</title><style>{STYLE}</style></head>\n<body>\n{body}\n</body></html>\n"
+    )

@@ -11,8 +11,18 @@ from ..analysis.stats import Summary
 from .tables import Count, DiffOf, Drop, Horizon, Mean, MeanStd, PValue, Rate, Signed, Table, Text, summary_tables
 
 MISSING = "--"
-_SPECIALS = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-             "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+_SPECIALS = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
 
 
 def escape(text: str) -> str:
@@ -82,8 +92,15 @@ def render_table(table: Table) -> str:
     env = "table*" if table.wide else "table"
     caption = f"{prose(table.title)} {prose(table.description)}." + "".join(f" {prose(n)}" for n in table.notes)
     spec = "".join("c" if c.numeric else "l" for c in table.columns)
-    lines = [f"\\begin{{{env}}}[t]", r"\centering", f"\\caption{{{caption}}}", f"\\label{{tab:{table.name}}}",
-             f"\\begin{{tabular}}{{{spec}}}", r"\toprule", *_header(table)]
+    lines = [
+        f"\\begin{{{env}}}[t]",
+        r"\centering",
+        f"\\caption{{{caption}}}",
+        f"\\label{{tab:{table.name}}}",
+        f"\\begin{{tabular}}{{{spec}}}",
+        r"\toprule",
+        *_header(table),
+    ]
     for section in table.sections:
         lines += [r"\midrule", *(_row([cell(c) for c in row]) for row in section)]
     lines += [r"\bottomrule", r"\end{tabular}", f"\\end{{{env}}}"]

@@ -42,8 +42,14 @@ def _listing(listing: Listing) -> str:
     if not listing.rows:
         return f"**{escape(listing.title)}**: none recorded\n"
     rows = [[escape(v) for v in row] for row in listing.rows]
-    return "\n".join([f"**{escape(listing.title)}**", "",
-                      *_grid([escape(c) for c in listing.columns], rows, [False] * len(listing.columns)), ""])
+    return "\n".join(
+        [
+            f"**{escape(listing.title)}**",
+            "",
+            *_grid([escape(c) for c in listing.columns], rows, [False] * len(listing.columns)),
+            "",
+        ]
+    )
 
 
 def _command(cmd: str) -> str:

@@ -68,14 +68,17 @@ def blocks(report: Report) -> list[tuple[str, object]]:
 
     Kinds: title, meta, note, heading, warning (str); table (tables.Table); command (str); figure
     (Figure); listing (Listing)."""
-    out: list[tuple[str, object]] = [("title", report.title),
-                                     ("meta", f"From {report.source}, {report.generated}.")]
+    out: list[tuple[str, object]] = [("title", report.title), ("meta", f"From {report.source}, {report.generated}.")]
     out += [("note", n) for n in report.notes]
     if report.warnings:
         out += [("heading", "Warnings"), *(("warning", w) for w in report.warnings)]
-    out += [("heading", "Tables"), *(("table", t) for t in report.tables),
-            ("note", "Reproduce (terminal; the LaTeX of the paper below):"),
-            ("command", report.tables_command), ("command", report.latex_command)]
+    out += [
+        ("heading", "Tables"),
+        *(("table", t) for t in report.tables),
+        ("note", "Reproduce (terminal; the LaTeX of the paper below):"),
+        ("command", report.tables_command),
+        ("command", report.latex_command),
+    ]
     out += [("heading", "Figures"), *(("figure", f) for f in report.figures)]
     out += [("heading", "Provenance"), *(("listing", x) for x in report.provenance)]
     return out
@@ -99,23 +102,45 @@ def _protocols(store, counts: dict[int, int]) -> Listing:
         if not counts.get(p.id):
             continue
         if p.fingerprint == "unknown":
-            rows.append([str(p.id), f"{counts[p.id]:,}", "not recorded (rollouts from before protocols were kept)",
-                         "", "", ""])
+            rows.append(
+                [str(p.id), f"{counts[p.id]:,}", "not recorded (rollouts from before protocols were kept)", "", "", ""]
+            )
             continue
         steps = ", ".join(f"{s} {n}" for s, n in sorted((p.max_steps or {}).items()))
-        rows.append([str(p.id), f"{counts[p.id]:,}", _versions(p.versions), steps or "",
-                     f"{p.camera_size or '?'} px, {p.policy_dtype or '?'}, {p.precision or '?'}",
-                     f"{p.noise_scheme or '?'} (seed {p.noise_seed})" if p.noise_scheme else ""])
-    return Listing("Evaluation protocols of the rollouts",
-                   ["id", "rollouts", "versions", "step limits", "camera, dtype, precision", "noise"], rows)
+        rows.append(
+            [
+                str(p.id),
+                f"{counts[p.id]:,}",
+                _versions(p.versions),
+                steps or "",
+                f"{p.camera_size or '?'} px, {p.policy_dtype or '?'}, {p.precision or '?'}",
+                f"{p.noise_scheme or '?'} (seed {p.noise_seed})" if p.noise_scheme else "",
+            ]
+        )
+    return Listing(
+        "Evaluation protocols of the rollouts",
+        ["id", "rollouts", "versions", "step limits", "camera, dtype, precision", "noise"],
+        rows,
+    )
 
 
 def _runs(runs) -> Listing:
-    rows = [[r.label, str(r.seed), r.mixer or "", r.status, "" if r.steps is None else f"{r.steps:,}",
-             "" if r.trainable_params is None else f"{r.trainable_params:,}", r.dataset or "", _versions(r.versions)]
-            for r in runs]
-    return Listing("Runs (training)", ["model", "seed", "mixer", "status", "steps", "trainable", "dataset",
-                                       "versions"], rows)
+    rows = [
+        [
+            r.label,
+            str(r.seed),
+            r.mixer or "",
+            r.status,
+            "" if r.steps is None else f"{r.steps:,}",
+            "" if r.trainable_params is None else f"{r.trainable_params:,}",
+            r.dataset or "",
+            _versions(r.versions),
+        ]
+        for r in runs
+    ]
+    return Listing(
+        "Runs (training)", ["model", "seed", "mixer", "status", "steps", "trainable", "dataset", "versions"], rows
+    )
 
 
 def _output_dir(checkpoint: str | None) -> Path | None:
@@ -140,8 +165,11 @@ def _loss_figure(runs, out: Path) -> Figure | None:
     smooth = 50 if longest >= 500 else 0  # a paper-length run is noisy; a short one shows every step
     name = "training_loss.png"
     plot_loss_curves([d for _, d in logged], out / name, labels=[n for n, _ in logged], smooth=smooth)
-    return Figure(name, "Training loss", _cmd("smva", "plot", "--loss", ",".join(str(d) for _, d in logged),
-                                             "--smooth", smooth, "--out", out))
+    return Figure(
+        name,
+        "Training loss",
+        _cmd("smva", "plot", "--loss", ",".join(str(d) for _, d in logged), "--smooth", smooth, "--out", out),
+    )
 
 
 def _probe_figures(store, runs, models: list[str] | None, out: Path, db: str) -> list[Figure]:
@@ -159,9 +187,30 @@ def _probe_figures(store, runs, models: list[str] | None, out: Path, db: str) ->
         models = sorted({(r.model, r.seed) for r in recs})
         ckpts = ",".join(checkpoints.get(m) or f"<checkpoint of {m[0]} seed {m[1]}>" for m in models)
         first = recs[0]
-        figures.append(Figure(name, title, _cmd(
-            "smva", "probe", "--db", db, "--checkpoints", ckpts, "--dataset", dataset, "--episodes", split,
-            "--samples", first.samples, "--seed", first.probe_seed, "--plot", out / name)))
+        figures.append(
+            Figure(
+                name,
+                title,
+                _cmd(
+                    "smva",
+                    "probe",
+                    "--db",
+                    db,
+                    "--checkpoints",
+                    ckpts,
+                    "--dataset",
+                    dataset,
+                    "--episodes",
+                    split,
+                    "--samples",
+                    first.samples,
+                    "--seed",
+                    first.probe_seed,
+                    "--plot",
+                    out / name,
+                ),
+            )
+        )
     return figures
 
 
@@ -190,31 +239,53 @@ def build(opts: ReportOptions, out: Path) -> Report:
             raise UserError(f"cannot create {out}: {exc.strerror}") from None
         present = {r.model for r in records}
         pair = (opts.baseline, opts.candidate) if {opts.baseline, opts.candidate} <= present else None
-        summary = summarize(records, models=opts.models, pair=pair, resamples=opts.resamples, level=opts.level,
-                            seed=opts.seed)
+        summary = summarize(
+            records, models=opts.models, pair=pair, resamples=opts.resamples, level=opts.level, seed=opts.seed
+        )
         sel = _selection(opts, db)
         pair_args = ["--paired", "--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
-        stats_args = ["smva", "stats", *sel, *pair_args, "--resamples", opts.resamples, "--ci", opts.level,
-                      "--seed", opts.seed]
+        stats_args = [
+            "smva",
+            "stats",
+            *sel,
+            *pair_args,
+            "--resamples",
+            opts.resamples,
+            "--ci",
+            opts.level,
+            "--seed",
+            opts.seed,
+        ]
         plot_pair = ["--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
         plot_cmd = _cmd("smva", "plot", *sel, *plot_pair, "--per-task", "--out", out)
         success_figures.write_figures(summary, out, pair)
         plot_per_task(summary, store.task_names(), out / PER_TASK_FILE, pair)
-        figs = [Figure(success_figures.OVERALL_FILE, "Success rate vs execution horizon", plot_cmd),
-                Figure(success_figures.SUITES_FILE, "Success rate vs execution horizon, per suite", plot_cmd),
-                Figure(PER_TASK_FILE, "Success per task", plot_cmd)]
+        figs = [
+            Figure(success_figures.OVERALL_FILE, "Success rate vs execution horizon", plot_cmd),
+            Figure(success_figures.SUITES_FILE, "Success rate vs execution horizon, per suite", plot_cmd),
+            Figure(PER_TASK_FILE, "Success per task", plot_cmd),
+        ]
         loss = _loss_figure(runs, out)
         figs += ([loss] if loss else []) + _probe_figures(store, runs, opts.models, out, db)
         counts = Counter(r.protocol_id for r in records)  # the protocols of the reported rollouts only
         notes = []
         if pair is None:
-            notes.append(f"No paired comparison: {opts.baseline} and {opts.candidate} are not both in the data "
-                         f"(models: {', '.join(summary.models)}); pass --baseline/--candidate.")
+            notes.append(
+                f"No paired comparison: {opts.baseline} and {opts.candidate} are not both in the data "
+                f"(models: {', '.join(summary.models)}); pass --baseline/--candidate."
+            )
         return Report(
-            title=opts.title, source=db, generated=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-            tables=paper_tables(summary), tables_command=_cmd(*stats_args),
-            latex_command=_cmd(*stats_args, "--format", "latex", "--out", "tables.tex"), figures=figs,
-            warnings=list(summary.warnings), provenance=[_protocols(store, counts), _runs(runs)], notes=notes)
+            title=opts.title,
+            source=db,
+            generated=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            tables=paper_tables(summary),
+            tables_command=_cmd(*stats_args),
+            latex_command=_cmd(*stats_args, "--format", "latex", "--out", "tables.tex"),
+            figures=figs,
+            warnings=list(summary.warnings),
+            provenance=[_protocols(store, counts), _runs(runs)],
+            notes=notes,
+        )
     finally:
         store.close()
 

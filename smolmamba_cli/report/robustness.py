@@ -21,8 +21,11 @@ def _cells(d: Drop | None) -> list:
 
 
 def _section(label: str, by_model: dict, diffs: dict | None, rob: Robustness) -> list[list]:
-    rows = [[Text(label), Text(m), *(c for h in rob.horizons for c in _cells(by_model.get(m, {}).get(h)))]
-            for m in rob.models if m in by_model]
+    rows = [
+        [Text(label), Text(m), *(c for h in rob.horizons for c in _cells(by_model.get(m, {}).get(h)))]
+        for m in rob.models
+        if m in by_model
+    ]
     if diffs:
         base, cand = rob.pair
         row = [Text(label), Text(f"{cand}-{base}")]
@@ -42,20 +45,32 @@ def robustness_table(rob: Robustness) -> Table:
         columns += [Column(Text("rate")), Column(Text("base")), Column(Text(f"drop [{rob.level:.0%} CI]"))]
         groups.append(Group(Horizon(h), 3, rule=True))
     sections = [_section(s, rob.drops.get(s, {}), rob.diffs.get(s), rob) for s in rob.suites]
-    sections += [_section(f"family {f}", by_model, rob.diffs.get(f"family:{f}"), rob)
-                 for f, by_model in rob.families.items()]
-    notes = ["Each perturbed task is paired with the base-suite task it perturbs (same task file name, else the "
-             "same BDDL instruction, else the same BDDL goal); rates are over those pairs, each task averaged "
-             "over seeds.",
-             f"Drop: base minus perturbed success in points, with a {rob.level:.0%} percentile bootstrap CI over "
-             "the pairs; a family row pools the pairs of its suites."]
+    sections += [
+        _section(f"family {f}", by_model, rob.diffs.get(f"family:{f}"), rob) for f, by_model in rob.families.items()
+    ]
+    notes = [
+        "Each perturbed task is paired with the base-suite task it perturbs (same task file name, else the "
+        "same BDDL instruction, else the same BDDL goal); rates are over those pairs, each task averaged "
+        "over seeds.",
+        f"Drop: base minus perturbed success in points, with a {rob.level:.0%} percentile bootstrap CI over "
+        "the pairs; a family row pools the pairs of its suites.",
+    ]
     if rob.pair is not None:
-        notes.append(f"{rob.pair[1]}-{rob.pair[0]}: difference of the drops over the pairs both models ran "
-                     "(negative: the candidate loses less).")
-    return Table(name="robustness", title="Success under LIBERO-PRO perturbations (%)",
-                 caption="rate: perturbed; base: the same tasks unperturbed; drop = base - rate",
-                 description="per perturbed suite, model and execution horizon", columns=columns,
-                 sections=[s for s in sections if s], groups=groups, notes=notes, wide=True)
+        notes.append(
+            f"{rob.pair[1]}-{rob.pair[0]}: difference of the drops over the pairs both models ran "
+            "(negative: the candidate loses less)."
+        )
+    return Table(
+        name="robustness",
+        title="Success under LIBERO-PRO perturbations (%)",
+        caption="rate: perturbed; base: the same tasks unperturbed; drop = base - rate",
+        description="per perturbed suite, model and execution horizon",
+        columns=columns,
+        sections=[s for s in sections if s],
+        groups=groups,
+        notes=notes,
+        wide=True,
+    )
 
 
 def plot_robustness(rob: Robustness, path: Path) -> Path:
@@ -76,8 +91,9 @@ def plot_robustness(rob: Robustness, path: Path) -> Path:
                 continue
             x = np.array([rob.horizons.index(h) for h in hs]) + offsets[i]
             y = np.array([cells[h].drop for h in hs])
-            err = np.array([[cells[h].drop - cells[h].ci_low for h in hs],
-                            [cells[h].ci_high - cells[h].drop for h in hs]])
+            err = np.array(
+                [[cells[h].drop - cells[h].ci_low for h in hs], [cells[h].ci_high - cells[h].drop for h in hs]]
+            )
             ax.errorbar(x, y, yerr=err, marker="o", capsize=3, color=colors[i % len(colors)], label=m)
         ax.axhline(0, color="0.5", linewidth=0.8)
         ax.set_xticks(range(len(rob.horizons)))

@@ -230,8 +230,10 @@ def horizon_table(summary: Summary) -> Table:
         columns.append(Column(DiffOf(cand, base, summary.level)))
         n_tasks = max(p.n_tasks for p in paired.values())
         seeds = " and each model's seeds" if summary.bootstrap == "tasks+seeds" else ""
-        notes.append(f"The last column gives the mean per-task difference with a {summary.level:.0%} bootstrap "
-                     f"confidence interval over the {n_tasks} tasks{seeds} ({resampling(summary)}).")
+        notes.append(
+            f"The last column gives the mean per-task difference with a {summary.level:.0%} bootstrap "
+            f"confidence interval over the {n_tasks} tasks{seeds} ({resampling(summary)})."
+        )
     rows = []
     for h in summary.horizons:
         row = [Horizon(h), *_compared([summary.overall[m].get(h) for m in models])]
@@ -243,17 +245,23 @@ def horizon_table(summary: Summary) -> Table:
     if len(summary.horizons) > 1:
         drops = [summary.drop.get(m) for m in models]
         least = _best(drops, min)
-        row = [Drop(summary.horizons[0], summary.horizons[-1]),
-               *(None if d is None else Mean(d, d == least) for d in drops)]
+        row = [
+            Drop(summary.horizons[0], summary.horizons[-1]),
+            *(None if d is None else Mean(d, d == least) for d in drops),
+        ]
         if paired is not None:
             both = base in summary.drop and cand in summary.drop
             row.append(Signed(summary.drop[cand] - summary.drop[base]) if both else None)
         sections.append([row])
-    return Table(name="horizon", title=f"Mean success rate (%) over {scope(summary)}",
-                 caption=f"mean ± std over {_seeds(summary, '-')} (ddof=0)",
-                 description="as a function of execution horizon, mean ± standard deviation across "
-                             + _seeds(summary, "–"),
-                 columns=columns, sections=sections, notes=notes)
+    return Table(
+        name="horizon",
+        title=f"Mean success rate (%) over {scope(summary)}",
+        caption=f"mean ± std over {_seeds(summary, '-')} (ddof=0)",
+        description="as a function of execution horizon, mean ± standard deviation across " + _seeds(summary, "–"),
+        columns=columns,
+        sections=sections,
+        notes=notes,
+    )
 
 
 def suite_table(summary: Summary) -> Table:
@@ -286,10 +294,17 @@ def suite_table(summary: Summary) -> Table:
         average += _means([summary.overall[m].get(h) for m in models])
     if pair is not None:
         average.append(gap(summary.overall))
-    return Table(name="grid", title="Per-suite success rate (%)",
-                 caption=f"mean ± std over {_seeds(summary, '-')} (ddof=0)",
-                 description="across execution horizons, mean ± standard deviation over " + _seeds(summary, "–"),
-                 columns=columns, sections=[rows, [average]], groups=groups, notes=notes, wide=True)
+    return Table(
+        name="grid",
+        title="Per-suite success rate (%)",
+        caption=f"mean ± std over {_seeds(summary, '-')} (ddof=0)",
+        description="across execution horizons, mean ± standard deviation over " + _seeds(summary, "–"),
+        columns=columns,
+        sections=[rows, [average]],
+        groups=groups,
+        notes=notes,
+        wide=True,
+    )
 
 
 def paper_tables(summary: Summary) -> list[Table]:
@@ -314,47 +329,102 @@ def comparison_table(summary: Summary) -> Table:
     """Candidate vs baseline: per horizon the bootstrap difference and McNemar's test on matched trials with
     Holm's adjustment; then the interaction (the difference of drops) with its permutation p."""
     base, cand = summary.pair
-    columns = [Column(Text("Comparison"), numeric=False), Column(DiffOf(cand, base, summary.level)),
-               Column(Text("b")), Column(Text("c")), Column(Text("pairs")), Column(Text("p")), Column(Text("p Holm"))]
+    columns = [
+        Column(Text("Comparison"), numeric=False),
+        Column(DiffOf(cand, base, summary.level)),
+        Column(Text("b")),
+        Column(Text("c")),
+        Column(Text("pairs")),
+        Column(Text("p")),
+        Column(Text("p Holm")),
+    ]
     rows = []
     for h in summary.horizons:
         d, m = summary.paired.get(h), (summary.mcnemar or {}).get(h)
         tests = [None] * 5 if m is None else [Count(m.b), Count(m.c), Count(m.n_pairs), PValue(m.p), PValue(m.p_holm)]
         rows.append([Horizon(h), None if d is None else Signed(d.diff, (d.ci_low, d.ci_high)), *tests])
     sections = [rows]
-    notes = [(f"Differences: mean per-task {cand} minus {base}, {BOOTSTRAP_NAMES[summary.bootstrap]} "
-              f"({resampling(summary)})."),
-             (f"b: trials {base} succeeded and {cand} failed, c: the reverse, over trial pairs matched by seed index "
-              f"(the i-th seed of each), suite, task and trial; p: exact McNemar test, Holm-adjusted over the "
-              f"{len(summary.mcnemar or {})} horizons.")]
+    notes = [
+        (
+            f"Differences: mean per-task {cand} minus {base}, {BOOTSTRAP_NAMES[summary.bootstrap]} "
+            f"({resampling(summary)})."
+        ),
+        (
+            f"b: trials {base} succeeded and {cand} failed, c: the reverse, over trial pairs matched by seed index "
+            f"(the i-th seed of each), suite, task and trial; p: exact McNemar test, Holm-adjusted over the "
+            f"{len(summary.mcnemar or {})} horizons."
+        ),
+    ]
     for (a, b), it in (summary.interaction or {}).items():
         sections.append([[Drop(a, b), Signed(it.diff, (it.ci_low, it.ci_high)), None, None, None, PValue(it.p), None]])
         flips = f"all {it.permutations:,} sign patterns" if it.exact else f"{it.permutations:,} random sign flips"
-        notes.append(f"Drop row: {cand}'s drop from N={a} to N={b} minus {base}'s over {it.n_tasks} tasks "
-                     f"(negative: {cand} drops less); p: sign-flip permutation test over tasks, {flips}.")
-    return Table(name="tests", title=f"Paired comparison, {cand} vs {base}", caption=" ".join(notes),
-                 description=f"per horizon and for the drop, {summary.level:.0%} confidence intervals",
-                 columns=columns, sections=sections, notes=notes)
+        notes.append(
+            f"Drop row: {cand}'s drop from N={a} to N={b} minus {base}'s over {it.n_tasks} tasks "
+            f"(negative: {cand} drops less); p: sign-flip permutation test over tasks, {flips}."
+        )
+    return Table(
+        name="tests",
+        title=f"Paired comparison, {cand} vs {base}",
+        caption=" ".join(notes),
+        description=f"per horizon and for the drop, {summary.level:.0%} confidence intervals",
+        columns=columns,
+        sections=sections,
+        notes=notes,
+    )
 
 
 def suite_comparison_table(summary: Summary) -> Table:
     """McNemar per suite and horizon, Holm-adjusted over all of them (--by-suite)."""
     base, cand = summary.pair
-    columns = [Column(Text("Suite"), numeric=False), Column(Text("Horizon"), numeric=False), Column(Text("b")),
-               Column(Text("c")), Column(Text("pairs")), Column(Text("p")), Column(Text("p Holm"))]
-    sections = [[[Text(SUITE_LABELS.get(suite, suite)), Horizon(h), Count(m.b), Count(m.c), Count(m.n_pairs),
-                  PValue(m.p), PValue(m.p_holm)] for h, m in by_h.items()]
-                for suite, by_h in summary.mcnemar_by_suite.items()]
+    columns = [
+        Column(Text("Suite"), numeric=False),
+        Column(Text("Horizon"), numeric=False),
+        Column(Text("b")),
+        Column(Text("c")),
+        Column(Text("pairs")),
+        Column(Text("p")),
+        Column(Text("p Holm")),
+    ]
+    sections = [
+        [
+            [
+                Text(SUITE_LABELS.get(suite, suite)),
+                Horizon(h),
+                Count(m.b),
+                Count(m.c),
+                Count(m.n_pairs),
+                PValue(m.p),
+                PValue(m.p_holm),
+            ]
+            for h, m in by_h.items()
+        ]
+        for suite, by_h in summary.mcnemar_by_suite.items()
+    ]
     n = sum(map(len, summary.mcnemar_by_suite.values()))
-    note = (f"Exact McNemar test of {cand} vs {base} on matched trial pairs per suite; b: {base} succeeded and "
-            f"{cand} failed, c: the reverse; Holm-adjusted over the {n} suite and horizon tests.")
-    return Table(name="suitetests", title=f"Paired trials per suite, {cand} vs {base}", caption=note,
-                 description="McNemar's exact test per suite and horizon", columns=columns, sections=sections,
-                 notes=[note])
+    note = (
+        f"Exact McNemar test of {cand} vs {base} on matched trial pairs per suite; b: {base} succeeded and "
+        f"{cand} failed, c: the reverse; Holm-adjusted over the {n} suite and horizon tests."
+    )
+    return Table(
+        name="suitetests",
+        title=f"Paired trials per suite, {cand} vs {base}",
+        caption=note,
+        description="McNemar's exact test per suite and horizon",
+        columns=columns,
+        sections=sections,
+        notes=[note],
+    )
 
 
-def _rate_grid(summary: Summary, name: str, title: str, description: str, note: str,
-               rows: list[tuple[Text, dict[str, dict[int, Proportion]]]], sections: list[int]) -> Table:
+def _rate_grid(
+    summary: Summary,
+    name: str,
+    title: str,
+    description: str,
+    note: str,
+    rows: list[tuple[Text, dict[str, dict[int, Proportion]]]],
+    sections: list[int],
+) -> Table:
     """Rows of rates with intervals, a column per horizon and model; `sections` are the row counts."""
     models, horizons = summary.models, summary.horizons
     columns = [Column(Text(""), numeric=False), *(Column(Text(m)) for _ in horizons for m in models)]
@@ -363,26 +433,42 @@ def _rate_grid(summary: Summary, name: str, title: str, description: str, note: 
     for label, by_model in rows:
         row = [label]
         for h in horizons:
-            row += [None if h not in by_model.get(m, {}) else
-                    Rate(by_model[m][h].rate, by_model[m][h].low, by_model[m][h].high) for m in models]
+            row += [
+                None
+                if h not in by_model.get(m, {})
+                else Rate(by_model[m][h].rate, by_model[m][h].low, by_model[m][h].high)
+                for m in models
+            ]
         cells.append(row)
     split, start = [], 0
     for n in sections:
-        split.append(cells[start:start + n])
+        split.append(cells[start : start + n])
         start += n
-    return Table(name=name, title=f"{title} with {_interval_name(summary)} intervals", caption=note,
-                 description=description, columns=columns, sections=split, groups=groups, notes=[note], wide=True)
+    return Table(
+        name=name,
+        title=f"{title} with {_interval_name(summary)} intervals",
+        caption=note,
+        description=description,
+        columns=columns,
+        sections=split,
+        groups=groups,
+        notes=[note],
+        wide=True,
+    )
 
 
 def pooled_table(summary: Summary) -> Table:
     """Every cell's trials pooled over its tasks and seeds, with the rate's interval."""
     rows = [(Text(SUITE_LABELS.get(s, s)), cells) for s, cells in summary.pooled_suites.items()]
     rows.append((Text("All tasks"), summary.pooled_overall))
-    note = ("Successes over all trials of a cell's tasks and seeds; the interval treats those trials as independent "
-            "draws of one rate, so it is a floor on the cell's uncertainty (the spread over tasks and seeds is not in "
-            "it).")
-    return _rate_grid(summary, "pooled", "Pooled success rate (%)", "per suite, model and horizon", note, rows,
-                      [len(rows) - 1, 1])
+    note = (
+        "Successes over all trials of a cell's tasks and seeds; the interval treats those trials as independent "
+        "draws of one rate, so it is a floor on the cell's uncertainty (the spread over tasks and seeds is not in "
+        "it)."
+    )
+    return _rate_grid(
+        summary, "pooled", "Pooled success rate (%)", "per suite, model and horizon", note, rows, [len(rows) - 1, 1]
+    )
 
 
 def per_task_table(summary: Summary) -> Table:
@@ -395,8 +481,7 @@ def per_task_table(summary: Summary) -> Table:
     rows = [(Text(f"{SUITE_LABELS.get(s, s)} {t}"), grid[(s, t)]) for s, t in keys]
     sizes = [sum(k[0] == s for k in keys) for s in dict.fromkeys(k[0] for k in keys)]
     note = "Each task's successes over its trials of every seed."
-    return _rate_grid(summary, "pertask", "Per-task success rate (%)", "per task, model and horizon", note, rows,
-                      sizes)
+    return _rate_grid(summary, "pertask", "Per-task success rate (%)", "per task, model and horizon", note, rows, sizes)
 
 
 def summary_tables(summary: Summary) -> list[Table]:
@@ -417,14 +502,20 @@ def summary_tables(summary: Summary) -> list[Table]:
 
 def components_table(c, contrast: str, source: str) -> Table:
     """The variance components (analysis.power.Components) of `contrast`, e.g. 'M1−B0 at N=50'."""
-    rows = [[Text("between tasks (true difference)"), Mean(c.between_tasks), Mean(c.between_tasks ** 0.5)]]
+    rows = [[Text("between tasks (true difference)"), Mean(c.between_tasks), Mean(c.between_tasks**0.5)]]
     parts = (("between seeds", c.seed), ("seed × task", c.seed_task), ("within trials, per trial", c.within))
     for label, part in parts:
-        rows += [[Text(f"{label}, {m}"), Mean(v), Mean(v ** 0.5)] for m, v in part.items()]
+        rows += [[Text(f"{label}, {m}"), Mean(v), Mean(v**0.5)] for m, v in part.items()]
     notes = [f"{source}; the estimate there: {contrast} = {c.estimate:+.1f} points.", *c.notes]
-    return Table(name="components", title=f"Variance components of {contrast} (points²)", caption=" ".join(notes),
-                 description="", notes=notes, sections=[rows],
-                 columns=[Column(Text("Component"), numeric=False), Column(Text("variance")), Column(Text("sd"))])
+    return Table(
+        name="components",
+        title=f"Variance components of {contrast} (points²)",
+        caption=" ".join(notes),
+        description="",
+        notes=notes,
+        sections=[rows],
+        columns=[Column(Text("Component"), numeric=False), Column(Text("variance")), Column(Text("sd"))],
+    )
 
 
 def design_table(rows: list, contrast: str, level: float, bootstrap: str, effect: float | None) -> Table:
@@ -432,19 +523,40 @@ def design_table(rows: list, contrast: str, level: float, bootstrap: str, effect
     columns = [Column(Text(n)) for n in ("tasks", "seeds", "trials/task", "rollouts/model/N", f"{level:.0%} CI ±")]
     if effect is not None:
         columns.append(Column(Text(f"power @ {effect:+.1f} (%)")))
-    cells = [[Count(d.tasks), Count(d.seeds), Count(d.trials), Count(d.rollouts), PlusMinus(d.half_width),
-              *([] if d.power is None else [Mean(100 * d.power)])] for d in rows]
+    cells = [
+        [
+            Count(d.tasks),
+            Count(d.seeds),
+            Count(d.trials),
+            Count(d.rollouts),
+            PlusMinus(d.half_width),
+            *([] if d.power is None else [Mean(100 * d.power)]),
+        ]
+        for d in rows
+    ]
     scope = "tasks and training seeds" if bootstrap == "tasks+seeds" else "tasks (these trained seeds)"
-    note = (f"Normal approximation of the CI on {contrast}, generalising over {scope}"
-            + ("" if effect is None else f"; power of a two-sided test at {1 - level:.0%}") + ".")
-    return Table(name="design", title=f"Designs for {contrast}", caption=note, description="", notes=[note],
-                 columns=columns, sections=[cells])
+    note = (
+        f"Normal approximation of the CI on {contrast}, generalising over {scope}"
+        + ("" if effect is None else f"; power of a two-sided test at {1 - level:.0%}")
+        + "."
+    )
+    return Table(
+        name="design",
+        title=f"Designs for {contrast}",
+        caption=note,
+        description="",
+        notes=[note],
+        columns=columns,
+        sections=[cells],
+    )
 
 
 def plan_tables(plan) -> list[Table]:
     """The tables of `smva power` (an analysis.power.Plan)."""
-    tables = [components_table(plan.components, plan.contrast, plan.source),
-              design_table(plan.designs, plan.contrast, plan.level, plan.bootstrap, plan.effect)]
+    tables = [
+        components_table(plan.components, plan.contrast, plan.source),
+        design_table(plan.designs, plan.contrast, plan.level, plan.bootstrap, plan.effect),
+    ]
     if plan.needed is not None:
         tables.append(needed_table(plan.needed, plan.target, plan.design))
     return tables
@@ -453,10 +565,27 @@ def plan_tables(plan) -> list[Table]:
 def needed_table(needed: list, target: float, design: tuple[int, int, int]) -> Table:
     """The smallest value of each factor (analysis.power.Needed) for a half-width <= target."""
     fixed = dict(zip(("tasks", "seeds", "trials"), design))
-    rows = [[Text(n.factor), Text("unreachable" if n.value is None else str(n.value)), PlusMinus(n.floor),
-             Text(", ".join(f"{k} {v}" for k, v in fixed.items() if k != n.factor))] for n in needed]
+    rows = [
+        [
+            Text(n.factor),
+            Text("unreachable" if n.value is None else str(n.value)),
+            PlusMinus(n.floor),
+            Text(", ".join(f"{k} {v}" for k, v in fixed.items() if k != n.factor)),
+        ]
+        for n in needed
+    ]
     note = "floor: the half-width as that factor alone grows without bound."
-    return Table(name="needed", title=f"Needed for a CI half-width of ±{target:.1f}", caption=note, description="",
-                 notes=[note], sections=[rows],
-                 columns=[Column(Text("factor"), numeric=False), Column(Text("needed")), Column(Text("floor")),
-                          Column(Text("others fixed at"), numeric=False)])
+    return Table(
+        name="needed",
+        title=f"Needed for a CI half-width of ±{target:.1f}",
+        caption=note,
+        description="",
+        notes=[note],
+        sections=[rows],
+        columns=[
+            Column(Text("factor"), numeric=False),
+            Column(Text("needed")),
+            Column(Text("floor")),
+            Column(Text("others fixed at"), numeric=False),
+        ],
+    )

@@ -139,8 +139,9 @@ def import_csv(store: Store, path: str | Path) -> int:
     records = read_records(path, protocols)
     clash = sorted(records[key] for key in store.existing_keys(records))
     if clash:
-        raise ImportErrors(str(path), [f"line {line}: {_fmt_key(rec.key)} is already in the database"
-                                       for line, rec in clash])
+        raise ImportErrors(
+            str(path), [f"line {line}: {_fmt_key(rec.key)} is already in the database" for line, rec in clash]
+        )
     return store.add_records((rec for _, rec in records.values()), protocols=protocols)
 
 
@@ -183,9 +184,15 @@ def write_parquet(records: list[RolloutRecord], path: str | Path, protocols: Pro
 
     int_type = pa.int64()
     types = {name: int_type for name in INT_FIELDS} | {
-        "model": pa.string(), "suite": pa.string(), "task_name": pa.string(), "error": pa.string(),
-        "success": pa.bool_(), "wall_seconds": pa.float64(), "created_at": pa.timestamp("us", tz="UTC"),
-        "protocol": pa.string()}
+        "model": pa.string(),
+        "suite": pa.string(),
+        "task_name": pa.string(),
+        "error": pa.string(),
+        "success": pa.bool_(),
+        "wall_seconds": pa.float64(),
+        "created_at": pa.timestamp("us", tz="UTC"),
+        "protocol": pa.string(),
+    }
     schema = pa.schema([(name, types[name]) for name in EXPORT_FIELDS])
     columns = {name: [getattr(r, name) for r in records] for name in RECORD_FIELDS}
     columns["protocol"] = [_protocol_text(r, protocols or {}) for r in records]
@@ -196,8 +203,9 @@ def write_parquet(records: list[RolloutRecord], path: str | Path, protocols: Pro
 EXPORT_FORMATS = ("csv", "jsonl", "parquet")
 
 
-def export_records(records: list[RolloutRecord], fmt: str, out: str | Path | None,
-                   protocols: Protocols | None = None) -> int:
+def export_records(
+    records: list[RolloutRecord], fmt: str, out: str | Path | None, protocols: Protocols | None = None
+) -> int:
     """Write records (with their protocols' fields) in a format to a file (atomically) or, for text
     formats, to stdout."""
     import sys

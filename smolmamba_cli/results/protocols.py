@@ -11,8 +11,17 @@ import hashlib
 import json
 
 # The fields that define a protocol, in display order (columns of the `protocols` table).
-PROTOCOL_FIELDS = ("versions", "max_steps", "settle_steps", "camera_size", "policy_dtype", "precision",
-                   "noise_scheme", "noise_seed", "sim_check")
+PROTOCOL_FIELDS = (
+    "versions",
+    "max_steps",
+    "settle_steps",
+    "camera_size",
+    "policy_dtype",
+    "precision",
+    "noise_scheme",
+    "noise_seed",
+    "sim_check",
+)
 # Dict fields of which each protocol holds only some keys (the suites it evaluated).
 PARTIAL_FIELDS = ("max_steps",)
 # Rollouts stored before protocols were recorded (or imported without one): every field unknown.
@@ -39,8 +48,11 @@ def differences(a: dict | None, b: dict | None) -> list[tuple[str, object, objec
     Nested fields name their keys ('versions.mujoco'). `max_steps` holds the limits of the suites a sweep
     evaluated, so only suites in both count: sweeping two suites one after the other is one protocol."""
     if a is None or b is None:
-        return [] if a is b else [("protocol", "unknown" if a is None else "recorded",
-                                   "unknown" if b is None else "recorded")]
+        return (
+            []
+            if a is b
+            else [("protocol", "unknown" if a is None else "recorded", "unknown" if b is None else "recorded")]
+        )
     out = []
     for f in PROTOCOL_FIELDS:
         x, y = a.get(f), b.get(f)
@@ -63,12 +75,20 @@ def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None
     Rollouts of the unknown protocol pool only with each other: nothing says they match a known one."""
     ids = sorted(set(protocol_ids))
     for i, a in enumerate(ids):
-        for b in ids[i + 1:]:
+        for b in ids[i + 1 :]:
             diff = describe_differences(fields[a], fields[b])
             if diff:
                 return f"protocols {a} and {b} differ in {diff}"
     return None
 
 
-__all__ = ["PARTIAL_FIELDS", "PROTOCOL_FIELDS", "UNKNOWN_FINGERPRINT", "canonical_json", "describe_differences",
-           "differences", "fingerprint", "pooling_conflict"]
+__all__ = [
+    "PARTIAL_FIELDS",
+    "PROTOCOL_FIELDS",
+    "UNKNOWN_FINGERPRINT",
+    "canonical_json",
+    "describe_differences",
+    "differences",
+    "fingerprint",
+    "pooling_conflict",
+]

@@ -95,9 +95,7 @@ class Rollout(Base):
     """One LIBERO episode of a run at execution horizon N."""
 
     __tablename__ = "rollouts"
-    __table_args__ = (
-        UniqueConstraint("run_id", "suite", "task_id", "horizon", "trial", name="uq_rollouts_key"),
-    )
+    __table_args__ = (UniqueConstraint("run_id", "suite", "task_id", "horizon", "trial", name="uq_rollouts_key"),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
@@ -122,9 +120,7 @@ class ProbeError(Base):
     """One point of a run's chunk-error curve: a metric at one chunk position, over dataset frames."""
 
     __tablename__ = "probe_errors"
-    __table_args__ = (
-        UniqueConstraint("run_id", "dataset", "split", "position", "metric", name="uq_probe_errors_key"),
-    )
+    __table_args__ = (UniqueConstraint("run_id", "dataset", "split", "position", "metric", name="uq_probe_errors_key"),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))

@@ -146,8 +146,10 @@ def _alembic_config(connection=None):
 
 def _check_known(revision: str | None, where: str) -> None:
     if revision is not None and revision not in known_revisions():
-        raise StoreError(f"{where} was written by a newer smva (revision {revision}; this one knows up to "
-                         f"{head_revision()}): upgrade smva to use it")
+        raise StoreError(
+            f"{where} was written by a newer smva (revision {revision}; this one knows up to "
+            f"{head_revision()}): upgrade smva to use it"
+        )
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:
@@ -220,8 +222,10 @@ class Store:
                     self.engine.dispose()
                     self.engine = _upgraded_copy(path)
                 else:
-                    raise StoreError(f"{where} is at revision {self.revision or '(empty)'}, older than this smva's "
-                                     f"{head_revision()}: run `smva db upgrade` first")
+                    raise StoreError(
+                        f"{where} is at revision {self.revision or '(empty)'}, older than this smva's "
+                        f"{head_revision()}: run `smva db upgrade` first"
+                    )
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
         self._unknown_id: int | None = None
 
@@ -366,8 +370,12 @@ class Store:
                 found |= {(label, seed, *row) for row in s.execute(q)} & wanted
         return found
 
-    def add_records(self, records: Iterable[RolloutRecord], run_fields: dict | None = None,
-                    protocols: dict[int, dict | None] | None = None) -> int:
+    def add_records(
+        self,
+        records: Iterable[RolloutRecord],
+        run_fields: dict | None = None,
+        protocols: dict[int, dict | None] | None = None,
+    ) -> int:
         """Store many rollouts in ONE transaction (all or nothing); runs are created as needed.
 
         A record without a protocol_id gets the unknown protocol. With `protocols` (the records'
@@ -386,14 +394,25 @@ class Store:
                     s.add(run)
                     s.flush()
                     run_id = run_ids[(rec.model, rec.seed)] = run.id
-                rows.append({**{k: getattr(rec, k) for k in ROLLOUT_COLUMNS}, "run_id": run_id,
-                         "created_at": rec.created_at or utcnow(), "protocol_id": rec.protocol_id or unknown})
+                rows.append(
+                    {
+                        **{k: getattr(rec, k) for k in ROLLOUT_COLUMNS},
+                        "run_id": run_id,
+                        "created_at": rec.created_at or utcnow(),
+                        "protocol_id": rec.protocol_id or unknown,
+                    }
+                )
             if rows:  # one executemany: ORM objects per row cost 4x more on a paper-sized import
                 s.execute(insert(Rollout), rows)
         return len(rows)
 
-    def records(self, models: Iterable[str] | None = None, suites: Iterable[str] | None = None,
-                horizons: Iterable[int] | None = None, protocol: int | None = None) -> list[RolloutRecord]:
+    def records(
+        self,
+        models: Iterable[str] | None = None,
+        suites: Iterable[str] | None = None,
+        horizons: Iterable[int] | None = None,
+        protocol: int | None = None,
+    ) -> list[RolloutRecord]:
         """Rollouts as records, ordered by their key; filters are optional."""
         q = select(Run.label, Run.seed, *(getattr(Rollout, c) for c in ROLLOUT_COLUMNS)).join(Run)
         if protocol is not None:
@@ -422,16 +441,20 @@ class Store:
         records = self.records(**filters, protocol=protocol)
         conflict = pooling_conflict({r.protocol_id for r in records}, protocols)
         if conflict:
-            raise StoreError(f"the selected rollouts were made under different protocols ({conflict}): select one "
-                             f"with --protocol ID (see smva protocols)")
+            raise StoreError(
+                f"the selected rollouts were made under different protocols ({conflict}): select one "
+                f"with --protocol ID (see smva protocols)"
+            )
         return records
 
     def task_names(self) -> dict[Task, str]:
         """(suite, task_id) -> the task's instruction, for tasks whose rollouts recorded one."""
         q = select(Rollout.suite, Rollout.task_id, Rollout.task_name).where(Rollout.task_name.is_not(None)).distinct()
         with self.transaction() as s:
-            return {Task(suite, task, name): name
-                    for suite, task, name in s.execute(q.order_by(Rollout.suite, Rollout.task_id))}
+            return {
+                Task(suite, task, name): name
+                for suite, task, name in s.execute(q.order_by(Rollout.suite, Rollout.task_id))
+            }
 
     # --- chunk-error probe ------------------------------------------------------------------
 
@@ -441,15 +464,19 @@ class Store:
         Each row holds the ProbeRecord fields from position on; a re-run never mixes with an old one."""
         count = 0
         with self.transaction() as s:
-            s.execute(delete(ProbeError).where(ProbeError.run_id == run_id, ProbeError.dataset == dataset,
-                                               ProbeError.split == split))
+            s.execute(
+                delete(ProbeError).where(
+                    ProbeError.run_id == run_id, ProbeError.dataset == dataset, ProbeError.split == split
+                )
+            )
             for row in rows:
                 s.add(ProbeError(run_id=run_id, dataset=dataset, split=split, **row))
                 count += 1
         return count
 
-    def probe_rows(self, models: Iterable[str] | None = None, dataset: str | None = None,
-                   split: str | None = None) -> list[ProbeRecord]:
+    def probe_rows(
+        self, models: Iterable[str] | None = None, dataset: str | None = None, split: str | None = None
+    ) -> list[ProbeRecord]:
         """Stored probe points, ordered by model, seed, dataset, split, metric, position; filters optional."""
         q = select(Run.label, Run.seed, *(getattr(ProbeError, c) for c in PROBE_COLUMNS)).join(Run)
         if models is not None:
@@ -458,8 +485,9 @@ class Store:
             q = q.where(ProbeError.dataset == dataset)
         if split is not None:
             q = q.where(ProbeError.split == split)
-        q = q.order_by(Run.label, Run.seed, ProbeError.dataset, ProbeError.split, ProbeError.metric,
-                       ProbeError.position)
+        q = q.order_by(
+            Run.label, Run.seed, ProbeError.dataset, ProbeError.split, ProbeError.metric, ProbeError.position
+        )
         with self.transaction() as s:
             return [ProbeRecord(*row) for row in s.execute(q)]
 
@@ -478,6 +506,21 @@ class Store:
         return inspect(self.engine).get_table_names()
 
 
-__all__ = ["DEFAULT_DB", "PROBE_COLUMNS", "RECORD_FIELDS", "ROLLOUT_COLUMNS", "ProbeRecord", "RolloutRecord",
-           "Task", "Store", "StoreError", "current_revision", "head_revision", "known_revisions", "migrations_dir",
-           "protocol_dict", "resolve_url", "upgrade"]
+__all__ = [
+    "DEFAULT_DB",
+    "PROBE_COLUMNS",
+    "RECORD_FIELDS",
+    "ROLLOUT_COLUMNS",
+    "ProbeRecord",
+    "RolloutRecord",
+    "Task",
+    "Store",
+    "StoreError",
+    "current_revision",
+    "head_revision",
+    "known_revisions",
+    "migrations_dir",
+    "protocol_dict",
+    "resolve_url",
+    "upgrade",
+]

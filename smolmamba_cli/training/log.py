@@ -59,8 +59,12 @@ class TrainingLog:
             f.write(json.dumps(record) + "\n")
 
 
-def plot_loss_curves(log_paths: Iterable[str | os.PathLike], out_png: str | os.PathLike,
-                     labels: Iterable[str] | None = None, smooth: int = 0) -> Path:
+def plot_loss_curves(
+    log_paths: Iterable[str | os.PathLike],
+    out_png: str | os.PathLike,
+    labels: Iterable[str] | None = None,
+    smooth: int = 0,
+) -> Path:
     """Training loss against step for each log (a file or a training output dir) in one PNG.
 
     `smooth` > 1 also draws a centred moving average over that many steps (raw curves are noisy)."""
@@ -82,10 +86,14 @@ def plot_loss_curves(log_paths: Iterable[str | os.PathLike], out_png: str | os.P
         steps = np.array([r["step"] for r in records])
         loss = np.array([r["loss"] for r in records], dtype=float)
         if smooth > 1 and len(loss) >= smooth:
-            line, = ax.plot(steps, loss, alpha=0.25, linewidth=0.8)
+            (line,) = ax.plot(steps, loss, alpha=0.25, linewidth=0.8)
             kernel = np.ones(smooth) / smooth
-            ax.plot(steps[smooth // 2: smooth // 2 + len(loss) - smooth + 1], np.convolve(loss, kernel, "valid"),
-                    color=line.get_color(), label=label)
+            ax.plot(
+                steps[smooth // 2 : smooth // 2 + len(loss) - smooth + 1],
+                np.convolve(loss, kernel, "valid"),
+                color=line.get_color(),
+                label=label,
+            )
         else:
             ax.plot(steps, loss, label=label)
     ax.set_xlabel("optimizer step")

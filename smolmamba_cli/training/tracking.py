@@ -90,8 +90,7 @@ class Tracking:
             return
         import wandb
 
-        artifact = wandb.Artifact(f"{self._wandb.name}-model".replace("/", "-"), type="model",
-                                  metadata={"step": step})
+        artifact = wandb.Artifact(f"{self._wandb.name}-model".replace("/", "-"), type="model", metadata={"step": step})
         artifact.add_dir(str(path))
         self._wandb.log_artifact(artifact, aliases=[f"step-{step}", "latest"])
 
@@ -103,17 +102,25 @@ class Tracking:
             self._wandb.finish(exit_code=0 if status == "done" else 1)
 
 
-def open_tracking(opts: TrackingOptions, *, label: str, seed: int, output: Path, config: dict,
-                  start_step: int) -> Tracking:
+def open_tracking(
+    opts: TrackingOptions, *, label: str, seed: int, output: Path, config: dict, start_step: int
+) -> Tracking:
     """Start the asked-for backends; `config` (training options, policy config, parameter counts,
     versions) becomes the W&B run config and a TensorBoard text entry."""
     wandb_run = writer = None
     if opts.wandb:
         import wandb
 
-        wandb_run = wandb.init(project=opts.wandb_project, entity=opts.wandb_entity, mode=opts.wandb_mode,
-                               name=run_name(label, seed), id=wandb_run_id(label, seed, output), resume="allow",
-                               config=config, dir=os.environ.get("WANDB_DIR", str(output)))
+        wandb_run = wandb.init(
+            project=opts.wandb_project,
+            entity=opts.wandb_entity,
+            mode=opts.wandb_mode,
+            name=run_name(label, seed),
+            id=wandb_run_id(label, seed, output),
+            resume="allow",
+            config=config,
+            dir=os.environ.get("WANDB_DIR", str(output)),
+        )
     if opts.tensorboard is not None:
         from torch.utils.tensorboard import SummaryWriter
 

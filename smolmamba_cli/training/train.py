@@ -140,8 +140,10 @@ def plan(opts: TrainOptions) -> _Plan:
         _check_resumable(resume_from, mixer, label, opts)
     elif opts.preset == "paper" and not experts.vlm_available(opts.vlm or experts.PAPER_VLM):
         # (a resumed run needs no download: its checkpoint holds the backbone's weights)
-        raise UserError(f"backbone {opts.vlm or experts.PAPER_VLM} is not available (not a local SmolVLM2 dir, "
-                        "not in the hub cache, hub unreachable): pass --vlm DIR")
+        raise UserError(
+            f"backbone {opts.vlm or experts.PAPER_VLM} is not available (not a local SmolVLM2 dir, "
+            "not in the hub cache, hub unreachable): pass --vlm DIR"
+        )
     source = None
     if opts.dataset is not None or opts.preset != "tiny":
         source = resolve_source(opts.dataset or DEFAULT_DATASET, opts.revision)
@@ -168,8 +170,14 @@ def _check_resumable(ckpt: Path, mixer: str, label: str, opts: TrainOptions) -> 
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR, TRAINING_STATE_DIR
 
     info = experts.read_run_info(ckpt / PRETRAINED_MODEL_DIR)
-    want = {"mixer": mixer, "label": label, "seed": opts.seed, "batch_size": opts.batch_size, "preset": opts.preset,
-            "precision": opts.precision}
+    want = {
+        "mixer": mixer,
+        "label": label,
+        "seed": opts.seed,
+        "batch_size": opts.batch_size,
+        "preset": opts.preset,
+        "precision": opts.precision,
+    }
     diff = [f"{k} {info[k]!r} (asked {v!r})" for k, v in want.items() if k in info and info[k] != v]
     if diff:
         raise UserError(f"cannot resume {ckpt}: it was trained with " + ", ".join(diff))
@@ -190,8 +198,14 @@ def versions() -> dict[str, str]:
 
     from .. import __version__
 
-    return {"python": platform.python_version(), "torch": torch.__version__, "lerobot": lerobot.__version__,
-            "transformers": transformers.__version__, "accelerate": accelerate.__version__, "smva": __version__}
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "lerobot": lerobot.__version__,
+        "transformers": transformers.__version__,
+        "accelerate": accelerate.__version__,
+        "smva": __version__,
+    }
 
 
 def make_accelerator(precision: str = "lerobot"):
@@ -215,8 +229,9 @@ def to_policy_batch(batch: dict, preprocessor) -> dict:
     return preprocessor(batch)
 
 
-def update(policy, batch: dict, optimizer, scheduler, accelerator,
-           grad_clip: float) -> tuple[torch.Tensor, torch.Tensor]:
+def update(
+    policy, batch: dict, optimizer, scheduler, accelerator, grad_clip: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """One optimizer step; SmolVLA samples the flow-matching noise and time inside `forward`."""
     with accelerator.autocast():
         loss, _ = policy.forward(batch)
@@ -300,8 +315,10 @@ def _check_run_slot(store, p: _Plan) -> None:
     """(label, seed) names one run: a second training elsewhere would orphan the first one's rollouts."""
     run = store.find_run(p.label, p.opts.seed)
     if run is not None and run.checkpoint and not Path(run.checkpoint).is_relative_to(p.output):
-        raise UserError(f"{p.label} seed {p.opts.seed} is already recorded with checkpoint {run.checkpoint}: "
-                        "choose another --name or --seed")
+        raise UserError(
+            f"{p.label} seed {p.opts.seed} is already recorded with checkpoint {run.checkpoint}: "
+            "choose another --name or --seed"
+        )
 
 
 @dataclasses.dataclass
@@ -334,8 +351,9 @@ def _setup(p: _Plan, accelerator) -> _Session:
     # "cuda:1" keeps each rank on its own GPU; lerobot's configs know only a bare "cpu".
     device = str(accelerator.device) if accelerator.device.type == "cuda" else accelerator.device.type
     set_seed(opts.seed)  # initialization: the same on every rank
-    config = experts.make_config(p.mixer, opts.preset, vlm=opts.vlm, device=device,
-                                 **PRESET_OVERRIDES.get(opts.preset, {}))
+    config = experts.make_config(
+        p.mixer, opts.preset, vlm=opts.vlm, device=device, **PRESET_OVERRIDES.get(opts.preset, {})
+    )
     data = open_training_data(p.source, config)
     if p.resume_from is not None:
         policy, pre, post, _ = experts.load_pretrained(p.resume_from / PRETRAINED_MODEL_DIR, device)
@@ -358,24 +376,50 @@ def _setup(p: _Plan, accelerator) -> _Session:
     sampler_state = compute_sampler_state(step, len(sampler), per_device_batch, world)
     sampler.load_state_dict(sampler_state)
     loader = torch.utils.data.DataLoader(
-        data.dataset, batch_size=per_device_batch, sampler=sampler, num_workers=p.num_workers,
-        pin_memory=accelerator.device.type == "cuda", drop_last=False,
-        persistent_workers=p.num_workers > 0, worker_init_fn=_worker_init if p.num_workers else None,
+        data.dataset,
+        batch_size=per_device_batch,
+        sampler=sampler,
+        num_workers=p.num_workers,
+        pin_memory=accelerator.device.type == "cuda",
+        drop_last=False,
+        persistent_workers=p.num_workers > 0,
+        worker_init_fn=_worker_init if p.num_workers else None,
         generator=torch.Generator(),  # worker seeds must not draw from the global RNG (noise/time sampling)
     )
     policy, optimizer, loader, scheduler = accelerator.prepare(policy, optimizer, loader, scheduler)
     loader.set_epoch(sampler_state["epoch"])  # accelerate drives the sampler's epoch from its own counter
 
-    run_info = {"label": p.label, "mixer": p.mixer, "seed": opts.seed, "preset": opts.preset,
-                "dataset": p.source.name, "dataset_revision": data.revision, "batch_size": opts.batch_size,
-                "steps": opts.steps, "num_processes": world, "precision": opts.precision,
-                "param_dtypes": precisions.param_dtypes(policy)}
+    run_info = {
+        "label": p.label,
+        "mixer": p.mixer,
+        "seed": opts.seed,
+        "preset": opts.preset,
+        "dataset": p.source.name,
+        "dataset_revision": data.revision,
+        "batch_size": opts.batch_size,
+        "steps": opts.steps,
+        "num_processes": world,
+        "precision": opts.precision,
+        "param_dtypes": precisions.param_dtypes(policy),
+    }
     if p.mixer == "mamba":  # which selective scan implementation trained it (mamba_ssm, triton or torch)
         from ..policies.smolmamba.selective_scan import scan_path
 
         run_info["scan_path"] = scan_path(device)
-    return _Session(policy, pre, post, optimizer, scheduler, loader, config.get_optimizer_preset().grad_clip_norm,
-                    step, run_info, experts.param_counts(accelerator.unwrap_model(policy)), config, data.revision)
+    return _Session(
+        policy,
+        pre,
+        post,
+        optimizer,
+        scheduler,
+        loader,
+        config.get_optimizer_preset().grad_clip_norm,
+        step,
+        run_info,
+        experts.param_counts(accelerator.unwrap_model(policy)),
+        config,
+        data.revision,
+    )
 
 
 def _train(p: _Plan, accelerator, store) -> TrainResult:
@@ -396,13 +440,28 @@ def _train(p: _Plan, accelerator, store) -> TrainResult:
             last = log.last()
         record = _config_record(s.config, p, world)
         run_id = store.ensure_run(
-            p.label, opts.seed, mixer=p.mixer, status="running", dataset=p.source.name,
-            dataset_revision=s.revision, steps=step, trainable_params=s.counts["trainable"],
-            total_params=s.counts["total"], versions=versions(), config=record,
-            precision=opts.precision, param_dtypes=s.run_info["param_dtypes"],
+            p.label,
+            opts.seed,
+            mixer=p.mixer,
+            status="running",
+            dataset=p.source.name,
+            dataset_revision=s.revision,
+            steps=step,
+            trainable_params=s.counts["trainable"],
+            total_params=s.counts["total"],
+            versions=versions(),
+            config=record,
+            precision=opts.precision,
+            param_dtypes=s.run_info["param_dtypes"],
         ).id
-        tracking = open_tracking(opts.tracking, label=p.label, seed=opts.seed, output=p.output, start_step=step,
-                                 config={**record, "run": s.run_info, "params": s.counts, "versions": versions()})
+        tracking = open_tracking(
+            opts.tracking,
+            label=p.label,
+            seed=opts.seed,
+            output=p.output,
+            start_step=step,
+            config={**record, "run": s.run_info, "params": s.counts, "versions": versions()},
+        )
     elapsed0 = last["elapsed_s"] if last else 0.0
     loss_value = last["loss"] if last else None
     status = "done"
@@ -424,13 +483,19 @@ def _train(p: _Plan, accelerator, store) -> TrainResult:
                 dt = time.perf_counter() - t0
                 window = (window + [dt])[-20:]
                 if main:
-                    metrics = {"loss": loss_value, "lr": lr, "grad_norm": float(grad_norm),
-                               "samples_per_s": opts.batch_size / dt}
-                    log.append({"step": step, **metrics,
-                                "elapsed_s": round(elapsed0 + time.perf_counter() - t_start, 3)})
+                    metrics = {
+                        "loss": loss_value,
+                        "lr": lr,
+                        "grad_norm": float(grad_norm),
+                        "samples_per_s": opts.batch_size / dt,
+                    }
+                    log.append(
+                        {"step": step, **metrics, "elapsed_s": round(elapsed0 + time.perf_counter() - t_start, 3)}
+                    )
                     tracking.log(step, metrics)
-                progress.update(task, completed=step, loss=loss_value, lr=lr,
-                                sps=opts.batch_size * len(window) / sum(window))
+                progress.update(
+                    task, completed=step, loss=loss_value, lr=lr, sps=opts.batch_size * len(window) / sum(window)
+                )
                 if not math.isfinite(loss_value):
                     raise UserError(f"loss is {loss_value} at step {step}: training diverged")
                 stop_now = _agree(stop.requested, accelerator)
@@ -464,10 +529,12 @@ def _save(p: _Plan, step: int, s: _Session, accelerator) -> Path:
     world = accelerator.num_processes
     accelerator.wait_for_everyone()
     if accelerator.is_main_process:
-        experts.save_pretrained(ckpt / PRETRAINED_MODEL_DIR, accelerator.unwrap_model(s.policy), s.pre, s.post,
-                                {**s.run_info, "step": step})
-        save_training_state(ckpt, step, s.optimizer, s.scheduler, num_processes=world,
-                            batch_size=p.opts.batch_size // world)
+        experts.save_pretrained(
+            ckpt / PRETRAINED_MODEL_DIR, accelerator.unwrap_model(s.policy), s.pre, s.post, {**s.run_info, "step": step}
+        )
+        save_training_state(
+            ckpt, step, s.optimizer, s.scheduler, num_processes=world, batch_size=p.opts.batch_size // world
+        )
         update_last_checkpoint(ckpt)  # only once both halves are complete
     accelerator.wait_for_everyone()
     return ckpt / PRETRAINED_MODEL_DIR
@@ -488,11 +555,19 @@ def _config_record(config, p: _Plan, world: int) -> dict:
     opt, sched = config.get_optimizer_preset(), config.get_scheduler_preset()
     return {
         "policy": draccus.encode(config),
-        "train": {"steps": p.opts.steps, "batch_size": p.opts.batch_size, "seed": p.opts.seed,
-                  "preset": p.opts.preset, "precision": p.opts.precision, "save_every": p.save_every,
-                  "num_processes": world, "num_workers": p.num_workers, "output": str(p.output.resolve()),
-                  "optimizer": {"type": opt.type, **draccus.encode(opt)},
-                  "scheduler": {"type": sched.type, **draccus.encode(sched)}},
+        "train": {
+            "steps": p.opts.steps,
+            "batch_size": p.opts.batch_size,
+            "seed": p.opts.seed,
+            "preset": p.opts.preset,
+            "precision": p.opts.precision,
+            "save_every": p.save_every,
+            "num_processes": world,
+            "num_workers": p.num_workers,
+            "output": str(p.output.resolve()),
+            "optimizer": {"type": opt.type, **draccus.encode(opt)},
+            "scheduler": {"type": sched.type, **draccus.encode(sched)},
+        },
     }
 
 
@@ -501,8 +576,15 @@ def _progress(enabled: bool, p: _Plan):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(
-        TextColumn(f"[bold]{p.label}[/] seed {p.opts.seed}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("loss {task.fields[loss]:.4f}"), TextColumn("lr {task.fields[lr]:.2e}"),
-        TextColumn("{task.fields[sps]:.1f} samples/s"), TextColumn("ETA"), TimeRemainingColumn(),
-        console=Console(stderr=True), disable=not enabled, transient=False,
+        TextColumn(f"[bold]{p.label}[/] seed {p.opts.seed}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]:.4f}"),
+        TextColumn("lr {task.fields[lr]:.2e}"),
+        TextColumn("{task.fields[sps]:.1f} samples/s"),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        disable=not enabled,
+        transient=False,
     )

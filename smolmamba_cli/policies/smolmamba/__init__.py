@@ -4,5 +4,14 @@ from .configuration_smolmamba import BACKBONE_SUBDIR, MIXERS, SmolMambaConfig, u
 from .modeling_smolmamba import MambaMixerLayer, SmolMambaPolicy, SmolVLMWithMambaExpertModel
 from .processor_smolmamba import make_smolmamba_pre_post_processors
 
-__all__ = ["BACKBONE_SUBDIR", "MIXERS", "MambaMixerLayer", "SmolMambaConfig", "SmolMambaPolicy",
-           "SmolVLMWithMambaExpertModel", "make_smolmamba_pre_post_processors", "use_checkpoint_vlm", "vlm_available"]
+__all__ = [
+    "BACKBONE_SUBDIR",
+    "MIXERS",
+    "MambaMixerLayer",
+    "SmolMambaConfig",
+    "SmolMambaPolicy",
+    "SmolVLMWithMambaExpertModel",
+    "make_smolmamba_pre_post_processors",
+    "use_checkpoint_vlm",
+    "vlm_available",
+]

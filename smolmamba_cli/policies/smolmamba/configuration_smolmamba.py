@@ -72,6 +72,7 @@ def use_checkpoint_vlm(config: SmolMambaConfig, checkpoint: Path) -> None:
     if not vlm_available(config.vlm_model_name):
         copy = Path(checkpoint) / BACKBONE_SUBDIR
         if not (copy / "config.json").is_file():
-            raise FileNotFoundError(f"VLM {config.vlm_model_name!r} of checkpoint {checkpoint} is not available "
-                                    "offline and no copy is kept")
+            raise FileNotFoundError(
+                f"VLM {config.vlm_model_name!r} of checkpoint {checkpoint} is not available offline and no copy is kept"
+            )
         config.vlm_model_name = str(copy)

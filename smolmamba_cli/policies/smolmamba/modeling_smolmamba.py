@@ -38,8 +38,16 @@ class MambaMixerLayer(nn.Module):
     It replaces a whole expert self-attention decoder layer (attention, MLP and both norms).
     """
 
-    def __init__(self, d_model: int, d_state: int = 16, d_conv: int = 4, expand: int = 2, eps: float = 1e-5,
-                 device=None, dtype=None):
+    def __init__(
+        self,
+        d_model: int,
+        d_state: int = 16,
+        d_conv: int = 4,
+        expand: int = 2,
+        eps: float = 1e-5,
+        device=None,
+        dtype=None,
+    ):
         super().__init__()
         from .mamba import Mamba
 
@@ -77,9 +85,9 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
         if "cross" not in model.attention_mode or n <= 0:
             raise ValueError("the Mamba mixer needs attention_mode 'cross_attn' and self_attn_every_n_layers > 0")
         # Which expert layer lerobot's forward uses at each VLM layer index (None: none there).
-        expert_at = SmolVLMWithExpertModel.get_model_layers(
-            model, [model.get_vlm_model().text_model, model.lm_expert]
-        )[1]
+        expert_at = SmolVLMWithExpertModel.get_model_layers(model, [model.get_vlm_model().text_model, model.lm_expert])[
+            1
+        ]
         index_of = {id(layer): k for k, layer in enumerate(model.lm_expert.layers)}
         eps = model.lm_expert.config.rms_norm_eps
         mamba_layers: dict[int, int] = {}
@@ -110,8 +118,7 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
         expert_layers = [None if i in self.mamba_layers else layer for i, layer in enumerate(expert_layers)]
         return [vlm_layers, expert_layers]
 
-    def forward(self, attention_mask=None, position_ids=None, past_key_values=None, inputs_embeds=None,
-                use_cache=None):
+    def forward(self, attention_mask=None, position_ids=None, past_key_values=None, inputs_embeds=None, use_cache=None):
         # forward_attn_layer replaces the expert stream inside the list; work on a copy of the caller's.
         return super().forward(
             attention_mask=attention_mask,
@@ -136,8 +143,15 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
         k = self.mamba_layers.get(layer_idx)
         if k is None:
             return super().forward_attn_layer(
-                model_layers, inputs_embeds, layer_idx, position_ids, attention_mask, batch_size, head_dim,
-                use_cache=use_cache, past_key_values=past_key_values,
+                model_layers,
+                inputs_embeds,
+                layer_idx,
+                position_ids,
+                attention_mask,
+                batch_size,
+                head_dim,
+                use_cache=use_cache,
+                past_key_values=past_key_values,
             )
         if inputs_embeds[1] is not None:
             # lerobot's forward loop reads the expert stream back from this same list object after this
@@ -147,8 +161,15 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
             return [None], past_key_values
         # The frozen VLM layer still runs over the prefix (and fills the same KV cache as B0 at prefill).
         return super().forward_attn_layer(
-            model_layers, inputs_embeds, layer_idx, position_ids, attention_mask, batch_size, head_dim,
-            use_cache=use_cache, past_key_values=past_key_values,
+            model_layers,
+            inputs_embeds,
+            layer_idx,
+            position_ids,
+            attention_mask,
+            batch_size,
+            head_dim,
+            use_cache=use_cache,
+            past_key_values=past_key_values,
         )
 
 

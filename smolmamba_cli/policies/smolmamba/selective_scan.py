@@ -69,8 +69,9 @@ def scan_path(device) -> str:
     if _forced_path is None:
         return paths[0]
     if _forced_path not in paths:
-        raise ValueError(f"selective scan path {_forced_path!r} is not available on {device} (available: "
-                         f"{', '.join(paths)})")
+        raise ValueError(
+            f"selective scan path {_forced_path!r} is not available on {device} (available: {', '.join(paths)})"
+        )
     return _forced_path
 
 
@@ -103,9 +104,15 @@ def selective_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_sof
     if path == "mamba_ssm":
         # mamba_ssm wants (batch, channels, L); it returns u's dtype.
         y = _mamba_ssm_scan(
-            u.transpose(1, 2), delta.transpose(1, 2), A.float(), B.transpose(1, 2), C.transpose(1, 2),
-            None if D is None else D.float(), None if z is None else z.transpose(1, 2),
-            None if delta_bias is None else delta_bias.float(), delta_softplus,
+            u.transpose(1, 2),
+            delta.transpose(1, 2),
+            A.float(),
+            B.transpose(1, 2),
+            C.transpose(1, 2),
+            None if D is None else D.float(),
+            None if z is None else z.transpose(1, 2),
+            None if delta_bias is None else delta_bias.float(),
+            delta_softplus,
         )
         return y.transpose(1, 2)
 
@@ -192,10 +199,11 @@ class _SelectiveScan(torch.autograd.Function):
             for c in reversed(range(ckpt.shape[0])):
                 s = c * CHUNK
                 m = min(CHUNK, L - s)
-                _chunk_states(ckpt[c], At, delta[s:s + m], du[s:s + m], B[s:s + m], dA[:m], H[:m + 1])
+                _chunk_states(ckpt[c], At, delta[s : s + m], du[s : s + m], B[s : s + m], dA[:m], H[: m + 1])
                 # dC_t = sum_d h_t * dy_t, for the whole chunk in one batched matmul.
-                torch.bmm(H[1:m + 1].view(m * b, n, d), dy[s:s + m].view(m * b, d, 1),
-                          out=dC[s:s + m].view(m * b, n, 1))
+                torch.bmm(
+                    H[1 : m + 1].view(m * b, n, d), dy[s : s + m].view(m * b, d, 1), out=dC[s : s + m].view(m * b, n, 1)
+                )
                 for k in reversed(range(m)):
                     t = s + k
                     dh.addcmul_(Cx[t], dyx[t])  # dh is now dL/dh_t
@@ -206,6 +214,6 @@ class _SelectiveScan(torch.autograd.Function):
                     g = torch.mul(dh, H[k], out=H[k + 1])
                     dA_acc.addcmul_(g, deltax[t])
                 # delta's gradient through exp(delta A): sum_n g * A.
-                torch.sum(H[1:m + 1].mul_(At), 2, out=ddelta[s:s + m])
+                torch.sum(H[1 : m + 1].mul_(At), 2, out=ddelta[s : s + m])
             ddelta.addcmul_(ddu, u)  # ... plus through du = delta * u
             return ddu.mul_(delta), ddelta, dA_acc.sum(0).t(), dB, dC

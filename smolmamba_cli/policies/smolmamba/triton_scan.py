@@ -38,8 +38,9 @@ def _combine(a1, b1, a2, b2):
 def _prefix_scan(a, b, T: tl.constexpr, BLOCK_D: tl.constexpr, BLOCK_N: tl.constexpr):
     """The scan of (T, BLOCK_D, BLOCK_N) tiles (a, b) along axis 0: at t, (a_0 * ... * a_t, h_t from h_{-1} = 0).
     Done on (T, BLOCK_D * BLOCK_N) views, the 2-D form that Triton's own scan tests cover."""
-    a_scan, b_scan = tl.associative_scan((tl.reshape(a, (T, BLOCK_D * BLOCK_N)), tl.reshape(b, (T, BLOCK_D * BLOCK_N))),
-                                         0, _combine)
+    a_scan, b_scan = tl.associative_scan(
+        (tl.reshape(a, (T, BLOCK_D * BLOCK_N)), tl.reshape(b, (T, BLOCK_D * BLOCK_N))), 0, _combine
+    )
     return tl.reshape(a_scan, (T, BLOCK_D, BLOCK_N)), tl.reshape(b_scan, (T, BLOCK_D, BLOCK_N))
 
 
@@ -90,8 +91,9 @@ def _program(A_ptr, D_ptr, bias_ptr, DI, N, BLOCK_D: tl.constexpr, BLOCK_N: tl.c
 
 
 @triton.jit
-def _load_chunk(u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS: tl.constexpr,
-                SOFTPLUS: tl.constexpr):
+def _load_chunk(
+    u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS: tl.constexpr, SOFTPLUS: tl.constexpr
+):
     """Offsets, masks and float32 tiles of steps t: u, delta's raw input and delta (T, BLOCK_D); B, C (T, BLOCK_N)."""
     tm = t < L
     x_off = (b_idx * L + t)[:, None] * DI + d[None, :]  # into (batch, L, d_inner)
@@ -114,10 +116,30 @@ def _chunk_states(h_start, u, delta, A, Bt, T: tl.constexpr, BLOCK_D: tl.constex
 
 
 @triton.jit
-def _scan_fwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, y_ptr, hstart_ptr,
-              L, DI, N, n_chunks,
-              HAS_D: tl.constexpr, HAS_Z: tl.constexpr, HAS_BIAS: tl.constexpr, SOFTPLUS: tl.constexpr,
-              SAVE_STATES: tl.constexpr, T: tl.constexpr, BLOCK_D: tl.constexpr, BLOCK_N: tl.constexpr):
+def _scan_fwd(
+    u_ptr,
+    delta_ptr,
+    A_ptr,
+    B_ptr,
+    C_ptr,
+    D_ptr,
+    z_ptr,
+    bias_ptr,
+    y_ptr,
+    hstart_ptr,
+    L,
+    DI,
+    N,
+    n_chunks,
+    HAS_D: tl.constexpr,
+    HAS_Z: tl.constexpr,
+    HAS_BIAS: tl.constexpr,
+    SOFTPLUS: tl.constexpr,
+    SAVE_STATES: tl.constexpr,
+    T: tl.constexpr,
+    BLOCK_D: tl.constexpr,
+    BLOCK_N: tl.constexpr,
+):
     b_idx, d, n, _dm, dn_mask, A, Dv, bias = _program(A_ptr, D_ptr, bias_ptr, DI, N, BLOCK_D, BLOCK_N)
     rows = tl.arange(0, T)
     h = tl.zeros((BLOCK_D, BLOCK_N), tl.float32)
@@ -126,7 +148,8 @@ def _scan_fwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, y_p
             tl.store(hstart_ptr + ((b_idx * n_chunks + c) * DI + d[:, None]) * N + n[None, :], h, mask=dn_mask)
         t = c * T + rows
         x_off, _s_off, x_mask, _s_mask, u, _, delta, Bt, Ct = _load_chunk(
-            u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS, SOFTPLUS)
+            u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS, SOFTPLUS
+        )
         hs, _ = _chunk_states(h, u, delta, A, Bt, T, BLOCK_D, BLOCK_N)
         y = tl.sum(hs * Ct[:, None, :], axis=2)
         if HAS_D:
@@ -139,11 +162,37 @@ def _scan_fwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, y_p
 
 
 @triton.jit
-def _scan_bwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, hstart_ptr, dy_ptr,
-              du_ptr, ddelta_ptr, dz_ptr, dA_ptr, dB_ptr, dC_ptr, dD_ptr, dbias_ptr,
-              L, DI, N, n_chunks,
-              HAS_D: tl.constexpr, HAS_Z: tl.constexpr, HAS_BIAS: tl.constexpr, SOFTPLUS: tl.constexpr,
-              T: tl.constexpr, BLOCK_D: tl.constexpr, BLOCK_N: tl.constexpr):
+def _scan_bwd(
+    u_ptr,
+    delta_ptr,
+    A_ptr,
+    B_ptr,
+    C_ptr,
+    D_ptr,
+    z_ptr,
+    bias_ptr,
+    hstart_ptr,
+    dy_ptr,
+    du_ptr,
+    ddelta_ptr,
+    dz_ptr,
+    dA_ptr,
+    dB_ptr,
+    dC_ptr,
+    dD_ptr,
+    dbias_ptr,
+    L,
+    DI,
+    N,
+    n_chunks,
+    HAS_D: tl.constexpr,
+    HAS_Z: tl.constexpr,
+    HAS_BIAS: tl.constexpr,
+    SOFTPLUS: tl.constexpr,
+    T: tl.constexpr,
+    BLOCK_D: tl.constexpr,
+    BLOCK_N: tl.constexpr,
+):
     b_idx, d, n, dm, dn_mask, A, Dv, bias = _program(A_ptr, D_ptr, bias_ptr, DI, N, BLOCK_D, BLOCK_N)
     rows = tl.arange(0, T)
     dh_next = tl.zeros((BLOCK_D, BLOCK_N), tl.float32)  # dL/dh at the first step of the next chunk
@@ -156,9 +205,11 @@ def _scan_bwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, hst
         c = n_chunks - 1 - i
         t = c * T + rows
         x_off, _s_off, x_mask, s_mask, u, raw, delta, Bt, Ct = _load_chunk(
-            u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS, SOFTPLUS)
-        h_start = tl.load(hstart_ptr + ((b_idx * n_chunks + c) * DI + d[:, None]) * N + n[None, :],
-                          mask=dn_mask, other=0.0)
+            u_ptr, delta_ptr, B_ptr, C_ptr, bias, b_idx, t, d, n, L, DI, N, HAS_BIAS, SOFTPLUS
+        )
+        h_start = tl.load(
+            hstart_ptr + ((b_idx * n_chunks + c) * DI + d[:, None]) * N + n[None, :], mask=dn_mask, other=0.0
+        )
         hs, bu = _chunk_states(h_start, u, delta, A, Bt, T, BLOCK_D, BLOCK_N)
 
         g = tl.load(dy_ptr + x_off, mask=x_mask, other=0.0).to(tl.float32)  # dL/dy (0 on padded rows)
@@ -168,15 +219,13 @@ def _scan_bwd(u_ptr, delta_ptr, A_ptr, B_ptr, C_ptr, D_ptr, z_ptr, bias_ptr, hst
             y = tl.sum(hs * Ct[:, None, :], axis=2)
             if HAS_D:
                 y += u * Dv[None, :]
-            tl.store(dz_ptr + x_off, (g * y * sz * (1.0 + z * (1.0 - sz))).to(dz_ptr.dtype.element_ty),
-                     mask=x_mask)
+            tl.store(dz_ptr + x_off, (g * y * sz * (1.0 + z * (1.0 - sz))).to(dz_ptr.dtype.element_ty), mask=x_mask)
             g *= z * sz  # now dL/d(scan output + D * u)
 
         # Adjoint recurrence, with a_{t+1} read one step ahead (0 past the end).
         x_off_next = x_off + DI
         tm_next = t + 1 < L
-        _, delta_next = _load_delta(delta_ptr + x_off_next, tm_next[:, None] & dm[None, :], bias, HAS_BIAS,
-                                    SOFTPLUS)
+        _, delta_next = _load_delta(delta_ptr + x_off_next, tm_next[:, None] & dm[None, :], bias, HAS_BIAS, SOFTPLUS)
         a_next = tl.where(tm_next[:, None, None], tl.exp(delta_next[:, :, None] * A[None, :, :]), 0.0)
         p_scan, g_scan = _suffix_scan(a_next, Ct[:, None, :] * g[:, :, None], T, BLOCK_D, BLOCK_N)
         dh = g_scan + p_scan * dh_next[None, :, :]
@@ -217,14 +266,34 @@ def _forward(u, delta, A, B, C, D, z, delta_bias, delta_softplus, save_states):
     d_state = A.shape[1]
     T, n_chunks, block_d, block_n = _layout(L, d_state)
     y = torch.empty_like(u)
-    h_start = (u.new_empty((batch, n_chunks, d_inner, d_state), dtype=torch.float32) if save_states
-               else y)  # unused placeholder when no backward follows
+    h_start = (
+        u.new_empty((batch, n_chunks, d_inner, d_state), dtype=torch.float32) if save_states else y
+    )  # unused placeholder when no backward follows
     grid = (batch, triton.cdiv(d_inner, block_d))
-    _scan_fwd[grid](u, delta, A, B, C, u if D is None else D, u if z is None else z,
-                    u if delta_bias is None else delta_bias, y, h_start, L, d_inner, d_state, n_chunks,
-                    HAS_D=D is not None, HAS_Z=z is not None, HAS_BIAS=delta_bias is not None,
-                    SOFTPLUS=bool(delta_softplus), SAVE_STATES=save_states, T=T, BLOCK_D=block_d,
-                    BLOCK_N=block_n)
+    _scan_fwd[grid](
+        u,
+        delta,
+        A,
+        B,
+        C,
+        u if D is None else D,
+        u if z is None else z,
+        u if delta_bias is None else delta_bias,
+        y,
+        h_start,
+        L,
+        d_inner,
+        d_state,
+        n_chunks,
+        HAS_D=D is not None,
+        HAS_Z=z is not None,
+        HAS_BIAS=delta_bias is not None,
+        SOFTPLUS=bool(delta_softplus),
+        SAVE_STATES=save_states,
+        T=T,
+        BLOCK_D=block_d,
+        BLOCK_N=block_n,
+    )
     return y, h_start
 
 
@@ -251,14 +320,38 @@ class _TritonScan(torch.autograd.Function):
         dD = torch.empty(batch, d_inner, **f32) if D is not None else None
         dbias = torch.empty(batch, d_inner, **f32) if delta_bias is not None else None
         _scan_bwd[(batch, d_blocks)](
-            u, delta, A, B, C, u if D is None else D, u if z is None else z, u if delta_bias is None else delta_bias,
-            h_start, dy.contiguous(), du, ddelta, du if dz is None else dz, dA, dB, dC,
-            dA if dD is None else dD, dA if dbias is None else dbias, L, d_inner, d_state, n_chunks,
-            HAS_D=D is not None, HAS_Z=z is not None, HAS_BIAS=delta_bias is not None,
-            SOFTPLUS=bool(ctx.delta_softplus), T=T, BLOCK_D=block_d, BLOCK_N=block_n)
+            u,
+            delta,
+            A,
+            B,
+            C,
+            u if D is None else D,
+            u if z is None else z,
+            u if delta_bias is None else delta_bias,
+            h_start,
+            dy.contiguous(),
+            du,
+            ddelta,
+            du if dz is None else dz,
+            dA,
+            dB,
+            dC,
+            dA if dD is None else dD,
+            dA if dbias is None else dbias,
+            L,
+            d_inner,
+            d_state,
+            n_chunks,
+            HAS_D=D is not None,
+            HAS_Z=z is not None,
+            HAS_BIAS=delta_bias is not None,
+            SOFTPLUS=bool(ctx.delta_softplus),
+            T=T,
+            BLOCK_D=block_d,
+            BLOCK_N=block_n,
+        )
         sum0 = lambda t, like: None if t is None else t.sum(0).to(like.dtype)
-        return (du, ddelta, sum0(dA, A), sum0(dB, B), sum0(dC, C), sum0(dD, D), dz, sum0(dbias, delta_bias),
-                None)
+        return (du, ddelta, sum0(dA, A), sum0(dB, B), sum0(dC, C), sum0(dD, D), dz, sum0(dbias, delta_bias), None)
 
 
 def selective_scan_triton(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_softplus=False):

@@ -219,6 +219,24 @@ def tiny_config():
     return experts.make_config("attention", "tiny", device="cpu")
 
 
+def tiny_train_options(tmp_path: Path, root: Path, **overrides):
+    """TrainOptions of a few-second CPU run on the tiny preset and dataset, into tmp_path."""
+    from smolmamba_cli.training.train import TrainOptions
+
+    base = dict(
+        mixer="attention",
+        seed=0,
+        steps=20,
+        batch_size=8,
+        preset="tiny",
+        dataset=str(root),
+        output=tmp_path / "out",
+        db=str(tmp_path / "r.db"),
+        progress=False,
+    )
+    return TrainOptions(**{**base, **overrides})
+
+
 def write_stateless_dataset(root: Path) -> Path:
     """A 3-frame LeRobot dataset shaped like the tiny one but without observation.state."""
     from lerobot.datasets import LeRobotDataset

@@ -5,6 +5,7 @@ import struct
 import sys
 
 import pytest
+from conftest import tiny_train_options
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.training.log import read_log
@@ -13,18 +14,7 @@ from smolmamba_cli.training.train import TrainOptions, train
 
 
 def tiny(tmp_path, root, **kw) -> TrainOptions:
-    base = dict(
-        mixer="mamba",
-        seed=3,
-        steps=4,
-        batch_size=4,
-        preset="tiny",
-        dataset=str(root),
-        output=tmp_path / "out",
-        db=str(tmp_path / "r.db"),
-        progress=False,
-    )
-    return TrainOptions(**{**base, **kw})
+    return tiny_train_options(tmp_path, root, **{"mixer": "mamba", "seed": 3, "steps": 4, "batch_size": 4, **kw})
 
 
 def wandb_records(path):

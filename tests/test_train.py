@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import write_stateless_dataset
+from conftest import tiny_train_options, write_stateless_dataset
 
 from smolmamba_cli import experts
 from smolmamba_cli.data.tiny_dataset import default_tiny_dataset_dir
@@ -26,18 +26,7 @@ pytestmark = pytest.mark.slow
 
 
 def tiny(tmp_path, tiny_root, **kw) -> TrainOptions:
-    base = dict(
-        mixer="attention",
-        seed=0,
-        steps=20,
-        batch_size=8,
-        preset="tiny",
-        dataset=str(tiny_root),
-        output=tmp_path / "out",
-        db=str(tmp_path / "r.db"),
-        progress=False,
-    )
-    return TrainOptions(**{**base, **kw})
+    return tiny_train_options(tmp_path, tiny_root, **kw)
 
 
 @pytest.fixture(scope="module")

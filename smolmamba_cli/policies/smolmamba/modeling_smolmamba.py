@@ -141,25 +141,15 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
         past_key_values=None,
     ):
         k = self.mamba_layers.get(layer_idx)
-        if k is None:
-            return super().forward_attn_layer(
-                model_layers,
-                inputs_embeds,
-                layer_idx,
-                position_ids,
-                attention_mask,
-                batch_size,
-                head_dim,
-                use_cache=use_cache,
-                past_key_values=past_key_values,
-            )
-        if inputs_embeds[1] is not None:
-            # lerobot's forward loop reads the expert stream back from this same list object after this
-            # call; with no expert layer at this index it passes the stream on unchanged, i.e. as mixed here.
-            inputs_embeds[1] = self.lm_expert.layers[k](inputs_embeds[1])
-        if inputs_embeds[0] is None:  # denoising with a filled prefix cache: nothing to attend over
-            return [None], past_key_values
-        # The frozen VLM layer still runs over the prefix (and fills the same KV cache as B0 at prefill).
+        if k is not None:
+            if inputs_embeds[1] is not None:
+                # lerobot's forward loop reads the expert stream back from this same list object after this
+                # call; with no expert layer at this index it passes the stream on unchanged, i.e. as mixed here.
+                inputs_embeds[1] = self.lm_expert.layers[k](inputs_embeds[1])
+            if inputs_embeds[0] is None:  # denoising with a filled prefix cache: nothing to attend over
+                return [None], past_key_values
+        # Attention layers as SmolVLA's; at a Mamba index the frozen VLM layer still runs over the prefix
+        # (and fills the same KV cache as B0 at prefill).
         return super().forward_attn_layer(
             model_layers,
             inputs_embeds,

@@ -50,7 +50,7 @@ def test_proportions_in_percent():
     out = proportions({"a": (8, 10), "b": (0, 10)}, 0.95, "wilson")
     assert out["a"].rate == 80.0 and (out["a"].low, out["a"].high) == pytest.approx((49.0162, 94.3318), abs=1e-4)
     assert out["b"].successes == 0 and out["b"].trials == 10
-    with pytest.raises(UserError, match="unknown --interval"):
+    with pytest.raises(UserError, match="interval must be one of wilson, exact"):
         proportions({"a": (1, 2)}, 0.95, "agresti")
 
 
@@ -280,7 +280,7 @@ def test_interaction_horizons_are_checked():
         summarize(hand_records(), pair=("B0", "M1"), interaction_at=(50, 1))
     with pytest.raises(UserError, match="25 not in the selected data"):
         summarize(hand_records(), pair=("B0", "M1"), interaction_at=(1, 25))
-    with pytest.raises(UserError, match="--interaction needs --paired"):
+    with pytest.raises(UserError, match="interaction needs a baseline/candidate pair"):
         summarize(hand_records(), interaction_at=(1, 50))
-    with pytest.raises(UserError, match="unknown --bootstrap"):
+    with pytest.raises(UserError, match="bootstrap must be one of tasks, tasks.seeds"):
         summarize(hand_records(), pair=("B0", "M1"), bootstrap="seeds")

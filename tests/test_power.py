@@ -143,9 +143,9 @@ def test_given_rates_alone_give_the_binomial_half_width():
     )
     assert inter.estimate == pytest.approx(-8.0)
     assert inter.within["B0"] == pytest.approx(76 * 24 + 54 * 46)
-    with pytest.raises(UserError, match="--rates needs 4"):
+    with pytest.raises(UserError, match="rates needs 4"):
         assumed([50.0, 60.0], [1.0, -1.0], task_sd=0, seed_sd=0, baseline="B0", candidate="M1", design=(1, 1, 1))
-    with pytest.raises(UserError, match="--target"):
+    with pytest.raises(UserError, match="target must be > 0 points"):
         needed(c, 0, 40, 3, 10)
 
 
@@ -224,7 +224,7 @@ def test_cli_power_from_given_rates():
         (["--rates", "50,60,70"], "--rates needs 2 percentages"),
         (["--task-sd", "3"], "go with --rates"),
         (["--rates", "50,60", "--interaction", "50,1"], "A < B"),
-        (["--rates", "50,60", "--bootstrap", "trials"], "unknown --bootstrap"),
+        (["--rates", "50,60", "--bootstrap", "trials"], "--bootstrap must be one of"),
     ],
 )
 def test_cli_power_bad_input(args, message):

@@ -177,8 +177,8 @@ def test_cli_tables_name_their_methods(db):
         (["--interaction", "1,50"], "--interaction needs --paired"),
         (["--paired", "--interaction", "50,1"], "needs A < B"),
         (["--paired", "--interaction", "1"], "needs two horizons"),
-        (["--paired", "--bootstrap", "seeds"], "unknown --bootstrap"),
-        (["--interval", "agresti"], "unknown --interval"),
+        (["--paired", "--bootstrap", "seeds"], "--bootstrap must be one of tasks, tasks.seeds .got 'seeds'."),
+        (["--interval", "agresti"], "--interval must be one of wilson, exact .got 'agresti'."),
         (["--by-suite"], "--by-suite needs --paired"),
     ],
 )

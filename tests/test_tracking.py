@@ -75,9 +75,9 @@ def test_missing_backends_are_named_before_anything_runs(monkeypatch, tmp_path):
             )
         )
     assert not (tmp_path / "out").exists() and not (tmp_path / "r.db").exists()
-    with pytest.raises(UserError, match="--wandb-mode must be one of online, offline"):
+    with pytest.raises(UserError, match="wandb_mode must be one of online, offline"):
         check(TrackingOptions(wandb=True, wandb_mode="cloud"))
-    with pytest.raises(UserError, match="--wandb-artifacts needs --wandb"):
+    with pytest.raises(UserError, match="wandb_artifacts needs W&B logging"):
         check(TrackingOptions(wandb_artifacts=True))
 
 

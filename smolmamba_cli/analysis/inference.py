@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ParamError, UserError
+from ..errors import ParamError
 
 BOOTSTRAPS = ("tasks", "tasks+seeds")
 BOOTSTRAP_NAMES = {
@@ -33,7 +33,7 @@ def check_bootstrap(resamples: int, level: float, bootstrap: str) -> None:
     if not 0 < level < 1:
         raise ParamError("level", f"must be between 0 and 1 (exclusive), got {level}")
     if bootstrap not in BOOTSTRAPS:
-        raise UserError(f"unknown --bootstrap {bootstrap!r} (known: {', '.join(BOOTSTRAPS)})")
+        raise ParamError("bootstrap", f"must be one of {', '.join(BOOTSTRAPS)} (got {bootstrap!r})")
 
 
 def bootstrap_ci(values: np.ndarray, resamples: int, level: float, rng: np.random.Generator) -> tuple[float, float]:

@@ -13,7 +13,7 @@ from statistics import NormalDist
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import ParamError
 
 INTERVALS = ("wilson", "exact")
 INTERVAL_NAMES = {"wilson": "Wilson score", "exact": "Clopper-Pearson exact"}
@@ -43,7 +43,7 @@ def clopper_pearson(successes, trials, level: float = 0.95) -> tuple[np.ndarray,
 
 def rate_interval(successes, trials, level: float = 0.95, method: str = "wilson") -> tuple[np.ndarray, np.ndarray]:
     if method not in INTERVALS:
-        raise UserError(f"unknown --interval {method!r} (known: {', '.join(INTERVALS)})")
+        raise ParamError("interval", f"must be one of {', '.join(INTERVALS)} (got {method!r})")
     return (wilson if method == "wilson" else clopper_pearson)(successes, trials, level)
 
 

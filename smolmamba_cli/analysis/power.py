@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats as sps
 
-from ..errors import UserError
+from ..errors import ParamError, UserError
 from .inference import BOOTSTRAPS, contrast, weighted
 
 
@@ -142,12 +142,14 @@ def assumed(
     difference, `seed_sd` that of a model's mean between seeds (points)."""
     k = len(weights)
     if len(rates) != 2 * k or any(not 0 <= r <= 100 for r in rates):
-        raise UserError(
-            f"--rates needs {2 * k} percentages (baseline then candidate"
-            f"{' at each horizon' if k > 1 else ''}), got {', '.join(map(str, rates)) or 'none'}"
+        raise ParamError(
+            "rates",
+            f"needs {2 * k} percentages (baseline then candidate"
+            f"{' at each horizon' if k > 1 else ''}), got {', '.join(map(str, rates)) or 'none'}",
         )
-    if task_sd < 0 or seed_sd < 0:
-        raise UserError("--task-sd and --seed-sd must be >= 0")
+    for name, sd in (("task_sd", task_sd), ("seed_sd", seed_sd)):
+        if sd < 0:
+            raise ParamError(name, f"must be >= 0, got {sd}")
     per_model = {baseline: rates[:k], candidate: rates[k:]}
     within = {m: sum(w * w * p * (100 - p) for w, p in zip(weights, ps)) for m, ps in per_model.items()}
     estimate = sum(w * (c - b) for w, b, c in zip(weights, per_model[baseline], per_model[candidate]))
@@ -170,7 +172,7 @@ def _z(level: float) -> float:
 def variance(c: Components, tasks: int, seeds: int, trials: int, bootstrap: str = "tasks+seeds") -> float:
     """Variance (points^2) of the paired contrast with this design."""
     if bootstrap not in BOOTSTRAPS:
-        raise UserError(f"unknown --bootstrap {bootstrap!r} (known: {', '.join(BOOTSTRAPS)})")
+        raise ParamError("bootstrap", f"must be one of {', '.join(BOOTSTRAPS)} (got {bootstrap!r})")
     if min(tasks, seeds, trials) < 1:
         raise UserError("tasks, seeds and trials must be >= 1")
     seed_term = sum(c.seed.values()) / seeds if bootstrap == "tasks+seeds" else 0.0
@@ -222,7 +224,7 @@ def needed(
 ) -> list[Needed]:
     """For each factor in turn, its smallest value for a half-width <= target, the other two fixed."""
     if target <= 0:
-        raise UserError(f"--target must be > 0 points, got {target}")
+        raise ParamError("target", f"must be > 0 points, got {target}")
     budget = (target / _z(level)) ** 2
     seed_var = sum(c.seed.values()) if bootstrap == "tasks+seeds" else 0.0
     seed_task, within = sum(c.seed_task.values()), sum(c.within.values())
@@ -270,7 +272,7 @@ def designs(
 ) -> list[Design]:
     """Every combination of the given design factors, with its half-width and power."""
     if not 0 < level < 1:
-        raise UserError(f"--ci must be between 0 and 1 (exclusive), got {level}")
+        raise ParamError("level", f"must be between 0 and 1 (exclusive), got {level}")
     return [
         Design(
             t,
@@ -325,7 +327,7 @@ def plan(
     if interaction is not None:
         a, b = interaction
         if not a < b:
-            raise UserError(f"--interaction A,B needs A < B, got {a},{b}")
+            raise ParamError("interaction", f"A,B needs A < B, got {a},{b}")
         weights, contrast = {a: 1.0, b: -1.0}, f"{candidate}−{baseline} drop N={a}→{b}"
     if given is not None:
         weight_list = [1.0, -1.0] if interaction is not None or len(given) == 4 else [1.0]
@@ -346,7 +348,7 @@ def plan(
             horizons = sorted({r.horizon for r in rates})
             h = horizons[-1] if horizon is None else horizon
             if h not in horizons:
-                raise UserError(f"--horizon {h} not in the pilot (horizons: {', '.join(map(str, horizons))})")
+                raise ParamError("horizon", f"{h} not in the pilot (horizons: {', '.join(map(str, horizons))})")
             weights, contrast = {h: 1.0}, f"{candidate}−{baseline} at N={h}"
         c = components(rates, baseline, candidate, weights)
         source = f"pilot: {c.tasks} tasks, {c.seeds} seeds, {c.trials} trials per task"

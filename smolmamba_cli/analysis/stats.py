@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import ParamError, UserError
 from ..evaluation.suites import BASE_SUITES
 from ..results.records import Task
 from .inference import (
@@ -337,12 +337,12 @@ def interaction_horizons(horizons: list[int], asked: tuple[int, int] | None) -> 
         return (horizons[0], horizons[-1]) if len(horizons) > 1 else None
     a, b = asked
     if not a < b:
-        raise UserError(f"--interaction A,B needs A < B, got {a},{b}")
+        raise ParamError("interaction", f"A,B needs A < B, got {a},{b}")
     absent = [str(h) for h in asked if h not in horizons]
     if absent:
-        raise UserError(
-            f"--interaction horizon(s) {', '.join(absent)} not in the selected data "
-            f"(horizons: {', '.join(map(str, horizons))})"
+        raise ParamError(
+            "interaction",
+            f"horizon(s) {', '.join(absent)} not in the selected data (horizons: {', '.join(map(str, horizons))})",
         )
     return asked
 
@@ -376,7 +376,7 @@ def summarize(
                 f"paired comparison needs {' and '.join(absent)}, not in the selected data (models: {', '.join(order)})"
             )
     elif interaction_at is not None or by_suite:
-        raise UserError(f"{'--interaction' if interaction_at is not None else '--by-suite'} needs --paired")
+        raise ParamError("interaction" if interaction_at is not None else "by_suite", "needs a baseline/candidate pair")
     check_bootstrap(resamples, level, bootstrap)
     horizons = sorted({r.horizon for r in rates})
 

@@ -90,10 +90,14 @@ OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output 
 SUMMARY_FLAGS = {"level": "--ci"}  # summarize's parameters whose option has another name
 
 
-def inference_options(bootstrap: str, interval: str, interaction: str | None, by_suite: bool, per_task: bool) -> dict:
+def inference_options(
+    paired: bool, bootstrap: str, interval: str, interaction: str | None, by_suite: bool, per_task: bool
+) -> dict:
     """The summarize() keywords of the options shared by `smva stats` and `smva export stats`."""
     from ..errors import UserError
 
+    if not paired and (interaction is not None or by_suite):
+        raise UserError(f"{'--interaction' if interaction is not None else '--by-suite'} needs --paired")
     pair = csv_list(interaction, int)
     if pair is not None and len(pair) != 2:
         raise UserError(f"--interaction needs two horizons A,B, got {interaction!r}")
@@ -296,7 +300,7 @@ def stats_cmd(
         level=ci,
         seed=seed,
         protocol=protocol,
-        **inference_options(bootstrap, interval, interaction, by_suite, per_task),
+        **inference_options(paired, bootstrap, interval, interaction, by_suite, per_task),
     )
     if fmt != "table":
         write(summary, fmt, out)

@@ -101,7 +101,7 @@ def export_stats_cmd(
         level=ci,
         seed=seed,
         protocol=protocol,
-        **inference_options(bootstrap, interval, interaction, by_suite, per_task),
+        **inference_options(paired, bootstrap, interval, interaction, by_suite, per_task),
     )
     write(summary, fmt, out)
     if out is not None:

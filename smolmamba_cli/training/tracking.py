@@ -18,7 +18,7 @@ import json
 import os
 from pathlib import Path
 
-from ..errors import UserError
+from ..errors import ParamError, UserError
 
 WANDB_MODES = ("online", "offline")
 DEFAULT_PROJECT = "smva"
@@ -49,13 +49,13 @@ def _require(module: str, flag: str, package: str):
 def check(opts: TrackingOptions) -> None:
     """Refuse bad or unusable tracking options (a missing package, an unknown mode) before a run starts."""
     if opts.wandb_mode not in WANDB_MODES:
-        raise UserError(f"--wandb-mode must be one of {', '.join(WANDB_MODES)} (got {opts.wandb_mode!r})")
+        raise ParamError("wandb_mode", f"must be one of {', '.join(WANDB_MODES)} (got {opts.wandb_mode!r})")
     if opts.wandb:
         if not opts.wandb_project.strip():
-            raise UserError("--wandb-project must not be empty")
+            raise ParamError("wandb_project", "must not be empty")
         _require("wandb", "--wandb", "wandb")
     elif opts.wandb_artifacts:
-        raise UserError("--wandb-artifacts needs --wandb")
+        raise ParamError("wandb_artifacts", "needs W&B logging turned on")
     if opts.tensorboard is not None:
         _require("torch.utils.tensorboard", "--tensorboard", "tensorboard")
 

@@ -13,10 +13,12 @@ STEPS = 5
 class ScriptedPolicy:
     """Holds still with the gripper open; remembers the instructions it was given."""
 
+    noise_shape = (4, 7)  # what rollout.run_trials draws the common random numbers for
+
     def __init__(self):
         self.instructions = []
 
-    def __call__(self, batch):
+    def __call__(self, batch, noise):
         self.instructions += batch["task"]
         chunk = np.zeros((len(batch["task"]), 4, 7), np.float32)
         chunk[:, :, 6] = -1.0

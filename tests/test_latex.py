@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import re
 import shutil
-import subprocess
 
 import pytest
-from conftest import HAND_TABLE, hand_records
+from conftest import HAND_TABLE, assert_latex_compiles, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize
@@ -108,18 +107,4 @@ def test_cli_writes_the_file(tmp_path, summary):
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-recommended)")
 def test_compiles_with_pdflatex(tmp_path, summary):
     (tmp_path / "tables.tex").write_text(render(summary))
-    (tmp_path / "doc.tex").write_text(
-        "\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
-        "\\begin{document}\n\\input{tables.tex}\n\\end{document}\n"
-    )
-    proc = subprocess.run(
-        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 0, proc.stdout[-3000:]
-    assert (tmp_path / "doc.pdf").read_bytes()[:5] == b"%PDF-"
-    log = (tmp_path / "doc.log").read_text(errors="replace")
-    assert "Undefined control sequence" not in log and "Missing $" not in log
+    assert_latex_compiles(tmp_path, "tables.tex")

@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import make_records
+from conftest import assert_latex_compiles, make_records
 
 from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json
 from smolmamba_cli.analysis.stats import task_rates
@@ -119,18 +119,7 @@ def test_stats_and_plot_robustness_end_to_end(tmp_path):
     )
     assert r.returncode == 0 and "\\label{tab:robustness}" in tex.read_text()
     if shutil.which("pdflatex"):
-        (tmp_path / "doc.tex").write_text(
-            "\\documentclass{article}\n\\usepackage{booktabs,amsmath}\n"
-            "\\begin{document}\n\\input{rob.tex}\n\\end{document}\n"
-        )
-        proc = subprocess.run(
-            ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert proc.returncode == 0, proc.stdout[-3000:]
+        assert_latex_compiles(tmp_path, "rob.tex")
     r = subprocess.run(
         [*smva, "plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db], capture_output=True, text=True
     )

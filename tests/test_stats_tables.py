@@ -115,21 +115,13 @@ def _json(db, *args) -> dict:
     return json.loads(result.stdout)
 
 
+# Every inference option at a non-default value: stats --json and export stats must both carry them.
+INFERENCE_OPTIONS = ["--paired", "--seed", "3", "--bootstrap", "tasks+seeds", "--by-suite", "--per-task"]
+INFERENCE_OPTIONS += ["--interval", "exact", "--ci", "0.9"]
+
+
 def test_cli_options_reach_the_json(db):
-    out = _json(
-        db,
-        "--paired",
-        "--seed",
-        "3",
-        "--bootstrap",
-        "tasks+seeds",
-        "--by-suite",
-        "--per-task",
-        "--interval",
-        "exact",
-        "--ci",
-        "0.9",
-    )
+    out = _json(db, *INFERENCE_OPTIONS)
     assert out["interaction"]["1-50"]["bootstrap"] == "tasks+seeds"
     assert out["methods"]["bootstrap"] == "tasks+seeds" and out["methods"]["seed"] == 3
     assert out["methods"]["interval"] == "exact" and out["methods"]["level"] == 0.9
@@ -141,23 +133,7 @@ def test_cli_options_reach_the_json(db):
     assert (task["low"], task["high"]) == pytest.approx((100 * ci.low, 100 * ci.high))
     export = CliRunner().invoke(
         app,
-        [
-            "export",
-            "stats",
-            "--db",
-            db,
-            "--paired",
-            "--seed",
-            "3",
-            "--bootstrap",
-            "tasks+seeds",
-            "--by-suite",
-            "--per-task",
-            "--interval",
-            "exact",
-            "--ci",
-            "0.9",
-        ],
+        ["export", "stats", "--db", db, *INFERENCE_OPTIONS],
     )
     assert json.loads(export.stdout) == out
 

@@ -151,6 +151,16 @@ def hand_records(table=HAND_TABLE, trials=TRIALS) -> list[RolloutRecord]:
     ]
 
 
+@pytest.fixture(scope="module")
+def hand_db(db_of):
+    """The path of a SQLite database holding hand_records()."""
+    return db_of(hand_records())
+
+
+# The top-level keys of a paired summary's --json, in order.
+PAIRED_JSON_KEYS = "models horizons suites overall drop paired interaction mcnemar pooled methods".split()
+
+
 # --- files --------------------------------------------------------------------------------------------------
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -6,7 +6,6 @@ import csv
 import io
 import json
 
-import pytest
 from conftest import hand_records
 from conftest import smva as _smva
 from typer.testing import CliRunner
@@ -15,15 +14,6 @@ from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.formats import CSV_FIELDS
 from smolmamba_cli.report.latex import render
-from smolmamba_cli.results.store import Store
-
-
-@pytest.fixture(scope="module")
-def db(tmp_path_factory):
-    path = tmp_path_factory.mktemp("export") / "hand.db"
-    with Store(path) as store:
-        store.add_records(hand_records())
-    return str(path)
 
 
 def _export(db, *args) -> str:
@@ -32,15 +22,15 @@ def _export(db, *args) -> str:
     return result.stdout
 
 
-def test_json_is_the_stats_json(db):
+def test_json_is_the_stats_json(hand_db):
     paired = ["--paired", "--seed", "7"]
-    stats = CliRunner().invoke(app, ["stats", "--db", db, "--json", *paired]).stdout
-    assert json.loads(_export(db, *paired)) == json.loads(stats)
-    assert json.loads(_export(db, "--format", "json", "--models", "M1"))["models"] == ["M1"]
+    stats = CliRunner().invoke(app, ["stats", "--db", hand_db, "--json", *paired]).stdout
+    assert json.loads(_export(hand_db, *paired)) == json.loads(stats)
+    assert json.loads(_export(hand_db, "--format", "json", "--models", "M1"))["models"] == ["M1"]
 
 
-def test_csv_long_table(db):
-    rows = list(csv.DictReader(io.StringIO(_export(db, "--format", "csv", "--paired", "--seed", "7"))))
+def test_csv_long_table(hand_db):
+    rows = list(csv.DictReader(io.StringIO(_export(hand_db, "--format", "csv", "--paired", "--seed", "7"))))
     assert tuple(rows[0]) == CSV_FIELDS
     by = {(r["table"], r["suite"], r["model"], r["horizon"]): r for r in rows}
     cell = by[("suite", "libero_goal", "B0", "50")]
@@ -59,14 +49,14 @@ def test_csv_long_table(db):
     assert (pooled["successes"], pooled["trials"], float(pooled["mean"])) == ("6", "16", 37.5)
 
 
-def test_latex_to_a_file(db, tmp_path):
+def test_latex_to_a_file(hand_db, tmp_path):
     out = tmp_path / "t.tex"
-    result = CliRunner().invoke(app, ["export", "stats", "--db", db, "-f", "latex", "--out", str(out)])
+    result = CliRunner().invoke(app, ["export", "stats", "--db", hand_db, "-f", "latex", "--out", str(out)])
     assert result.exit_code == 0 and f"wrote {out}" in result.stdout
     assert out.read_text() == render(summarize(hand_records()))
     assert [p.name for p in tmp_path.iterdir()] == ["t.tex"]  # written whole, no temp file left
 
 
-def test_bad_format_is_one_line_exit_2(db):
-    proc = _smva("export", "stats", "--db", db, "--format", "xml")
+def test_bad_format_is_one_line_exit_2(hand_db):
+    proc = _smva("export", "stats", "--db", hand_db, "--format", "xml")
     assert proc.returncode == 2 and proc.stderr.strip() == "error: unknown format 'xml' (known: json, csv, latex)"

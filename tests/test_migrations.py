@@ -1,37 +1,37 @@
 """Alembic: a database made at the first revision, holding data, upgrades with nothing lost."""
 
-import subprocess
-import sys
-
 import pytest
+from conftest import smva
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
 from smolmamba_cli.results.store import Store, current_revision, head_revision, make_engine, resolve_url, upgrade
 
 
+def _old_database(path, revision: str, run: str, rollout: str, rows: list[dict]) -> None:
+    """A database at `revision` (not the newest) holding one run and its rollouts, inserted with that revision's
+    columns: `run` and `rollout` are its INSERT statements, `rows` the rollout statement's parameters."""
+    engine = make_engine(resolve_url(path))
+    upgrade(engine, revision)
+    assert current_revision(engine) == revision
+    with engine.begin() as c:
+        c.execute(text(run))
+        for row in rows:
+            c.execute(text(rollout), row)
+    engine.dispose()
+
+
 def test_upgrade_from_first_revision_keeps_data(tmp_path):
     db = tmp_path / "old.db"
-    engine = make_engine(resolve_url(db))
-    upgrade(engine, "0001")
-    assert current_revision(engine) == "0001"
-    with engine.begin() as c:
-        c.execute(
-            text(
-                "INSERT INTO runs (id, label, mixer, seed, trainable_params, created_at) "
-                "VALUES (1, 'B0', 'attention', 0, 99880992, '2026-01-01 00:00:00')"
-            )
-        )
-        for trial in range(3):
-            c.execute(
-                text(
-                    "INSERT INTO rollouts (run_id, suite, task_id, task_name, horizon, trial, success, "
-                    "steps, created_at) VALUES (1, 'libero_goal', 4, 'open the drawer', 25, :t, :s, 99, "
-                    "'2026-01-01 00:00:00')"
-                ),
-                {"t": trial, "s": trial % 2},
-            )
-    engine.dispose()
+    _old_database(
+        db,
+        "0001",
+        "INSERT INTO runs (id, label, mixer, seed, trainable_params, created_at) "
+        "VALUES (1, 'B0', 'attention', 0, 99880992, '2026-01-01 00:00:00')",
+        "INSERT INTO rollouts (run_id, suite, task_id, task_name, horizon, trial, success, steps, created_at) "
+        "VALUES (1, 'libero_goal', 4, 'open the drawer', 25, :t, :s, 99, '2026-01-01 00:00:00')",
+        [{"t": trial, "s": trial % 2} for trial in range(3)],
+    )
 
     store = Store(db)  # opening upgrades
     assert current_revision(store.engine) == head_revision() != "0001"
@@ -67,12 +67,11 @@ def test_suite_column_widened_by_0005(tmp_path):
 
 def test_db_commands(tmp_path):
     db = str(tmp_path / "c.db")
-    smva = [sys.executable, "-m", "smolmamba_cli"]
-    r = subprocess.run([*smva, "db", "upgrade", "--db", db, "--revision", "0001"], capture_output=True, text=True)
+    r = smva("db", "upgrade", "--db", db, "--revision", "0001")
     assert r.returncode == 0 and "revision 0001" in r.stdout, r.stderr
-    r = subprocess.run([*smva, "db", "current", "--db", db], capture_output=True, text=True)
+    r = smva("db", "current", "--db", db)
     assert f"revision 0001, newest {head_revision()}" in r.stdout
-    r = subprocess.run([*smva, "db", "upgrade", "--db", db], capture_output=True, text=True)
+    r = smva("db", "upgrade", "--db", db)
     assert f"revision {head_revision()}" in r.stdout
 
 
@@ -93,24 +92,14 @@ def test_downgrade_to_first_and_back(tmp_path):
 
 def test_upgrade_from_0003_marks_every_rollout_unknown(tmp_path):
     db = tmp_path / "v3.db"
-    engine = make_engine(resolve_url(db))
-    upgrade(engine, "0003")
-    with engine.begin() as c:
-        c.execute(
-            text(
-                "INSERT INTO runs (id, label, seed, status, created_at) "
-                "VALUES (1, 'M1', 2, 'done', '2026-01-01 00:00:00')"
-            )
-        )
-        for trial in range(2):
-            c.execute(
-                text(
-                    "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
-                    "VALUES (1, 'libero_10', 3, 50, :t, 1, '2026-01-01 00:00:00')"
-                ),
-                {"t": trial},
-            )
-    engine.dispose()
+    _old_database(
+        db,
+        "0003",
+        "INSERT INTO runs (id, label, seed, status, created_at) VALUES (1, 'M1', 2, 'done', '2026-01-01 00:00:00')",
+        "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at) "
+        "VALUES (1, 'libero_10', 3, 50, :t, 1, '2026-01-01 00:00:00')",
+        [{"t": trial} for trial in range(2)],
+    )
 
     store = Store(db)
     assert current_revision(store.engine) == head_revision()

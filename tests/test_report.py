@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import HAND_TABLE, hand_records
+from conftest import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
 
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.report.formats import to_json
@@ -19,18 +19,7 @@ def summary():
 
 def test_json_shape(summary):
     out = json.loads(json.dumps(to_json(summary)))  # plain JSON types only
-    assert list(out) == [
-        "models",
-        "horizons",
-        "suites",
-        "overall",
-        "drop",
-        "paired",
-        "interaction",
-        "mcnemar",
-        "pooled",
-        "methods",
-    ]
+    assert list(out) == PAIRED_JSON_KEYS
     assert set(out["suites"]["libero_spatial"]["M1"]) == {"1", "50"}  # horizon keys are strings
     assert set(out["overall"]["B0"]["1"]) == {"mean", "std", "seeds"}
     assert set(out["paired"]["1"]) == {"baseline", "candidate", "diff", "ci_low", "ci_high", "n_tasks", "resamples"}

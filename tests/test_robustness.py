@@ -2,33 +2,23 @@
 
 import json
 import shutil
-import subprocess
-import sys
 
 import pytest
-from conftest import assert_latex_compiles, make_records
+from conftest import assert_latex_compiles, make_records, smva
 
 from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json
 from smolmamba_cli.analysis.stats import task_rates
 from smolmamba_cli.results.store import RolloutRecord, Store
 
-# Successes out of 2 trials: (model, seed, suite, task) -> successes, all at N=1.
+# Successes out of 2 trials of each task 0, 1, ... of (model, seed, suite), all at N=1.
 WINS = {
-    ("X", 0, "B", 0): 2,
-    ("X", 0, "B", 1): 1,
-    ("X", 0, "B", 2): 2,
-    ("X", 0, "P", 0): 1,
-    ("X", 0, "P", 1): 0,
-    ("X", 0, "P", 2): 2,
-    ("X", 0, "P", 3): 2,
-    ("X", 0, "Q", 0): 0,
-    **{("Y", s, "B", t): 2 for s in (0, 1) for t in (0, 1, 2)},
-    ("Y", 0, "P", 0): 2,
-    ("Y", 0, "P", 1): 0,
-    ("Y", 0, "P", 2): 2,
-    ("Y", 1, "P", 0): 2,
-    ("Y", 1, "P", 1): 2,
-    ("Y", 1, "P", 2): 2,  # Y's P task 1: 0% and 100% -> 50%
+    ("X", 0, "B"): [2, 1, 2],
+    ("X", 0, "P"): [1, 0, 2, 2],
+    ("X", 0, "Q"): [0],
+    ("Y", 0, "B"): [2, 2, 2],
+    ("Y", 1, "B"): [2, 2, 2],
+    ("Y", 0, "P"): [2, 0, 2],
+    ("Y", 1, "P"): [2, 2, 2],  # Y's P task 1: 0% and 100% -> 50%
 }
 PERTURBATIONS = [Perturbation("P", "B", "lan", {0: 0, 1: 1, 2: 2}), Perturbation("Q", "B", "lan", {0: 2})]
 
@@ -36,7 +26,8 @@ PERTURBATIONS = [Perturbation("P", "B", "lan", {0: 0, 1: 1, 2: 2}), Perturbation
 def _records():
     return [
         RolloutRecord(model=m, seed=s, suite=su, task_id=t, horizon=1, trial=k, success=k < wins)
-        for (m, s, su, t), wins in WINS.items()
+        for (m, s, su), by_task in WINS.items()
+        for t, wins in enumerate(by_task)
         for k in range(2)
     ]
 
@@ -93,10 +84,7 @@ def test_stats_and_plot_robustness_end_to_end(tmp_path):
             success=lambda m, s, su, t, h, k: not (m == "B0" and su != "libero_goal" and h == 25),
         )
     )
-    smva = [sys.executable, "-m", "smolmamba_cli"]
-    r = subprocess.run(
-        [*smva, "stats", "--robustness", "--json", "--db", db, "--seed", "0"], capture_output=True, text=True
-    )
+    r = smva("stats", "--robustness", "--json", "--db", db, "--seed", "0")
     assert r.returncode == 0, r.stderr
     rob = json.loads(r.stdout)["robustness"]
     assert list(rob) == ["libero_goal_lan", "libero_goal_swap"]
@@ -111,17 +99,13 @@ def test_stats_and_plot_robustness_end_to_end(tmp_path):
         "n_tasks": 2,
     }
     assert lan["M1"]["1"]["drop"] == 0.0 and lan["drop_difference"]["25"]["diff"] == -100.0
-    r = subprocess.run([*smva, "stats", "--robustness", "--db", db], capture_output=True, text=True)
+    r = smva("stats", "--robustness", "--db", db)
     assert r.returncode == 0 and "libero_goal_swap" in r.stdout and "family lan" in r.stdout, r.stderr
     tex = tmp_path / "rob.tex"
-    r = subprocess.run(
-        [*smva, "stats", "--robustness", "-f", "latex", "-o", str(tex), "--db", db], capture_output=True, text=True
-    )
+    r = smva("stats", "--robustness", "-f", "latex", "-o", str(tex), "--db", db)
     assert r.returncode == 0 and "\\label{tab:robustness}" in tex.read_text()
     if shutil.which("pdflatex"):
         assert_latex_compiles(tmp_path, "rob.tex")
-    r = subprocess.run(
-        [*smva, "plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db], capture_output=True, text=True
-    )
+    r = smva("plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "fig" / "robustness_drop.png").stat().st_size > 10_000

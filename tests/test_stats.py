@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import HAND_TABLE, hand_records
+from conftest import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
 from conftest import smva as _smva
 from typer.testing import CliRunner
 
@@ -16,7 +16,6 @@ from smolmamba_cli.analysis.stats import summarize, task_rates
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.records import RolloutRecord
-from smolmamba_cli.results.store import Store
 
 # HAND_TABLE (conftest) by hand (rates in %, per seed = mean over the seed's tasks, std over seeds with ddof=0):
 #   B0 N=1:  spatial seeds {87.5, 75}   -> 81.25 +- 6.25   goal {75, 87.5}   -> 81.25 +- 6.25
@@ -144,30 +143,11 @@ def test_bad_inputs_raise_user_errors():
 # --- the command ---------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def db(tmp_path_factory):
-    path = tmp_path_factory.mktemp("stats") / "hand.db"
-    with Store(path) as store:
-        store.add_records(hand_records())
-    return str(path)
-
-
-def test_cli_json_end_to_end(db):
-    result = CliRunner().invoke(app, ["stats", "--db", db, "--json", "--paired", "--seed", "7"])
+def test_cli_json_end_to_end(hand_db):
+    result = CliRunner().invoke(app, ["stats", "--db", hand_db, "--json", "--paired", "--seed", "7"])
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)
-    assert set(out) == {
-        "models",
-        "horizons",
-        "suites",
-        "overall",
-        "drop",
-        "paired",
-        "interaction",
-        "mcnemar",
-        "pooled",
-        "methods",
-    }
+    assert list(out) == PAIRED_JSON_KEYS
     assert out["models"] == ["B0", "M1"] and out["horizons"] == [1, 50]
     assert out["suites"]["libero_goal"]["B0"]["50"] == {"mean": 37.5, "std": 0.0, "seeds": 2}
     assert out["overall"]["B0"]["50"] == {"mean": 40.625, "std": 3.125, "seeds": 2}
@@ -208,9 +188,9 @@ def test_cli_json_end_to_end(db):
     assert out["methods"]["bootstrap"] == "tasks" and out["methods"]["seed"] == 7 and out["methods"]["level"] == 0.95
 
 
-def test_cli_filters(db):
+def test_cli_filters(hand_db):
     result = CliRunner().invoke(
-        app, ["stats", "--db", db, "--json", "--models", "M1", "--suites", "libero_goal", "--horizons", "50"]
+        app, ["stats", "--db", hand_db, "--json", "--models", "M1", "--suites", "libero_goal", "--horizons", "50"]
     )
     assert result.exit_code == 0, result.output
     out = json.loads(result.stdout)
@@ -218,14 +198,14 @@ def test_cli_filters(db):
     assert "paired" not in out and out["drop"] == {}
 
 
-def test_cli_seed_makes_the_ci_reproducible(db):
-    args = ["stats", "--db", db, "--json", "--paired", "--seed", "11"]
+def test_cli_seed_makes_the_ci_reproducible(hand_db):
+    args = ["stats", "--db", hand_db, "--json", "--paired", "--seed", "11"]
     first, second = (json.loads(CliRunner().invoke(app, args).stdout)["paired"] for _ in range(2))
     assert first == second
 
 
-def test_cli_tables(db):
-    result = CliRunner().invoke(app, ["stats", "--db", db, "--paired", "--seed", "7"])
+def test_cli_tables(hand_db):
+    result = CliRunner().invoke(app, ["stats", "--db", hand_db, "--paired", "--seed", "7"])
     assert result.exit_code == 0, result.output
     assert "+21.9 [+15.6, +25.0]" in result.stdout and "Average" in result.stdout
 
@@ -240,28 +220,28 @@ def test_cli_tables(db):
         ),
     ],
 )
-def test_cli_bad_input_exits_2_with_one_line(db, args, message):
-    proc = _smva("stats", "--db", db, *args)
+def test_cli_bad_input_exits_2_with_one_line(hand_db, args, message):
+    proc = _smva("stats", "--db", hand_db, *args)
     assert proc.returncode == 2
     assert proc.stderr.strip() == message and proc.stdout == ""
 
 
-def test_cli_names_the_flag_of_a_bad_parameter(db):
-    proc = _smva("stats", "--db", db, "--paired", "--ci", "1.5")
+def test_cli_names_the_flag_of_a_bad_parameter(hand_db):
+    proc = _smva("stats", "--db", hand_db, "--paired", "--ci", "1.5")
     assert proc.returncode == 2
     assert proc.stderr.strip() == "error: --ci must be between 0 and 1 (exclusive), got 1.5"
 
 
-def test_selection_is_checked_against_the_database(db):
-    summary, left_out = summarize_selection(db, ["M1"], ["libero_goal"], [50])
+def test_selection_is_checked_against_the_database(hand_db):
+    summary, left_out = summarize_selection(hand_db, ["M1"], ["libero_goal"], [50])
     assert summary.models == ["M1"] and list(summary.suites) == ["libero_goal"] and summary.horizons == [50]
-    assert select_records(db)[1] == [] and left_out == []  # only the base suites are stored
+    assert select_records(hand_db)[1] == [] and left_out == []  # only the base suites are stored
     with pytest.raises(UserError, match=r"unknown model\(s\) X9"):
-        select_records(db, models=["X9"])
+        select_records(hand_db, models=["X9"])
     with pytest.raises(UserError, match="no rollouts match the selection"):
-        select_records(db, horizons=[7])
+        select_records(hand_db, horizons=[7])
 
 
-def test_cli_missing_default_candidate_is_named(db):
+def test_cli_missing_default_candidate_is_named(hand_db):
     with pytest.raises(UserError, match="needs M1"):
-        CliRunner().invoke(app, ["stats", "--db", db, "--models", "B0", "--paired"], catch_exceptions=False)
+        CliRunner().invoke(app, ["stats", "--db", hand_db, "--models", "B0", "--paired"], catch_exceptions=False)

@@ -104,11 +104,6 @@ def test_summary_tables_follow_the_options(summary):
     assert r"$N{=}1 \rightarrow 50$ drop & $-25.0$ $[-34.4, -15.6]$ & -- & -- & -- & $0.125$ & -- \\" in tex
 
 
-@pytest.fixture(scope="module")
-def db(db_of):
-    return db_of(hand_records())
-
-
 def _json(db, *args) -> dict:
     result = CliRunner().invoke(app, ["stats", "--db", db, "--json", *args])
     assert result.exit_code == 0, result.output
@@ -120,8 +115,8 @@ INFERENCE_OPTIONS = ["--paired", "--seed", "3", "--bootstrap", "tasks+seeds", "-
 INFERENCE_OPTIONS += ["--interval", "exact", "--ci", "0.9"]
 
 
-def test_cli_options_reach_the_json(db):
-    out = _json(db, *INFERENCE_OPTIONS)
+def test_cli_options_reach_the_json(hand_db):
+    out = _json(hand_db, *INFERENCE_OPTIONS)
     assert out["interaction"]["1-50"]["bootstrap"] == "tasks+seeds"
     assert out["methods"]["bootstrap"] == "tasks+seeds" and out["methods"]["seed"] == 3
     assert out["methods"]["interval"] == "exact" and out["methods"]["level"] == 0.9
@@ -133,13 +128,15 @@ def test_cli_options_reach_the_json(db):
     assert (task["low"], task["high"]) == pytest.approx((100 * ci.low, 100 * ci.high))
     export = CliRunner().invoke(
         app,
-        ["export", "stats", "--db", db, *INFERENCE_OPTIONS],
+        ["export", "stats", "--db", hand_db, *INFERENCE_OPTIONS],
     )
     assert json.loads(export.stdout) == out
 
 
-def test_cli_tables_name_their_methods(db):
-    result = CliRunner().invoke(app, ["stats", "--db", db, "--paired", "--seed", "7", "--bootstrap", "tasks+seeds"])
+def test_cli_tables_name_their_methods(hand_db):
+    result = CliRunner().invoke(
+        app, ["stats", "--db", hand_db, "--paired", "--seed", "7", "--bootstrap", "tasks+seeds"]
+    )
     assert result.exit_code == 0, result.output
     text = " ".join(result.stdout.split())
     assert "Paired comparison, M1 vs B0" in text and "two-level percentile bootstrap" in text
@@ -157,11 +154,11 @@ def test_cli_tables_name_their_methods(db):
         (["--by-suite"], "--by-suite needs --paired"),
     ],
 )
-def test_cli_bad_options(db, args, message):
+def test_cli_bad_options(hand_db, args, message):
     from smolmamba_cli.errors import UserError
 
     with pytest.raises(UserError, match=message):
-        CliRunner().invoke(app, ["stats", "--db", db, *args], catch_exceptions=False)
+        CliRunner().invoke(app, ["stats", "--db", hand_db, *args], catch_exceptions=False)
 
 
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed (texlive-latex-recommended)")

@@ -13,9 +13,8 @@ import time
 
 import torch
 import transformers
-from transformers import MambaConfig
-from transformers.models.mamba.modeling_mamba import MambaMixer
 
+from smolmamba_cli.policies.smolmamba.interchange import transformers_mixer
 from smolmamba_cli.policies.smolmamba.mamba import Mamba
 
 
@@ -28,21 +27,6 @@ def linear_layers_only(m):
         return m.out_proj(x * z + m.dt_proj(dt))
 
     return run
-
-
-def transformers_mixer(m):
-    cfg = MambaConfig(
-        hidden_size=m.d_model,
-        state_size=m.d_state,
-        conv_kernel=m.d_conv,
-        expand=m.expand,
-        time_step_rank=m.dt_rank,
-        use_bias=False,
-        use_conv_bias=True,
-    )
-    mixer = MambaMixer(cfg, layer_idx=0).to(m.in_proj.weight.device)
-    mixer.load_state_dict(m.state_dict())
-    return mixer
 
 
 def fwd_bwd_ms(fn, params, u, grad_out, sync):
@@ -73,6 +57,7 @@ def main():
 
     m = Mamba(args.d_model, device=dev)
     mixer = transformers_mixer(m)
+    mixer.load_state_dict(m.state_dict())
     candidates = {
         "linear layers alone (floor)": linear_layers_only(m),
         "ours (smolmamba_cli.policies.smolmamba.mamba)": m,

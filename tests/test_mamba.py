@@ -9,6 +9,7 @@ import torch.nn.functional as F
 from conftest import assert_close, ref_scan, scan_grads, scan_inputs
 
 from smolmamba_cli.policies.smolmamba import selective_scan as scan_mod
+from smolmamba_cli.policies.smolmamba.interchange import transformers_mixer
 from smolmamba_cli.policies.smolmamba.mamba import Mamba
 from smolmamba_cli.policies.smolmamba.selective_scan import CHUNK, selective_scan
 
@@ -153,26 +154,10 @@ def test_scan_bf16_inputs_return_bf16():
     assert_close(y, ref_scan(**inputs), tol=1e-2)
 
 
-def mixer_like(m):
-    from transformers import MambaConfig
-    from transformers.models.mamba.modeling_mamba import MambaMixer
-
-    cfg = MambaConfig(
-        hidden_size=m.d_model,
-        state_size=m.d_state,
-        conv_kernel=m.d_conv,
-        expand=m.expand,
-        time_step_rank=m.dt_rank,
-        use_bias=False,
-        use_conv_bias=True,
-        hidden_act="silu",
-    )
-    return MambaMixer(cfg, layer_idx=0)
-
-
-def test_state_dict_loads_into_transformers_mixer():
-    m = Mamba(48)
-    mixer = mixer_like(m)
+@pytest.mark.parametrize("biases", [{}, {"bias": True, "conv_bias": False}])
+def test_state_dict_loads_into_transformers_mixer(biases):
+    m = Mamba(48, **biases)
+    mixer = transformers_mixer(m)
     mixer.load_state_dict(m.state_dict())  # strict: same names and shapes
     u = torch.randn(2, 19, 48)
     with torch.no_grad():
@@ -181,7 +166,7 @@ def test_state_dict_loads_into_transformers_mixer():
 
 def test_transformers_mixer_state_dict_loads_into_ours():
     m = Mamba(48)
-    mixer = mixer_like(m)
+    mixer = transformers_mixer(m)
     with torch.no_grad():  # randomize everything, A_log and D included
         for p in mixer.parameters():
             p.copy_(p + 0.1 * torch.randn_like(p))

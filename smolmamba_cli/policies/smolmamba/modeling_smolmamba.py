@@ -128,18 +128,9 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
             use_cache=use_cache,
         )
 
-    def forward_attn_layer(
-        self,
-        model_layers,
-        inputs_embeds,
-        layer_idx,
-        position_ids,
-        attention_mask,
-        batch_size,
-        head_dim,
-        use_cache: bool = True,
-        past_key_values=None,
-    ):
+    def forward_attn_layer(self, model_layers, inputs_embeds, layer_idx, *args, past_key_values=None, **kwargs):
+        # SmolVLA's other arguments (position_ids, attention_mask, batch_size, head_dim, use_cache) pass through;
+        # lerobot's loop gives past_key_values by keyword.
         k = self.mamba_layers.get(layer_idx)
         if k is not None:
             if inputs_embeds[1] is not None:
@@ -151,15 +142,7 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
         # Attention layers as SmolVLA's; at a Mamba index the frozen VLM layer still runs over the prefix
         # (and fills the same KV cache as B0 at prefill).
         return super().forward_attn_layer(
-            model_layers,
-            inputs_embeds,
-            layer_idx,
-            position_ids,
-            attention_mask,
-            batch_size,
-            head_dim,
-            use_cache=use_cache,
-            past_key_values=past_key_values,
+            model_layers, inputs_embeds, layer_idx, *args, past_key_values=past_key_values, **kwargs
         )
 
 

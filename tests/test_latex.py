@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
-from smolmamba_cli.report.latex import escape, render, signed
+from smolmamba_cli.report.latex import cell, escape, render, signed
+from smolmamba_cli.report.tables import Count, Mean, MeanStd, PlusMinus, PValue, Rate, Signed
 from smolmamba_cli.results.store import Store
 
 
@@ -88,6 +89,20 @@ def test_helpers():
         == r"a\_b\%c\$d\#e\&f\{g\}h\textasciitilde{}i\textasciicircum{}j\textbackslash{}k"
     )
     assert [signed(x) for x in (3.04, -0.04, 0.0, -7.56)] == ["+3.0", r"\phantom{+}0.0", r"\phantom{+}0.0", "-7.6"]
+
+
+def test_number_cells_in_latex():
+    cells = [MeanStd(81.25, 6.25, bold=True), Mean(15.6, bold=True), Signed(0.0, (-3.1, 6.2)), Rate(76.4, 73.9, 78.7)]
+    cells += [PValue(0.0004), Count(12), PlusMinus(3.94)]
+    assert [cell(c) for c in cells] == [
+        r"$\mathbf{81.2 \pm 6.2}$",
+        r"\textbf{15.6}",
+        r"$\phantom{+}0.0$ $[-3.1, +6.2]$",
+        "$76.4$ $[73.9, 78.7]$",
+        "$<0.001$",
+        "12",
+        r"$\pm3.9$",
+    ]
 
 
 def test_cli_writes_the_file(tmp_path, summary):

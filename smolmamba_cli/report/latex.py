@@ -8,7 +8,7 @@ from __future__ import annotations
 import re
 
 from ..analysis.stats import Summary
-from .tables import Count, DiffOf, Drop, Horizon, Mean, MeanStd, PValue, Rate, Signed, Table, Text, summary_tables
+from .tables import DiffOf, Drop, Horizon, Notation, Table, Text, number, summary_tables
 
 MISSING = "--"
 _SPECIALS = {
@@ -42,6 +42,15 @@ def signed(x: float) -> str:
     return r"\phantom{+}0.0" if text in ("+0.0", "-0.0") else text
 
 
+# Bold numbers as the paper sets them: inside a formula, \mathbf; a number alone, \textbf.
+NOTATION = Notation(
+    formula=lambda text, bold=False: f"$\\mathbf{{{text}}}$" if bold else f"${text}$",
+    strong=lambda text, bold: f"\\textbf{{{text}}}" if bold else text,
+    signed=signed,
+    pm=r"\pm",
+)
+
+
 def cell(c) -> str:
     match c:
         case None:
@@ -54,20 +63,7 @@ def cell(c) -> str:
             return f"$N{{=}}{first} \\rightarrow {last}$ drop"
         case DiffOf(candidate, baseline, level):
             return f"{escape(candidate)}$-${escape(baseline)} [{escape(f'{level:.0%}')} CI]"
-        case MeanStd(mean, std, bold):
-            body = f"{mean:.1f} \\pm {std:.1f}"
-            return f"$\\mathbf{{{body}}}$" if bold else f"${body}$"
-        case Mean(value, bold):
-            return f"\\textbf{{{value:.1f}}}" if bold else f"{value:.1f}"
-        case Signed(value, ci):
-            return f"${signed(value)}$" + ("" if ci is None else f" $[{signed(ci[0])}, {signed(ci[1])}]$")
-        case Rate(value, low, high):
-            return f"${value:.1f}$ $[{low:.1f}, {high:.1f}]$"
-        case PValue(p):
-            return "$<0.001$" if p < 0.001 else f"${p:.3f}$"
-        case Count(n):
-            return str(n)
-    raise TypeError(f"not a table cell: {c!r}")
+    return number(c, NOTATION)
 
 
 def _row(cells: list[str]) -> str:

@@ -10,6 +10,7 @@ horizon within a row, the smallest drop.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from ..analysis.inference import BOOTSTRAP_NAMES
@@ -113,6 +114,41 @@ class PlusMinus:
 Cell = Text | Horizon | Drop | DiffOf | MeanStd | Mean | Signed | Rate | PValue | Count | PlusMinus | None
 
 
+@dataclass(frozen=True)
+class Notation:
+    """How a renderer writes the numbers of a cell: plain text (PLAIN) or LaTeX (report.latex). Which digits,
+    signs and brackets each kind of number cell shows is decided once, in `number`."""
+
+    formula: Callable[..., str] = lambda text, bold=False: text  # (text, bold) -> a formula (LaTeX: math mode)
+    strong: Callable[[str, bool], str] = lambda text, bold: text  # (text, bold) -> text outside a formula
+    signed: Callable[[float], str] = lambda x: f"{x:+.1f}"  # a signed one-decimal number
+    pm: str = "±"
+
+
+PLAIN = Notation()
+
+
+def number(cell: Cell, notation: Notation) -> str:
+    """A number cell (MeanStd, Mean, Signed, Rate, PValue, Count, PlusMinus) in a renderer's notation."""
+    math, sign = notation.formula, notation.signed
+    match cell:
+        case MeanStd(mean, std, bold):
+            return math(f"{mean:.1f} {notation.pm} {std:.1f}", bold)
+        case Mean(value, bold):
+            return notation.strong(f"{value:.1f}", bold)
+        case Signed(value, ci):
+            return math(sign(value)) + ("" if ci is None else " " + math(f"[{sign(ci[0])}, {sign(ci[1])}]"))
+        case Rate(value, low, high):
+            return math(f"{value:.1f}") + " " + math(f"[{low:.1f}, {high:.1f}]")
+        case PValue(p):
+            return math("<0.001" if p < 0.001 else f"{p:.3f}")
+        case Count(n):
+            return str(n)
+        case PlusMinus(value):
+            return math(f"{notation.pm}{value:.1f}")
+    raise TypeError(f"not a table cell: {cell!r}")
+
+
 def plain(cell: Cell) -> str:
     """A cell as plain text (what the terminal shows, without the bold)."""
     match cell:
@@ -126,21 +162,7 @@ def plain(cell: Cell) -> str:
             return f"N={first}→{last} drop"
         case DiffOf(candidate, baseline, level):
             return f"{candidate}−{baseline} [{level:.0%} CI]"
-        case MeanStd(mean, std):
-            return f"{mean:.1f} ± {std:.1f}"
-        case Mean(value):
-            return f"{value:.1f}"
-        case Signed(value, ci):
-            return f"{value:+.1f}" + ("" if ci is None else f" [{ci[0]:+.1f}, {ci[1]:+.1f}]")
-        case Rate(value, low, high):
-            return f"{value:.1f} [{low:.1f}, {high:.1f}]"
-        case PValue(p):
-            return "<0.001" if p < 0.001 else f"{p:.3f}"
-        case Count(n):
-            return str(n)
-        case PlusMinus(value):
-            return f"±{value:.1f}"
-    raise TypeError(f"not a table cell: {cell!r}")
+    return number(cell, PLAIN)
 
 
 def bold(cell: Cell) -> bool:
@@ -169,13 +191,17 @@ class Group:
 class Table:
     name: str  # a short id: LaTeX's label is tab:NAME
     title: str  # plain text, e.g. "Per-suite success rate (%)"
-    caption: str  # a short line under the table in the terminal
-    description: str  # what a document's caption says after the title (no final full stop)
     columns: list[Column]
     sections: list[list[list[Cell]]]  # rows of cells, one per column
+    caption: str | None = None  # a short line under the table in the terminal; None: the notes
+    description: str = ""  # what a document's caption says after the title (no final full stop)
     groups: list[Group] | None = None  # spans add up to len(columns)
     notes: list[str] = field(default_factory=list)  # full sentences a document's caption adds
     wide: bool = False  # spans both columns of a two-column paper
+
+    def __post_init__(self):
+        if self.caption is None:
+            object.__setattr__(self, "caption", " ".join(self.notes))
 
     def group_of(self, column: int) -> Group | None:
         """The header group above a column, if any."""
@@ -218,6 +244,13 @@ def _compared(cells: list[CellStats | None]) -> list[Cell]:
 def _means(cells: list[CellStats | None]) -> list[Cell]:
     best = _best([None if c is None else c.mean for c in cells])
     return [None if c is None else Mean(c.mean, c.mean == best) for c in cells]
+
+
+def _model_grid(label: str, models: list[str], horizons: list[int]) -> tuple[list[Column], list[Group]]:
+    """The columns of a grid with a column per horizon and model, after the row labels, and the horizon
+    headers over them."""
+    columns = [Column(Text(label), numeric=False), *(Column(Text(m)) for _ in horizons for m in models)]
+    return columns, [Group(None, 1), *(Group(Horizon(h), len(models), rule=True) for h in horizons)]
 
 
 def horizon_table(summary: Summary) -> Table:
@@ -268,8 +301,7 @@ def suite_table(summary: Summary) -> Table:
     """Table 2: a row per suite and an Average row; a column per horizon and model, the gap at the largest N."""
     models, horizons, pair = summary.models, summary.horizons, summary.pair
     last = horizons[-1]
-    columns = [Column(Text("Suite"), numeric=False), *(Column(Text(m)) for _ in horizons for m in models)]
-    groups = [Group(None, 1), *(Group(Horizon(h), len(models), rule=True) for h in horizons)]
+    columns, groups = _model_grid("Suite", models, horizons)
     notes = []
     if pair is not None:
         columns.append(Column(Horizon(last, at=True)))
@@ -325,23 +357,23 @@ def _interval_name(summary: Summary) -> str:
     return f"{INTERVAL_NAMES[summary.interval]} {summary.level:.0%}"
 
 
+MCNEMAR_COLUMNS = [Column(Text(label)) for label in ("b", "c", "pairs", "p", "p Holm")]
+
+
+def _mcnemar(m) -> list[Cell]:
+    """The cells under MCNEMAR_COLUMNS of a McNemar test (analysis.inference)."""
+    return [Count(m.b), Count(m.c), Count(m.n_pairs), PValue(m.p), PValue(m.p_holm)]
+
+
 def comparison_table(summary: Summary) -> Table:
     """Candidate vs baseline: per horizon the bootstrap difference and McNemar's test on matched trials with
     Holm's adjustment; then the interaction (the difference of drops) with its permutation p."""
     base, cand = summary.pair
-    columns = [
-        Column(Text("Comparison"), numeric=False),
-        Column(DiffOf(cand, base, summary.level)),
-        Column(Text("b")),
-        Column(Text("c")),
-        Column(Text("pairs")),
-        Column(Text("p")),
-        Column(Text("p Holm")),
-    ]
+    columns = [Column(Text("Comparison"), numeric=False), Column(DiffOf(cand, base, summary.level)), *MCNEMAR_COLUMNS]
     rows = []
     for h in summary.horizons:
         d, m = summary.paired.get(h), (summary.mcnemar or {}).get(h)
-        tests = [None] * 5 if m is None else [Count(m.b), Count(m.c), Count(m.n_pairs), PValue(m.p), PValue(m.p_holm)]
+        tests = [None] * len(MCNEMAR_COLUMNS) if m is None else _mcnemar(m)
         rows.append([Horizon(h), None if d is None else Signed(d.diff, (d.ci_low, d.ci_high)), *tests])
     sections = [rows]
     notes = [
@@ -365,7 +397,6 @@ def comparison_table(summary: Summary) -> Table:
     return Table(
         name="tests",
         title=f"Paired comparison, {cand} vs {base}",
-        caption=" ".join(notes),
         description=f"per horizon and for the drop, {summary.level:.0%} confidence intervals",
         columns=columns,
         sections=sections,
@@ -376,28 +407,9 @@ def comparison_table(summary: Summary) -> Table:
 def suite_comparison_table(summary: Summary) -> Table:
     """McNemar per suite and horizon, Holm-adjusted over all of them (--by-suite)."""
     base, cand = summary.pair
-    columns = [
-        Column(Text("Suite"), numeric=False),
-        Column(Text("Horizon"), numeric=False),
-        Column(Text("b")),
-        Column(Text("c")),
-        Column(Text("pairs")),
-        Column(Text("p")),
-        Column(Text("p Holm")),
-    ]
+    columns = [Column(Text("Suite"), numeric=False), Column(Text("Horizon"), numeric=False), *MCNEMAR_COLUMNS]
     sections = [
-        [
-            [
-                Text(SUITE_LABELS.get(suite, suite)),
-                Horizon(h),
-                Count(m.b),
-                Count(m.c),
-                Count(m.n_pairs),
-                PValue(m.p),
-                PValue(m.p_holm),
-            ]
-            for h, m in by_h.items()
-        ]
+        [[Text(SUITE_LABELS.get(suite, suite)), Horizon(h), *_mcnemar(m)] for h, m in by_h.items()]
         for suite, by_h in summary.mcnemar_by_suite.items()
     ]
     n = sum(map(len, summary.mcnemar_by_suite.values()))
@@ -408,7 +420,6 @@ def suite_comparison_table(summary: Summary) -> Table:
     return Table(
         name="suitetests",
         title=f"Paired trials per suite, {cand} vs {base}",
-        caption=note,
         description="McNemar's exact test per suite and horizon",
         columns=columns,
         sections=sections,
@@ -427,8 +438,7 @@ def _rate_grid(
 ) -> Table:
     """Rows of rates with intervals, a column per horizon and model; `sections` are the row counts."""
     models, horizons = summary.models, summary.horizons
-    columns = [Column(Text(""), numeric=False), *(Column(Text(m)) for _ in horizons for m in models)]
-    groups = [Group(None, 1), *(Group(Horizon(h), len(models), rule=True) for h in horizons)]
+    columns, groups = _model_grid("", models, horizons)
     cells = []
     for label, by_model in rows:
         row = [label]
@@ -447,7 +457,6 @@ def _rate_grid(
     return Table(
         name=name,
         title=f"{title} with {_interval_name(summary)} intervals",
-        caption=note,
         description=description,
         columns=columns,
         sections=split,
@@ -510,8 +519,6 @@ def components_table(c, contrast: str, source: str) -> Table:
     return Table(
         name="components",
         title=f"Variance components of {contrast} (points²)",
-        caption=" ".join(notes),
-        description="",
         notes=notes,
         sections=[rows],
         columns=[Column(Text("Component"), numeric=False), Column(Text("variance")), Column(Text("sd"))],
@@ -543,8 +550,6 @@ def design_table(rows: list, contrast: str, level: float, bootstrap: str, effect
     return Table(
         name="design",
         title=f"Designs for {contrast}",
-        caption=note,
-        description="",
         notes=[note],
         columns=columns,
         sections=[cells],
@@ -578,8 +583,6 @@ def needed_table(needed: list, target: float, design: tuple[int, int, int]) -> T
     return Table(
         name="needed",
         title=f"Needed for a CI half-width of ±{target:.1f}",
-        caption=note,
-        description="",
         notes=[note],
         sections=[rows],
         columns=[

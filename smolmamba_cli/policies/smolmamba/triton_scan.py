@@ -261,26 +261,22 @@ def _layout(L, d_state):
     return T, triton.cdiv(L, T), BLOCK_D, triton.next_power_of_2(d_state)
 
 
-def _forward(u, delta, A, B, C, D, z, delta_bias, delta_softplus, save_states):
+def _launch(kernel, inputs, delta_softplus, own, **constexprs):
+    """Run `kernel` on (batch, channel block) programs with what both kernels take: the inputs (u, delta, A,
+    B, C, D, z, delta_bias; u stands in, unused, for an absent D, z or delta_bias), the kernel's own pointers,
+    the sizes and the flags."""
+    u, delta, A, B, C, D, z, delta_bias = inputs
     batch, L, d_inner = u.shape
     d_state = A.shape[1]
     T, n_chunks, block_d, block_n = _layout(L, d_state)
-    y = torch.empty_like(u)
-    h_start = (
-        u.new_empty((batch, n_chunks, d_inner, d_state), dtype=torch.float32) if save_states else y
-    )  # unused placeholder when no backward follows
-    grid = (batch, triton.cdiv(d_inner, block_d))
-    _scan_fwd[grid](
+    kernel[(batch, triton.cdiv(d_inner, block_d))](
         u,
         delta,
         A,
         B,
         C,
-        u if D is None else D,
-        u if z is None else z,
-        u if delta_bias is None else delta_bias,
-        y,
-        h_start,
+        *(u if t is None else t for t in (D, z, delta_bias)),
+        *own,
         L,
         d_inner,
         d_state,
@@ -289,11 +285,22 @@ def _forward(u, delta, A, B, C, D, z, delta_bias, delta_softplus, save_states):
         HAS_Z=z is not None,
         HAS_BIAS=delta_bias is not None,
         SOFTPLUS=bool(delta_softplus),
-        SAVE_STATES=save_states,
         T=T,
         BLOCK_D=block_d,
         BLOCK_N=block_n,
+        **constexprs,
     )
+
+
+def _forward(u, delta, A, B, C, D, z, delta_bias, delta_softplus, save_states):
+    batch, L, d_inner = u.shape
+    d_state = A.shape[1]
+    _, n_chunks, _, _ = _layout(L, d_state)
+    y = torch.empty_like(u)
+    h_start = (
+        u.new_empty((batch, n_chunks, d_inner, d_state), dtype=torch.float32) if save_states else y
+    )  # unused placeholder when no backward follows
+    _launch(_scan_fwd, (u, delta, A, B, C, D, z, delta_bias), delta_softplus, (y, h_start), SAVE_STATES=save_states)
     return y, h_start
 
 
@@ -310,8 +317,7 @@ class _TritonScan(torch.autograd.Function):
         u, delta, A, B, C, D, z, delta_bias, h_start = ctx.saved_tensors
         batch, L, d_inner = u.shape
         d_state = A.shape[1]
-        T, n_chunks, block_d, block_n = _layout(L, d_state)
-        d_blocks = triton.cdiv(d_inner, block_d)
+        d_blocks = triton.cdiv(d_inner, _layout(L, d_state)[2])
         f32 = {"dtype": torch.float32, "device": u.device}
         du, ddelta = torch.empty_like(u), torch.empty_like(delta)
         dz = torch.empty_like(z) if z is not None else None
@@ -319,37 +325,9 @@ class _TritonScan(torch.autograd.Function):
         dB, dC = (torch.empty(d_blocks, batch, L, d_state, **f32) for _ in range(2))
         dD = torch.empty(batch, d_inner, **f32) if D is not None else None
         dbias = torch.empty(batch, d_inner, **f32) if delta_bias is not None else None
-        _scan_bwd[(batch, d_blocks)](
-            u,
-            delta,
-            A,
-            B,
-            C,
-            u if D is None else D,
-            u if z is None else z,
-            u if delta_bias is None else delta_bias,
-            h_start,
-            dy.contiguous(),
-            du,
-            ddelta,
-            du if dz is None else dz,
-            dA,
-            dB,
-            dC,
-            dA if dD is None else dD,
-            dA if dbias is None else dbias,
-            L,
-            d_inner,
-            d_state,
-            n_chunks,
-            HAS_D=D is not None,
-            HAS_Z=z is not None,
-            HAS_BIAS=delta_bias is not None,
-            SOFTPLUS=bool(ctx.delta_softplus),
-            T=T,
-            BLOCK_D=block_d,
-            BLOCK_N=block_n,
-        )
+        own = (h_start, dy.contiguous(), du, ddelta, du if dz is None else dz, dA, dB, dC)
+        own += (dA if dD is None else dD, dA if dbias is None else dbias)  # stand-ins for absent outputs, unused
+        _launch(_scan_bwd, (u, delta, A, B, C, D, z, delta_bias), ctx.delta_softplus, own)
         sum0 = lambda t, like: None if t is None else t.sum(0).to(like.dtype)
         return (du, ddelta, sum0(dA, A), sum0(dB, B), sum0(dC, C), sum0(dD, D), dz, sum0(dbias, delta_bias), None)
 

@@ -1,4 +1,5 @@
-"""Reading commands import what they need only: no simulator, model, plotting or migration stack.
+"""Reading commands import what they need only: no simulator, model, plotting or migration stack, and on
+an SQLite file no SQLAlchemy (results.store reads it through sqlite3) and no pydantic (typer 0.29's).
 
 The time this saves is measured by benchmarks/bench_startup.py; here only which modules load is checked."""
 
@@ -12,7 +13,19 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-HEAVY = ("alembic", "scipy", "torch", "lerobot", "transformers", "matplotlib", "pandas", "mujoco", "robosuite")
+HEAVY = (
+    "sqlalchemy",
+    "pydantic",
+    "alembic",
+    "scipy",
+    "torch",
+    "lerobot",
+    "transformers",
+    "matplotlib",
+    "pandas",
+    "mujoco",
+    "robosuite",
+)
 RUN = """
 import json, os, sys
 from smolmamba_cli.cli import main
@@ -27,7 +40,15 @@ sys.__stderr__.write("HEAVY=" + json.dumps(heavy) + "\\n")
 
 
 @pytest.mark.parametrize(
-    "args", [["stats", "--paired", "--json"], ["stats", "--paired"], ["runs"], ["db", "current"], ["export", "csv"]]
+    "args",
+    [
+        ["stats", "--paired", "--json"],
+        ["stats", "--paired"],
+        ["runs"],
+        ["db", "current"],
+        ["export", "csv"],
+        ["protocols"],
+    ],
 )
 def test_reading_commands_load_no_heavy_stack(args, tmp_path):
     db = tmp_path / "r.db"

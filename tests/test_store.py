@@ -1,5 +1,6 @@
 """The store: opening, runs, rollouts, uniqueness, transactions."""
 
+import dataclasses
 import datetime as dt
 
 import pytest
@@ -117,3 +118,82 @@ def test_info_holds_provenance(store):
     store.set_info(provenance="synthetic", built=dt.date(2026, 1, 2))
     store.set_info(provenance="real")
     assert store.info() == {"built": "2026-01-02", "provenance": "real"}
+
+
+def _every_read(store: Store) -> dict:
+    """What each read method returns, for comparing two ways of reading one database."""
+    run = store.find_run("M1", 1)
+    return {
+        "runs": store.runs(),
+        "find_run": run,
+        "protocols": store.protocols(),
+        "protocol_fields": store.protocol_fields(),
+        "protocol_counts": store.protocol_counts(),
+        "run_protocols": store.run_protocols(run.id),
+        "records": store.records(),
+        "filtered": store.records(
+            models=["M1"], suites=["libero_10"], horizons=[50], protocol=store.protocols()[-1].id
+        ),
+        "none": store.records(models=[]),
+        "suites": store.suites(),
+        "task_names": store.task_names(),
+        "done_keys": store.done_keys(run.id, include_errors=False),
+        "probe": store.probe_rows(models=["M1"], dataset="d", split="40-49"),
+        "info": store.info(),
+        "tables": store.tables(),
+    }
+
+
+def test_the_sqlite3_reader_reads_what_sqlalchemy_reads(tmp_path):
+    """A read-only store on an SQLite file reads through the standard library's sqlite3 (no SQLAlchemy
+    import: bench_startup.py); every read must give the same records, decoded the same way."""
+    from smolmamba_cli.results.protocols import PROTOCOL_FIELDS
+
+    db = tmp_path / "r.db"
+    with Store(db) as w:
+        pid = w.ensure_protocol(dict.fromkeys(PROTOCOL_FIELDS) | {"versions": {"mujoco": "3.3.2"}, "noise_seed": 7})
+        recs = make_records(models=("B0", "M1"), seeds=(0, 1), suites=("libero_10", "libero_goal"), horizons=(1, 50))
+        w.add_records([dataclasses.replace(r, protocol_id=pid, task_name=f"task {r.task_id}") for r in recs])
+        run = w.ensure_run("M1", 1, config={"chunk": 50, "nested": [1, 2]}, param_dtypes={"float32": 10})
+        w.add_rollout(run.id, suite="libero_10", task_id=9, horizon=50, trial=0, success=False, error="boom")
+        w.replace_probe(
+            run.id,
+            "d",
+            "40-49",
+            [
+                {
+                    "position": 0,
+                    "metric": "mse",
+                    "value": 0.5,
+                    "ci_low": None,
+                    "ci_high": None,
+                    "frames": 3,
+                    "samples": 2,
+                    "probe_seed": 0,
+                }
+            ],
+        )
+        w.set_info(provenance="test")
+        through_sqlalchemy = _every_read(w)
+    with Store(db, read_only=True) as r:
+        assert r.engine is None and r._reader is not None
+        through_sqlite3 = _every_read(r)
+    assert through_sqlite3 == through_sqlalchemy
+    first = through_sqlite3["records"][0]
+    assert first.success is True and first.created_at.tzinfo is dt.UTC
+    assert through_sqlite3["find_run"].config == {"chunk": 50, "nested": [1, 2]}
+    assert through_sqlite3["protocol_fields"][pid]["versions"] == {"mujoco": "3.3.2"}
+    assert through_sqlite3["none"] == [] and len(through_sqlite3["filtered"]) == 8  # 2 seeds x 2 tasks x 2 trials
+
+
+def test_a_read_only_store_refuses_writes_and_leaves_no_files(tmp_path):
+    db = tmp_path / "r.db"
+    with Store(db) as w:  # a WAL database, as sweeps write them
+        w.add_records(make_records())
+    before = sorted(p.name for p in tmp_path.iterdir())
+    with Store(db, read_only=True) as r:
+        assert len(r.records()) == 4
+        with pytest.raises(StoreError, match=f"^the database {db} was opened read-only$"):
+            r.add_records(make_records(trials=(5,)))
+    assert sorted(p.name for p in tmp_path.iterdir()) == before == ["r.db"]
+    assert len(Store(db, read_only=True).records()) == 4

@@ -1,5 +1,8 @@
 """The same store against a real PostgreSQL server on loopback."""
 
+import dataclasses
+import datetime as dt
+
 import pytest
 from conftest import make_records
 from sqlalchemy import text
@@ -96,3 +99,20 @@ def test_postgres_upgrade_from_0003_with_data(postgres_url):
     assert rec.protocol_id == store.unknown_protocol_id()
     assert store.protocol_counts() == {rec.protocol_id: 1}
     store.close()
+
+
+def test_postgres_reads_decode_like_the_sqlite3_reader(pg, tmp_path):
+    """The reads are SQL text for both drivers: PostgreSQL's values (bool, aware datetimes, JSON objects)
+    and SQLite's (0/1, naive text, JSON text) must come out as the same records."""
+    when = dt.datetime(2026, 1, 2, 3, 4, 5, tzinfo=dt.UTC)
+    recs = [dataclasses.replace(r, created_at=when) for r in make_records(models=("B0", "M1"), horizons=(1, 50))]
+    with Store(tmp_path / "r.db") as w:
+        w.add_records(recs)
+        w.ensure_run("M1", 0, config={"chunk": 50})
+    pg.add_records(recs)
+    pg.ensure_run("M1", 0, config={"chunk": 50})
+    with Store(tmp_path / "r.db", read_only=True) as r:
+        assert pg.records() == r.records()
+        assert pg.records(models=["M1"], horizons=[50]) == r.records(models=["M1"], horizons=[50])
+        assert pg.find_run("M1", 0).config == r.find_run("M1", 0).config == {"chunk": 50}
+    assert pg.records()[0].success is True and pg.records()[0].created_at == when

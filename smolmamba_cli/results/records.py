@@ -1,4 +1,5 @@
-"""The pipeline's values, free of the database: a LIBERO task, a rollout, a point of a probe curve.
+"""The pipeline's values, free of the database: a LIBERO task, a run, a protocol, a rollout, a point of a
+probe curve.
 
 results.schema holds the database rows; these are what the rest of the code passes around (the
 simulator loop returns RolloutRecords, the store reads and writes them, the statistics read them).
@@ -83,6 +84,51 @@ class ProbeRecord:
     probe_seed: int | None
 
 
-RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(RolloutRecord))
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """A row of the runs table (results.schema.Run): a trained policy, one model label at one training seed."""
+
+    id: int
+    label: str
+    mixer: str | None
+    seed: int
+    checkpoint: str | None
+    config: dict | None
+    trainable_params: int | None
+    total_params: int | None
+    versions: dict | None
+    dataset: str | None
+    dataset_revision: str | None
+    steps: int | None
+    precision: str | None
+    param_dtypes: dict | None
+    status: str
+    created_at: object
+    updated_at: object | None
+
+
+@dataclasses.dataclass(frozen=True)
+class ProtocolRecord:
+    """A row of the protocols table (results.schema.Protocol); the fields are results.protocols.PROTOCOL_FIELDS."""
+
+    id: int
+    fingerprint: str
+    versions: dict | None
+    max_steps: dict | None
+    settle_steps: int | None
+    camera_size: str | None
+    policy_dtype: str | None
+    precision: str | None
+    noise_scheme: str | None
+    noise_seed: int | None
+    sim_check: str | None
+    created_at: object
+
+
+def field_names(record_type) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(record_type))
+
+
+RECORD_FIELDS = field_names(RolloutRecord)
 ROLLOUT_COLUMNS = RECORD_FIELDS[2:]  # the columns that live on the rollouts table
-PROBE_COLUMNS = tuple(f.name for f in dataclasses.fields(ProbeRecord))[2:]  # those on probe_errors
+PROBE_COLUMNS = field_names(ProbeRecord)[2:]  # those on probe_errors

@@ -1,29 +1,48 @@
-"""The results database: one small layer over SQLAlchemy that every command reads and writes through.
+"""The results database: one small layer that every command reads and writes through.
 
 `--db` / `SMVA_DB` take a file path (SQLite, the default `results.db`) or any SQLAlchemy URL.
 Opening a database for writing creates it and upgrades it to the newest Alembic revision; opening it
 read-only never creates or changes a file. Every write is one transaction.
+
+Writes go through SQLAlchemy's ORM (results.schema). Reads are SQL text that runs unchanged on
+SQLAlchemy (any backend) and on the standard library's sqlite3: a reading command on an SQLite file
+(`smva stats`, ...) never imports SQLAlchemy, which would cost more than its whole job
+(benchmarks/bench_startup.py). So SQLAlchemy and the schema are imported where a write needs them.
 """
 
 from __future__ import annotations
 
 import ast
 import dataclasses
+import datetime as dt
 import importlib.util
+import json
 import os
 import re
-from collections.abc import Iterable, Iterator
+import sqlite3
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-
-from sqlalchemy import Engine, create_engine, delete, event, func, insert, inspect, make_url, select, text, tuple_
-from sqlalchemy.exc import DBAPIError, IntegrityError
-from sqlalchemy.orm import Session, sessionmaker
+from typing import TYPE_CHECKING
 
 from ..errors import UserError
 from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict
-from .records import PROBE_COLUMNS, RECORD_FIELDS, ROLLOUT_COLUMNS, TRIAL_KEY, ProbeRecord, RolloutRecord, Task
-from .schema import Info, ProbeError, Protocol, Rollout, Run, utcnow
+from .records import (
+    PROBE_COLUMNS,
+    RECORD_FIELDS,
+    ROLLOUT_COLUMNS,
+    TRIAL_KEY,
+    ProbeRecord,
+    ProtocolRecord,
+    RolloutRecord,
+    RunRecord,
+    Task,
+    field_names,
+)
+
+if TYPE_CHECKING:
+    from sqlalchemy import Engine
+    from sqlalchemy.orm import Session
 
 DEFAULT_DB = "results.db"
 # The Alembic scripts: the top-level migrations/ of a checkout, shipped as this package in a wheel.
@@ -36,7 +55,69 @@ class StoreError(UserError):
     """A database problem worth one clear line to the user."""
 
 
-def protocol_dict(row: Protocol) -> dict | None:
+# --- reading rows as records --------------------------------------------------------------------
+# Raw values differ by driver: SQLite hands back JSON as text, booleans as 0/1 and datetimes as naive
+# text; PostgreSQL's driver hands back Python values. The decoders accept both.
+
+
+def _json(value):
+    return json.loads(value) if isinstance(value, str) else value
+
+
+def _utc(value):
+    if isinstance(value, str):
+        value = dt.datetime.fromisoformat(value)
+    if value is not None and value.tzinfo is None:
+        value = value.replace(tzinfo=dt.UTC)  # stored as UTC (schema.UTCDateTime)
+    return value
+
+
+def _bool(value):
+    return None if value is None else bool(value)
+
+
+_DECODERS: dict[str, Callable] = {
+    "config": _json,
+    "versions": _json,
+    "param_dtypes": _json,
+    "max_steps": _json,
+    "success": _bool,
+    "created_at": _utc,
+    "updated_at": _utc,
+}
+RUN_COLUMNS = field_names(RunRecord)
+PROTOCOL_COLUMNS = field_names(ProtocolRecord)
+
+
+def _decoded(record_type, fields: tuple[str, ...], rows: Iterable[tuple]) -> list:
+    """record_type records of the rows (values in `fields` order), each value decoded (_DECODERS)."""
+    decode = [(i, _DECODERS[f]) for i, f in enumerate(fields) if f in _DECODERS]
+    new = object.__new__
+    out = []
+    for row in rows:
+        values = list(row)
+        for i, fn in decode:
+            values[i] = fn(values[i])
+        # A frozen dataclass's __init__ sets each field through object.__setattr__: 25 ms for the 7,200
+        # rollouts of a paper-sized table, a tenth of `smva stats`. The records hold exactly these fields.
+        record = new(record_type)
+        record.__dict__.update(zip(fields, values))
+        out.append(record)
+    return out
+
+
+def _in(column: str, name: str, values: Iterable, params: dict) -> str:
+    """`column IN (:name_0, ...)`, its values added to params: one placeholder style for both drivers."""
+    values = list(values)
+    params.update({f"{name}_{i}": v for i, v in enumerate(values)})
+    return f"{column} IN ({', '.join(f':{name}_{i}' for i in range(len(values)))})" if values else "1 = 0"
+
+
+def _columns(table: str, columns: Iterable[str]) -> str:
+    return ", ".join(f"{table}.{c}" for c in columns)
+
+
+def protocol_dict(row: ProtocolRecord) -> dict | None:
     """A stored protocol's fields as a dict (results.protocols' form); None for the unknown protocol."""
     if row.fingerprint == UNKNOWN_FINGERPRINT:
         return None
@@ -44,6 +125,10 @@ def protocol_dict(row: Protocol) -> dict | None:
 
 
 def _get_or_add_protocol(s: Session, fields: dict) -> int:
+    from sqlalchemy import select
+
+    from .schema import Protocol
+
     fp = fingerprint(fields)
     found = s.scalar(select(Protocol.id).where(Protocol.fingerprint == fp))
     if found is not None:
@@ -52,6 +137,10 @@ def _get_or_add_protocol(s: Session, fields: dict) -> int:
     s.add(row)
     s.flush()
     return row.id
+
+
+def _run_record(run) -> RunRecord:
+    return RunRecord(*(getattr(run, c) for c in RUN_COLUMNS))
 
 
 def resolve_url(db: str | os.PathLike | None = None) -> str:
@@ -67,6 +156,8 @@ def make_engine(url: str, *, wal: bool = True, **engine_args) -> Engine:
 
     `wal=False` leaves the journal mode alone, so reading a file (a shipped example, say) never
     rewrites its header."""
+    from sqlalchemy import create_engine, event
+
     if not url.startswith("sqlite"):
         return create_engine(url, pool_pre_ping=True)
     engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, **engine_args)
@@ -129,6 +220,8 @@ def head_revision() -> str:
 
 def current_revision(engine: Engine) -> str | None:
     """The database's Alembic revision (None for an empty database), read without Alembic."""
+    from sqlalchemy import inspect, text
+
     with engine.connect() as conn:
         if not inspect(conn).has_table("alembic_version"):
             return None
@@ -155,7 +248,7 @@ def _check_known(revision: str | None, where: str) -> None:
 def upgrade(engine: Engine, revision: str = "head") -> None:
     from alembic import command
 
-    _check_known(current_revision(engine), _where(engine.url))
+    _check_known(current_revision(engine), _where(str(engine.url)))
     # One transaction (BEGIN IMMEDIATE on SQLite), so processes opening a new file at once
     # upgrade it one after the other and the later ones find nothing left to do.
     with engine.begin() as conn:
@@ -166,17 +259,18 @@ def _sqlite_path(url: str) -> Path | None:
     return Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
 
 
-def _where(url) -> str:
+def _where(url: str) -> str:
     """The database as the user named it, without a password."""
-    url = make_url(url)
-    path = _sqlite_path(str(url))
-    return f"the database {path if path is not None else url.render_as_string(hide_password=True)}"
+    path = _sqlite_path(url)
+    if path is not None:
+        return f"the database {path}"
+    from sqlalchemy import make_url
+
+    return f"the database {make_url(url).render_as_string(hide_password=True)}"
 
 
 def _upgraded_copy(path: Path) -> Engine:
     """An in-memory copy of an SQLite file, upgraded to the head: reading an older file never changes it."""
-    import sqlite3
-
     from sqlalchemy.pool import StaticPool
 
     memory = sqlite3.connect(":memory:", check_same_thread=False)
@@ -190,11 +284,30 @@ def _upgraded_copy(path: Path) -> Engine:
     return engine
 
 
+def _open_sqlite_read_only(path: Path) -> tuple[sqlite3.Connection, str | None]:
+    """A read-only stdlib connection to an SQLite file, and the file's Alembic revision.
+
+    Opened read-write (mode=rw never creates the file) but query-only: a read-only connection could not
+    remove the -wal and -shm files of a WAL database when it closes, so reading would leave them behind."""
+    conn = sqlite3.connect(f"{path.as_uri()}?mode=rw", uri=True, timeout=SQLITE_BUSY_TIMEOUT_MS / 1000)
+    try:
+        conn.execute("PRAGMA query_only = ON")
+        found = conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'alembic_version'")
+        revision = conn.execute("SELECT version_num FROM alembic_version").fetchone()[0] if found.fetchone() else None
+    except sqlite3.DatabaseError as exc:
+        conn.close()
+        if "not a database" in str(exc):
+            raise StoreError(f"{path} is not an SQLite database") from None
+        raise StoreError(f"cannot open the database {path}: {str(exc).strip().splitlines()[0]}") from None
+    return conn, revision
+
+
 class Store:
     """Runs and rollouts in one database. `Store(db)` opens it, creating and upgrading it as needed.
 
     `read_only=True` (the reading commands) never creates or changes a file: a missing database is an
-    error, and an SQLite file at an older revision is read through an upgraded in-memory copy."""
+    error, an SQLite file at the newest revision is read through a read-only sqlite3 connection, and one
+    at an older revision through an upgraded in-memory copy. Reads return records (results.records)."""
 
     def __init__(self, db: str | os.PathLike | None = None, *, migrate: bool = True, read_only: bool = False):
         self.url = resolve_url(db)
@@ -205,32 +318,44 @@ class Store:
             if not path.parent.is_dir():
                 raise StoreError(f"cannot create database: directory {path.parent} does not exist")
         where = _where(self.url)
-        self.engine = make_engine(self.url, wal=not read_only)
-        try:
-            self.revision = current_revision(self.engine)
-        except DBAPIError as exc:
-            self.engine.dispose()
-            if path is not None and "not a database" in str(exc.orig):
-                raise StoreError(f"{path} is not an SQLite database") from None
-            raise StoreError(f"cannot open {where}: {str(exc.orig).strip().splitlines()[0]}") from None
+        self.engine: Engine | None = None
+        self._reader: sqlite3.Connection | None = None
+        self._unknown_id: int | None = None
+        if read_only and path is not None:
+            self._reader, self.revision = _open_sqlite_read_only(path)
+        else:
+            self.engine = make_engine(self.url, wal=not read_only)
+            self.revision = self._engine_revision(path, where)
         if migrate:
             _check_known(self.revision, where)
             if self.revision != head_revision():  # also for readers: the queries expect the newest schema
                 if not read_only:
                     upgrade(self.engine)
                 elif path is not None:
-                    self.engine.dispose()
-                    self.engine = _upgraded_copy(path)
+                    self._reader.close()
+                    self._reader, self.engine = None, _upgraded_copy(path)
                 else:
                     raise StoreError(
                         f"{where} is at revision {self.revision or '(empty)'}, older than this smva's "
                         f"{head_revision()}: run `smva db upgrade` first"
                     )
-        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
-        self._unknown_id: int | None = None
+
+    def _engine_revision(self, path: Path | None, where: str) -> str | None:
+        from sqlalchemy.exc import DBAPIError
+
+        try:
+            return current_revision(self.engine)
+        except DBAPIError as exc:
+            self.engine.dispose()
+            if path is not None and "not a database" in str(exc.orig):
+                raise StoreError(f"{path} is not an SQLite database") from None
+            raise StoreError(f"cannot open {where}: {str(exc.orig).strip().splitlines()[0]}") from None
 
     def close(self) -> None:
-        self.engine.dispose()
+        if self._reader is not None:
+            self._reader.close()
+        if self.engine is not None:
+            self.engine.dispose()
 
     def __enter__(self) -> Store:
         return self
@@ -240,17 +365,38 @@ class Store:
 
     @contextmanager
     def transaction(self) -> Iterator[Session]:
-        with self._sessions.begin() as session:
+        if self.engine is None:
+            raise StoreError(f"{_where(self.url)} was opened read-only")
+        from sqlalchemy.orm import Session
+
+        with Session(self.engine, expire_on_commit=False) as session, session.begin():
             yield session
+
+    def _rows(self, sql: str, params: dict | None = None) -> list[tuple]:
+        """The rows of one read (SQL text with :name parameters) on whichever connection is open."""
+        if self._reader is not None:
+            return self._reader.execute(sql, params or {}).fetchall()
+        from sqlalchemy import text
+
+        with self.engine.connect() as conn:
+            return [tuple(row) for row in conn.execute(text(sql), params or {})]
 
     # --- runs -------------------------------------------------------------------------------
 
-    def find_run(self, label: str, seed: int) -> Run | None:
-        with self.transaction() as s:
-            return s.scalar(select(Run).where(Run.label == label, Run.seed == seed))
+    def find_run(self, label: str, seed: int) -> RunRecord | None:
+        rows = self._rows(
+            f"SELECT {', '.join(RUN_COLUMNS)} FROM runs WHERE label = :label AND seed = :seed",
+            {"label": label, "seed": seed},
+        )
+        return _decoded(RunRecord, RUN_COLUMNS, rows)[0] if rows else None
 
-    def ensure_run(self, label: str, seed: int, **fields) -> Run:
+    def ensure_run(self, label: str, seed: int, **fields) -> RunRecord:
         """The run for (label, seed), created if new; given fields that are not None are updated."""
+        from sqlalchemy import select
+        from sqlalchemy.exc import IntegrityError
+
+        from .schema import Run
+
         fields = {k: v for k, v in fields.items() if v is not None}
         for attempt in range(2):
             try:
@@ -263,29 +409,34 @@ class Store:
                         for k, v in fields.items():
                             setattr(run, k, v)
                     s.flush()
-                    return run
+                    return _run_record(run)
             except IntegrityError:
                 if attempt:  # another process created it between our read and insert
                     raise
         raise AssertionError("unreachable")
 
-    def update_run(self, run_id: int, **fields) -> Run:
+    def update_run(self, run_id: int, **fields) -> RunRecord:
+        from .schema import Run
+
         with self.transaction() as s:
             run = s.get(Run, run_id)
             if run is None:
                 raise StoreError(f"no run with id {run_id}")
             for k, v in fields.items():
                 setattr(run, k, v)
-            return run
+            s.flush()
+            return _run_record(run)
 
-    def runs(self) -> list[Run]:
-        with self.transaction() as s:
-            return list(s.scalars(select(Run).order_by(Run.label, Run.seed)))
+    def runs(self) -> list[RunRecord]:
+        rows = self._rows(f"SELECT {', '.join(RUN_COLUMNS)} FROM runs ORDER BY label, seed")
+        return _decoded(RunRecord, RUN_COLUMNS, rows)
 
     # --- protocols --------------------------------------------------------------------------
 
     def ensure_protocol(self, fields: dict) -> int:
         """The id of the protocol with exactly these fields (see results.protocols), created if new."""
+        from sqlalchemy.exc import IntegrityError
+
         for attempt in range(2):
             try:
                 with self.transaction() as s:
@@ -298,13 +449,13 @@ class Store:
     def unknown_protocol_id(self) -> int:
         """The protocol of rollouts whose protocol was never recorded (made by migration 0004)."""
         if self._unknown_id is None:
-            with self.transaction() as s:
-                self._unknown_id = s.scalar(select(Protocol.id).where(Protocol.fingerprint == UNKNOWN_FINGERPRINT))
+            rows = self._rows("SELECT id FROM protocols WHERE fingerprint = :fp", {"fp": UNKNOWN_FINGERPRINT})
+            self._unknown_id = rows[0][0]
         return self._unknown_id
 
-    def protocols(self) -> list[Protocol]:
-        with self.transaction() as s:
-            return list(s.scalars(select(Protocol).order_by(Protocol.id)))
+    def protocols(self) -> list[ProtocolRecord]:
+        rows = self._rows(f"SELECT {', '.join(PROTOCOL_COLUMNS)} FROM protocols ORDER BY id")
+        return _decoded(ProtocolRecord, PROTOCOL_COLUMNS, rows)
 
     def protocol_fields(self) -> dict[int, dict | None]:
         """protocol id -> its fields; None for the unknown protocol."""
@@ -312,14 +463,12 @@ class Store:
 
     def protocol_counts(self) -> dict[int, int]:
         """protocol id -> number of rollouts stored under it."""
-        q = select(Rollout.protocol_id, func.count()).group_by(Rollout.protocol_id)
-        with self.transaction() as s:
-            return {pid: n for pid, n in s.execute(q)}
+        return dict(self._rows("SELECT protocol_id, COUNT(*) FROM rollouts GROUP BY protocol_id"))
 
     def run_protocols(self, run_id: int) -> set[int]:
         """The protocols the run's stored rollouts were made under."""
-        with self.transaction() as s:
-            return set(s.scalars(select(Rollout.protocol_id).where(Rollout.run_id == run_id).distinct()))
+        rows = self._rows("SELECT DISTINCT protocol_id FROM rollouts WHERE run_id = :run", {"run": run_id})
+        return {pid for (pid,) in rows}
 
     # --- rollouts ---------------------------------------------------------------------------
 
@@ -328,12 +477,18 @@ class Store:
 
         With `replace_error`, a stored error row with the same key is replaced (a retry).
         Without a `protocol_id` the rollout gets the unknown protocol."""
+        from sqlalchemy import delete
+        from sqlalchemy.exc import IntegrityError
+
+        from .schema import Rollout
+
         if fields.get("protocol_id") is None:
             fields["protocol_id"] = self.unknown_protocol_id()
         try:
             with self.transaction() as s:
                 if replace_error:
-                    s.execute(delete(Rollout).where(*self._key_clause(run_id, fields), Rollout.error.is_not(None)))
+                    key = (getattr(Rollout, k) == fields[k] for k in TRIAL_KEY)
+                    s.execute(delete(Rollout).where(Rollout.run_id == run_id, *key, Rollout.error.is_not(None)))
                 s.add(Rollout(run_id=run_id, **fields))
             return True
         except IntegrityError:
@@ -344,30 +499,20 @@ class Store:
         fields = {k: getattr(record, k) for k in ROLLOUT_COLUMNS if k != "created_at" or record.created_at}
         return self.add_rollout(run_id, replace_error=replace_error, **fields)
 
-    @staticmethod
-    def _key_clause(run_id: int, f: dict):
-        return (Rollout.run_id == run_id, *(getattr(Rollout, k) == f[k] for k in TRIAL_KEY))
-
     def done_keys(self, run_id: int, *, include_errors: bool = True) -> set[tuple[str, int, int, int]]:
         """The trial key (records.TRIAL_KEY: suite, task_id, horizon, trial) of every rollout stored for the run."""
-        q = select(*(getattr(Rollout, k) for k in TRIAL_KEY)).where(Rollout.run_id == run_id)
-        if not include_errors:
-            q = q.where(Rollout.error.is_(None))
-        with self.transaction() as s:
-            return {tuple(row) for row in s.execute(q)}
+        errors = "" if include_errors else " AND error IS NULL"
+        rows = self._rows(f"SELECT {', '.join(TRIAL_KEY)} FROM rollouts WHERE run_id = :run{errors}", {"run": run_id})
+        return set(rows)
 
     def existing_keys(self, keys: Iterable[tuple]) -> set[tuple]:
         """Which of these (model, seed, suite, task_id, horizon, trial) keys are already stored."""
         wanted = set(keys)
+        pairs = {k[:2] for k in wanted}
         found: set[tuple] = set()
-        if not wanted:
-            return found
-        with self.transaction() as s:
-            pairs = {(k[0], k[1]) for k in wanted}
-            runs = s.execute(select(Run.id, Run.label, Run.seed).where(tuple_(Run.label, Run.seed).in_(pairs)))
-            for run_id, label, seed in runs:
-                q = select(*(getattr(Rollout, k) for k in TRIAL_KEY)).where(Rollout.run_id == run_id)
-                found |= {(label, seed, *row) for row in s.execute(q)} & wanted
+        for run in self.runs():
+            if (run.label, run.seed) in pairs:
+                found |= {(run.label, run.seed, *key) for key in self.done_keys(run.id)} & wanted
         return found
 
     def add_records(
@@ -381,6 +526,10 @@ class Store:
         A record without a protocol_id gets the unknown protocol. With `protocols` (the records'
         protocol ids in another database -> fields, as in an export), each is found or created here
         and a record whose id is not in it gets the unknown protocol."""
+        from sqlalchemy import insert, select
+
+        from .schema import Rollout, Run, utcnow
+
         rows, unknown = [], self.unknown_protocol_id()
         with self.transaction() as s:
             if protocols is not None:
@@ -414,23 +563,27 @@ class Store:
         protocol: int | None = None,
     ) -> list[RolloutRecord]:
         """Rollouts as records, ordered by their key; filters are optional."""
-        q = select(Run.label, Run.seed, *(getattr(Rollout, c) for c in ROLLOUT_COLUMNS)).join(Run)
+        params: dict = {}
+        where = []
         if protocol is not None:
-            q = q.where(Rollout.protocol_id == protocol)
-        if models is not None:
-            q = q.where(Run.label.in_(list(models)))
-        if suites is not None:
-            q = q.where(Rollout.suite.in_(list(suites)))
+            where.append("rollouts.protocol_id = :protocol")
+            params["protocol"] = protocol
+        for column, name, values in (("runs.label", "model", models), ("rollouts.suite", "suite", suites)):
+            if values is not None:
+                where.append(_in(column, name, values, params))
         if horizons is not None:
-            q = q.where(Rollout.horizon.in_(list(horizons)))
-        q = q.order_by(Run.label, Run.seed, Rollout.suite, Rollout.task_id, Rollout.horizon, Rollout.trial)
-        with self.transaction() as s:
-            return [RolloutRecord(*row) for row in s.execute(q)]
+            where.append(_in("rollouts.horizon", "horizon", horizons, params))
+        sql = (
+            f"SELECT runs.label, runs.seed, {_columns('rollouts', ROLLOUT_COLUMNS)} "
+            "FROM rollouts JOIN runs ON runs.id = rollouts.run_id"
+            + (f" WHERE {' AND '.join(where)}" if where else "")
+            + " ORDER BY runs.label, runs.seed, rollouts.suite, rollouts.task_id, rollouts.horizon, rollouts.trial"
+        )
+        return _decoded(RolloutRecord, RECORD_FIELDS, self._rows(sql, params))
 
     def suites(self) -> list[str]:
         """Every suite with a stored rollout."""
-        with self.transaction() as s:
-            return list(s.scalars(select(Rollout.suite).distinct().order_by(Rollout.suite)))
+        return [suite for (suite,) in self._rows("SELECT DISTINCT suite FROM rollouts ORDER BY suite")]
 
     def poolable_records(self, protocol: int | None = None, **filters) -> list[RolloutRecord]:
         """records(**filters) of `protocol` (all if None); StoreError if they come from protocols that
@@ -449,12 +602,11 @@ class Store:
 
     def task_names(self) -> dict[Task, str]:
         """(suite, task_id) -> the task's instruction, for tasks whose rollouts recorded one."""
-        q = select(Rollout.suite, Rollout.task_id, Rollout.task_name).where(Rollout.task_name.is_not(None)).distinct()
-        with self.transaction() as s:
-            return {
-                Task(suite, task, name): name
-                for suite, task, name in s.execute(q.order_by(Rollout.suite, Rollout.task_id))
-            }
+        rows = self._rows(
+            "SELECT DISTINCT suite, task_id, task_name FROM rollouts WHERE task_name IS NOT NULL "
+            "ORDER BY suite, task_id"
+        )
+        return {Task(suite, task, name): name for suite, task, name in rows}
 
     # --- chunk-error probe ------------------------------------------------------------------
 
@@ -462,6 +614,10 @@ class Store:
         """Replace the run's probe curve on (dataset, split) by `rows` in ONE transaction.
 
         Each row holds the ProbeRecord fields from position on; a re-run never mixes with an old one."""
+        from sqlalchemy import delete
+
+        from .schema import ProbeError
+
         count = 0
         with self.transaction() as s:
             s.execute(
@@ -478,31 +634,39 @@ class Store:
         self, models: Iterable[str] | None = None, dataset: str | None = None, split: str | None = None
     ) -> list[ProbeRecord]:
         """Stored probe points, ordered by model, seed, dataset, split, metric, position; filters optional."""
-        q = select(Run.label, Run.seed, *(getattr(ProbeError, c) for c in PROBE_COLUMNS)).join(Run)
-        if models is not None:
-            q = q.where(Run.label.in_(list(models)))
-        if dataset is not None:
-            q = q.where(ProbeError.dataset == dataset)
-        if split is not None:
-            q = q.where(ProbeError.split == split)
-        q = q.order_by(
-            Run.label, Run.seed, ProbeError.dataset, ProbeError.split, ProbeError.metric, ProbeError.position
+        params: dict = {}
+        where = [] if models is None else [_in("runs.label", "model", models, params)]
+        for name, value in (("dataset", dataset), ("split", split)):
+            if value is not None:
+                where.append(f"probe_errors.{name} = :{name}")
+                params[name] = value
+        sql = (
+            f"SELECT runs.label, runs.seed, {_columns('probe_errors', PROBE_COLUMNS)} "
+            "FROM probe_errors JOIN runs ON runs.id = probe_errors.run_id"
+            + (f" WHERE {' AND '.join(where)}" if where else "")
+            + " ORDER BY runs.label, runs.seed, probe_errors.dataset, probe_errors.split, probe_errors.metric, "
+            "probe_errors.position"
         )
-        with self.transaction() as s:
-            return [ProbeRecord(*row) for row in s.execute(q)]
+        return [ProbeRecord(*row) for row in self._rows(sql, params)]
 
     # --- provenance -------------------------------------------------------------------------
 
     def set_info(self, **values: str) -> None:
+        from .schema import Info
+
         with self.transaction() as s:
             for k, v in values.items():
                 s.merge(Info(key=k, value=str(v)))
 
     def info(self) -> dict[str, str]:
-        with self.transaction() as s:
-            return {i.key: i.value for i in s.scalars(select(Info).order_by(Info.key))}
+        return dict(self._rows("SELECT key, value FROM info ORDER BY key"))
 
     def tables(self) -> list[str]:
+        if self._reader is not None:
+            rows = self._rows("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'")
+            return sorted(name for (name,) in rows)
+        from sqlalchemy import inspect
+
         return inspect(self.engine).get_table_names()
 
 
@@ -512,7 +676,9 @@ __all__ = [
     "RECORD_FIELDS",
     "ROLLOUT_COLUMNS",
     "ProbeRecord",
+    "ProtocolRecord",
     "RolloutRecord",
+    "RunRecord",
     "Task",
     "Store",
     "StoreError",

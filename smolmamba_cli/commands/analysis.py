@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from ..specs import csv_list
-from .common import DbOption, JsonOption, console, err_console, flag_errors, open_store
+from .common import DbOption, JsonOption, console, err_console, flag_errors, open_store, option_group
 
 ModelsOption = Annotated[str | None, typer.Option("--models", help="Comma-separated model labels (default: all).")]
 SuitesOption = Annotated[
@@ -134,6 +135,44 @@ def load_summary(
     return summary
 
 
+@dataclass(frozen=True)
+class SummaryOptions:
+    """The options of a summary, shared by `smva stats` and `smva export stats` (common.option_group)."""
+
+    models: ModelsOption = None
+    suites: SuitesOption = None
+    horizons: HorizonsOption = None
+    paired: PairedOption = False
+    baseline: BaselineOption = "B0"
+    candidate: CandidateOption = "M1"
+    resamples: ResamplesOption = 10_000
+    ci: CiOption = 0.95
+    seed: SeedOption = DEFAULT_SEED
+    protocol: ProtocolOption = None
+    bootstrap: BootstrapOption = "tasks"
+    interaction: InteractionOption = None
+    by_suite: BySuiteOption = False
+    interval: IntervalOption = "wilson"
+    per_task: PerTaskOption = False
+
+    def load(self, db):
+        """The summary of the rollouts these options select (load_summary)."""
+        return load_summary(
+            db,
+            self.models,
+            self.suites,
+            self.horizons,
+            pair=(self.baseline, self.candidate) if self.paired else None,
+            resamples=self.resamples,
+            level=self.ci,
+            seed=self.seed,
+            protocol=self.protocol,
+            **inference_options(
+                self.paired, self.bootstrap, self.interval, self.interaction, self.by_suite, self.per_task
+            ),
+        )
+
+
 RobustnessOption = Annotated[
     bool,
     typer.Option(
@@ -234,24 +273,11 @@ def _make_dir(path: Path) -> None:
 
 
 @flag_errors(**SUMMARY_FLAGS)
+@option_group(SummaryOptions)
 def stats_cmd(
     db: DbOption = None,
     json_out: JsonOption = False,
-    models: ModelsOption = None,
-    suites: SuitesOption = None,
-    horizons: HorizonsOption = None,
-    paired: PairedOption = False,
-    baseline: BaselineOption = "B0",
-    candidate: CandidateOption = "M1",
-    resamples: ResamplesOption = 10_000,
-    ci: CiOption = 0.95,
-    seed: SeedOption = DEFAULT_SEED,
-    protocol: ProtocolOption = None,
-    bootstrap: BootstrapOption = "tasks",
-    interaction: InteractionOption = None,
-    by_suite: BySuiteOption = False,
-    interval: IntervalOption = "wilson",
-    per_task: PerTaskOption = False,
+    options: SummaryOptions = SummaryOptions(),
     fmt: str = typer.Option(
         "table",
         "--format",
@@ -276,32 +302,21 @@ def stats_cmd(
     if robustness:
         rob = _robustness(
             db,
-            models,
-            suites,
-            horizons,
-            baseline,
-            candidate,
-            resamples=resamples,
-            level=ci,
-            seed=seed,
-            protocol=protocol,
+            options.models,
+            options.suites,
+            options.horizons,
+            options.baseline,
+            options.candidate,
+            resamples=options.resamples,
+            level=options.ci,
+            seed=options.seed,
+            protocol=options.protocol,
         )
         _write_robustness(rob, fmt, out)
         return
     if fmt != "table" and fmt not in FORMATS:
         raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
-    summary = load_summary(
-        db,
-        models,
-        suites,
-        horizons,
-        pair=(baseline, candidate) if paired else None,
-        resamples=resamples,
-        level=ci,
-        seed=seed,
-        protocol=protocol,
-        **inference_options(paired, bootstrap, interval, interaction, by_suite, per_task),
-    )
+    summary = options.load(db)
     if fmt != "table":
         write(summary, fmt, out)
     elif out is None:

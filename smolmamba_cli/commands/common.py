@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from typing import Annotated
+import inspect
+from typing import Annotated, get_type_hints
 
 import typer
 from rich.console import Console
@@ -45,6 +47,33 @@ def flag_errors(**flags: str):
                 flag = flags.get(exc.param) or "--" + exc.param.replace("_", "-")
                 raise UserError(f"{flag} {exc.problem}") from None
 
+        return run
+
+    return decorate
+
+
+def option_group(group):
+    """Decorate a command whose parameter `options` stands for a group of options shared with other commands (a
+    dataclass whose fields are typer-annotated and have defaults). typer reads a command's options from its
+    signature, so the group's fields go there in place of `options`, and the command gets them back as one
+    instance of the dataclass."""
+    hints = get_type_hints(group, include_extras=True)
+    fields = [
+        inspect.Parameter(f.name, inspect.Parameter.POSITIONAL_OR_KEYWORD, default=f.default, annotation=hints[f.name])
+        for f in dataclasses.fields(group)
+    ]
+
+    def decorate(command):
+        signature = inspect.signature(command, eval_str=True)
+        params = [q for p in signature.parameters.values() for q in (fields if p.name == "options" else [p])]
+
+        @functools.wraps(command)
+        def run(**kwargs):
+            options = group(**{f.name: kwargs.pop(f.name) for f in fields})
+            return command(**kwargs, options=options)
+
+        run.__signature__ = signature.replace(parameters=params)
+        run.__annotations__ = {p.name: p.annotation for p in params}  # typer resolves these too
         return run
 
     return decorate

@@ -7,29 +7,8 @@ from pathlib import Path
 
 import typer
 
-from .analysis import (
-    DEFAULT_SEED,
-    SUMMARY_FLAGS,
-    BaselineOption,
-    BootstrapOption,
-    BySuiteOption,
-    CandidateOption,
-    CiOption,
-    HorizonsOption,
-    InteractionOption,
-    IntervalOption,
-    ModelsOption,
-    OutFileOption,
-    PairedOption,
-    PerTaskOption,
-    ProtocolOption,
-    ResamplesOption,
-    SeedOption,
-    SuitesOption,
-    inference_options,
-    load_summary,
-)
-from .common import DbOption, console, flag_errors, open_store
+from .analysis import SUMMARY_FLAGS, OutFileOption, SummaryOptions
+from .common import DbOption, console, flag_errors, open_store, option_group
 
 IMPORT_HELP = "Bring rollouts from any LIBERO harness into the database."
 EXPORT_HELP = "Write rollouts, or the tables aggregated from them, out of the database."
@@ -65,25 +44,12 @@ def export_csv_cmd(
 
 
 @flag_errors(**SUMMARY_FLAGS)
+@option_group(SummaryOptions)
 def export_stats_cmd(
     fmt: str = typer.Option("json", "--format", "-f", help="json, csv (one long table) or latex."),
     out: OutFileOption = None,
     db: DbOption = None,
-    models: ModelsOption = None,
-    suites: SuitesOption = None,
-    horizons: HorizonsOption = None,
-    paired: PairedOption = False,
-    baseline: BaselineOption = "B0",
-    candidate: CandidateOption = "M1",
-    resamples: ResamplesOption = 10_000,
-    ci: CiOption = 0.95,
-    seed: SeedOption = DEFAULT_SEED,
-    protocol: ProtocolOption = None,
-    bootstrap: BootstrapOption = "tasks",
-    interaction: InteractionOption = None,
-    by_suite: BySuiteOption = False,
-    interval: IntervalOption = "wilson",
-    per_task: PerTaskOption = False,
+    options: SummaryOptions = SummaryOptions(),
 ):
     """Export the aggregated tables of `smva stats` (cells, paired differences and tests, drops, intervals)."""
     from ..errors import UserError
@@ -91,18 +57,7 @@ def export_stats_cmd(
 
     if fmt not in FORMATS:
         raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-    summary = load_summary(
-        db,
-        models,
-        suites,
-        horizons,
-        pair=(baseline, candidate) if paired else None,
-        resamples=resamples,
-        level=ci,
-        seed=seed,
-        protocol=protocol,
-        **inference_options(paired, bootstrap, interval, interaction, by_suite, per_task),
-    )
+    summary = options.load(db)
     write(summary, fmt, out)
     if out is not None:
         console.print(f"wrote {out}")

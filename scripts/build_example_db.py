@@ -70,6 +70,7 @@ PROTOCOL = {
     "camera_size": None,
     "policy_dtype": None,
     "precision": None,
+    "device": None,
     "noise_scheme": "synthetic (scripts/build_example_db.py)",
     "noise_seed": SEED,
     "sim_check": "synthetic: not simulated",

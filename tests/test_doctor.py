@@ -11,6 +11,7 @@ import pytest
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.evaluation import doctor, sim_check, sim_gate, stack
+from smolmamba_cli.evaluation.protocol import PACKAGES
 from smolmamba_cli.evaluation.settle import Pose
 
 SMVA = str(Path(sys.executable).with_name("smva"))
@@ -210,5 +211,7 @@ def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, pert
     assert exc.value.code == 0, capsys.readouterr().err
     store = Store(db)
     (rollout,) = store.records()
-    verdict = store.protocol_fields()[rollout.protocol_id]["sim_check"]
+    fields = store.protocol_fields()[rollout.protocol_id]
+    verdict = fields["sim_check"]
+    assert fields["device"] == "cpu" and set(fields["versions"]) == set(PACKAGES)
     assert verdict.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")

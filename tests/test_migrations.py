@@ -118,3 +118,27 @@ def test_upgrade_from_0003_marks_every_rollout_unknown(tmp_path):
                     "protocol_id) VALUES (1, 'libero_10', 3, 50, 9, 1, '2026-01-01', 999)"
                 )
             )
+
+
+def test_protocols_stored_before_0006_keep_their_fingerprints(tmp_path):
+    """0006 adds protocols.device; a protocol stored before it reads back with device None, and the same
+    fields (device unset) find the same row rather than a copy."""
+    from smolmamba_cli.results.protocols import PROTOCOL_FIELDS, fingerprint
+
+    fields = dict.fromkeys(PROTOCOL_FIELDS) | {"versions": {"mujoco": "3.3.2"}, "noise_seed": 0}
+    old = {f: v for f, v in fields.items() if f != "device"}
+    engine = make_engine(resolve_url(tmp_path / "p.db"))
+    upgrade(engine, "0005")
+    with engine.begin() as c:
+        c.execute(
+            text(
+                "INSERT INTO protocols (id, fingerprint, versions, noise_seed, created_at) "
+                "VALUES (7, :fp, '{\"mujoco\": \"3.3.2\"}', 0, '2026-01-01 00:00:00')"
+            ),
+            {"fp": fingerprint(fields)},
+        )
+    engine.dispose()
+    store = Store(tmp_path / "p.db")
+    assert store.protocol_fields()[7] == old | {"device": None}
+    assert store.ensure_protocol(fields) == 7
+    assert store.ensure_protocol(fields | {"device": "cpu"}) != 7

@@ -7,7 +7,13 @@ import pytest
 from conftest import make_records
 
 from smolmamba_cli.results.csvio import export_records, import_csv
-from smolmamba_cli.results.protocols import PROTOCOL_FIELDS, canonical_json, describe_differences, fingerprint
+from smolmamba_cli.results.protocols import (
+    LATER_FIELDS,
+    PROTOCOL_FIELDS,
+    canonical_json,
+    describe_differences,
+    fingerprint,
+)
 from smolmamba_cli.results.store import Store
 
 
@@ -19,6 +25,7 @@ def protocol(**changes) -> dict:
         "camera_size": "256x256",
         "policy_dtype": "float32",
         "precision": "fp32",
+        "device": "cpu",
         "noise_scheme": "crn-v1",
         "noise_seed": 0,
         "sim_check": "not-checked",
@@ -33,6 +40,16 @@ def test_fingerprint_is_canonical_and_fields_are_checked():
     assert len(fingerprint(a)) == 64 and set(json.loads(canonical_json(a))) == set(PROTOCOL_FIELDS)
     with pytest.raises(ValueError, match="missing"):
         fingerprint({"versions": {}})
+
+
+def test_a_later_field_keeps_the_fingerprints_stored_before_it():
+    """Protocols stored before `device` existed (migration 0006) keep their fingerprints: an unset later
+    field is left out of the canonical JSON, and a set one makes another protocol."""
+    before_0006 = {f: v for f, v in protocol().items() if f not in LATER_FIELDS}
+    old_json = json.dumps(before_0006, sort_keys=True, separators=(",", ":"))
+    assert canonical_json(protocol(device=None)) == old_json
+    assert fingerprint(protocol(device=None)) != fingerprint(protocol()) != fingerprint(protocol(device="cuda (X)"))
+    assert describe_differences(protocol(device=None), protocol()) == "device (None vs cpu)"
 
 
 def test_differences_name_nested_keys():
@@ -196,3 +213,14 @@ def test_protocols_command_lists_them(tmp_path):
     assert rows[1]["fields"] == protocol() and rows[1]["fingerprint"] == fingerprint(protocol())
     r = smva("protocols", "--db", db)
     assert r.returncode == 0 and fingerprint(protocol())[:12] in r.stdout and "3.3.2" in r.stdout
+
+
+def test_the_device_is_recorded_as_the_protocol_names_it():
+    import torch
+
+    from smolmamba_cli.evaluation.protocol import device_label, eval_device
+
+    assert device_label("cpu") == "cpu" and eval_device("cpu") == "cpu"
+    assert eval_device(None) == ("cuda" if torch.cuda.is_available() else "cpu")
+    if torch.cuda.is_available():
+        assert device_label("cuda") == f"cuda ({torch.cuda.get_device_name(0)})"

@@ -32,13 +32,13 @@ def describe(row: dict) -> list[str]:
         head,
         f"  versions: {versions or '-'}",
         f"  max steps: {steps or '-'}; settle steps: {f['settle_steps']}; camera: {f['camera_size']}",
-        f"  policy: {f['policy_dtype']}, {f['precision']}; noise: "
+        f"  policy: {f['policy_dtype']}, {f['precision']}, on {f['device'] or 'a device not recorded'}; noise: "
         f"{f['noise_scheme']} seed {f['noise_seed']}; sim check: {f['sim_check']}",
     ]
 
 
 def protocols_cmd(db: DbOption = None, json_out: JsonOption = False):
-    """List the evaluation protocols (versions, step limits, camera, dtype, noise, simulator check) with
+    """List the evaluation protocols (versions, step limits, camera, dtype, device, noise, simulator check) with
     the number of rollouts under each. `smva stats --protocol ID` selects one."""
     import json
 

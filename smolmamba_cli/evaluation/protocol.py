@@ -12,7 +12,8 @@ from .libero_env import SETTLE_STEPS
 from .noise import NOISE_SCHEME
 from .suites import max_steps as suite_max_steps
 
-# Key in the protocol -> distribution name: the simulator stack and what computes the policy.
+# Key in the protocol -> distribution name: the simulator stack and what computes the policy (triton and
+# mamba-ssm decide M1's selective scan on CUDA).
 PACKAGES = {
     "mujoco": "mujoco",
     "robosuite": "robosuite",
@@ -21,6 +22,8 @@ PACKAGES = {
     "torch": "torch",
     "transformers": "transformers",
     "numpy": "numpy",
+    "triton": "triton",
+    "mamba-ssm": "mamba-ssm",
     "smva": "smolmamba-cli",
 }
 # How the policy computes at evaluation: in the dtypes it was saved in, without autocast (rollout.ChunkPolicy).
@@ -48,11 +51,33 @@ def policy_dtype(checkpoint_dir) -> str:
     return "+".join(sorted(set(saved_dtypes(checkpoint_dir).values()))) or "none"
 
 
+def eval_device(device: str | None) -> str:
+    """The torch device a sweep's policies run on: as given, else CUDA when available."""
+    import torch
+
+    return device or ("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def device_label(device: str) -> str:
+    """The device as a protocol records it: 'cpu', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3)'.
+
+    Kernels differ by device type and GPU model, and with them the actions' rounding."""
+    import torch
+
+    dev = torch.device(device)
+    return f"{dev.type} ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else dev.type
+
+
 def sweep_protocol(
-    checkpoint, suites: Sequence[str], max_steps: int | None, noise_seed: int, sim_check: str = NOT_CHECKED
+    checkpoint,
+    suites: Sequence[str],
+    max_steps: int | None,
+    noise_seed: int,
+    sim_check: str = NOT_CHECKED,
+    device: str = "cpu",
 ) -> dict:
     """The protocol fields of one checkpoint's rollouts in a sweep (an experts.Checkpoint; max_steps None:
-    each suite's own limit)."""
+    each suite's own limit; device: a torch device)."""
     height, width = checkpoint.camera_size
     return {
         "versions": package_versions(),
@@ -61,10 +86,20 @@ def sweep_protocol(
         "camera_size": f"{height}x{width}",
         "policy_dtype": policy_dtype(checkpoint.path),
         "precision": EVAL_PRECISION,
+        "device": device_label(device),
         "noise_scheme": NOISE_SCHEME,
         "noise_seed": noise_seed,
         "sim_check": sim_check,
     }
 
 
-__all__ = ["EVAL_PRECISION", "NOT_CHECKED", "PACKAGES", "package_versions", "policy_dtype", "sweep_protocol"]
+__all__ = [
+    "EVAL_PRECISION",
+    "NOT_CHECKED",
+    "PACKAGES",
+    "device_label",
+    "eval_device",
+    "package_versions",
+    "policy_dtype",
+    "sweep_protocol",
+]

@@ -22,7 +22,7 @@ from ..errors import ParamError, UserError
 from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord, Task
 from .libero_env import EnvPool, init_states, suite_tasks
-from .protocol import NOT_CHECKED, sweep_protocol
+from .protocol import NOT_CHECKED, eval_device, sweep_protocol
 from .suites import max_steps as suite_max_steps
 
 if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to plan a sweep
@@ -87,7 +87,7 @@ class _Settings:
     noise_seed: int
     retry_errors: bool
     video_dir: Path | None
-    device: str | None
+    device: str
 
 
 def prepare(
@@ -168,7 +168,8 @@ def run_sweep(
     finished rollout (stored is False if another process stored the same key first).
     """
     ckpts, tasks = prepare(checkpoints, suites, task_ids, horizons, trials, max_steps, workers)
-    protocols = [sweep_protocol(c, suites, max_steps, noise_seed, sim_check) for c in ckpts]
+    device = eval_device(device)
+    protocols = [sweep_protocol(c, suites, max_steps, noise_seed, sim_check, device) for c in ckpts]
     if not allow_protocol_change:
         check_protocols(store, ckpts, protocols)
     run_ids = [_ensure_run(store, c) for c in ckpts]
@@ -251,14 +252,11 @@ class _Runner:
 
     def policy(self, index: int):
         if self._policy_key != index:
-            import torch
-
             from ..experts import load_pretrained
             from .rollout import ChunkPolicy
 
-            device = self.s.device or ("cuda" if torch.cuda.is_available() else "cpu")
             self._policy = None  # free the previous one first: paper-size policies are large
-            policy, pre, post, _info = load_pretrained(self.s.checkpoints[index].path, device)
+            policy, pre, post, _info = load_pretrained(self.s.checkpoints[index].path, self.s.device)
             self._policy, self._policy_key = ChunkPolicy(policy, pre, post), index
         return self._policy
 

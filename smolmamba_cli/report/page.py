@@ -113,13 +113,13 @@ def _protocols(store, counts: dict[int, int]) -> Listing:
                 f"{counts[p.id]:,}",
                 _versions(p.versions),
                 steps or "",
-                f"{p.camera_size or '?'} px, {p.policy_dtype or '?'}, {p.precision or '?'}",
+                f"{p.camera_size or '?'} px, {p.policy_dtype or '?'}, {p.precision or '?'}, {p.device or '?'}",
                 f"{p.noise_scheme or '?'} (seed {p.noise_seed})" if p.noise_scheme else "",
             ]
         )
     return Listing(
         "Evaluation protocols of the rollouts",
-        ["id", "rollouts", "versions", "step limits", "camera, dtype, precision", "noise"],
+        ["id", "rollouts", "versions", "step limits", "camera, dtype, precision, device", "noise"],
         rows,
     )
 

@@ -1,8 +1,8 @@
 """The evaluation protocol as a record: its fields, canonical fingerprint, and how two protocols differ.
 
 A protocol is everything besides the policy that can change a rollout's outcome: simulator and package
-versions, step limits, settle steps, camera size, the policy's precision, the sampler noise, and the
-simulator check. Rollouts of different protocols are not comparable, so they never pool silently.
+versions, step limits, settle steps, camera size, the policy's precision and the device it ran on, the
+sampler noise, and the simulator check. Rollouts of different protocols are not comparable, so they never pool silently.
 """
 
 from __future__ import annotations
@@ -18,10 +18,14 @@ PROTOCOL_FIELDS = (
     "camera_size",
     "policy_dtype",
     "precision",
+    "device",
     "noise_scheme",
     "noise_seed",
     "sim_check",
 )
+# Fields added after protocols were first recorded (migration 0006): they enter the canonical JSON only when
+# set, so the fingerprints of protocols stored before them stay what they were.
+LATER_FIELDS = ("device",)
 # Dict fields of which each protocol holds only some keys (the suites it evaluated).
 PARTIAL_FIELDS = ("max_steps",)
 # Rollouts stored before protocols were recorded (or imported without one): every field unknown.
@@ -34,7 +38,8 @@ def canonical_json(fields: dict) -> str:
     extra = [f for f in fields if f not in PROTOCOL_FIELDS]
     if missing or extra:
         raise ValueError(f"protocol fields: missing {missing}, unexpected {extra}")
-    return json.dumps({f: fields[f] for f in PROTOCOL_FIELDS}, sort_keys=True, separators=(",", ":"))
+    kept = {f: fields[f] for f in PROTOCOL_FIELDS if f not in LATER_FIELDS or fields[f] is not None}
+    return json.dumps(kept, sort_keys=True, separators=(",", ":"))
 
 
 def fingerprint(fields: dict) -> str:
@@ -83,6 +88,7 @@ def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None
 
 
 __all__ = [
+    "LATER_FIELDS",
     "PARTIAL_FIELDS",
     "PROTOCOL_FIELDS",
     "UNKNOWN_FINGERPRINT",

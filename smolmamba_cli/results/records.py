@@ -119,6 +119,7 @@ class ProtocolRecord:
     camera_size: str | None
     policy_dtype: str | None
     precision: str | None
+    device: str | None
     noise_scheme: str | None
     noise_seed: int | None
     sim_check: str | None

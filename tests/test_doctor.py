@@ -103,7 +103,7 @@ def test_gate_caches_its_verdict_and_refuses_drift(cache, monkeypatch, perturbed
     monkeypatch.setenv("SMVA_CACHE", str(cache))
     first = sim_gate.quick_verdict()  # settles the quick scenes in the simulator
     assert first.ok and not first.cached and first.summary == ""
-    assert sim_gate.gate(allow_drift=False) == sim_gate.PASS
+    assert sim_gate.gate(allow_sim_drift=False) == sim_gate.PASS
 
     def no_simulator(*a, **k):
         raise AssertionError("the cached verdict should have been used")
@@ -116,10 +116,11 @@ def test_gate_caches_its_verdict_and_refuses_drift(cache, monkeypatch, perturbed
     with pytest.raises(
         UserError,
         match="moves LIBERO's objects .* libero_spatial 5 .*akita_black_bowl_1_main "
-        r"48\.0 mm.*--allow-sim-drift",
-    ):
-        sim_gate.gate(allow_drift=False, reference=perturbed_reference)
-    allowed = sim_gate.gate(allow_drift=True, reference=perturbed_reference)  # cached: no second settle
+        r"48\.0 mm.*pass allow_sim_drift=True to evaluate anyway",
+    ) as refused:
+        sim_gate.gate(allow_sim_drift=False, reference=perturbed_reference)
+    assert "--" not in str(refused.value)  # the library names its parameter; `smva eval` names the flag (below)
+    allowed = sim_gate.gate(allow_sim_drift=True, reference=perturbed_reference)  # cached: no second settle
     assert allowed.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")
     assert len(list((cache / "sim-check").glob("*.json"))) == 2
 
@@ -203,7 +204,8 @@ def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, pert
     with pytest.raises(SystemExit) as exc:
         main()
     err = capsys.readouterr().err
-    assert exc.value.code == 2 and "--allow-sim-drift" in err and "libero_spatial 5" in err and not db.exists()
+    assert exc.value.code == 2 and "pass --allow-sim-drift to evaluate" in err and "libero_spatial 5" in err
+    assert not db.exists()
 
     monkeypatch.setattr(sys, "argv", [*argv, "--allow-sim-drift"])
     with pytest.raises(SystemExit) as exc:
@@ -215,3 +217,10 @@ def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, pert
     verdict = fields["sim_check"]
     assert fields["device"] == "cpu" and set(fields["versions"]) == set(PACKAGES)
     assert verdict.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")
+
+    monkeypatch.setattr(sys, "argv", [*argv, "--allow-sim-drift", "--noise-seed", "1"])  # another protocol
+    with pytest.raises(SystemExit) as exc:
+        main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "pass --allow-protocol-change to add rollouts under it anyway" in err, err
+    assert len(store.records()) == 1

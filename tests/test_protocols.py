@@ -132,8 +132,8 @@ def test_a_sweep_refuses_a_run_with_rollouts_under_another_protocol(tmp_path):
     with pytest.raises(
         UserError,
         match=r"M1 seed 0 has rollouts under protocol 2 and this sweep's differs in "
-        r"versions.mujoco \(3.3.2 vs 3.17.0\): pass --allow-protocol-change",
-    ):
+        r"versions.mujoco \(3.3.2 vs 3.17.0\): pass allow_protocol_change=True to add rollouts under it anyway$",
+    ):  # the library names run_sweep's parameter; `smva eval` names the flag (test_doctor)
         check_protocols(store, [ckpt], [protocol(versions={"mujoco": "3.17.0", "torch": "2.7.1"})])
 
 

@@ -118,10 +118,14 @@ def test_html_is_self_contained_and_markdown_references_its_pngs(report_dir):
 
 
 def test_without_the_pair_the_page_says_so(db, tmp_path):
-    html_path, _ = page.write(page.ReportOptions(db=str(db[0]), models=["M1"], resamples=100), tmp_path)
+    html_path, _ = page.write(page.ReportOptions(db=str(db[0]), models=["M1"], resamples=100), tmp_path / "lib")
     text = html_path.read_text()
-    assert "No paired comparison: B0 and M1 are not both in the data (models: M1)" in text
-    assert "M1−B0" not in text
+    # The library names its options; `smva report` the flags.
+    assert "No paired comparison: B0 and M1 are not both in the data (models: M1); choose two of them with " in text
+    assert "with baseline and candidate." in text and "M1−B0" not in text
+    args = ["report", "--db", str(db[0]), "--models", "M1", "--resamples", "100", "--out", str(tmp_path / "cli")]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    assert "choose two of them with --baseline and --candidate." in (tmp_path / "cli" / "report.md").read_text()
 
 
 def test_refusals(tmp_path):

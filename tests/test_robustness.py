@@ -8,6 +8,7 @@ from conftest import assert_latex_compiles, make_records, smva
 
 from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json
 from smolmamba_cli.analysis.stats import task_rates
+from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import RolloutRecord, Store
 
 # Successes out of 2 trials of each task 0, 1, ... of (model, seed, suite), all at N=1.
@@ -58,12 +59,16 @@ def test_json_shape():
     assert out["robustness_families"]["lan"]["X"]["1"]["n_tasks"] == 4
 
 
-def test_suite_without_its_base_is_left_out_with_a_warning():
+def test_suite_without_its_base_is_left_out_with_a_warning(tmp_path):
     recs = [r for r in _records() if r.suite != "B"] + [
         RolloutRecord(model="X", seed=0, suite="B2", task_id=0, horizon=1, trial=0, success=True)
     ]
-    with pytest.raises(Exception, match="no perturbed suite with rollouts of its base suite"):
-        robustness(task_rates(recs), PERTURBATIONS)
+    with pytest.raises(UserError, match=r"no perturbed suite with rollouts of its base suite .*\(suites must include"):
+        robustness(task_rates(recs), PERTURBATIONS)  # the library names the selection, `smva stats` its flag:
+    db = str(tmp_path / "r.db")
+    Store(db).add_records(make_records(models=("X",), suites=("libero_goal_lan",), tasks=(0,), horizons=(1,)))
+    r = smva("stats", "--robustness", "--db", db)
+    assert r.returncode == 2 and "(--suites must include both, e.g. all,pro:all)" in r.stderr, r.stderr
 
 
 def test_registry_mapping_feeds_the_analysis():

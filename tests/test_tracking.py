@@ -6,7 +6,9 @@ import sys
 
 import pytest
 from conftest import tiny_train_options
+from typer.testing import CliRunner
 
+from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.training.log import read_log
 from smolmamba_cli.training.tracking import TrackingOptions, check, wandb_run_id
@@ -60,10 +62,10 @@ def wandb_history(run_dir):
 
 def test_missing_backends_are_named_before_anything_runs(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "wandb", None)  # makes `import wandb` fail as if it were not installed
-    with pytest.raises(UserError, match=r"^--wandb needs the wandb package, which is not installed \(pip install"):
-        check(TrackingOptions(wandb=True))
+    with pytest.raises(UserError, match=r"^wandb=True needs the wandb package, which is not installed \(pip install"):
+        check(TrackingOptions(wandb=True))  # the library names its parameter, `smva train` the flag (below)
     monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
-    with pytest.raises(UserError, match="^--tensorboard needs the tensorboard package"):
+    with pytest.raises(UserError, match="^tensorboard needs the tensorboard package"):
         train(
             TrainOptions(
                 mixer="attention",
@@ -79,6 +81,23 @@ def test_missing_backends_are_named_before_anything_runs(monkeypatch, tmp_path):
         check(TrackingOptions(wandb=True, wandb_mode="cloud"))
     with pytest.raises(UserError, match="wandb_artifacts needs W&B logging"):
         check(TrackingOptions(wandb_artifacts=True))
+
+
+@pytest.mark.parametrize(
+    "option, message",
+    [
+        (["--wandb"], "--wandb needs the wandb package, which is not installed"),
+        (["--tensorboard", "tb"], "--tensorboard needs the tensorboard package"),
+        (["--wandb", "--wandb-mode", "cloud"], "--wandb-mode must be one of online, offline"),
+    ],
+)
+def test_smva_train_names_the_flags(monkeypatch, tmp_path, option, message):
+    monkeypatch.setitem(sys.modules, "wandb", None)
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
+    args = ["train", "--mixer", "attention", "--seed", "0", "--preset", "tiny", "--output", str(tmp_path / "out")]
+    result = CliRunner().invoke(app, [*args, "--db", str(tmp_path / "r.db"), *option])
+    assert result.exit_code != 0 and str(result.exception).startswith(message), result.output
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.slow

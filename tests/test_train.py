@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 import torch
 from conftest import tiny_train_options, write_stateless_dataset
+from typer.testing import CliRunner
 
 from smolmamba_cli import experts
+from smolmamba_cli.cli import app
 from smolmamba_cli.data.tiny_dataset import default_tiny_dataset_dir
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import Store
@@ -132,8 +134,13 @@ def test_output_and_resume_guards(trained, tiny_root):
         train(tiny(d, tiny_root, steps=10, resume=True))
     with pytest.raises(UserError, match="nothing to resume"):
         train(tiny(d, tiny_root, output=d / "elsewhere", resume=True))
-    with pytest.raises(UserError, match="B0 seed 0 is already recorded with checkpoint"):
-        train(tiny(d, tiny_root, output=d / "elsewhere"))
+    with pytest.raises(UserError, match="B0 seed 0 is already recorded .*: choose another name or seed$"):
+        train(tiny(d, tiny_root, output=d / "elsewhere"))  # the library names its options, `smva train` the flags:
+    args = ["train", "--mixer", "attention", "--seed", "0", "--preset", "tiny", "--dataset", str(tiny_root)]
+    refused = CliRunner().invoke(app, [*args, "--output", str(d / "elsewhere"), "--db", str(d / "r.db")])
+    assert str(refused.exception).endswith("choose another --name or --seed") and not (d / "elsewhere").exists()
+    with pytest.raises(UserError, match=r"backbone /nonexistent/vlm is not available .*\): pass vlm=DIR$"):
+        train(tiny(d, tiny_root, output=d / "paper", preset="paper", vlm="/nonexistent/vlm"))
     # Resuming a finished run is a no-op that reports it again.
     again = train(tiny(d, tiny_root, resume=True))
     assert (again.step, again.status, again.checkpoint, again.final_loss) == (
@@ -156,6 +163,7 @@ def _smva(*args, env=None, **kw):
         (["--batch-size", "0"], "--batch-size must be at least 1"),
         (["--precision", "fp16"], "unknown precision 'fp16'"),
         (["--dataset", "/nonexistent/libero"], "dataset directory /nonexistent/libero does not exist"),
+        (["--preset", "paper", "--vlm", "/nonexistent/vlm"], "hub unreachable): pass --vlm DIR"),
     ],
 )
 def test_bad_input_exits_2_and_writes_nothing(tmp_path, args, message):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import UserError
+from ..errors import UserError, param
 from .inference import bootstrap_ci, check_bootstrap
 from .stats import TaskRate, task_means
 
@@ -126,7 +126,7 @@ def robustness(
     if not suites:
         raise UserError(
             "no perturbed suite with rollouts of its base suite in the selection "
-            "(--suites must include both, e.g. all,pro:all)"
+            f"({param('suites')} must include both, e.g. all,pro:all)"
         )
     if pair is not None and not set(pair) <= present_models:
         absent = [m for m in pair if m not in present_models]

@@ -149,7 +149,7 @@ class Summary:
                 f"else {FLIPS} random flips",
                 "mcnemar": "exact two-sided (binomial on the discordant pairs)",
                 "holm": "across horizons"
-                + (", and across suites x horizons for --by-suite" if self.mcnemar_by_suite is not None else ""),
+                + (", and across suites x horizons (by suite)" if self.mcnemar_by_suite is not None else ""),
             }
         return out
 

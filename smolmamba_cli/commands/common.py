@@ -33,19 +33,17 @@ def open_store(db: str | None, *, read_only: bool = False):
 
 
 def flag_errors(**flags: str):
-    """Decorate a command so that a library ParamError names the option's flag, not the library's parameter:
-    `--` + the parameter with dashes (max_steps: --max-steps), or as given (level="--ci")."""
+    """Decorate a command so that library messages raised or written while it runs name the options' flags,
+    not the library's parameters (errors.param): `--` + the parameter with dashes (max_steps: --max-steps),
+    or as given (level="--ci")."""
 
     def decorate(command):
         @functools.wraps(command)  # typer reads the options from the wrapped signature
         def run(*args, **kwargs):
-            from ..errors import ParamError, UserError
+            from ..errors import naming_flags
 
-            try:
+            with naming_flags(flags):
                 return command(*args, **kwargs)
-            except ParamError as exc:
-                flag = flags.get(exc.param) or "--" + exc.param.replace("_", "-")
-                raise UserError(f"{flag} {exc.problem}") from None
 
         return run
 

@@ -13,12 +13,12 @@ import hashlib
 import json
 from pathlib import Path
 
-from ..errors import UserError
+from ..errors import UserError, param
 from ..fileio import atomic_text, cache_root
 from . import sim_check, stack
 
 PASS = "pass"
-DRIFT_ALLOWED = "drift allowed"  # the protocol's verdict when --allow-sim-drift let a drifting stack run
+DRIFT_ALLOWED = "drift allowed"  # the protocol's verdict when allow_sim_drift let a drifting stack run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,15 +66,15 @@ def quick_verdict(
     return verdict
 
 
-def gate(allow_drift: bool, reference: Path | None = None, notify=None) -> str:
-    """The protocol's sim-check verdict; UserError on drift unless `allow_drift`."""
+def gate(allow_sim_drift: bool, reference: Path | None = None, notify=None) -> str:
+    """The protocol's sim-check verdict; UserError on drift unless `allow_sim_drift`."""
     v = quick_verdict(reference, notify=notify)
     if v.ok:
         return PASS
-    if not allow_drift:
+    if not allow_sim_drift:
         raise UserError(
             f"the simulator moves LIBERO's objects away from the reference scenes: {v.summary}. "
             "Install the pinned stack (pip install -c constraints.txt -e .; see `smva doctor`), "
-            "or pass --allow-sim-drift to evaluate anyway (recorded with the results)"
+            f"or pass {param('allow_sim_drift', True)} to evaluate anyway (recorded with the results)"
         )
     return f"{DRIFT_ALLOWED}: {v.summary}"

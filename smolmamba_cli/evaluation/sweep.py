@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..errors import ParamError, UserError
+from ..errors import ParamError, UserError, param
 from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord, Task
 from .libero_env import EnvPool, init_states, suite_tasks
@@ -228,7 +228,7 @@ def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequenc
             if diff:
                 raise UserError(
                     f"{ckpt.label} seed {ckpt.seed} has rollouts under protocol {pid} and this sweep's "
-                    f"differs in {diff}: pass --allow-protocol-change to add rollouts under it anyway"
+                    f"differs in {diff}: pass {param('allow_protocol_change', True)} to add rollouts under it anyway"
                 )
 
 

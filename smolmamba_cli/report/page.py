@@ -14,7 +14,7 @@ import shlex
 from collections import Counter
 from pathlib import Path
 
-from ..errors import UserError
+from ..errors import UserError, param
 from .tables import Table
 
 HTML_FILE = "report.html"
@@ -272,7 +272,8 @@ def build(opts: ReportOptions, out: Path) -> Report:
         if pair is None:
             notes.append(
                 f"No paired comparison: {opts.baseline} and {opts.candidate} are not both in the data "
-                f"(models: {', '.join(summary.models)}); pass --baseline/--candidate."
+                f"(models: {', '.join(summary.models)}); choose two of them with {param('baseline')} and "
+                f"{param('candidate')}."
             )
         return Report(
             title=opts.title,

@@ -18,7 +18,7 @@ import json
 import os
 from pathlib import Path
 
-from ..errors import ParamError, UserError
+from ..errors import ParamError, UserError, param
 
 WANDB_MODES = ("online", "offline")
 DEFAULT_PROJECT = "smva"
@@ -39,11 +39,11 @@ class TrackingOptions:
         return self.wandb or self.tensorboard is not None
 
 
-def _require(module: str, flag: str, package: str):
+def _require(module: str, option: str, package: str):
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise UserError(f"{flag} needs the {package} package, which is not installed ({INSTALL_HINT})") from None
+        raise UserError(f"{option} needs the {package} package, which is not installed ({INSTALL_HINT})") from None
 
 
 def check(opts: TrackingOptions) -> None:
@@ -53,11 +53,11 @@ def check(opts: TrackingOptions) -> None:
     if opts.wandb:
         if not opts.wandb_project.strip():
             raise ParamError("wandb_project", "must not be empty")
-        _require("wandb", "--wandb", "wandb")
+        _require("wandb", param("wandb", True), "wandb")
     elif opts.wandb_artifacts:
         raise ParamError("wandb_artifacts", "needs W&B logging turned on")
     if opts.tensorboard is not None:
-        _require("torch.utils.tensorboard", "--tensorboard", "tensorboard")
+        _require("torch.utils.tensorboard", param("tensorboard"), "tensorboard")
 
 
 def run_name(label: str, seed: int) -> str:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from .. import experts
-from ..errors import ParamError, UserError
+from ..errors import ParamError, UserError, param
 from . import precision as precisions
 from .log import TrainingLog
 from .tracking import Tracking, TrackingOptions, open_tracking
@@ -142,7 +142,7 @@ def plan(opts: TrainOptions) -> _Plan:
         # (a resumed run needs no download: its checkpoint holds the backbone's weights)
         raise UserError(
             f"backbone {opts.vlm or experts.PAPER_VLM} is not available (not a local SmolVLM2 dir, "
-            "not in the hub cache, hub unreachable): pass --vlm DIR"
+            f"not in the hub cache, hub unreachable): pass {param('vlm', 'DIR')}"
         )
     source = None
     if opts.dataset is not None or opts.preset != "tiny":
@@ -317,7 +317,7 @@ def _check_run_slot(store, p: _Plan) -> None:
     if run is not None and run.checkpoint and not Path(run.checkpoint).is_relative_to(p.output):
         raise UserError(
             f"{p.label} seed {p.opts.seed} is already recorded with checkpoint {run.checkpoint}: "
-            "choose another --name or --seed"
+            f"choose another {param('name')} or {param('seed')}"
         )
 
 

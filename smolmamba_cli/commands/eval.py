@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from ..specs import csv_list
-from .common import DbOption, console, err_console, flag_errors, open_store
+from .common import DbOption, console, err_console, flag_errors, open_store, option_group
 
 TasksOption = Annotated[
     str | None, typer.Option("--tasks", help="Task ids of each suite, e.g. 0-9 or 0,3,5 (default: all).")
@@ -60,7 +61,21 @@ AllowProtocolOption = Annotated[
 ]
 
 
+@dataclass(frozen=True)
+class RolloutOptions:
+    """The options of how rollouts run and are stored, shared by `smva eval` and `smva sweep`
+    (common.option_group)."""
+
+    tasks: TasksOption = None
+    trials: TrialsOption = 10
+    max_steps: MaxStepsOption = None
+    noise_seed: NoiseSeedOption = 0
+    allow_protocol_change: AllowProtocolOption = False
+    allow_sim_drift: AllowDriftOption = False
+
+
 @flag_errors()
+@option_group(RolloutOptions)
 def eval_cmd(
     checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
     suite: Annotated[
@@ -73,34 +88,18 @@ def eval_cmd(
         int,
         typer.Option("--horizon", help="Execution horizon N: actions executed per predicted chunk before replanning."),
     ],
-    tasks: TasksOption = None,
-    trials: TrialsOption = 10,
-    max_steps: MaxStepsOption = None,
+    options: RolloutOptions = RolloutOptions(),
     video: Annotated[
         Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent view | wrist) to this directory.")
     ] = None,
-    noise_seed: NoiseSeedOption = 0,
-    allow_protocol_change: AllowProtocolOption = False,
-    allow_sim_drift: AllowDriftOption = False,
     db: DbOption = None,
 ):
     """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
-    _sweep(
-        db,
-        [str(checkpoint)],
-        suite,
-        tasks,
-        str(horizon),
-        trials,
-        max_steps,
-        video_dir=video,
-        noise_seed=noise_seed,
-        allow_protocol_change=allow_protocol_change,
-        allow_sim_drift=allow_sim_drift,
-    )
+    _sweep(db, [str(checkpoint)], suite, str(horizon), options, video_dir=video)
 
 
 @flag_errors()
+@option_group(RolloutOptions)
 def sweep_cmd(
     checkpoints: Annotated[
         str,
@@ -117,34 +116,17 @@ def sweep_cmd(
             "@FILE (a file listing them). `smva suites` lists them.",
         ),
     ] = "all",
-    tasks: TasksOption = None,
-    trials: TrialsOption = 10,
-    max_steps: MaxStepsOption = None,
+    options: RolloutOptions = RolloutOptions(),
     shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, e.g. 2/4.")] = None,
     workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
     retry_errors: Annotated[
         bool, typer.Option("--retry-errors", help="Rerun rollouts stored with a simulator error.")
     ] = False,
-    noise_seed: NoiseSeedOption = 0,
-    allow_protocol_change: AllowProtocolOption = False,
-    allow_sim_drift: AllowDriftOption = False,
     db: DbOption = None,
 ):
     """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
     _sweep(
-        db,
-        csv_list(checkpoints),
-        suites,
-        tasks,
-        horizons,
-        trials,
-        max_steps,
-        shard=shard,
-        workers=workers,
-        retry_errors=retry_errors,
-        noise_seed=noise_seed,
-        allow_protocol_change=allow_protocol_change,
-        allow_sim_drift=allow_sim_drift,
+        db, csv_list(checkpoints), suites, horizons, options, shard=shard, workers=workers, retry_errors=retry_errors
     )
 
 
@@ -152,18 +134,13 @@ def _sweep(
     db,
     checkpoints,
     suites,
-    tasks,
     horizons,
-    trials,
-    max_steps,
+    options: RolloutOptions,
     *,
     shard=None,
     workers=1,
     retry_errors=False,
     video_dir=None,
-    noise_seed=0,
-    allow_protocol_change=False,
-    allow_sim_drift=False,
 ) -> None:
     from ..errors import UserError
     from ..evaluation.sim_gate import PASS, gate
@@ -171,13 +148,13 @@ def _sweep(
     from ..evaluation.sweep import prepare, run_sweep
     from ..specs import parse_horizons, parse_ids, parse_shard
 
-    suite_list, task_ids = parse_suites(suites), parse_ids(tasks, "task")
+    suite_list, task_ids = parse_suites(suites), parse_ids(options.tasks, "task")
     horizon_list, shard_spec = parse_horizons(horizons), parse_shard(shard)
     if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
         raise UserError(f"--video {video_dir} is not a directory")
     # Before the database is touched:
-    prepare(checkpoints, suite_list, task_ids, horizon_list, trials, max_steps, workers)
-    verdict = gate(allow_sim_drift, notify=lambda m: err_console.print(m, highlight=False))  # also before it
+    prepare(checkpoints, suite_list, task_ids, horizon_list, options.trials, options.max_steps, workers)
+    verdict = gate(options.allow_sim_drift, notify=lambda m: err_console.print(m, highlight=False))  # also before it
     if verdict != PASS:
         err_console.print(f"[yellow]warning:[/] simulator {verdict}", highlight=False)
     with SweepDisplay() as display:
@@ -187,10 +164,10 @@ def _sweep(
             suite_list,
             task_ids,
             horizon_list,
-            trials,
-            max_steps,
-            noise_seed=noise_seed,
-            allow_protocol_change=allow_protocol_change,
+            options.trials,
+            options.max_steps,
+            noise_seed=options.noise_seed,
+            allow_protocol_change=options.allow_protocol_change,
             sim_check=verdict,
             shard_spec=shard_spec,
             workers=workers,

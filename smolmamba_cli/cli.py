@@ -74,11 +74,7 @@ def main() -> None:
         sys.exit(130)
     except typer.Abort:
         sys.exit(1)
-    except Exception as exc:  # click's usage errors carry their own exit code
-        import click
-
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        raise
+    except typer.TyperException as exc:  # usage errors (typer's own copy of click's) carry their exit code
+        exc.show()
+        sys.exit(exc.exit_code)
     sys.exit(rc if isinstance(rc, int) else 0)

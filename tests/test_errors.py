@@ -10,7 +10,6 @@ from smolmamba_cli.commands.common import flag_errors
 from smolmamba_cli.errors import ParamError, naming_flags, param
 
 PACKAGE = Path(__file__).resolve().parents[1] / "smolmamba_cli"
-PENDING = {"results/store.py"}  # poolable_records' "select one with --protocol ID": its owner's change (issue 12)
 
 
 def spelled() -> list[str]:
@@ -54,7 +53,7 @@ def test_library_errors_name_no_flag():
     found = []
     for path in sorted(PACKAGE.rglob("*.py")):
         rel = path.relative_to(PACKAGE).as_posix()
-        if rel.startswith("commands/") or rel == "cli.py" or rel in PENDING:
+        if rel.startswith("commands/") or rel == "cli.py":
             continue
         for line, text in _raised_messages(ast.parse(path.read_text())):
             if re.search(r"(^|[\s(`'\"])--[a-z]", text):

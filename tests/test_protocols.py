@@ -14,7 +14,7 @@ from smolmamba_cli.results.protocols import (
     describe_differences,
     fingerprint,
 )
-from smolmamba_cli.results.store import Store
+from smolmamba_cli.results.store import Store, StoreError
 
 
 def protocol(**changes) -> dict:
@@ -168,8 +168,13 @@ def test_stats_refuse_to_pool_protocols_and_select_one(tmp_path):
     ):
         r = smva(*cmd, "--db", db)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, (cmd, r.stderr)
-        assert "protocols 2 and 3 differ in noise_seed (0 vs 5)" in r.stderr and "--protocol" in r.stderr
+        assert (
+            "protocols 2 and 3 differ in noise_seed (0 vs 5)" in r.stderr
+            and "select one with --protocol ID" in r.stderr
+        )
     assert not (tmp_path / "figs").exists() and not (tmp_path / "report").exists()
+    with pytest.raises(StoreError, match=r"select one with protocol=ID \(see smva protocols\)$"):
+        Store(db, read_only=True).poolable_records()  # a library caller reads the parameter's name
     r = smva("stats", "--json", "--protocol", "3", "--db", db)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["suites"]["libero_goal"]["B0"]["1"]["mean"] == 50.0

@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..errors import UserError
+from ..errors import UserError, param
 from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict
 from .records import (
     PROBE_COLUMNS,
@@ -596,7 +596,7 @@ class Store:
         if conflict:
             raise StoreError(
                 f"the selected rollouts were made under different protocols ({conflict}): select one "
-                f"with --protocol ID (see smva protocols)"
+                f"with {param('protocol', 'ID')} (see smva protocols)"
             )
         return records
 

@@ -178,6 +178,9 @@ def test_stats_refuse_to_pool_protocols_and_select_one(tmp_path):
     r = smva("stats", "--json", "--protocol", "3", "--db", db)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["suites"]["libero_goal"]["B0"]["1"]["mean"] == 50.0
+    r = smva("report", "--protocol", "3", "--out", str(tmp_path / "report"), "--db", db)
+    assert r.returncode == 0, r.stderr
+    assert f"smva stats --db {db} --protocol 3" in (tmp_path / "report" / "report.md").read_text()
     r = smva("stats", "--protocol", "9", "--db", db)
     assert r.returncode == 2 and "no protocol 9 (known: 1, 2, 3)" in r.stderr
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..specs import csv_list
-from .analysis import CiOption, ModelsOption, ResamplesOption
+from .analysis import CiOption, ModelsOption, ProtocolOption, ResamplesOption
 from .common import DbOption, console, flag_errors
 
 
@@ -20,6 +20,7 @@ def report_cmd(
     ),
     db: DbOption = None,
     models: ModelsOption = None,
+    protocol: ProtocolOption = None,
     baseline: str = typer.Option(
         "B0",
         "--baseline",
@@ -43,6 +44,7 @@ def report_cmd(
         ReportOptions(
             db=db,
             models=csv_list(models),
+            protocol=protocol,
             baseline=baseline,
             candidate=candidate,
             resamples=resamples,

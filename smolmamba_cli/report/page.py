@@ -55,6 +55,7 @@ class Report:
 class ReportOptions:
     db: str | None = None
     models: list[str] | None = None
+    protocol: int | None = None  # the rollouts of one protocol (all when None: they must pool)
     baseline: str = "B0"
     candidate: str = "M1"
     resamples: int = 10_000
@@ -89,7 +90,8 @@ def _cmd(*args) -> str:
 
 
 def _selection(opts: ReportOptions, db: str) -> list[str]:
-    return ["--db", db] + (["--models", ",".join(opts.models)] if opts.models else [])
+    models = ["--models", ",".join(opts.models)] if opts.models else []
+    return ["--db", db, *models] + (["--protocol", str(opts.protocol)] if opts.protocol is not None else [])
 
 
 def _versions(versions: dict | None) -> str:
@@ -230,7 +232,7 @@ def build(opts: ReportOptions, out: Path) -> Report:
         if db.startswith("sqlite:///"):
             db = db.removeprefix("sqlite:///")  # what --db takes for a file
         runs = [r for r in store.runs() if not opts.models or r.label in opts.models]
-        records = store.poolable_records(models=opts.models)
+        records = store.poolable_records(opts.protocol, models=opts.models)
         if not records:
             raise UserError(f"no rollouts in {db} to report" + (" for the selected models" if opts.models else ""))
         try:  # only now: a refused report leaves nothing behind

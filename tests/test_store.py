@@ -8,7 +8,14 @@ from conftest import make_records
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
-from smolmamba_cli.results.store import Store, StoreError, current_revision, head_revision, resolve_url
+from smolmamba_cli.results.store import (
+    Store,
+    StoreError,
+    current_revision,
+    display_url,
+    head_revision,
+    resolve_url,
+)
 
 
 @pytest.fixture
@@ -19,6 +26,8 @@ def store(tmp_path):
 
 def test_path_and_url_resolution(tmp_path, monkeypatch):
     assert resolve_url(tmp_path / "x.db") == f"sqlite:///{tmp_path / 'x.db'}"
+    assert display_url(resolve_url(tmp_path / "x.db")) == str(tmp_path / "x.db")  # as --db takes it
+    assert display_url("postgresql+psycopg://u:secret@h/db") == "postgresql+psycopg://u:***@h/db"
     assert resolve_url("postgresql+psycopg://u@h/db") == "postgresql+psycopg://u@h/db"
     monkeypatch.setenv("SMVA_DB", str(tmp_path / "env.db"))
     assert resolve_url(None).endswith("env.db")

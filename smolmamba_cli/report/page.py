@@ -218,19 +218,15 @@ def _probe_figures(store, runs, models: list[str] | None, out: Path, db: str) ->
 
 def build(opts: ReportOptions, out: Path) -> Report:
     """Read the database, write the figures into `out`, and return what the page shows."""
-    from sqlalchemy.engine import make_url
-
     from ..analysis.stats import summarize
-    from ..results.store import Store
+    from ..results.store import Store, display_url
     from . import figures as success_figures
     from .heatmap import PER_TASK_FILE, plot_per_task
     from .tables import paper_tables
 
     store = Store(opts.db, read_only=True)
     try:
-        db = make_url(store.url).render_as_string(hide_password=True)
-        if db.startswith("sqlite:///"):
-            db = db.removeprefix("sqlite:///")  # what --db takes for a file
+        db = display_url(store.url)
         runs = [r for r in store.runs() if not opts.models or r.label in opts.models]
         records = store.poolable_records(opts.protocol, models=opts.models)
         if not records:

@@ -259,14 +259,18 @@ def _sqlite_path(url: str) -> Path | None:
     return Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
 
 
-def _where(url: str) -> str:
-    """The database as the user named it, without a password."""
+def display_url(url: str) -> str:
+    """The database as `--db` takes it: an SQLite file's path, any other URL without its password."""
     path = _sqlite_path(url)
     if path is not None:
-        return f"the database {path}"
+        return str(path)
     from sqlalchemy import make_url
 
-    return f"the database {make_url(url).render_as_string(hide_password=True)}"
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def _where(url: str) -> str:
+    return f"the database {display_url(url)}"
 
 
 def _upgraded_copy(path: Path) -> Engine:
@@ -683,6 +687,7 @@ __all__ = [
     "Store",
     "StoreError",
     "current_revision",
+    "display_url",
     "head_revision",
     "known_revisions",
     "migrations_dir",

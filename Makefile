@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # Debian packages: EGL/OSMesa for headless MuJoCo, FFmpeg for torchcodec's video decoding,
 # PostgreSQL for the store's server tests, TeX to check that the LaTeX tables compile, Chromium to
 # render the HTML report in its test.
-DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 ffmpeg postgresql \
+DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 ffmpeg postgresql g++ ninja-build \
 	texlive-latex-base texlive-latex-recommended chromium
 PYTHON312 := $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python3.12; do \
 	$$p -c 'import sys; assert sys.version_info[:2] == (3, 12)' 2>/dev/null && echo $$p && break; done)

@@ -11,9 +11,10 @@ Presets:
   resizes images to --paper-image-size (default 256 instead of the paper's 512): this shrinks only the
   (shared, frozen) vision/prefix part, not the expert.
 
-M1 is timed twice on the same model: "M1 before" runs the selective scan's training forward (state
-checkpoints, saved tensors) as every chunk did before the inference forward existed, "M1" the
-inference forward that `selective_scan` now takes when no backward follows.
+M1 is timed three ways on the same model: "M1 before" runs the selective scan's training forward (state
+checkpoints, saved tensors) as every chunk did before the inference forward existed, "M1 torch" the
+PyTorch inference forward, and "M1" what `selective_scan` now takes when no backward follows: the fused
+C++ loops (policies/smolmamba/cpu_fused.py; built on first use).
 
 Runs use one torch thread by default (--threads). The runs are interleaved (B0, M1 before, M1, B0, ...)
 so that load from other processes hits all alike; medians are reported. Usage:
@@ -36,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from smolmamba_cli import experts as E  # noqa: E402
+from smolmamba_cli.policies.smolmamba import cpu_fused  # noqa: E402
 from smolmamba_cli.policies.smolmamba import selective_scan as scan  # noqa: E402
 
 TASK = "pick up the black bowl between the plate and the ramekin and place it on the plate"
@@ -75,8 +77,8 @@ class _DenoiseTimer:
         return out
 
 
-def _timed_chunk(r: dict, noise, inference_forward: bool) -> None:
-    scan.INFERENCE_FORWARD = inference_forward
+def _timed_chunk(r: dict, noise, inference_forward: bool, fused: bool) -> None:
+    scan.INFERENCE_FORWARD, cpu_fused.ENABLED = inference_forward, fused
     try:
         r["timer"].total = 0.0
         t = time.perf_counter()
@@ -84,7 +86,7 @@ def _timed_chunk(r: dict, noise, inference_forward: bool) -> None:
         r["chunk"].append(time.perf_counter() - t)
         r["denoise"].append(r["timer"].total)
     finally:
-        scan.INFERENCE_FORWARD = True
+        scan.INFERENCE_FORWARD = cpu_fused.ENABLED = True
 
 
 def bench_preset(preset: str, repeats: int, batch_size: int, image_size: int, cameras: int) -> dict:
@@ -101,16 +103,17 @@ def bench_preset(preset: str, repeats: int, batch_size: int, image_size: int, ca
             "chunk": [],
             "denoise": [],
         }
-    # The same M1 model under the scan's training forward: its own lists of timings.
+    # The same M1 model under the scan's training forward and its PyTorch inference forward.
     runs["M1 before"] = {**runs["M1"], "chunk": [], "denoise": []}
-    variants = [("B0", True), ("M1 before", False), ("M1", True)]
+    runs["M1 torch"] = {**runs["M1"], "chunk": [], "denoise": []}
+    variants = [("B0", True, True), ("M1 before", False, False), ("M1 torch", True, False), ("M1", True, True)]
     noise = torch.randn(batch_size, 50, 32, generator=torch.Generator().manual_seed(1))
     with torch.inference_mode():
-        for label, inference_forward in variants:  # warm-up
-            _timed_chunk({**runs[label], "chunk": [], "denoise": []}, noise, inference_forward)
+        for label, inference_forward, fused in variants:  # warm-up (and the fused scan's build)
+            _timed_chunk({**runs[label], "chunk": [], "denoise": []}, noise, inference_forward, fused)
         for _ in range(repeats):
-            for label, inference_forward in variants:
-                _timed_chunk(runs[label], noise, inference_forward)
+            for label, inference_forward, fused in variants:
+                _timed_chunk(runs[label], noise, inference_forward, fused)
     out = {}
     for label, r in runs.items():
         chunk, denoise = statistics.median(r["chunk"]), statistics.median(r["denoise"])
@@ -143,7 +146,6 @@ def main(argv=None) -> int:
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch_size}, "
         f"load average {os.getloadavg()[0]:.1f}"
     )
-    rows = []
     for preset in [p.strip() for p in args.presets.split(",") if p.strip()]:
         if preset not in ("tiny", "paper"):
             ap.error(f"unknown preset {preset!r}")
@@ -151,17 +153,22 @@ def main(argv=None) -> int:
         cams = 2 if preset == "tiny" else args.paper_cameras
         size = 64 if preset == "tiny" else args.paper_image_size
         res = bench_preset(preset, repeats, args.batch_size, args.paper_image_size, cams)
-        b0, before, m1 = res["B0"], res["M1 before"], res["M1"]
+        b0, before, torch_fwd, m1 = res["B0"], res["M1 before"], res["M1 torch"], res["M1"]
         print(
             f"\n[{preset}] {cams} camera(s) at {size}x{size}, {repeats} timed chunks each; "
             f"trainable B0 {b0['trainable']:,} / M1 {m1['trainable']:,}; build {b0['build_s']:.0f}s / "
             f"{m1['build_s']:.0f}s"
         )
-        print(f"{'':18}{'B0 ms':>10}{'M1 before':>11}{'M1 ms':>10}{'M1/B0 before':>14}{'M1/B0':>8}")
+        print(
+            f"{'':18}{'B0 ms':>10}{'M1 before':>11}{'M1 torch':>10}{'M1 ms':>10}"
+            f"{'M1/B0 before':>14}{'torch':>7}{'M1/B0':>8}"
+        )
         for key, name in (("chunk_ms", "chunk (total)"), ("prefix_ms", "prefix"), ("denoise_ms", "denoise x10")):
-            r_before, r_m1 = (r[key] / b0[key] if b0[key] else float("nan") for r in (before, m1))
-            print(f"{name:18}{b0[key]:10.1f}{before[key]:11.1f}{m1[key]:10.1f}{r_before:14.2f}{r_m1:8.2f}")
-            rows.append((preset, name, b0[key], before[key], m1[key], r_before, r_m1))
+            ratios = [r[key] / b0[key] if b0[key] else float("nan") for r in (before, torch_fwd, m1)]
+            print(
+                f"{name:18}{b0[key]:10.1f}{before[key]:11.1f}{torch_fwd[key]:10.1f}{m1[key]:10.1f}"
+                f"{ratios[0]:14.2f}{ratios[1]:7.2f}{ratios[2]:8.2f}"
+            )
     return 0
 
 

@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 from conftest import assert_close, ref_scan, scan_grads, scan_inputs
 
+from smolmamba_cli.policies.smolmamba import cpu_fused
 from smolmamba_cli.policies.smolmamba import selective_scan as scan_mod
 from smolmamba_cli.policies.smolmamba.interchange import transformers_mixer
 from smolmamba_cli.policies.smolmamba.mamba import Mamba
@@ -176,7 +177,10 @@ def test_transformers_mixer_state_dict_loads_into_ours():
         assert_close(m(u), mixer.slow_forward(u))
 
 
-def test_inference_forward_matches_training_forward():
+def test_inference_forward_matches_training_forward(monkeypatch):
+    """The PyTorch scan's inference forward (no checkpoints) is its training forward, bit for bit; the
+    fused C++ one is checked against the reference in test_cpu_fused.py."""
+    monkeypatch.setattr(cpu_fused, "ENABLED", False)
     inputs = scan_inputs(2, 2 * CHUNK + 3, 12, 5)
     with torch.inference_mode():
         y = ours(**inputs)
@@ -199,7 +203,8 @@ def test_scan_path_choice_and_override(monkeypatch, caplog):
     with caplog.at_level("INFO", logger=scan_mod.__name__):
         for _ in range(2):
             ours(**scan_inputs(1, 3, 4, 2))
-    assert [r.getMessage() for r in caplog.records] == ["selective scan on cpu: torch"]  # once
+    fused = " (a forward with no backward: the fused C++ loop)"
+    assert [r.getMessage() for r in caplog.records] == [f"selective scan on cpu: torch{fused}"]  # once
 
 
 @cuda

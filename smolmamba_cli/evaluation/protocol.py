@@ -58,14 +58,20 @@ def eval_device(device: str | None) -> str:
     return device or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def device_label(device: str) -> str:
-    """The device as a protocol records it: 'cpu', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3)'.
+def device_label(device: str, mixer: str | None = None) -> str:
+    """The device as a protocol records it: 'cpu', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3)';
+    for a Mamba expert also the selective scan its forwards run, e.g. 'cpu, scan cpp'.
 
-    Kernels differ by device type and GPU model, and with them the actions' rounding."""
+    Kernels differ by device type, GPU model and scan implementation, and with them the actions' rounding."""
     import torch
 
     dev = torch.device(device)
-    return f"{dev.type} ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else dev.type
+    label = f"{dev.type} ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else dev.type
+    if mixer == "mamba":
+        from ..policies.smolmamba.selective_scan import inference_path
+
+        label += f", scan {inference_path(dev)}"
+    return label
 
 
 def sweep_protocol(
@@ -86,7 +92,7 @@ def sweep_protocol(
         "camera_size": f"{height}x{width}",
         "policy_dtype": policy_dtype(checkpoint.path),
         "precision": EVAL_PRECISION,
-        "device": device_label(device),
+        "device": device_label(device, checkpoint.mixer),
         "noise_scheme": NOISE_SCHEME,
         "noise_seed": noise_seed,
         "sim_check": sim_check,

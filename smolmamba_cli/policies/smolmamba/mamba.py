@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from . import cpu_fused
 from .selective_scan import selective_scan
 
 
@@ -81,8 +82,10 @@ class Mamba(nn.Module):
     def forward(self, hidden_states):
         L = hidden_states.shape[1]
         x, z = self.in_proj(hidden_states).chunk(2, dim=-1)
-        # contiguous before the silu: on the conv's strided layout silu is several times slower.
-        x = F.silu(self.conv1d(x.transpose(1, 2))[..., :L].transpose(1, 2).contiguous())
+        if cpu_fused.applies(x, self.conv1d.weight):
+            x = cpu_fused.conv_silu_cpu(x, self.conv1d.weight, self.conv1d.bias)
+        else:  # contiguous before the silu: on the conv's strided layout silu is several times slower
+            x = F.silu(self.conv1d(x.transpose(1, 2))[..., :L].transpose(1, 2).contiguous())
         dt, B, C = self.x_proj(x).split([self.dt_rank, self.d_state, self.d_state], dim=-1)
         # dt_proj's bias goes to the scan, which adds it in float32 before the softplus.
         delta = F.linear(dt, self.dt_proj.weight)

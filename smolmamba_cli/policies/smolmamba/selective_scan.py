@@ -17,7 +17,8 @@ its checkpoint into a reused buffer, and runs the reverse-time recurrence::
 
 So at most L / CHUNK + 2 * CHUNK states are held, never all L of them. When no
 backward will follow (inference mode, no grad, or no input needing one), the forward
-skips the checkpoints and what it would save for the backward.
+skips the checkpoints and what it would save for the backward, and on the CPU it runs
+as one fused C++ loop when that can be built (cpu_fused.py; `inference_path`).
 
 Which implementation runs is decided in one place, `scan_path`: on CUDA the fused
 kernel of ``mamba_ssm`` when it is installed, else this package's Triton kernels
@@ -32,6 +33,8 @@ import logging
 import torch
 import torch.nn.functional as F
 from torch.autograd.function import once_differentiable
+
+from . import cpu_fused
 
 try:
     from mamba_ssm.ops.selective_scan_interface import selective_scan_fn as _mamba_ssm_scan
@@ -75,6 +78,14 @@ def scan_path(device) -> str:
     return _forced_path
 
 
+def inference_path(device) -> str:
+    """What a forward with no backward runs on `device`: "cpp" (the fused CPU loop) or scan_path(device)."""
+    if scan_path(device) == "torch" and torch.device(device).type == "cpu" and cpu_fused.ENABLED:
+        if cpu_fused.available():
+            return "cpp"
+    return scan_path(device)
+
+
 def set_scan_path(name: str | None) -> None:
     """Force one implementation (benchmarks compare them in one process); None restores the automatic choice."""
     global _forced_path
@@ -95,7 +106,8 @@ def selective_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_sof
     path = scan_path(u.device)
     if (path, u.device.type) not in _logged:
         _logged.add((path, u.device.type))
-        log.info("selective scan on %s: %s", u.device.type, path)
+        fused = " (a forward with no backward: the fused C++ loop)" if inference_path(u.device) == "cpp" else ""
+        log.info("selective scan on %s: %s%s", u.device.type, path, fused)
     if path == "triton":
         # Imported on first use: importing triton is slow, and its interpreter is chosen at import.
         from .triton_scan import selective_scan_triton
@@ -116,6 +128,8 @@ def selective_scan(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_sof
         )
         return y.transpose(1, 2)
 
+    if INFERENCE_FORWARD and cpu_fused.applies(u, delta, A, B, C):
+        return cpu_fused.selective_scan_cpu(u, delta, A, B, C, D, z, delta_bias, delta_softplus)
     dtype = torch.promote_types(u.dtype, torch.float32)
     with torch.autocast(u.device.type, enabled=False):
         x = u.to(dtype)

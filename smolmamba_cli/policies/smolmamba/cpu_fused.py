@@ -1,0 +1,87 @@
+"""The Mamba block's inference forwards on the CPU as fused C++ loops (cpu_fused.cpp): the selective
+scan, and the causal depthwise conv with its silu.
+
+PyTorch runs each of the scan's 50 steps as five small kernels over the (d_state, d_inner) state; the
+C++ loop does a step in one pass, with the softplus before and the D skip and silu gate after, about
+twice as fast (benchmarks/bench_chunk_latency.py). The conv loop is about 3.5 times mkldnn's. Neither
+has a backward: a forward that needs one (training) runs the PyTorch code.
+
+torch.utils.cpp_extension compiles them on first use into torch's extension cache (TORCH_EXTENSIONS_DIR,
+by default ~/.cache/torch_extensions; about 25 s here, then a load in well under a second), which needs
+a C++ compiler and ninja (`make setup` installs g++ and ninja-build). Without them, or if the build
+fails, the PyTorch code runs instead (logged once).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from pathlib import Path
+
+import torch
+
+log = logging.getLogger(__name__)
+SOURCE = Path(__file__).with_name("cpu_fused.cpp")
+# -ffast-math lets GCC call glibc's vector exp and log1p (libmvec); only when compiling: linking with it
+# would add crtfastmath.o, which turns on flush-to-zero for the whole process.
+CFLAGS = ["-O3", "-march=native", "-fopenmp-simd", "-ffast-math"]
+LDFLAGS = ["-lmvec"]
+# False keeps the CPU inference forwards in PyTorch (benchmarks compare the two).
+ENABLED = True
+
+
+@functools.cache
+def extension():
+    """The built extension module, or None when it cannot be built here (the reason is logged)."""
+    from torch.utils import cpp_extension
+
+    if not cpp_extension.is_ninja_available():
+        log.warning("fused CPU forwards unavailable: ninja not found; using PyTorch's")
+        return None
+    try:
+        return cpp_extension.load("smva_cpu_fused", [str(SOURCE)], extra_cflags=CFLAGS, extra_ldflags=LDFLAGS)
+    except (RuntimeError, OSError) as exc:  # no compiler, or it failed: the message says which
+        log.warning("fused CPU forwards unavailable (%s); using PyTorch's", str(exc).strip().splitlines()[-1])
+        return None
+
+
+def available() -> bool:
+    return extension() is not None
+
+
+def applies(*tensors: torch.Tensor) -> bool:
+    """Whether a forward over these tensors runs fused: on the CPU, not float64 (which stays float64 in
+    PyTorch), with no backward to follow, and the extension built."""
+    first = tensors[0]
+    needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    return ENABLED and first.device.type == "cpu" and first.dtype != torch.float64 and not needs_grad and available()
+
+
+def _rows(t: torch.Tensor | None) -> torch.Tensor:
+    """float32 with a contiguous last dimension (the kernels' layout); an empty tensor for None."""
+    if t is None:
+        return torch.empty(0)
+    t = t.float()
+    return t if t.stride(-1) == 1 else t.contiguous()
+
+
+def selective_scan_cpu(u, delta, A, B, C, D=None, z=None, delta_bias=None, delta_softplus=False):
+    """selective_scan's inference forward (see selective_scan.py for the arguments), float32, on the CPU."""
+    y = extension().scan_forward(
+        _rows(u),
+        _rows(delta),
+        A.float().t().contiguous(),
+        _rows(B),
+        _rows(C),
+        _rows(D),
+        _rows(z),
+        _rows(delta_bias),
+        delta_softplus,
+    )
+    return y.to(u.dtype)
+
+
+def conv_silu_cpu(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+    """silu(causal depthwise conv1d) of x (batch, L, channels) with a Conv1d's weight (channels, 1, K) and
+    bias: the Mamba block's conv over its first K - 1 zero-padded steps, in x's dtype."""
+    return extension().conv_silu_forward(_rows(x), weight.float(), _rows(bias)).to(x.dtype)

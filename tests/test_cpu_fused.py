@@ -1,0 +1,117 @@
+"""The fused C++ inference forward of the selective scan on the CPU (cpu_fused.cpp) against the float64
+reference, in every combination of its options, layouts and dtypes; and where it is (and is not) used."""
+
+import pytest
+import torch
+import torch.nn.functional as F
+from conftest import assert_close, ref_scan, scan_inputs
+
+from smolmamba_cli.policies.smolmamba import cpu_fused
+from smolmamba_cli.policies.smolmamba import selective_scan as scan_mod
+from smolmamba_cli.policies.smolmamba.mamba import Mamba
+from smolmamba_cli.policies.smolmamba.selective_scan import CHUNK, selective_scan
+
+
+def test_the_kernel_builds_here():
+    # `make setup` installs the compiler and ninja, so the kernel must build wherever the suite runs.
+    assert cpu_fused.available(), "make setup installs g++ and ninja-build; see the log for the build error"
+    assert scan_mod.inference_path("cpu") == "cpp"
+
+
+@pytest.mark.parametrize("L", [1, CHUNK + 3, 50])
+@pytest.mark.parametrize("optional", [(), ("D",), ("z",), ("delta_bias",), ("D", "z", "delta_bias")])
+@pytest.mark.parametrize("softplus", [True, False])
+def test_fused_scan_matches_float64_reference(L, optional, softplus):
+    inputs = scan_inputs(3, L, 40, 6)  # d_inner 40: not a multiple of the vector width
+    if not softplus:
+        inputs["delta"] = inputs["delta"].abs() * 0.1  # step sizes as softplus would give
+        inputs["delta_bias"] = inputs["delta_bias"].abs() * 0.01
+    kept = {k: v for k, v in inputs.items() if k in ("u", "delta", "A", "B", "C", *optional)}
+    y = cpu_fused.selective_scan_cpu(**kept, delta_softplus=softplus)
+    assert y.dtype == torch.float32 and y.shape == (3, L, 40)
+    assert_close(y, ref_scan(**kept, delta_softplus=softplus))
+
+
+def test_selective_scan_takes_it_only_when_no_backward_follows(monkeypatch):
+    inputs = scan_inputs(2, 2 * CHUNK + 3, 12, 5)
+    calls = []
+    real = cpu_fused.selective_scan_cpu
+    monkeypatch.setattr(cpu_fused, "selective_scan_cpu", lambda *a, **k: calls.append(1) or real(*a, **k))
+    with torch.inference_mode():
+        fused = selective_scan(**inputs, delta_softplus=True)
+    assert calls == [1]
+    trained = selective_scan(**{k: v.clone().requires_grad_() for k, v in inputs.items()}, delta_softplus=True)
+    assert calls == [1] and trained.requires_grad  # the PyTorch scan, which has the backward
+    with torch.no_grad():
+        selective_scan(**{k: v.double() for k, v in inputs.items()}, delta_softplus=True)
+    assert calls == [1]  # float64 stays on the PyTorch path, in float64
+    assert_close(fused, trained.detach(), tol=1e-5)
+
+
+def test_views_and_bf16_as_the_block_passes_them():
+    """B and C come from a split and z from a chunk (strided views); bf16 inputs give bf16 back."""
+    b, L, d, n = 2, 20, 24, 4
+    g = torch.Generator().manual_seed(0)
+    xz = torch.randn(b, L, 2 * d, generator=g)
+    u, z = xz.chunk(2, dim=-1)
+    dbc = torch.randn(b, L, d + 2 * n, generator=g)
+    delta, B, C = dbc.split([d, n, n], dim=-1)
+    A = -torch.rand(d, n, generator=g) - 0.5
+    kw = {"D": torch.randn(d, generator=g), "delta_bias": torch.full((d,), -3.0)}
+    y = cpu_fused.selective_scan_cpu(u, delta, A, B, C, z=z, delta_softplus=True, **kw)
+    assert_close(y, ref_scan(u, delta, A, B, C, z=z, **kw))
+    args = [t.bfloat16() for t in (u, delta, A, B, C)]
+    y16 = cpu_fused.selective_scan_cpu(*args, z=z.bfloat16(), delta_softplus=True, **kw)
+    assert y16.dtype == torch.bfloat16
+    assert_close(y16, ref_scan(*args, z=z.bfloat16(), **kw), tol=1e-2)
+
+
+def test_each_batch_item_is_computed_alone():
+    """Common random numbers need a rollout's actions not to depend on what else is in the batch."""
+    inputs = scan_inputs(4, 50, 64, 8)
+    together = cpu_fused.selective_scan_cpu(**inputs, delta_softplus=True)
+    for i in range(4):
+        alone = {k: v[i : i + 1] if v.dim() == 3 else v for k, v in inputs.items()}
+        assert torch.equal(cpu_fused.selective_scan_cpu(**alone, delta_softplus=True)[0], together[i])
+
+
+@pytest.mark.parametrize("L, K", [(1, 4), (3, 4), (50, 4), (20, 2)])
+@pytest.mark.parametrize("bias", [True, False])
+def test_fused_conv_silu_matches_float64_reference(L, K, bias):
+    g = torch.Generator().manual_seed(L)
+    conv = torch.nn.Conv1d(40, 40, K, groups=40, padding=K - 1, bias=bias)
+    x = torch.randn(3, L, 80, generator=g).chunk(2, dim=-1)[0]  # a view, as in_proj's output gives it
+    y = cpu_fused.conv_silu_cpu(x, conv.weight, conv.bias)
+    w, b = conv.weight.double(), None if conv.bias is None else conv.bias.double()
+    ref = F.silu(F.conv1d(x.double().transpose(1, 2), w, b, padding=K - 1, groups=40)[..., :L].transpose(1, 2))
+    assert y.shape == (3, L, 40) and y.is_contiguous()
+    assert_close(y, ref, tol=1e-6)
+
+
+def test_a_mamba_block_uses_them_only_without_a_backward(monkeypatch):
+    torch.manual_seed(0)
+    block = Mamba(32).eval()
+    u = torch.randn(2, 17, 32)
+    calls = []
+    for name in ("conv_silu_cpu", "selective_scan_cpu"):
+        real = getattr(cpu_fused, name)
+        monkeypatch.setattr(
+            cpu_fused, name, lambda *a, _real=real, _name=name, **k: calls.append(_name) or _real(*a, **k)
+        )
+    with torch.inference_mode():
+        fused = block(u)
+    assert calls == ["conv_silu_cpu", "selective_scan_cpu"]
+    trained = block(u)  # parameters require grad: PyTorch's forward
+    assert calls == ["conv_silu_cpu", "selective_scan_cpu"] and trained.requires_grad
+    monkeypatch.setattr(cpu_fused, "ENABLED", False)
+    assert scan_mod.inference_path("cpu") == "torch"
+    with torch.inference_mode():
+        plain = block(u)
+    assert_close(fused, plain, tol=1e-5)
+    assert_close(fused, trained.detach(), tol=1e-5)
+
+
+def test_no_flush_to_zero_for_the_process():
+    """-ffast-math is for compiling only: linked in, it would make the whole process flush denormals."""
+    assert cpu_fused.available()
+    assert torch.tensor(1e-40, dtype=torch.float32).item() != 0.0

@@ -215,7 +215,7 @@ def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, pert
     (rollout,) = store.records()
     fields = store.protocol_fields()[rollout.protocol_id]
     verdict = fields["sim_check"]
-    assert fields["device"] == "cpu" and set(fields["versions"]) == set(PACKAGES)
+    assert fields["device"] == "cpu, scan cpp" and set(fields["versions"]) == set(PACKAGES)
     assert verdict.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")
 
     monkeypatch.setattr(sys, "argv", [*argv, "--allow-sim-drift", "--noise-seed", "1"])  # another protocol

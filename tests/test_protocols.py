@@ -228,8 +228,7 @@ def test_the_device_is_recorded_as_the_protocol_names_it():
 
     from smolmamba_cli.evaluation.protocol import device_label, eval_device
 
-    assert device_label("cpu") == device_label("cpu", "attention") == "cpu" and eval_device("cpu") == "cpu"
-    assert device_label("cpu", "mamba") == "cpu, scan cpp"  # the fused C++ forward (test_cpu_scan.py)
+    assert device_label("cpu") == "cpu, scan cpp" and eval_device("cpu") == "cpu"  # test_cpu_fused.py
     assert eval_device(None) == ("cuda" if torch.cuda.is_available() else "cpu")
     if torch.cuda.is_available():
-        assert device_label("cuda") == f"cuda ({torch.cuda.get_device_name(0)})"
+        assert device_label("cuda").startswith(f"cuda ({torch.cuda.get_device_name(0)}), scan ")

@@ -58,20 +58,19 @@ def eval_device(device: str | None) -> str:
     return device or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def device_label(device: str, mixer: str | None = None) -> str:
-    """The device as a protocol records it: 'cpu', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3)';
-    for a Mamba expert also the selective scan its forwards run, e.g. 'cpu, scan cpp'.
+def device_label(device: str) -> str:
+    """The device as a protocol records it, with the selective scan a Mamba expert's forwards run there:
+    'cpu, scan cpp', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3), scan triton'.
 
-    Kernels differ by device type, GPU model and scan implementation, and with them the actions' rounding."""
+    Kernels differ by device type, GPU model and scan implementation, and with them the actions' rounding.
+    The scan is named for every policy, so that B0 and M1 evaluated together share one protocol."""
     import torch
 
-    dev = torch.device(device)
-    label = f"{dev.type} ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else dev.type
-    if mixer == "mamba":
-        from ..policies.smolmamba.selective_scan import inference_path
+    from ..policies.smolmamba.selective_scan import inference_path
 
-        label += f", scan {inference_path(dev)}"
-    return label
+    dev = torch.device(device)
+    name = f"{dev.type} ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else dev.type
+    return f"{name}, scan {inference_path(dev)}"
 
 
 def sweep_protocol(
@@ -92,7 +91,7 @@ def sweep_protocol(
         "camera_size": f"{height}x{width}",
         "policy_dtype": policy_dtype(checkpoint.path),
         "precision": EVAL_PRECISION,
-        "device": device_label(device, checkpoint.mixer),
+        "device": device_label(device),
         "noise_scheme": NOISE_SCHEME,
         "noise_seed": noise_seed,
         "sim_check": sim_check,

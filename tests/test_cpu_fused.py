@@ -16,6 +16,8 @@ def test_the_kernel_builds_here():
     # `make setup` installs the compiler and ninja, so the kernel must build wherever the suite runs.
     assert cpu_fused.available(), "make setup installs g++ and ninja-build; see the log for the build error"
     assert scan_mod.inference_path("cpu") == "cpp"
+    # built for this CPU (-march=native): the name carries a tag of its instruction sets
+    assert cpu_fused.extension().__name__ == f"smva_cpu_fused_{cpu_fused._cpu_tag()}"
 
 
 @pytest.mark.parametrize("L", [1, CHUNK + 3, 50])

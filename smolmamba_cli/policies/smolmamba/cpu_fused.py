@@ -30,6 +30,19 @@ LDFLAGS = ["-lmvec"]
 ENABLED = True
 
 
+def _cpu_tag() -> str:
+    """A short tag of this CPU's instruction sets: the build uses -march=native, so machines that share a
+    home directory (and torch's extension cache) with other CPUs each get their own build."""
+    import hashlib
+    import platform
+
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        flags = platform.processor() or platform.machine()
+    return hashlib.sha1(flags.encode()).hexdigest()[:8]
+
+
 @functools.cache
 def extension():
     """The built extension module, or None when it cannot be built here (the reason is logged)."""
@@ -39,7 +52,8 @@ def extension():
         log.warning("fused CPU forwards unavailable: ninja not found; using PyTorch's")
         return None
     try:
-        return cpp_extension.load("smva_cpu_fused", [str(SOURCE)], extra_cflags=CFLAGS, extra_ldflags=LDFLAGS)
+        name = f"smva_cpu_fused_{_cpu_tag()}"
+        return cpp_extension.load(name, [str(SOURCE)], extra_cflags=CFLAGS, extra_ldflags=LDFLAGS)
     except (RuntimeError, OSError) as exc:  # no compiler, or it failed: the message says which
         log.warning("fused CPU forwards unavailable (%s); using PyTorch's", str(exc).strip().splitlines()[-1])
         return None

@@ -116,4 +116,5 @@ def test_a_mamba_block_uses_them_only_without_a_backward(monkeypatch):
 def test_no_flush_to_zero_for_the_process():
     """-ffast-math is for compiling only: linked in, it would make the whole process flush denormals."""
     assert cpu_fused.available()
-    assert torch.tensor(1e-40, dtype=torch.float32).item() != 0.0
+    tiny = torch.tensor(1e-30, dtype=torch.float32) * 1e-10  # a float32 denormal; flush-to-zero makes it 0
+    assert tiny.item() != 0.0 and (tiny * 1.0).item() == tiny.item()

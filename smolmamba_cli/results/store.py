@@ -572,11 +572,12 @@ class Store:
         if protocol is not None:
             where.append("rollouts.protocol_id = :protocol")
             params["protocol"] = protocol
-        for column, name, values in (("runs.label", "model", models), ("rollouts.suite", "suite", suites)):
-            if values is not None:
-                where.append(_in(column, name, values, params))
-        if horizons is not None:
-            where.append(_in("rollouts.horizon", "horizon", horizons, params))
+        filters = (
+            ("runs.label", "model", models),
+            ("rollouts.suite", "suite", suites),
+            ("rollouts.horizon", "horizon", horizons),
+        )
+        where += [_in(column, name, values, params) for column, name, values in filters if values is not None]
         sql = (
             f"SELECT runs.label, runs.seed, {_columns('rollouts', ROLLOUT_COLUMNS)} "
             "FROM rollouts JOIN runs ON runs.id = rollouts.run_id"

@@ -80,10 +80,9 @@ def scan_path(device) -> str:
 
 def inference_path(device) -> str:
     """What a forward with no backward runs on `device`: "cpp" (the fused CPU loop) or scan_path(device)."""
-    if scan_path(device) == "torch" and torch.device(device).type == "cpu" and cpu_fused.ENABLED:
-        if cpu_fused.available():
-            return "cpp"
-    return scan_path(device)
+    path = scan_path(device)
+    fused = path == "torch" and torch.device(device).type == "cpu" and cpu_fused.ENABLED and cpu_fused.available()
+    return "cpp" if fused else path
 
 
 def set_scan_path(name: str | None) -> None:

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
+from smolmamba_cli.report.figures import OVERALL_FILE, SUITES_FILE
 from smolmamba_cli.report.heatmap import PER_TASK_FILE, plot_per_task, success_matrix, task_label, task_order
 from smolmamba_cli.results.store import Store
 
@@ -61,4 +62,5 @@ def test_cli_plot_per_task(tmp_path):
     width, height = png_size(out / PER_TASK_FILE)
     assert 1000 <= width <= 3000 and 300 <= height <= 3000
     result = CliRunner().invoke(app, ["plot", "--db", str(db), "--out", str(tmp_path / "plain")])
-    assert not (tmp_path / "plain" / PER_TASK_FILE).exists()
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "plain").iterdir()) == sorted([OVERALL_FILE, SUITES_FILE])

@@ -354,6 +354,14 @@ def plot_cmd(
         "perturbation family (base suite minus perturbed, with a 95% bootstrap "
         "CI) per model against the horizon, one panel per family.",
     ),
+    suites: Annotated[
+        str | None,
+        typer.Option(
+            "--suites",
+            help="Suites, groups (all, pro:all, pro:<family>) or @FILE, comma-separated (default: the four base "
+            "suites; with --robustness: all,pro:all).",
+        ),
+    ] = None,
     protocol: ProtocolOption = None,
 ):
     """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
@@ -373,7 +381,7 @@ def plot_cmd(
         rob = _robustness(
             db,
             models,
-            None,
+            suites,
             None,
             baseline or "B0",
             candidate or "M1",
@@ -385,7 +393,7 @@ def plot_cmd(
         _make_dir(out)
         console.print(f"wrote {plot_robustness(rob, out / FIGURE_FILE)}")
         return
-    summary = load_summary(db, models, None, None, protocol=protocol)
+    summary = load_summary(db, models, suites, None, protocol=protocol)
     if baseline is None and candidate is None:
         pair = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
     else:

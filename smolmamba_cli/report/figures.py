@@ -6,6 +6,7 @@ from pathlib import Path
 
 import matplotlib
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplot state, no display
 
 from ..analysis.stats import CellStats, Summary
@@ -54,22 +55,53 @@ def _draw(ax, cells: dict[str, dict[int, CellStats]], models: list[str], pair: t
     ax.grid(True, alpha=0.3)
 
 
+def wrap_to_width(text, width: float) -> None:
+    """Break a Text artist's lines at spaces so none is wider than `width` pixels once drawn: a title set
+    for a wide figure would otherwise be cut off at both sides of a narrow one (one suite, one family)."""
+    renderer = FigureCanvasAgg(text.figure).get_renderer()
+    lines = []
+    for paragraph in text.get_text().split("\n"):
+        line = ""
+        for word in paragraph.split(" "):
+            text.set_text(f"{line} {word}" if line else word)
+            if line and text.get_window_extent(renderer).width > width:
+                lines.append(line)
+                line = word
+            else:
+                line = text.get_text()
+        lines.append(line)
+    text.set_text("\n".join(lines))
+
+
+def fitted_suptitle(fig: Figure, title: str, **kwargs) -> None:
+    """The figure's title, wrapped to its width."""
+    wrap_to_width(fig.suptitle(title, **kwargs), 0.96 * fig.bbox.width)
+
+
+def figure_legend(fig: Figure) -> None:
+    """The models' legend below the panels: inside one it would sit on the gap labels of low rates."""
+    entries = {label: handle for ax in fig.axes for handle, label in zip(*ax.get_legend_handles_labels())}
+    if entries:
+        fig.legend(entries.values(), entries.keys(), loc="outside lower center", ncols=len(entries), frameon=False)
+
+
 def _gap_note(pair: tuple[str, str] | None) -> str:
     return f"; labels: {pair[1]}−{pair[0]} gap" if pair else ""
 
 
-def plot_overall(summary: Summary, path: Path, pair: tuple[str, str] | None = None) -> Path:
+def overall_figure(summary: Summary, pair: tuple[str, str] | None = None) -> Figure:
     fig = Figure(figsize=(6, 4.2), layout="constrained")
     ax = fig.subplots()
     _draw(ax, summary.overall, summary.models, pair)
     ax.set_title(f"Mean success rate over {scope(summary)}\nbands: ±1 std over seeds{_gap_note(pair)}", fontsize=10)
     ax.set_xlabel("execution horizon N (actions executed per chunk)")
     ax.set_ylabel("success rate (%)")
-    ax.legend(loc="lower left")
-    return save_figure(fig, path, DPI)
+    figure_legend(fig)
+    return fig
 
 
-def plot_suites(summary: Summary, path: Path, pair: tuple[str, str] | None = None) -> Path:
+def suites_figure(summary: Summary, pair: tuple[str, str] | None = None) -> Figure:
+    """A panel per suite, two abreast."""
     suites = list(summary.suites)
     cols = 2 if len(suites) > 1 else 1
     rows = -(-len(suites) // cols)
@@ -86,11 +118,14 @@ def plot_suites(summary: Summary, path: Path, pair: tuple[str, str] | None = Non
         bottom = [ax for ax in column if ax.get_visible()][-1]
         bottom.set_xlabel("execution horizon N")
         bottom.tick_params(labelbottom=True)  # sharex hid them if the panel below is an empty slot
-    axes.flat[0].legend(loc="lower left")
-    fig.suptitle(f"LIBERO success rate vs execution horizon (bands: ±1 std over seeds{_gap_note(pair)})")
-    return save_figure(fig, path, DPI)
+    figure_legend(fig)
+    fitted_suptitle(fig, f"LIBERO success rate vs execution horizon (bands: ±1\u00a0std over seeds{_gap_note(pair)})")
+    return fig
 
 
 def write_figures(summary: Summary, out_dir: Path, pair: tuple[str, str] | None = None) -> list[Path]:
     """Both figures into out_dir; returns the paths written."""
-    return [plot_overall(summary, out_dir / OVERALL_FILE, pair), plot_suites(summary, out_dir / SUITES_FILE, pair)]
+    return [
+        save_figure(overall_figure(summary, pair), out_dir / OVERALL_FILE, DPI),
+        save_figure(suites_figure(summary, pair), out_dir / SUITES_FILE, DPI),
+    ]

@@ -73,10 +73,9 @@ def robustness_table(rob: Robustness) -> Table:
     )
 
 
-def plot_robustness(rob: Robustness, path: Path) -> Path:
+def robustness_figure(rob: Robustness) -> Figure:
     """A panel per perturbation family: each model's drop (points) against the horizon, with its CI."""
-    from ..fileio import save_figure
-    from .figures import DPI
+    from .figures import figure_legend, fitted_suptitle, wrap_to_width
 
     families = list(rob.families)
     fig = Figure(figsize=(3.2 * len(families) + 0.6, 3.4), layout="constrained")
@@ -99,9 +98,16 @@ def plot_robustness(rob: Robustness, path: Path) -> Path:
         ax.set_xticks(range(len(rob.horizons)))
         ax.set_xticklabels([f"N={h}" for h in rob.horizons])
         n = max((d.n_tasks for by_h in rob.families[f].values() for d in by_h.values()), default=0)
-        ax.set_title(f"{f} ({n} task pairs)")
+        wrap_to_width(ax.set_title(f"{f} ({n} task pairs)"), 0.9 * fig.bbox.width / len(families))
         ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("drop under perturbation (points)")
-    axes[-1].legend(loc="best")
-    fig.suptitle(f"Success drop (base − perturbed) with {rob.level:.0%} bootstrap CI")
-    return save_figure(fig, path, DPI)
+    figure_legend(fig)
+    fitted_suptitle(fig, f"Success drop (base − perturbed) with {rob.level:.0%} bootstrap CI")
+    return fig
+
+
+def plot_robustness(rob: Robustness, path: Path) -> Path:
+    from ..fileio import save_figure
+    from .figures import DPI
+
+    return save_figure(robustness_figure(rob), path, DPI)

@@ -23,6 +23,8 @@ from smolmamba_cli.analysis.inference import (
 from smolmamba_cli.analysis.intervals import clopper_pearson, proportions, wilson
 from smolmamba_cli.analysis.stats import TaskRate, interaction, summarize, task_rates
 from smolmamba_cli.errors import UserError
+from smolmamba_cli.report.formats import to_json
+from smolmamba_cli.report.tables import horizon_table, plain
 from smolmamba_cli.results.store import RolloutRecord
 
 # --- intervals -----------------------------------------------------------------------------------
@@ -174,7 +176,8 @@ def _quantile(sorted_values: list[float], q: float) -> float:
 
 def _loop_two_level(rates: list[TaskRate], weights: dict[int, float], resamples: int, seed: int):
     """The two-level bootstrap with loops: the same draws as contrast_ci (tasks, then the candidate's
-    seeds, then the baseline's), each replicate built value by value."""
+    seeds, then the baseline's), each replicate built value by value from the drawn seeds that ran the
+    task at every horizon."""
     rate = {(r.model, r.horizon, r.task, r.seed): r.rate for r in rates}
     tasks = sorted({r.task for r in rates})
     seeds = {m: sorted({r.seed for r in rates if r.model == m}) for m in ("B0", "M1")}
@@ -187,12 +190,12 @@ def _loop_two_level(rates: list[TaskRate], weights: dict[int, float], resamples:
         for t in task_idx[r]:
             value, ok = 0.0, True
             for model, sign in (("M1", 1), ("B0", -1)):
+                # A seed counts for a task only where it ran every weighted horizon.
+                ran = [
+                    s for s in seed_idx[model][r] if all((model, h, tasks[t], seeds[model][s]) in rate for h in weights)
+                ]
                 for h, w in weights.items():
-                    got = [
-                        rate[(model, h, tasks[t], seeds[model][s])]
-                        for s in seed_idx[model][r]
-                        if (model, h, tasks[t], seeds[model][s]) in rate
-                    ]
+                    got = [rate[(model, h, tasks[t], seeds[model][s])] for s in ran]
                     if not got:
                         ok = False
                         break
@@ -284,3 +287,49 @@ def test_interaction_horizons_are_checked():
         summarize(hand_records(), interaction_at=(1, 50))
     with pytest.raises(UserError, match="bootstrap must be one of tasks, tasks.seeds"):
         summarize(hand_records(), pair=("B0", "M1"), bootstrap="seeds")
+
+
+# --- holes in the grid ---------------------------------------------------------------------------
+
+
+def _interrupted_sweep() -> list[RolloutRecord]:
+    """Both models: seeds 0 and 1 with the same 40-point drop on every task (20 trials, N=1 -> N=50). M1 has
+    a seed 2 too, which ran only N=1, at 0% (the sweep was interrupted)."""
+    records = []
+    for task in range(6):
+        wins = {1: 12 + task % 5, 50: 4 + task % 5}
+        for model, seed in (("B0", 0), ("B0", 1), ("M1", 0), ("M1", 1)):
+            records += [
+                RolloutRecord(model, seed, "libero_goal", task, h, k, k < w) for h, w in wins.items() for k in range(20)
+            ]
+        records += [RolloutRecord("M1", 2, "libero_goal", task, 1, k, False) for k in range(20)]
+    return records
+
+
+@pytest.mark.parametrize("bootstrap", ["tasks", "tasks+seeds"])
+def test_a_seed_missing_a_horizon_is_left_out_of_the_interaction_and_the_drops(bootstrap):
+    summary = summarize(_interrupted_sweep(), pair=("B0", "M1"), resamples=2000, seed=0, bootstrap=bootstrap)
+    it = summary.interaction[(1, 50)]
+    # Averaging M1's N=1 over seeds 0-2 but N=50 over seeds 0-1 gave M1 drop 13.3 and an interaction of -26.7.
+    assert (it.baseline_drop, it.candidate_drop, it.diff) == pytest.approx((40.0, 40.0, 0.0))
+    assert (it.ci_low, it.ci_high) == pytest.approx((0.0, 0.0)) and it.p == 1.0
+    assert it.left_out == 6 and it.n_tasks == 6  # M1 seed 2 on each of the 6 tasks
+    assert summary.drop == pytest.approx({"B0": 40.0, "M1": 40.0}) and summary.drop_left_out == {"M1": 6}
+    assert summary.drop_difference is it
+    warnings = "\n".join(summary.warnings)
+    assert "the N=1→50 interaction leaves out 6 (model, task, seed) cell(s)" in warnings
+    assert "drops leave out the (task, seed) cells that ran only one of the two horizons: 6 of M1" in warnings
+    # The paired difference at one horizon still uses every seed that ran it.
+    assert summary.paired[1].candidate == pytest.approx((2 * summary.paired[1].baseline) / 3)
+    out = to_json(summary)
+    assert out["interaction"]["1-50"]["left_out"] == 6 and out["methods"]["drop_left_out"] == {"M1": 6}
+    drop_row = horizon_table(summary).sections[1][0]
+    assert [plain(c) for c in drop_row[1:]] == ["40.0", "40.0", "+0.0"]
+
+
+def test_a_task_the_other_model_lacks_counts_as_left_out():
+    rates = task_rates(_interrupted_sweep() + [RolloutRecord("B0", 0, "libero_goal", 9, h, 0, True) for h in (1, 50)])
+    c = contrast(rates, "B0", "M1", {1: 1.0, 50: -1.0})
+    assert len(c.tasks) == 6 and c.left_out == 6 + 1
+    assert c.cand.shape == (2, 6, 2)  # seed 2 of M1 ran no task at both horizons: not in the grid
+    assert contrast(rates, "B0", "M1", {1: 1.0}).left_out == 1  # at N=1 only B0's task 9

@@ -174,6 +174,7 @@ def test_cli_json_end_to_end(hand_db):
         "n_tasks": 4,
         "permutations": 16,
         "exact": True,
+        "left_out": 0,
     }
     # Trials t < wins succeed, so a (seed, task) has |wins_B0 - wins_M1| discordant pairs. N=1: seed 1 spatial 1
     # and goal 0 give b = 1 each, seed 1 spatial 0 gives c = 1; N=50: M1 wins one more on 7 of the 8.

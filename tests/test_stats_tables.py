@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 from conftest import assert_latex_compiles, hand_records
 from scipy.stats import binomtest
 from typer.testing import CliRunner
 
+from smolmamba_cli.analysis.selection import summarize_selection
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.latex import render
@@ -22,6 +24,7 @@ from smolmamba_cli.report.tables import (
     Signed,
     Text,
     comparison_table,
+    horizon_table,
     per_task_table,
     plain,
     pooled_table,
@@ -165,3 +168,24 @@ def test_cli_bad_options(hand_db, args, message):
 def test_every_table_compiles_with_pdflatex(tmp_path, summary):
     (tmp_path / "tables.tex").write_text(render(summary))
     assert_latex_compiles(tmp_path, "tables.tex")
+
+
+def _drop_rows(text: str, label: str, sep: str) -> list[list[str]]:
+    return [[c.strip() for c in line.strip(" │\\").split(sep)] for line in text.splitlines() if label in line]
+
+
+def test_the_drop_difference_is_one_number_in_both_tables(tmp_path):
+    # On the example database it is -7.75 in exact arithmetic: differencing the two drops gave
+    # -7.750000000000001 and printed -7.8 in Table 1, where the paired table's interaction printed -7.7.
+    db = tmp_path / "example.db"
+    shutil.copy(Path(__file__).resolve().parent.parent / "results.db.example", db)
+    terminal = CliRunner().invoke(app, ["stats", "--db", str(db), "--paired"])
+    latex = CliRunner().invoke(app, ["stats", "--db", str(db), "--paired", "--format", "latex"])
+    assert terminal.exit_code == 0 and latex.exit_code == 0, terminal.output + latex.output
+    for text, label, sep in ((terminal.stdout, "N=1→50 drop", "│"), (latex.stdout, r"50$ drop", "&")):
+        table1, tests = _drop_rows(text, label, sep)
+        assert len(table1) == 4 and tests[1].startswith(table1[3] + " ")
+        assert table1[3].strip("$") in ("-7.7", "-7.8")
+    summary = summarize_selection(db, pair=("B0", "M1"))[0]
+    assert horizon_table(summary).sections[1][0][3] == Signed(summary.interaction[(1, 50)].diff)
+    assert "mean over the 40 tasks of each task's M1 drop minus its B0 drop" in horizon_table(summary).notes[1]

@@ -4,7 +4,9 @@ and rollout records; rates are percentages.
 
 A contrast is a weighted sum over horizons of (candidate - baseline), computed per task on the rates
 averaged over each model's seeds: weights {N: 1} give the paired difference at N, {A: 1, B: -1} the
-interaction (candidate drop A->B minus baseline drop), negative when the candidate drops less.
+interaction (candidate drop A->B minus baseline drop), negative when the candidate drops less. Only the
+(task, seed) cells that ran every weighted horizon enter it, so each task's contrast compares the same
+seeds at every horizon.
 """
 
 from __future__ import annotations
@@ -57,8 +59,9 @@ class Contrast:
     tasks: list[tuple[str, int]]
     weights: np.ndarray  # (H,) over `horizons`
     horizons: list[int]
-    base: np.ndarray  # (H, T, S_baseline) rates, NaN where a seed did not run a task
+    base: np.ndarray  # (H, T, S_baseline) rates, NaN where a seed did not run a task at every horizon
     cand: np.ndarray  # (H, T, S_candidate)
+    left_out: int = 0  # (model, task, seed) cells with rollouts that are not in the grids (see contrast)
 
     def model_values(self, grid: np.ndarray) -> np.ndarray:
         """(T,) the weighted sum over horizons of each task's rate averaged over the seeds that ran it."""
@@ -79,39 +82,46 @@ def weighted(weights: np.ndarray, by_horizon: np.ndarray) -> np.ndarray:
 
 
 def contrast(rates: Iterable, baseline: str, candidate: str, weights: dict[int, float]) -> Contrast | None:
-    """The grids of the tasks both models ran at every weighted horizon; None if there is no such task."""
+    """The grids of the tasks both models ran at every weighted horizon; None if there is no such task.
+
+    A (task, seed) cell enters only if that seed ran the task at every weighted horizon: averaging each
+    horizon over whichever seeds ran it would difference one set of seeds at A against another at B
+    (an interrupted sweep). The cells left out, for that or because the other model lacks the task,
+    are counted in `left_out`."""
     horizons = sorted(weights)
     cells: dict[str, dict[tuple, float]] = {baseline: {}, candidate: {}}
-    seeds: dict[str, set[int]] = {baseline: set(), candidate: set()}
     for r in rates:
         if r.model in cells and r.horizon in weights:
             cells[r.model][(r.horizon, r.task, r.seed)] = r.rate
-            seeds[r.model].add(r.seed)
-    covered = {m: defaultdict(set) for m in cells}
+    ran: dict[str, dict[tuple, set[int]]] = {m: defaultdict(set) for m in cells}  # (task, seed) -> horizons
     for m, by_key in cells.items():
-        for h, task, _ in by_key:
-            covered[m][task].add(h)
-    tasks = sorted(
-        t
-        for t in covered[baseline].keys() & covered[candidate].keys()
-        if all(len(covered[m][t]) == len(horizons) for m in cells)
-    )
+        for h, task, seed in by_key:
+            ran[m][(task, seed)].add(h)
+    complete = {m: {key for key, hs in by_cell.items() if len(hs) == len(horizons)} for m, by_cell in ran.items()}
+    tasks = sorted({t for t, _ in complete[baseline]} & {t for t, _ in complete[candidate]})
     if not tasks:
         return None
+    task_set = set(tasks)
+    used = {m: {(t, s) for t, s in complete[m] if t in task_set} for m in cells}
 
     def grid(model: str) -> np.ndarray:
-        seed_list = sorted(seeds[model])
+        seed_list = sorted({s for _, s in used[model]})
         out = np.full((len(horizons), len(tasks), len(seed_list)), np.nan)
         hi = {h: i for i, h in enumerate(horizons)}
         ti = {t: i for i, t in enumerate(tasks)}
         si = {s: i for i, s in enumerate(seed_list)}
         for (h, task, seed), rate in cells[model].items():
-            if task in ti:
+            if (task, seed) in used[model]:
                 out[hi[h], ti[task], si[seed]] = rate
         return out
 
     return Contrast(
-        tasks, np.array([weights[h] for h in horizons], dtype=float), horizons, grid(baseline), grid(candidate)
+        tasks,
+        np.array([weights[h] for h in horizons], dtype=float),
+        horizons,
+        grid(baseline),
+        grid(candidate),
+        sum(len(ran[m]) - len(used[m]) for m in cells),
     )
 
 

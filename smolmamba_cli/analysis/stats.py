@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -104,6 +104,7 @@ class Interaction:
     n_tasks: int
     permutations: int  # sign patterns the p-value counts over
     exact: bool  # every pattern enumerated
+    left_out: int  # (model, task, seed) cells with rollouts not in it (a horizon, or the other model, missing)
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,7 @@ class Summary:
     horizons: list[int]
     suites: dict[str, dict[str, dict[int, CellStats]]]  # suite -> model -> horizon
     overall: dict[str, dict[int, CellStats]]  # model -> horizon, over every selected task
-    drop: dict[str, float]  # model -> mean at its smallest horizon minus at its largest
+    drop: dict[str, float]  # model -> the drop from the smallest horizon to the largest (see drops)
     rates: list[TaskRate]
     warnings: list[str]
     pair: tuple[str, str] | None = None  # (baseline, candidate) when a paired comparison was asked
@@ -131,10 +132,20 @@ class Summary:
     interaction: dict[tuple[int, int], Interaction] | None = None
     mcnemar: dict[int, McNemar] | None = None  # Holm over the horizons
     mcnemar_by_suite: dict[str, dict[int, McNemar]] | None = None  # Holm over every suite and horizon
+    drop_left_out: dict[str, int] = field(default_factory=dict)  # model -> cells without both horizons
+    # The candidate's drop minus the baseline's from the smallest to the largest horizon, computed once for
+    # every table that prints it: the interaction at those horizons (None without a pair or a common task).
+    drop_difference: Interaction | None = None
 
     def methods(self) -> dict:
         """Every method and parameter behind the numbers, so a table can be cited as it stands."""
-        out = {"level": self.level, "interval": self.interval, "interval_method": INTERVAL_NAMES[self.interval]}
+        out = {
+            "level": self.level,
+            "interval": self.interval,
+            "interval_method": INTERVAL_NAMES[self.interval],
+            "drop": DROP_METHOD,
+            "drop_left_out": self.drop_left_out,
+        }
         if self.pair is not None:
             out |= {
                 "baseline": self.pair[0],
@@ -182,9 +193,32 @@ def task_means(rates: Iterable[TaskRate]) -> dict[tuple[str, int], dict[Task, fl
     return {k: {t: float(np.mean(v)) for t, v in sorted(tasks.items())} for k, tasks in groups.items()}
 
 
-def drops(overall: dict[str, dict[int, CellStats]]) -> dict[str, float]:
-    """Mean at the smallest horizon minus at the largest, for models with at least two horizons."""
-    return {m: cells[min(cells)].mean - cells[max(cells)].mean for m, cells in overall.items() if len(cells) > 1}
+DROP_METHOD = (
+    "per model: each seed's mean over its tasks of the rate at the smallest horizon minus at the largest, "
+    "averaged over seeds; only (task, seed) cells that ran both horizons"
+)
+
+
+def drops(rates: Iterable[TaskRate], models: list[str], horizons: list[int]) -> tuple[dict[str, float], dict]:
+    """Each model's drop (DROP_METHOD) from horizons[0] to horizons[-1], for models with a cell that ran
+    both; and per model the (task, seed) cells left out for running only one. Differencing the two table
+    means instead would compare different seeds when one seed ran only one of the horizons."""
+    if len(horizons) < 2:
+        return {}, {}
+    first, last = horizons[0], horizons[-1]
+    at: dict[tuple, dict[int, float]] = defaultdict(dict)  # (model, seed, task) -> horizon -> rate
+    for r in rates:
+        if r.horizon in (first, last):
+            at[(r.model, r.seed, r.task)][r.horizon] = r.rate
+    per_seed: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+    left_out: Counter = Counter()
+    for (model, seed, _), by_h in sorted(at.items()):
+        if len(by_h) == 2:
+            per_seed[model][seed].append(by_h[first] - by_h[last])
+        else:
+            left_out[model] += 1
+    drop = {m: float(np.mean([np.mean(v) for v in per_seed[m].values()])) for m in models if m in per_seed}
+    return drop, {m: left_out[m] for m in models if left_out[m]}
 
 
 def paired_diffs(
@@ -249,6 +283,7 @@ def interaction(
         len(c.tasks),
         test.permutations,
         test.exact,
+        c.left_out,
     )
 
 
@@ -389,6 +424,12 @@ def summarize(
     pooled_suite = _nest(proportions(pooled_counts(rates, lambda r: (r.suite, r.model, r.horizon)), level, interval))
     pooled_model = _nest(proportions(pooled_counts(rates, lambda r: (r.model, r.horizon)), level, interval))
     warnings = balance_warnings(records, rates)
+    drop, drop_left_out = drops(rates, order, horizons)
+    if drop_left_out:
+        warnings.append(
+            f"the N={horizons[0]}→{horizons[-1]} drops leave out the (task, seed) cells that ran only one of the "
+            f"two horizons: {', '.join(f'{n} of {m}' for m, n in drop_left_out.items())}"
+        )
     extra: dict = {}
     if per_task:
         extra["per_task"] = proportions(
@@ -408,6 +449,21 @@ def summarize(
                 if interaction_at is not None:
                     raise
                 warnings.append(f"no interaction: {exc}")
+        # Table 1's drop row differences the smallest and largest horizons: that interaction, computed once.
+        computed = dict(extra.get("interaction", {}))
+        span = (horizons[0], horizons[-1])
+        if len(horizons) > 1 and span not in computed:
+            try:
+                computed[span] = interaction(rates, *pair, span, **options)
+            except UserError:
+                pass  # no task both models ran at both: the table shows no difference
+        extra["drop_difference"] = computed.get(span)
+        for (a, b), it in computed.items():
+            if it.left_out:
+                warnings.append(
+                    f"the N={a}→{b} interaction leaves out {it.left_out} (model, task, seed) cell(s) that lack "
+                    f"one of the horizons, or whose task the other model lacks: it is over {it.n_tasks} task(s)"
+                )
         pairs = trial_pairs(records, *pair)
         per_horizon: dict[int, list[int]] = defaultdict(lambda: [0, 0, 0])
         for (_, h), counts in pairs.counts.items():
@@ -433,7 +489,8 @@ def summarize(
         horizons=horizons,
         suites=suites,
         overall=overall,
-        drop=drops(overall),
+        drop=drop,
+        drop_left_out=drop_left_out,
         rates=rates,
         warnings=warnings,
         pair=pair,

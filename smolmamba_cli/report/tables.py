@@ -283,8 +283,15 @@ def horizon_table(summary: Summary) -> Table:
             *(None if d is None else Mean(d, d == least) for d in drops),
         ]
         if paired is not None:
-            both = base in summary.drop and cand in summary.drop
-            row.append(Signed(summary.drop[cand] - summary.drop[base]) if both else None)
+            # The paired table's interaction, the same number: not the difference of the two drops beside it.
+            it = summary.drop_difference
+            row.append(None if it is None else Signed(it.diff))
+            if it is not None:
+                notes.append(
+                    f"In the drop row it is the mean over the {it.n_tasks} tasks of each task's {cand} drop minus "
+                    f"its {base} drop (each averaged over seeds), as in the paired comparison; it can differ in "
+                    "the last digit from the difference of the two rounded drops."
+                )
         sections.append([row])
     return Table(
         name="horizon",
@@ -391,8 +398,8 @@ def comparison_table(summary: Summary) -> Table:
         sections.append([[Drop(a, b), Signed(it.diff, (it.ci_low, it.ci_high)), None, None, None, PValue(it.p), None]])
         flips = f"all {it.permutations:,} sign patterns" if it.exact else f"{it.permutations:,} random sign flips"
         notes.append(
-            f"Drop row: {cand}'s drop from N={a} to N={b} minus {base}'s over {it.n_tasks} tasks "
-            f"(negative: {cand} drops less); p: sign-flip permutation test over tasks, {flips}."
+            f"Drop row: the mean over {it.n_tasks} tasks of each task's {cand} drop from N={a} to N={b} minus "
+            f"its {base} drop (negative: {cand} drops less); p: sign-flip permutation test over tasks, {flips}."
         )
     return Table(
         name="tests",

@@ -3,11 +3,13 @@
 import json
 import shutil
 
+import numpy as np
 import pytest
 from conftest import assert_latex_compiles, make_records, smva
 
+from smolmamba_cli.analysis.inference import bootstrap_ci
 from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json
-from smolmamba_cli.analysis.stats import task_rates
+from smolmamba_cli.analysis.stats import TaskRate, task_rates
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import RolloutRecord, Store
 
@@ -54,9 +56,11 @@ def test_json_shape():
     out = to_json(robustness(task_rates(_records()), PERTURBATIONS, pair=("X", "Y"), resamples=100, seed=0))
     p = out["robustness"]["P"]
     assert (p["base"], p["family"]) == ("B", "lan")
-    assert set(p["X"]["1"]) == {"rate", "base_rate", "drop", "ci_low", "ci_high", "n_tasks"}
+    assert set(p["X"]["1"]) == {"rate", "base_rate", "drop", "ci_low", "ci_high", "n_tasks", "n_base_tasks"}
     assert p["drop_difference"]["baseline"] == "X" and p["drop_difference"]["1"]["n_tasks"] == 3
-    assert out["robustness_families"]["lan"]["X"]["1"]["n_tasks"] == 4
+    family = out["robustness_families"]["lan"]
+    assert (family["X"]["1"]["n_tasks"], family["X"]["1"]["n_base_tasks"]) == (4, 3)  # B task 2 twice
+    assert family["drop_difference"]["1"]["n_base_tasks"] == 3
 
 
 def test_suite_without_its_base_is_left_out_with_a_warning(tmp_path):
@@ -102,6 +106,7 @@ def test_stats_and_plot_robustness_end_to_end(tmp_path):
         "ci_low": 100.0,
         "ci_high": 100.0,
         "n_tasks": 2,
+        "n_base_tasks": 2,
     }
     assert lan["M1"]["1"]["drop"] == 0.0 and lan["drop_difference"]["25"]["diff"] == -100.0
     r = smva("stats", "--robustness", "--db", db)
@@ -114,3 +119,49 @@ def test_stats_and_plot_robustness_end_to_end(tmp_path):
     r = smva("plot", "--robustness", "--out", str(tmp_path / "fig"), "--db", db)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "fig" / "robustness_drop.png").stat().st_size > 10_000
+
+
+def _family_of_perturbations(n_base: int, n_suites: int) -> tuple[list, list[Perturbation]]:
+    """`n_suites` perturbed suites of one family, each perturbing all `n_base` tasks of suite B. A base task's
+    drop is shared by all its perturbations (its difficulty), plus a small per-suite part; model Y drops
+    by half as much as X."""
+    rng = np.random.default_rng(0)
+    drop = rng.uniform(0, 60, size=n_base)  # the base task's own drop, points
+    rates = []
+    for t in range(n_base):
+        for m in ("X", "Y"):
+            rates.append(TaskRate(m, 0, "B", t, 1, 90, 100))
+    for k in range(n_suites):
+        for t in range(n_base):
+            wobble = rng.normal(0, 3)
+            rates.append(TaskRate("X", 0, f"P{k}", t, 1, round(90 - drop[t] - wobble), 100))
+            rates.append(TaskRate("Y", 0, f"P{k}", t, 1, round(90 - drop[t] / 2 - wobble), 100))
+    return rates, [Perturbation(f"P{k}", "B", "f", {t: t for t in range(n_base)}) for k in range(n_suites)]
+
+
+def test_a_family_row_resamples_base_tasks():
+    rates, perturbations = _family_of_perturbations(40, 5)
+    rob = robustness(rates, perturbations, pair=("X", "Y"), resamples=4000, seed=2)
+    fam, diff = rob.families["f"]["X"][1], rob.diffs["family:f"][1]
+    assert (fam.n_tasks, fam.n_base_tasks, diff.n_base_tasks) == (200, 40, 40)
+    # The 200 pairs as independent: the interval of the old pooled bootstrap.
+    pairs = {(a, b): (r_b - r_a) for a, b, r_a, r_b in _pair_drops(rates, perturbations, "X")}
+    pooled = bootstrap_ci(np.array(list(pairs.values())), 4000, 0.95, np.random.default_rng(2))
+    # Every base task has 5 pairs, so resampling base tasks is the bootstrap of the 40 base-task means.
+    by_base = [np.mean([v for (_, b), v in pairs.items() if b == ("B", t)]) for t in range(40)]
+    clustered = bootstrap_ci(np.array(by_base), 4000, 0.95, np.random.default_rng(2))
+    assert (fam.ci_low, fam.ci_high) == pytest.approx(clustered)
+    assert fam.ci_high - fam.ci_low > 1.8 * (pooled[1] - pooled[0])
+    # The drop difference too: Y loses half of X's drop, so the interval is about half as wide as X's.
+    assert diff.ci_high - diff.ci_low == pytest.approx((fam.ci_high - fam.ci_low) / 2, rel=0.2)
+    # A suite row with one pair per base task is the bootstrap over its pairs, draw for draw.
+    one = rob.drops["P0"]["X"][1]
+    values = np.array([v for (a, _), v in pairs.items() if a[0] == "P0"])
+    assert (one.ci_low, one.ci_high) == bootstrap_ci(values, 4000, 0.95, np.random.default_rng(2))
+
+
+def _pair_drops(rates, perturbations, model):
+    rate = {(r.suite, r.task_id): r.rate for r in rates if r.model == model}
+    for p in perturbations:
+        for t, b in p.task_map.items():
+            yield (p.suite, t), (p.base, b), rate[(p.suite, t)], rate[(p.base, b)]

@@ -44,6 +44,20 @@ def bootstrap_ci(values: np.ndarray, resamples: int, level: float, rng: np.rando
     return _percentiles(values[idx].mean(axis=1), level)
 
 
+def cluster_bootstrap_ci(
+    values: np.ndarray, clusters: list, resamples: int, level: float, rng: np.random.Generator
+) -> tuple[float, float]:
+    """Percentile bootstrap CI of the mean of `values` whose entries sharing a cluster are not independent
+    (e.g. several perturbations of one base task): whole clusters are resampled, and a resample's mean
+    is over every value of its drawn clusters. With one value per cluster it is bootstrap_ci, draw for draw."""
+    index: dict = {}
+    which = np.array([index.setdefault(c, len(index)) for c in clusters])
+    sums = np.bincount(which, weights=values, minlength=len(index))
+    counts = np.bincount(which, minlength=len(index))
+    idx = rng.integers(0, len(index), size=(resamples, len(index)))
+    return _percentiles(sums[idx].sum(axis=1) / counts[idx].sum(axis=1), level)
+
+
 def _percentiles(stats: np.ndarray, level: float) -> tuple[float, float]:
     low, high = np.nanquantile(stats, [(1 - level) / 2, (1 + level) / 2])
     return float(low), float(high)

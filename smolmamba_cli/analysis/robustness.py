@@ -4,9 +4,14 @@ A perturbed suite is compared with its base suite task by task: each perturbed t
 base task (the mapping is the registry's, evaluation.suites.base_task_map) forms a pair, and a
 model's rates on the two (each averaged over its seeds) give the pair's difference. The drop is the
 base rate minus the perturbed rate, in points (positive: worse under the perturbation), with a
-percentile bootstrap CI over the pairs; `rate` and `base_rate` are means over the same pairs. The
-model difference in the drop (candidate minus baseline) uses the pairs both models have. A family
-row pools the pairs of every suite of that family.
+percentile bootstrap CI; `rate` and `base_rate` are means over the same pairs. The model difference
+in the drop (candidate minus baseline) uses the pairs both models have. A family row pools the pairs
+of every suite of that family.
+
+The pairs of one base task share its base rate and its difficulty, so they are not independent: the
+bootstrap resamples base tasks, each with all its pairs (a cluster bootstrap). A family row holds
+every base task about once per suite; resampling its pairs as independent gave intervals about
+half as wide as they are. Where each base task has one pair this is the bootstrap over pairs.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UserError, param
-from .inference import bootstrap_ci, check_bootstrap
+from .inference import check_bootstrap, cluster_bootstrap_ci
 from .stats import TaskRate, task_means
 
 
@@ -38,7 +43,8 @@ class Drop:
     drop: float  # base_rate - rate
     ci_low: float
     ci_high: float
-    n_tasks: int
+    n_tasks: int  # pairs
+    n_base_tasks: int  # the base tasks they perturb: what the bootstrap resamples
 
 
 @dataclass(frozen=True)
@@ -49,6 +55,7 @@ class DropDiff:
     ci_low: float
     ci_high: float
     n_tasks: int
+    n_base_tasks: int
 
 
 @dataclass(frozen=True)
@@ -76,18 +83,24 @@ def _pairs(p: Perturbation, rated: dict) -> list[Pair]:
     ]
 
 
+def _ci(values: np.ndarray, pairs: list[Pair], resamples: int, level: float, seed: int | None) -> tuple[float, float]:
+    """The cluster bootstrap over the pairs' base tasks (see the module docstring)."""
+    return cluster_bootstrap_ci(values, [b for _, b in pairs], resamples, level, np.random.default_rng(seed))
+
+
 def _drop(pairs: list[Pair], means: dict, resamples: int, level: float, seed: int | None) -> Drop:
     pert = np.array([means[a] for a, _ in pairs])
     base = np.array([means[b] for _, b in pairs])
-    low, high = bootstrap_ci(base - pert, resamples, level, np.random.default_rng(seed))
-    return Drop(float(pert.mean()), float(base.mean()), float((base - pert).mean()), low, high, len(pairs))
+    low, high = _ci(base - pert, pairs, resamples, level, seed)
+    n_base = len({b for _, b in pairs})
+    return Drop(float(pert.mean()), float(base.mean()), float((base - pert).mean()), low, high, len(pairs), n_base)
 
 
 def _diff(pairs: list[Pair], means_b: dict, means_c: dict, resamples: int, level: float, seed: int | None) -> DropDiff:
     drop_b = np.array([means_b[b] - means_b[a] for a, b in pairs])
     drop_c = np.array([means_c[b] - means_c[a] for a, b in pairs])
-    low, high = bootstrap_ci(drop_c - drop_b, resamples, level, np.random.default_rng(seed))
-    return DropDiff(float((drop_c - drop_b).mean()), low, high, len(pairs))
+    low, high = _ci(drop_c - drop_b, pairs, resamples, level, seed)
+    return DropDiff(float((drop_c - drop_b).mean()), low, high, len(pairs), len({b for _, b in pairs}))
 
 
 def robustness(
@@ -164,7 +177,8 @@ def robustness(
 
 
 def to_json(rob: Robustness) -> dict:
-    """`"robustness": {suite: {"base", "family", model: {N: {rate, base_rate, drop, ci_low, ci_high, n_tasks}}}}`,
+    """`"robustness": {suite: {"base", "family", model: {N: {rate, base_rate, drop, ci_low, ci_high, n_tasks,
+    n_base_tasks}}}}`,
     plus, with a pair, `"drop_difference"` per suite, and `"robustness_families"` with the pooled rows."""
 
     def cells(by_model: dict) -> dict:

@@ -52,8 +52,8 @@ def robustness_table(rob: Robustness) -> Table:
         "Each perturbed task is paired with the base-suite task it perturbs (same task file name, else the "
         "same BDDL instruction, else the same BDDL goal); rates are over those pairs, each task averaged "
         "over seeds.",
-        f"Drop: base minus perturbed success in points, with a {rob.level:.0%} percentile bootstrap CI over "
-        "the pairs; a family row pools the pairs of its suites.",
+        f"Drop: base minus perturbed success in points, with a {rob.level:.0%} percentile bootstrap CI that "
+        "resamples base tasks, each with all its pairs; a family row pools the pairs of its suites.",
     ]
     if rob.pair is not None:
         notes.append(

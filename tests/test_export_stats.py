@@ -59,4 +59,5 @@ def test_latex_to_a_file(hand_db, tmp_path):
 
 def test_bad_format_is_one_line_exit_2(hand_db):
     proc = _smva("export", "stats", "--db", hand_db, "--format", "xml")
-    assert proc.returncode == 2 and proc.stderr.strip() == "error: unknown format 'xml' (known: json, csv, latex)"
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "error: unknown format 'xml' (known: json, csv, latex, markdown)"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import io
 import json
 import os
 import re
@@ -13,13 +14,15 @@ import subprocess
 import numpy as np
 import pytest
 from conftest import make_records
+from rich.console import Console
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.probe import curve_rows, frame_errors, position_curves
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
-from smolmamba_cli.report import html, markdown, page
+from smolmamba_cli.report import html, latex, markdown, page
 from smolmamba_cli.report.tables import paper_tables, plain
+from smolmamba_cli.report.terminal import print_table
 from smolmamba_cli.results.store import Store
 from smolmamba_cli.training.log import TrainingLog
 
@@ -36,7 +39,8 @@ def _outcome(model, seed, suite, task, horizon, trial):
 @pytest.fixture(scope="module")
 def db(tmp_path_factory):
     """Two models x 2 seeds on two suites, one rollout missing (a `smva stats` warning), a probe curve
-    of each B0 seed, and a training log for B0 seed 0."""
+    of each B0 seed, and a training log for B0 seed 0; and a LIBERO-PRO suite, which the paper's tables
+    leave out (the records returned are the base suites' only)."""
     d = tmp_path_factory.mktemp("db")
     records = make_records(
         models=("B0", "M1"),
@@ -49,6 +53,7 @@ def db(tmp_path_factory):
     )
     store = Store(d / "r.db")
     store.add_records(records[1:])
+    store.add_records(make_records(models=("B0", "M1"), suites=("libero_goal_lan",), tasks=(0, 1), horizons=(1, 50)))
     out = d / "train" / "B0_seed0"
     (out / "checkpoints" / "000040" / "pretrained_model").mkdir(parents=True)
     log = TrainingLog(out)
@@ -85,6 +90,7 @@ def test_page_holds_the_tables_warnings_provenance_and_commands(db, report_dir):
                 assert html.escape(plain(cell)) in text and markdown.escape(plain(cell)) in md
     for warning in summary.warnings:
         assert html.escape(warning) in text and markdown.escape(warning) in md
+    assert markdown.escape("The database also holds 1 other suite(s) (libero_goal_lan), left out") in md
     assert "Evaluation protocols of the rollouts" in text and "not recorded" in text
     assert "Runs (training)" in md and "| B0 | 0 |" in md
 
@@ -95,6 +101,42 @@ def test_page_holds_the_tables_warnings_provenance_and_commands(db, report_dir):
     assert result.exit_code == 0, result.output
     m1_b0 = paper_tables(summary)[0].sections[0][-1][-1]  # M1−B0 at the longest horizon, with its CI
     assert plain(m1_b0) in result.output
+
+
+def _section(md: str, start: str, end: str) -> str:
+    return md[md.index(start) + len(start) : md.index(end)]
+
+
+def test_every_table_is_what_its_command_prints(db, report_dir, tmp_path, monkeypatch):
+    """Each command printed under the tables, run as printed, gives the page's tables byte for byte."""
+    md = (report_dir / "report.md").read_text()
+    tables_md = _section(md, "## Tables\n\n", "\n\nReproduce")
+    commands = re.findall(r"```sh\n(smva stats [^\n]*)\n```", _section(md, "\n\nReproduce", "## Figures"))
+    assert [c.split("--seed 0")[1] for c in commands] == ["", " --format markdown", " --format latex --out tables.tex"]
+    monkeypatch.chdir(tmp_path)  # the LaTeX command writes tables.tex here
+    printed = []
+    for cmd in commands:
+        result = CliRunner().invoke(app, shlex.split(cmd)[1:])
+        assert result.exit_code == 0, result.output
+        printed.append(result.stdout)
+    terminal, markdown_text, _ = printed
+    assert markdown_text == tables_md + "\n"
+    report = page.build(page.ReportOptions(db=str(db[0]), resamples=300), tmp_path / "again")
+    assert [t.title for t in report.tables] == [
+        "Mean success rate (%) over 2 suites, 6 tasks",
+        "Per-suite success rate (%)",
+        "Paired comparison, M1 vs B0",
+        "Pooled success rate (%) with Wilson score 95% intervals",
+    ]
+    assert markdown.tables_markdown(report.tables) == tables_md + "\n"  # the page holds these tables
+    for table in report.tables:  # each table on its own, in the order of the page
+        assert markdown.table_markdown(table) in markdown_text
+    buf = io.StringIO()
+    for table in report.tables:
+        print_table(Console(file=buf, color_system=None, force_terminal=False), table)
+    assert terminal == buf.getvalue()
+    tex = (tmp_path / "tables.tex").read_text()
+    assert tex.endswith("\n".join(latex.render_table(t) for t in report.tables))
 
 
 def test_html_is_self_contained_and_markdown_references_its_pngs(report_dir):
@@ -132,7 +174,7 @@ def test_refusals(tmp_path):
     empty = tmp_path / "empty.db"
     Store(empty).close()
     result = CliRunner().invoke(app, ["report", "--db", str(empty), "--out", str(tmp_path / "out")])
-    assert result.exit_code != 0 and "no rollouts in" in str(result.exception)
+    assert result.exit_code != 0 and "no rollouts of the four base suites in" in str(result.exception)
     assert not (tmp_path / "out").exists()
     result = CliRunner().invoke(app, ["report", "--db", str(tmp_path / "none.db"), "--out", str(tmp_path / "out")])
     assert "no database at" in str(result.exception) and not (tmp_path / "out").exists()

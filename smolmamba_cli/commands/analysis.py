@@ -282,8 +282,8 @@ def stats_cmd(
         "table",
         "--format",
         "-f",
-        help="table, json, csv or latex (the paper's two "
-        "booktabs tables, ready to \\input; --paired adds the difference and gap, and "
+        help="table, json, csv, markdown (the tables as `smva report`'s report.md holds them) or latex (the "
+        "paper's two booktabs tables, ready to \\input; --paired adds the difference and gap, and "
         "the tests table; then the rates with their intervals).",
     ),
     out: OutFileOption = None,

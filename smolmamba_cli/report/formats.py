@@ -1,7 +1,7 @@
-"""The aggregated tables (a stats.Summary) as text files: JSON, CSV or LaTeX, to a file or stdout.
+"""The aggregated tables (a stats.Summary) as text files: JSON, CSV, LaTeX or Markdown, to a file or stdout.
 
-JSON and CSV are the unrounded numbers of the Summary, for other programs; LaTeX draws the paper's
-tables (report.tables), as the terminal does."""
+JSON and CSV are the unrounded numbers of the Summary, for other programs; LaTeX and Markdown draw the
+tables of report.tables, as the terminal does (Markdown: exactly as `smva report`'s page holds them)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from ..analysis.intervals import Proportion
 from ..analysis.stats import CellStats, Summary
 from ..errors import UserError
 
-FORMATS = ("json", "csv", "latex")
+FORMATS = ("json", "csv", "latex", "markdown")
 CSV_FIELDS = (
     "table",
     "suite",
@@ -211,6 +211,11 @@ def render(summary: Summary, fmt: str) -> str:
         return buf.getvalue()
     if fmt == "latex":
         return latex.render(summary)
+    if fmt == "markdown":
+        from .markdown import tables_markdown
+        from .tables import summary_tables
+
+        return tables_markdown(summary_tables(summary))
     raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
 
 

@@ -7,7 +7,9 @@ from pathlib import Path
 from .page import Listing, Report, blocks
 from .tables import Table, bold, plain
 
-_SPECIALS = str.maketrans({"|": r"\|", "*": r"\*", "_": r"\_", "`": r"\`", "<": "&lt;", ">": "&gt;"})
+_SPECIALS = str.maketrans(
+    {"|": r"\|", "*": r"\*", "_": r"\_", "`": r"\`", "&": "&amp;", "<": "&lt;", ">": "&gt;"}  # & too: "&lt;" stays text
+)
 
 
 def escape(text: str) -> str:
@@ -36,6 +38,11 @@ def table_markdown(table: Table) -> str:
     lines = [f"**{escape(table.title)}**", "", *_grid(header, rows, [c.numeric for c in table.columns]), ""]
     lines += [f"*{escape(n)}*  " for n in [table.caption, *table.notes]]
     return "\n".join(lines)
+
+
+def tables_markdown(tables: list[Table]) -> str:
+    """Tables as the report's Markdown shows them, one after another (`smva stats --format markdown`)."""
+    return "\n\n".join(map(table_markdown, tables)) + "\n"
 
 
 def _listing(listing: Listing) -> str:

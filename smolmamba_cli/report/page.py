@@ -1,9 +1,10 @@
 """`smva report`: everything the database knows about the experiment, gathered for one shareable page.
 
 `build` reads the store once, writes the figures as PNG files into the output dir and returns a
-Report: the paper's two tables (report.tables' model), the figures, the warnings `smva stats` gives,
-the protocols and software versions the rollouts and runs were made under, and for each table and
-figure the command that reproduces it. report.html and report.markdown draw it; `write` writes both.
+Report: the tables `smva stats` prints for the same selection (report.tables' model: the paper's two,
+the paired tests, the pooled rates), the figures, the warnings `smva stats` gives, the protocols and
+software versions the rollouts and runs were made under, and for the tables and each figure the
+command that reproduces it. report.html and report.markdown draw it; `write` writes both.
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ class Report:
     source: str  # the database URL, password hidden
     generated: str  # UTC time
     tables: list[Table]
-    tables_command: str
+    tables_command: str  # prints `tables` on the terminal
+    markdown_command: str  # prints them as report.md holds them, byte for byte
     latex_command: str
     figures: list[Figure]
     warnings: list[str]
@@ -76,8 +78,9 @@ def blocks(report: Report) -> list[tuple[str, object]]:
     out += [
         ("heading", "Tables"),
         *(("table", t) for t in report.tables),
-        ("note", "Reproduce (terminal; the LaTeX of the paper below):"),
+        ("note", "Reproduce (on the terminal; as Markdown, as this page's Markdown twin holds them; as LaTeX):"),
         ("command", report.tables_command),
+        ("command", report.markdown_command),
         ("command", report.latex_command),
     ]
     out += [("heading", "Figures"), *(("figure", f) for f in report.figures)]
@@ -218,19 +221,20 @@ def _probe_figures(store, runs, models: list[str] | None, out: Path, db: str) ->
 
 def build(opts: ReportOptions, out: Path) -> Report:
     """Read the database, write the figures into `out`, and return what the page shows."""
+    from ..analysis.selection import select_records
     from ..analysis.stats import summarize
     from ..results.store import Store, display_url
     from . import figures as success_figures
     from .heatmap import PER_TASK_FILE, plot_per_task
-    from .tables import paper_tables
+    from .tables import summary_tables
 
     store = Store(opts.db, read_only=True)
     try:
         db = display_url(store.url)
         runs = [r for r in store.runs() if not opts.models or r.label in opts.models]
-        records = store.poolable_records(opts.protocol, models=opts.models)
-        if not records:
-            raise UserError(f"no rollouts in {db} to report" + (" for the selected models" if opts.models else ""))
+        # The selection of `smva stats` and `smva plot` (the four base suites), so that the commands
+        # printed under the tables and figures give them again.
+        records, others = select_records(opts.db, opts.models, protocol=opts.protocol)
         try:  # only now: a refused report leaves nothing behind
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -267,6 +271,13 @@ def build(opts: ReportOptions, out: Path) -> Report:
         figs += ([loss] if loss else []) + _probe_figures(store, runs, opts.models, out, db)
         counts = Counter(r.protocol_id for r in records)  # the protocols of the reported rollouts only
         notes = []
+        if others:
+            notes.append(
+                f"The database also holds {len(others)} other suite(s) ({', '.join(others)}), left out as "
+                "`smva stats` leaves them out: these tables are the paper's, over its four base suites. "
+                f"`{_cmd('smva', 'stats', '--robustness', '--db', db)}` compares the LIBERO-PRO ones with "
+                "their base suites."
+            )
         if pair is None:
             notes.append(
                 f"No paired comparison: {opts.baseline} and {opts.candidate} are not both in the data "
@@ -277,8 +288,9 @@ def build(opts: ReportOptions, out: Path) -> Report:
             title=opts.title,
             source=db,
             generated=dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-            tables=paper_tables(summary),
+            tables=summary_tables(summary),
             tables_command=_cmd(*stats_args),
+            markdown_command=_cmd(*stats_args, "--format", "markdown"),
             latex_command=_cmd(*stats_args, "--format", "latex", "--out", "tables.tex"),
             figures=figs,
             warnings=list(summary.warnings),

@@ -1,6 +1,7 @@
 """The protocol record: fingerprints, get-or-create, and exports that carry protocols into another database."""
 
 import dataclasses
+import hashlib
 import json
 
 import pytest
@@ -9,6 +10,7 @@ from conftest import make_records
 from smolmamba_cli.results.csvio import export_records, import_csv
 from smolmamba_cli.results.protocols import (
     LATER_FIELDS,
+    LATER_VERSIONS,
     PROTOCOL_FIELDS,
     canonical_json,
     describe_differences,
@@ -55,6 +57,14 @@ def test_a_later_field_keeps_the_fingerprints_stored_before_it():
 def test_differences_name_nested_keys():
     other = protocol(versions={"mujoco": "3.17.0", "torch": "2.7.1"}, noise_seed=3)
     assert describe_differences(protocol(), other) == "versions.mujoco (3.3.2 vs 3.17.0), noise_seed (0 vs 3)"
+    # A package only one side lists is a difference (unlike a suite's step limit): installed or not.
+    more = protocol(versions={"mujoco": "3.3.2", "torch": "2.7.1", "triton": "3.6.0"})
+    fewer = protocol(versions={"torch": "2.7.1"})
+    assert describe_differences(protocol(), more) == "versions.triton (None vs 3.6.0)"
+    assert describe_differences(more, fewer) == "versions.mujoco (3.3.2 vs None), versions.triton (3.6.0 vs None)"
+    assert (
+        describe_differences(protocol(), protocol(versions={"mujoco": "3.3.2", "torch": "2.7.1", "numpy": None})) == ""
+    )
     assert describe_differences(protocol(), None) == "protocol (recorded vs unknown)"
     assert describe_differences(None, None) == ""
     assert describe_differences(protocol(), protocol()) == ""
@@ -63,6 +73,55 @@ def test_differences_name_nested_keys():
     assert (
         describe_differences(protocol(), protocol(max_steps={"libero_goal": 20})) == "max_steps.libero_goal (300 vs 20)"
     )
+
+
+def stored_fingerprint(fields: dict) -> str:
+    """The fingerprint as protocols were stored so far: sha256 of the fields' JSON, an unset later field
+    left out."""
+    kept = {f: v for f, v in fields.items() if f not in LATER_FIELDS or v is not None}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def test_absent_and_null_later_versions_are_one_protocol(tmp_path):
+    """triton and mamba-ssm, recorded since migration 0006 with the device: a protocol that lacks them and
+    one that records them as null (not installed) are one protocol, and each kind keeps the fingerprint it
+    was stored with."""
+    lacking = {"mujoco": "3.3.2", "torch": "2.7.1"}
+    nulls = lacking | dict.fromkeys(LATER_VERSIONS)
+    before = [protocol(device=None, versions=v) for v in (lacking, nulls)]
+    since = [protocol(versions=v) for v in (nulls, lacking)]
+    assert fingerprint(before[0]) == fingerprint(before[1]) == stored_fingerprint(before[0])
+    assert fingerprint(since[0]) == fingerprint(since[1]) == stored_fingerprint(since[0])
+    installed = protocol(versions=nulls | {"triton": "3.6.0"})
+    assert fingerprint(installed) == stored_fingerprint(installed) != fingerprint(since[0])
+    assert describe_differences(*before) == describe_differences(*since) == ""
+    store = Store(tmp_path / "p.db")
+    pid = store.ensure_protocol(since[0])
+    assert store.ensure_protocol(since[1]) == pid  # one row of `smva protocols`
+    assert store.ensure_protocol(installed) != pid
+
+
+def test_the_gate_says_what_it_checked_and_pools_with_its_former_pass():
+    from smolmamba_cli.evaluation.sim_gate import PASS
+
+    assert PASS == "pass (base suites, free bodies)"
+    versions = {"mujoco": "3.3.2", "torch": "2.7.1", "triton": "3.6.0", "mamba-ssm": None}
+    former, now = protocol(versions=versions, sim_check="pass"), protocol(versions=versions, sim_check=PASS)
+    assert fingerprint(now) == fingerprint(former) == stored_fingerprint(former)
+    assert describe_differences(former, now) == ""
+    drift = protocol(versions=versions, sim_check="drift allowed: libero_10 0")
+    assert describe_differences(now, drift) == f"sim_check ({PASS} vs drift allowed: libero_10 0)"
+    assert describe_differences(former, drift) == "sim_check (pass vs drift allowed: libero_10 0)"
+
+
+def test_the_example_database_keeps_its_fingerprints():
+    from pathlib import Path
+
+    store = Store(Path(__file__).resolve().parents[1] / "results.db.example", read_only=True)
+    fields = store.protocol_fields()
+    stored = {p.id: p.fingerprint for p in store.protocols() if fields[p.id] is not None}
+    assert stored == {pid: fingerprint(fields[pid]) for pid in stored}
+    assert stored == {2: "c8b7381d65aff6a3102d58904db4a70deff43941ca2233f67e4723cd1df34ff0"}
 
 
 def test_ensure_protocol_is_get_or_create(tmp_path):
@@ -107,6 +166,13 @@ def test_pooling_conflict_names_the_first_conflicting_pair():
     assert pooling_conflict({2, 3}, fields) is None  # two suites, one protocol
     assert pooling_conflict({2, 3, 4}, fields) == "protocols 2 and 4 differ in noise_seed (0 vs 7)"
     assert pooling_conflict({1, 2}, fields) == "protocols 1 and 2 differ in protocol (unknown vs recorded)"
+    # Versions that list other packages: one more installed does not pool, one more recorded absent does.
+    fields[5] = protocol(versions={"mujoco": "3.3.2", "torch": "2.7.1", "transformers": "5.5.4"})
+    fields[6] = protocol(versions={"mujoco": "3.3.2", "torch": "2.7.1", "mamba-ssm": None, "triton": None})
+    fields[7] = protocol(versions={"mujoco": "3.3.2"})
+    assert pooling_conflict({2, 5}, fields) == "protocols 2 and 5 differ in versions.transformers (None vs 5.5.4)"
+    assert pooling_conflict({2, 6}, fields) is None
+    assert pooling_conflict({3, 6, 7}, fields) == "protocols 3 and 7 differ in versions.torch (2.7.1 vs None)"
 
 
 def test_a_sweep_refuses_a_run_with_rollouts_under_another_protocol(tmp_path):

@@ -54,7 +54,9 @@ def doctor_cmd(
 ):
     """Check package pins, headless rendering (EGL, then OSMesa), the orientation of the images the policy
     receives, and the physics: settled LIBERO scenes against the reference poses shipped with smva.
-    Exit code 1 if a check fails (e.g. objects drift), 0 otherwise."""
+    The physics compares the objects on free joints in the four base suites' scenes: drawers, doors and
+    the robot are not compared, nor any LIBERO-PRO scene. Exit code 1 if a check fails (e.g. objects
+    drift), 0 otherwise."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from ..evaluation import doctor, sim_check

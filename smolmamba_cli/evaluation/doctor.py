@@ -176,11 +176,11 @@ def check_physics(
 
 
 def drifted_tasks(drifts: list[sim_check.Drift]) -> dict[tuple[str, int], sim_check.Drift]:
-    """The worst drift of each drifting task (a missing body counts as the worst)."""
+    """The worst drift of each drifting task (a body that could not be compared counts as the worst)."""
     worst: dict[tuple[str, int], sim_check.Drift] = {}
     for d in drifts:
         key, cur = (d.suite, d.task_id), worst.get((d.suite, d.task_id))
-        if cur is None or (cur.mm is not None and (d.mm is None or d.mm > cur.mm)):
+        if cur is None or (not cur.problem and (d.problem or d.mm > cur.mm)):
             worst[key] = d
     return worst
 
@@ -189,7 +189,7 @@ def summarize(drifts: list[sim_check.Drift]) -> str:
     """'libero_spatial 5 (akita_black_bowl_1_main 48.2 mm), ...': each drifting task by its worst object."""
     parts = []
     for (suite, task_id), d in sorted(drifted_tasks(drifts).items()):
-        amount = "missing" if d.mm is None else f"{d.mm:.1f} mm, {d.deg:.1f} deg"
+        amount = d.problem or f"{d.mm:.1f} mm, {d.deg:.1f} deg"
         parts.append(f"{suite} {task_id} (init {d.init_state}: {d.body} {amount})")
     return ", ".join(parts)
 

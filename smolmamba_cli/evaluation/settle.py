@@ -86,11 +86,25 @@ def movable_poses(sim) -> dict[str, Pose]:
     return poses
 
 
+# MuJoCo's xquat is normalised, and the reference table rounds it to 1e-6: a norm this far from 1 is no rotation.
+QUAT_NORM_TOL = 1e-3
+
+
+def pose_problem(p: Pose) -> str:
+    """Why a pose cannot be compared ('' if it can): a NaN or infinite value, or a quaternion that is not a
+    rotation (a zero one, say), for which the distances below mean nothing."""
+    if not np.isfinite([*p.pos, *p.quat]).all():
+        return "not finite"
+    norm = float(np.linalg.norm(p.quat))
+    return "" if abs(norm - 1.0) <= QUAT_NORM_TOL else f"quaternion of norm {norm:.3g}"
+
+
 def position_mm(a: Pose, b: Pose) -> float:
     return 1000.0 * float(np.linalg.norm(np.subtract(a.pos, b.pos)))
 
 
 def angle_deg(a: Pose, b: Pose) -> float:
-    """The rotation between two orientations, in degrees (q and -q are the same rotation)."""
-    dot = min(1.0, abs(float(np.dot(a.quat, b.quat))) / (np.linalg.norm(a.quat) * np.linalg.norm(b.quat)))
-    return float(np.degrees(2.0 * np.arccos(dot)))
+    """The rotation between two unit quaternions, in degrees (q and -q are the same rotation); NaN when
+    either is not finite (np.clip keeps a NaN, where min(1.0, nan) would read it as 0 degrees)."""
+    dot = abs(float(np.dot(a.quat, b.quat))) / (np.linalg.norm(a.quat) * np.linalg.norm(b.quat))
+    return float(np.degrees(2.0 * np.arccos(np.clip(dot, 0.0, 1.0))))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..errors import UserError
 from .libero_env import SETTLE_STEPS, Task, suite_tasks
-from .settle import PhysicsEnv, Pose, angle_deg, position_mm
+from .settle import PhysicsEnv, Pose, angle_deg, pose_problem, position_mm
 
 REFERENCE_PATH = Path(__file__).with_name("reference_poses.json")
 REFERENCE_FORMAT = 1
@@ -27,20 +27,24 @@ QUICK_SCENES = (("libero_spatial", 5, 0), ("libero_10", 0, 0))
 # last-digit differences between CPUs and catch any object that really moved.
 TOL_MM = 2.0
 TOL_DEG = 2.0
+# Bumped when compare() judges differently, so that verdicts cached under the old rules are not reused
+# (2: a NaN or degenerate pose drifts).
+COMPARE_RULES = 2
 
 Scenes = dict[str, dict[int, dict[int, dict[str, Pose]]]]  # suite -> task -> init state -> body -> pose
 
 
 @dataclasses.dataclass(frozen=True)
 class Drift:
-    """One object that ended away from its reference pose (or is missing on one side)."""
+    """One object that ended away from its reference pose, or whose pose cannot be compared with it."""
 
     suite: str
     task_id: int
     init_state: int
     body: str
-    mm: float | None  # None: the body exists on only one side
+    mm: float | None  # None: not compared (see problem)
     deg: float | None
+    problem: str = ""  # why not: the body is missing on one side, or a pose is no pose (settle.pose_problem)
 
 
 def measure(
@@ -80,13 +84,20 @@ def compare(reference: Scenes, measured: Scenes, tol_mm: float = TOL_MM, tol_deg
                     raise UserError(f"the reference table has no {suite} task {task_id} init state {k}")
                 for body in sorted(set(ref) | set(poses)):
                     a, b = ref.get(body), poses.get(body)
-                    if a is None or b is None:
-                        drifts.append(Drift(suite, task_id, k, body, None, None))
+                    problem = "missing" if a is None or b is None else _problem(a, b)
+                    if problem:
+                        drifts.append(Drift(suite, task_id, k, body, None, None, problem))
                         continue
                     mm, deg = position_mm(a, b), angle_deg(a, b)
-                    if mm > tol_mm or deg > tol_deg:
+                    if not (mm <= tol_mm and deg <= tol_deg):  # written so that a NaN drifts too
                         drifts.append(Drift(suite, task_id, k, body, mm, deg))
     return drifts
+
+
+def _problem(reference: Pose, settled: Pose) -> str:
+    return ", ".join(
+        f"{side} pose {why}" for side, p in (("settled", settled), ("reference", reference)) if (why := pose_problem(p))
+    )
 
 
 def to_json(scenes: Scenes) -> dict:

@@ -1,9 +1,10 @@
 """The simulator gate of `smva eval` / `smva sweep`: the quick physics check, its verdict cached per stack.
 
-The verdict depends only on the installed stack, the reference table and the tolerances, so it is
-cached under `$SMVA_CACHE/sim-check/<fingerprint>.json` and computed once per machine and stack (the
-quick check settles two scenes, about 30 s). On drift the sweep refuses to start unless the user
-allows it; the verdict string goes into the evaluation protocol either way.
+The verdict depends only on the installed stack, the reference table, the tolerances and the rules of
+sim_check.compare, so it is cached under `$SMVA_CACHE/sim-check/<fingerprint>.json` and computed once
+per machine and stack (the quick check settles two scenes, about 30 s). On drift the sweep refuses to
+start unless the user allows it; the verdict string goes into the evaluation protocol either way, and
+says what was checked: the four base suites' bodies on free joints, whatever suites the sweep runs.
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ from pathlib import Path
 
 from ..errors import UserError, param
 from ..fileio import atomic_text, cache_root
+from ..results.protocols import SIM_CHECK_PASS
 from . import sim_check, stack
 
-PASS = "pass"
+PASS = SIM_CHECK_PASS  # "pass (base suites, free bodies)": drawers, doors and the robot are not compared
 DRIFT_ALLOWED = "drift allowed"  # the protocol's verdict when allow_sim_drift let a drifting stack run
 
 
@@ -32,7 +34,13 @@ class Verdict:
 def fingerprint(reference: Path, tol_mm: float, tol_deg: float) -> str:
     ref_hash = hashlib.sha256(Path(reference).read_bytes()).hexdigest()
     blob = json.dumps(
-        {"stack": stack.versions(), "reference": ref_hash, "tol": [tol_mm, tol_deg], "scenes": sim_check.QUICK_SCENES},
+        {
+            "stack": stack.versions(),
+            "reference": ref_hash,
+            "tol": [tol_mm, tol_deg],
+            "scenes": sim_check.QUICK_SCENES,
+            "compare": sim_check.COMPARE_RULES,
+        },
         sort_keys=True,
     ).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

@@ -28,6 +28,15 @@ PROTOCOL_FIELDS = (
 LATER_FIELDS = ("device",)
 # Dict fields of which each protocol holds only some keys (the suites it evaluated).
 PARTIAL_FIELDS = ("max_steps",)
+# Package versions recorded since migration 0006, with `device`; absent and null both say "not installed".
+# The fingerprint spells them as a protocol of its kind was stored (absent without a device, null with
+# one), so that stored protocols keep their fingerprints and the two spellings never make two protocols.
+LATER_VERSIONS = ("triton", "mamba-ssm")
+# The simulator gate's verdict: it says what the check covers (only bodies on free joints of the four base
+# suites' quick scenes; no LIBERO-PRO scene). It used to say "pass" for the same check, so the fingerprint
+# hashes it as "pass", and protocols stored before keep their fingerprints and pool with new ones.
+SIM_CHECK_PASS = "pass (base suites, free bodies)"
+LEGACY_SIM_CHECK_PASS = "pass"
 # Rollouts stored before protocols were recorded (or imported without one): every field unknown.
 UNKNOWN_FINGERPRINT = "unknown"
 
@@ -43,8 +52,23 @@ def canonical_json(fields: dict) -> str:
 
 
 def fingerprint(fields: dict) -> str:
-    """sha256 of the canonical JSON (hex): the identity of a protocol across databases."""
-    return hashlib.sha256(canonical_json(fields).encode()).hexdigest()
+    """sha256 of the canonical JSON (hex), each value in one spelling: the identity of a protocol across
+    databases."""
+    return hashlib.sha256(canonical_json(_one_spelling(fields)).encode()).hexdigest()
+
+
+def _one_spelling(fields: dict) -> dict:
+    """The fields with one spelling for each value that has two (LATER_VERSIONS, SIM_CHECK_PASS)."""
+    out = dict(fields)
+    versions = out.get("versions")
+    if isinstance(versions, dict):
+        if out.get("device") is None:
+            out["versions"] = {k: v for k, v in versions.items() if k not in LATER_VERSIONS or v is not None}
+        else:
+            out["versions"] = dict.fromkeys(LATER_VERSIONS) | versions
+    if out.get("sim_check") == SIM_CHECK_PASS:
+        out["sim_check"] = LEGACY_SIM_CHECK_PASS
+    return out
 
 
 def differences(a: dict | None, b: dict | None) -> list[tuple[str, object, object]]:
@@ -59,13 +83,14 @@ def differences(a: dict | None, b: dict | None) -> list[tuple[str, object, objec
             else [("protocol", "unknown" if a is None else "recorded", "unknown" if b is None else "recorded")]
         )
     out = []
+    same_a, same_b = _one_spelling(a), _one_spelling(b)
     for f in PROTOCOL_FIELDS:
-        x, y = a.get(f), b.get(f)
+        x, y = same_a.get(f), same_b.get(f)
         if isinstance(x, dict) and isinstance(y, dict):
             keys = set(x) & set(y) if f in PARTIAL_FIELDS else set(x) | set(y)
             out += [(f"{f}.{k}", x.get(k), y.get(k)) for k in sorted(keys) if x.get(k) != y.get(k)]
         elif x != y:
-            out.append((f, x, y))
+            out.append((f, a.get(f), b.get(f)))  # as recorded
     return out
 
 
@@ -89,8 +114,11 @@ def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None
 
 __all__ = [
     "LATER_FIELDS",
+    "LATER_VERSIONS",
+    "LEGACY_SIM_CHECK_PASS",
     "PARTIAL_FIELDS",
     "PROTOCOL_FIELDS",
+    "SIM_CHECK_PASS",
     "UNKNOWN_FINGERPRINT",
     "canonical_json",
     "describe_differences",

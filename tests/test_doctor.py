@@ -179,6 +179,7 @@ def test_a_rotation_is_the_same_whatever_the_sign_of_its_quaternion():
         (Pose((0.0, float("inf"), 0.9), (1.0, 0.0, 0.0, 0.0)), "not finite"),
         (Pose((0.0, 0.0, 0.9), (0.0, 0.0, 0.0, 0.0)), "quaternion of norm 0"),
         (Pose((0.0, 0.0, 0.9), (2.0, 0.0, 0.0, 0.0)), "quaternion of norm 2"),
+        (Pose((0.0, 0.0, 0.9), (0.0, 0.0, 0.6, 0.81)), "quaternion of norm 1.01"),
     ],
 )
 def test_a_non_finite_or_degenerate_pose_drifts(pose, why):

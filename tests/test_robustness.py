@@ -75,6 +75,11 @@ def test_suite_without_its_base_is_left_out_with_a_warning(tmp_path):
     assert r.returncode == 2 and "(--suites must include both, e.g. all,pro:all)" in r.stderr, r.stderr
 
 
+def test_a_horizon_without_rollouts_is_named():
+    rob = robustness(task_rates(_records()), PERTURBATIONS, resamples=10, seed=0, asked_horizons=[1, 50])
+    assert rob.warnings[0] == "no rollouts at N=50 in the selection, left out: the tables show N=1"
+
+
 def test_registry_mapping_feeds_the_analysis():
     (mug,) = registry_perturbations(["libero_goal", "libero_object_with_mug", "libero_90"])
     assert (mug.base, mug.family, mug.task_map[1]) == ("libero_object", "with", 3)

@@ -200,9 +200,22 @@ def test_cli_filters(hand_db):
 
 
 def test_cli_seed_makes_the_ci_reproducible(hand_db):
-    args = ["stats", "--db", hand_db, "--json", "--paired", "--seed", "11"]
-    first, second = (json.loads(CliRunner().invoke(app, args).stdout)["paired"] for _ in range(2))
-    assert first == second
+    def intervals(seed: str) -> list:
+        # The two-level bootstrap over 2 seeds per model: its intervals move with almost any draw.
+        args = ["stats", "--db", hand_db, "--json", "--paired", "--bootstrap", "tasks+seeds", "--resamples", "300"]
+        out = json.loads(CliRunner().invoke(app, [*args, "--seed", seed]).stdout)
+        return [(p["ci_low"], p["ci_high"]) for p in [*out["paired"].values(), *out["interaction"].values()]]
+
+    assert intervals("11") == intervals("11")
+    assert intervals("11") != intervals("12") and intervals("12") != intervals("13")
+
+
+def test_a_horizon_without_rollouts_is_named(hand_db):
+    proc = _smva("stats", "--db", hand_db, "--horizons", "1,30,7")
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: no rollouts at N=30, N=7 in the selection, left out: the tables show N=1" in proc.stderr
+    assert "N=30" not in proc.stdout and "N=1" in proc.stdout
+    assert not any("no rollouts at" in w for w in summarize_selection(hand_db, horizons=[1, 50])[0].warnings)
 
 
 def test_cli_tables(hand_db):

@@ -44,7 +44,7 @@ class Components:
     tasks: int  # the pilot's design
     seeds: int
     trials: int
-    notes: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # full sentences: a table's caption joins them
 
 
 def _unbiased_bernoulli(successes: int, trials: int) -> float:
@@ -71,7 +71,7 @@ def components(rates: list, baseline: str, candidate: str, weights: dict[int, fl
     complete = ~(np.isnan(c.base).any(axis=(0, 2)) | np.isnan(c.cand).any(axis=(0, 2)))
     notes = []
     if not complete.all():
-        notes.append(f"{int((~complete).sum())} task(s) without every seed at every horizon left out")
+        notes.append(f"{int((~complete).sum())} task(s) without every seed at every horizon left out.")
     tasks = [t for t, ok in zip(c.tasks, complete) if ok]
     if len(tasks) < 2:
         raise UserError("variance components need at least 2 tasks that every seed of both models ran")
@@ -99,7 +99,7 @@ def components(rates: list, baseline: str, candidate: str, weights: dict[int, fl
         if x.shape[1] < 2:
             seed[model], seed_task[model] = 0.0, 0.0
             residual_share += float(np.mean(noise[model]))
-            notes.append(f"{model} has one seed: its seed components are not estimable and taken as 0")
+            notes.append(f"{model} has one seed: its seed components are not estimable and taken as 0.")
             continue
         ms_seed, ms_res = _anova(x)
         binomial = float(np.mean(noise[model]))
@@ -108,7 +108,7 @@ def components(rates: list, baseline: str, candidate: str, weights: dict[int, fl
         if ms_res < binomial:
             notes.append(
                 f"{model}'s rates vary less between seeds than independent trials would: the binomial "
-                "part is kept whole, so the plan errs on the safe side"
+                "part is kept whole, so the plan errs on the safe side."
             )
         # What the prediction assumes each model adds to the spread of the task means.
         residual_share += (seed_task[model] + binomial) / x.shape[1]
@@ -153,7 +153,7 @@ def assumed(
     per_model = {baseline: rates[:k], candidate: rates[k:]}
     within = {m: sum(w * w * p * (100 - p) for w, p in zip(weights, ps)) for m, ps in per_model.items()}
     estimate = sum(w * (c - b) for w, b, c in zip(weights, per_model[baseline], per_model[candidate]))
-    notes = [] if task_sd or seed_sd else ["no task or seed spread given: the binomial part alone, a best case"]
+    notes = [] if task_sd or seed_sd else ["No task or seed spread given: the binomial part alone, a best case."]
     return Components(
         task_sd**2,
         {m: seed_sd**2 for m in per_model},
@@ -293,7 +293,7 @@ class Plan:
 
     components: Components
     contrast: str  # e.g. "M1−B0 at N=50"
-    source: str  # where the components come from
+    source: str  # where the components come from, capitalised: a table's note starts with it
     designs: list[Design]
     needed: list[Needed] | None
     target: float | None
@@ -342,7 +342,7 @@ def plan(
             candidate=candidate,
             design=(40, 3, 10),
         )
-        source = f"from given rates {', '.join(f'{r:g}' for r in given)}% (task sd {task_sd:g}, seed sd {seed_sd:g})"
+        source = f"From given rates {', '.join(f'{r:g}' for r in given)}% (task sd {task_sd:g}, seed sd {seed_sd:g})"
     else:
         if interaction is None:
             horizons = sorted({r.horizon for r in rates})
@@ -351,7 +351,7 @@ def plan(
                 raise ParamError("horizon", f"{h} not in the pilot (horizons: {', '.join(map(str, horizons))})")
             weights, contrast = {h: 1.0}, f"{candidate}−{baseline} at N={h}"
         c = components(rates, baseline, candidate, weights)
-        source = f"pilot: {c.tasks} tasks, {c.seeds} seeds, {c.trials} trials per task"
+        source = f"Pilot: {c.tasks} tasks, {c.seeds} seeds, {c.trials} trials per task"
     tasks, seeds = tasks or [c.tasks], seeds or [c.seeds]
     trials = trials or [c.trials, 2 * c.trials, 5 * c.trials]
     first = (tasks[0], seeds[0], trials[0])

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import UserError, param
 from .inference import check_bootstrap, cluster_bootstrap_ci
-from .stats import TaskRate, task_means
+from .stats import TaskRate, absent_horizons, task_means
 
 
 @dataclass(frozen=True)
@@ -112,15 +112,17 @@ def robustness(
     resamples: int = 10_000,
     level: float = 0.95,
     seed: int | None = None,
+    asked_horizons: list[int] | None = None,
 ) -> Robustness:
-    """Each perturbed suite against its base suite, per model and horizon (see the module docstring)."""
+    """Each perturbed suite against its base suite, per model and horizon (see the module docstring);
+    `asked_horizons` (what the rates were selected by) absent from the rates are named in a warning."""
     check_bootstrap(resamples, level, "tasks")
     means = task_means(rates)  # (model, horizon) -> (suite, task) -> rate over seeds
     present_models = {r.model for r in rates}
     order = [m for m in (models or []) if m in present_models] + sorted(present_models - set(models or []))
     horizons = sorted({r.horizon for r in rates})
     stored = {r.suite for r in rates}
-    warnings: list[str] = []
+    warnings = absent_horizons(asked_horizons, rates)
     suites: dict[str, Perturbation] = {}
     for p in perturbations:
         if p.suite not in stored:

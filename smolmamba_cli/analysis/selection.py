@@ -52,4 +52,4 @@ def summarize_selection(
     """stats.summarize of the selection (`models` also fixes the column order), and the suites left out
     (select_records). kwargs go to summarize."""
     records, others = select_records(db, models, suites, horizons, protocol)
-    return summarize(records, models=models, **kwargs), others
+    return summarize(records, models=models, asked_horizons=horizons, **kwargs), others

@@ -339,6 +339,17 @@ def balance_warnings(records: list, rates: list[TaskRate]) -> list[str]:
     return warnings
 
 
+def absent_horizons(asked: Iterable[int] | None, rates: Iterable[TaskRate]) -> list[str]:
+    """A warning naming the horizons asked for that have no outcome in the selection (else they would just
+    be missing from the tables)."""
+    present = {r.horizon for r in rates}
+    absent = [h for h in dict.fromkeys(asked or []) if h not in present]
+    if not absent:
+        return []
+    shown, kept = (", ".join(f"N={h}" for h in hs) for hs in (absent, sorted(present)))
+    return [f"no rollouts at {shown} in the selection, left out: the tables show {kept}"]
+
+
 def suite_order(suites: Iterable[str]) -> list[str]:
     """LIBERO's order (Spatial, Object, Goal, Long) first, anything else after."""
     known = [s for s in BASE_SUITES if s in suites]
@@ -395,10 +406,12 @@ def summarize(
     interaction_at: tuple[int, int] | None = None,
     by_suite: bool = False,
     per_task: bool = False,
+    asked_horizons: list[int] | None = None,
 ) -> Summary:
     """Tables 1 and 2 from rollout records, the intervals of every rate and, with `pair` = (baseline,
     candidate), the paired differences, the interaction and McNemar's tests. `models` fixes the column
-    order (default: sorted)."""
+    order (default: sorted); `asked_horizons`, the horizons the records were selected by, are named in a
+    warning where none of the records has them."""
     rates = task_rates(records)
     if not rates:
         raise UserError("no rollout outcomes to summarise" + (" (every row is an error)" if records else ""))
@@ -423,7 +436,7 @@ def summarize(
     overall = {m: by_model[m] for m in order}
     pooled_suite = _nest(proportions(pooled_counts(rates, lambda r: (r.suite, r.model, r.horizon)), level, interval))
     pooled_model = _nest(proportions(pooled_counts(rates, lambda r: (r.model, r.horizon)), level, interval))
-    warnings = balance_warnings(records, rates)
+    warnings = absent_horizons(asked_horizons, rates) + balance_warnings(records, rates)
     drop, drop_left_out = drops(rates, order, horizons)
     if drop_left_out:
         warnings.append(

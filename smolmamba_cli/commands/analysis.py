@@ -211,7 +211,16 @@ def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples,
     rates = task_rates(records)
     present = {r.model for r in rates}
     pair = (baseline, candidate) if {baseline, candidate} <= present else None
-    rob = robustness(rates, perturbations, models=model_list, pair=pair, resamples=resamples, level=level, seed=seed)
+    rob = robustness(
+        rates,
+        perturbations,
+        models=model_list,
+        pair=pair,
+        resamples=resamples,
+        level=level,
+        seed=seed,
+        asked_horizons=horizon_list,
+    )
     for warning in rob.warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
     return rob

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 import typer
@@ -22,6 +23,8 @@ from .commands import (
     suites,
     train,
 )
+
+CHATTER_LOG = "smva.log"  # under the smva cache (output.CHATTER)
 
 app = typer.Typer(
     name="smva",
@@ -61,11 +64,17 @@ app.add_typer(db_app, name="db")
 
 
 def main() -> None:
-    """Entry point: bad input becomes one line on stderr and exit code 2."""
+    """Entry point: bad input becomes one line on stderr and exit code 2; the libraries' chatter goes to
+    CHATTER_LOG (SMVA_VERBOSE=1 leaves it on the terminal)."""
     from .errors import UserError
 
+    if not os.environ.get("SMVA_VERBOSE"):
+        from .fileio import cache_root
+        from .output import chatter_to_log
+
+        chatter_to_log(cache_root() / CHATTER_LOG)
     try:
-        rc = app(standalone_mode=False)
+        rc = app(prog_name="smva", standalone_mode=False)  # also under python -m, torchrun, accelerate
     except UserError as exc:
         common.err_console.print(f"[bold red]error:[/] {exc}", highlight=False)
         sys.exit(2)
@@ -74,7 +83,14 @@ def main() -> None:
         sys.exit(130)
     except typer.Abort:
         sys.exit(1)
-    except typer.TyperException as exc:  # usage errors (typer's own copy of click's) carry their exit code
-        exc.show()
+    except typer.TyperException as exc:  # typer's own copy of click's exceptions, with their exit codes
+        from typer._click.exceptions import NoArgsIsHelpError, UsageError
+
+        if isinstance(exc, UsageError) and not isinstance(exc, NoArgsIsHelpError):
+            # One line, like every other bad input (click's usage and try-help lines would make three).
+            where = f" (see {exc.ctx.command_path} --help)" if exc.ctx is not None else ""
+            common.err_console.print(f"[bold red]error:[/] {exc.format_message().rstrip('.')}{where}", highlight=False)
+        else:
+            exc.show()
         sys.exit(exc.exit_code)
     sys.exit(rc if isinstance(rc, int) else 0)

@@ -1,4 +1,4 @@
-"""Keep a long job's terminal for its progress and results; the libraries' chatter goes to a log file."""
+"""Keep the terminal for smva's own output: the libraries' chatter goes to a log file."""
 
 from __future__ import annotations
 
@@ -9,6 +9,40 @@ import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+# Loggers that say nothing a user of smva can act on: robosuite warns on import that it has no private
+# macro file (three lines, twice with a root handler), torch.utils.cpp_extension that no CUDA runtime is
+# found when a CUDA toolkit is installed on a machine without a GPU.
+CHATTER = ("robosuite_logs", "torch.utils.cpp_extension")
+_diverting = False  # divert_to_log is active: its log takes everything, the chatter included
+
+
+class _ToLog(logging.Filter):
+    """A logger filter that writes each record to a file, opened at the first record, and lets none through."""
+
+    def __init__(self, path: Path):
+        super().__init__()
+        self.path, self.file = path, None
+        self.formatter = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if _diverting:
+            return True
+        if self.file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.file = open(self.path, "a", buffering=1, encoding="utf-8", errors="replace")
+        self.file.write(self.formatter.format(record) + "\n")
+        return False
+
+
+def chatter_to_log(path: Path, loggers: tuple[str, ...] = CHATTER) -> None:
+    """From now on, for this process, write what `loggers` log to `path` instead of the terminal.
+
+    A filter on the logger itself, set before the library is imported, stops a record ahead of every
+    handler, both the ones the library adds to its logger and the root's; nothing is written (nor
+    imported) unless a record comes."""
+    for name in loggers:
+        logging.getLogger(name).addFilter(_ToLog(path))
 
 
 @contextmanager
@@ -34,7 +68,9 @@ def divert_to_log(path: Path) -> Iterator[Path]:
     def to_log(message, category, filename, lineno, file=None, line=None):
         log.write(warnings.formatwarning(message, category, filename, lineno, line))
 
+    global _diverting
     try:
+        _diverting = True
         for fd in (1, 2):
             os.dup2(log.fileno(), fd)
         sys.stdout = terminal
@@ -42,6 +78,7 @@ def divert_to_log(path: Path) -> Iterator[Path]:
         logging.getLogger().addHandler(handler)
         yield path
     finally:
+        _diverting = False
         logging.getLogger().removeHandler(handler)
         warnings.showwarning = showwarning
         terminal.flush()

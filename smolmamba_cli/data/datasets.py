@@ -11,7 +11,6 @@ normalization statistics are renamed the same way.
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 
 import torch
@@ -62,14 +61,20 @@ def open_metadata(source: DatasetSource):
     """The dataset's LeRobot metadata; a missing or unreadable dataset is a UserError."""
     from lerobot.datasets import LeRobotDatasetMetadata
 
+    from ..hub import hub_problem
+
     if source.root is not None and not (source.root / "meta" / "info.json").is_file():
         raise UserError(f"{source.root} is not a LeRobot dataset (no meta/info.json)")
+    problem = hub_problem() if source.root is None else None
     try:
         return LeRobotDatasetMetadata(source.repo_id, root=source.root, revision=source.revision)
     except Exception as exc:  # hub errors, offline mode, version mismatches: all end the same way
         where = source.root or f"{source.repo_id} (revision {source.revision or 'default'})"
-        hint = " (HF_HUB_OFFLINE is set: pass a local dataset directory)" if os.environ.get("HF_HUB_OFFLINE") else ""
-        raise UserError(f"cannot open dataset {where}: {type(exc).__name__}: {exc}{hint}".replace("\n", " ")) from None
+        if problem and isinstance(exc, OSError):  # offline: the library would only say offline mode is on
+            raise UserError(
+                f"cannot open dataset {where}: not in the local cache, and {problem}: pass a local dataset directory"
+            ) from None
+        raise UserError(f"cannot open dataset {where}: {type(exc).__name__}: {exc}".replace("\n", " ")) from None
 
 
 def key_map(features: dict, name: str) -> dict[str, str]:

@@ -56,6 +56,9 @@ def vlm_available(name: str) -> bool:
 
         from transformers import AutoConfig
 
+        from ...hub import hub_problem
+
+        hub_problem()  # a hub that does not answer: offline at once, not after five retries
         with contextlib.redirect_stdout(io.StringIO()):
             AutoConfig.from_pretrained(name)
         return True

@@ -24,8 +24,10 @@ def _umask() -> int:
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
-    """A temporary path beside `path` that replaces it only if the block succeeds."""
+def atomic_path(path: str | os.PathLike, suffix: str = "", *, replace: bool = True) -> Iterator[Path]:
+    """A temporary path beside `path` that replaces it only if the block succeeds.
+
+    `replace=False` never overwrites: the file appears at `path` only if none was made there meanwhile."""
     path = Path(path)
     if not path.parent.is_dir():
         raise UserError(f"cannot write {path}: directory {path.parent} does not exist")
@@ -35,7 +37,13 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     os.chmod(tmp, 0o666 & ~_umask())
     try:
         yield Path(tmp)
-        os.replace(tmp, path)
+        if replace:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)  # unlike a rename, fails if `path` exists
+            except FileExistsError:
+                raise UserError(f"{path} was created by another process meanwhile: nothing written") from None
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -7,7 +7,7 @@ from conftest import make_records, smva
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.csvio import ImportErrors, import_csv, read_records, write_csv
-from smolmamba_cli.results.store import Store
+from smolmamba_cli.results.store import Store, protocol_dict
 
 HEADER = "model,seed,suite,task_id,horizon,trial,success\n"
 
@@ -168,3 +168,83 @@ def test_jsonl_and_parquet_exports_hold_every_row_and_column(tmp_path):
     for bad, msg in ((["-f", "xml"], "unknown format 'xml'"), (["-f", "parquet"], "parquet needs --out")):
         r = smva("export", "rollouts", *bad, "--db", db)
         assert r.returncode == 2 and msg in r.stderr
+
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "results.db.example"
+
+
+def test_the_example_database_survives_export_and_import(tmp_path):
+    """Its protocol predates migration 0006 (no device), which the export leaves out of the JSON: the
+    import must read the absent field as None and recreate the same protocol (same fingerprint)."""
+    import shutil
+
+    src, dst, out = tmp_path / "example.db", tmp_path / "copy.db", tmp_path / "rollouts.csv"
+    shutil.copyfile(EXAMPLE, src)
+    r = smva("export", "csv", "--out", str(out), "--db", str(src))
+    assert r.returncode == 0, r.stderr
+    assert '"device"' not in out.read_text()  # what made every line fail before
+    r = smva("import", "csv", str(out), "--db", str(dst))
+    assert r.returncode == 0, r.stderr
+    assert "imported 7200 rollouts" in r.stdout
+    with Store(src, read_only=True) as a, Store(dst, read_only=True) as b:
+        assert b.records() == a.records()
+        assert [(p.fingerprint, protocol_dict(p)) for p in b.protocols()] == [
+            (p.fingerprint, protocol_dict(p)) for p in a.protocols()
+        ]
+    stats = [smva("stats", "--paired", "--json", "--db", str(db)) for db in (src, dst)]
+    assert stats[0].returncode == 0, stats[0].stderr
+    assert stats[1].stdout == stats[0].stdout
+
+
+@pytest.mark.parametrize(
+    "protocol, problem",
+    [
+        ("[1, 2]", "a JSON object expected, got list"),
+        ('{"versions": null}', "protocol fields: missing ['max_steps',"),
+        ("{not json", "Expecting property name"),
+    ],
+)
+def test_a_protocol_column_that_is_no_protocol_is_refused(tmp_path, protocol, problem):
+    quoted = '"' + protocol.replace('"', '""') + '"'
+    path = write(
+        tmp_path / "p.csv", f"B0,0,libero_goal,0,1,0,1,7,{quoted}\n", header=HEADER[:-1] + ",protocol_id,protocol\n"
+    )
+    with pytest.raises(ImportErrors) as exc:
+        read_records(path)
+    (line,) = exc.value.problems
+    assert line.startswith("line 2: protocol is not an smva protocol record: ") and problem in line
+
+
+def test_a_failed_import_leaves_no_new_database(tmp_path):
+    path = write(tmp_path / "bad.csv", "B0,0,libero_goal,0,1,0,1\nB0,0,nope,0,1,0,1\n")
+    r = smva("import", "csv", str(path), "--db", str(tmp_path / "new.db"))
+    assert r.returncode == 2 and "nothing imported" in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
+
+
+def _fail_on_trial(db: Path, trial: int) -> None:
+    """A trigger that refuses the rollout of one trial: a failure inside the database, after every check."""
+    import contextlib
+    import sqlite3
+
+    with contextlib.closing(sqlite3.connect(db)) as conn, conn:
+        conn.execute(
+            f"CREATE TRIGGER refuse BEFORE INSERT ON rollouts WHEN NEW.trial = {trial} "
+            "BEGIN SELECT RAISE(ABORT, 'injected failure'); END"
+        )
+
+
+def test_a_database_failure_after_validation_imports_nothing(tmp_path):
+    db = tmp_path / "r.db"
+    with Store(db) as store:
+        store.add_records(make_records(trials=(0,)))
+        before = (store.records(), store.runs())
+    _fail_on_trial(db, 3)
+    path = tmp_path / "more.csv"
+    with open(path, "w") as f:  # a new model (a new run) and trials 1-4: trial 3 is refused mid-way
+        write_csv(make_records(models=("B0", "M9"), trials=(1, 2, 3, 4)), f)
+    r = smva("import", "csv", str(path), "--db", str(db))
+    assert r.returncode == 2
+    assert r.stderr.strip() == f"error: {path}: the database refused a row, nothing imported: injected failure"
+    with Store(db, read_only=True) as store:
+        assert (store.records(), store.runs()) == before

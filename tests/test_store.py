@@ -8,9 +8,11 @@ from conftest import make_records
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
+from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import (
     Store,
     StoreError,
+    all_or_nothing,
     current_revision,
     display_url,
     head_revision,
@@ -127,6 +129,12 @@ def test_info_holds_provenance(store):
     store.set_info(provenance="synthetic", built=dt.date(2026, 1, 2))
     store.set_info(provenance="real")
     assert store.info() == {"built": "2026-01-02", "provenance": "real"}
+    assert store.provenance() == "real"
+
+
+def test_provenance_is_none_when_unsaid(store):
+    store.set_info(built="2026-01-02")
+    assert store.provenance() is None
 
 
 def _every_read(store: Store) -> dict:
@@ -149,6 +157,7 @@ def _every_read(store: Store) -> dict:
         "done_keys": store.done_keys(run.id, include_errors=False),
         "probe": store.probe_rows(models=["M1"], dataset="d", split="40-49"),
         "info": store.info(),
+        "provenance": store.provenance(),
         "tables": store.tables(),
     }
 
@@ -193,6 +202,7 @@ def test_the_sqlite3_reader_reads_what_sqlalchemy_reads(tmp_path):
     assert through_sqlite3["find_run"].config == {"chunk": 50, "nested": [1, 2]}
     assert through_sqlite3["protocol_fields"][pid]["versions"] == {"mujoco": "3.3.2"}
     assert through_sqlite3["none"] == [] and len(through_sqlite3["filtered"]) == 8  # 2 seeds x 2 tasks x 2 trials
+    assert through_sqlite3["provenance"] == "test"
 
 
 def test_a_read_only_store_refuses_writes_and_leaves_no_files(tmp_path):
@@ -206,3 +216,45 @@ def test_a_read_only_store_refuses_writes_and_leaves_no_files(tmp_path):
             r.add_records(make_records(trials=(5,)))
     assert sorted(p.name for p in tmp_path.iterdir()) == before == ["r.db"]
     assert len(Store(db, read_only=True).records()) == 4
+
+
+# --- all_or_nothing: a failed write into a new file leaves no file ----------------------------------------
+
+
+def test_all_or_nothing_makes_a_new_file_only_on_success(tmp_path):
+    db = tmp_path / "new.db"
+    with all_or_nothing(db) as store:
+        store.add_records(make_records())
+        assert not db.exists()  # built under a temporary name until the block succeeds
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new.db"]
+    with Store(db, read_only=True) as r:
+        assert r.revision == head_revision()
+        assert [x.key for x in r.records()] == [x.key for x in make_records()]
+
+
+def test_all_or_nothing_leaves_no_file_when_the_block_fails(tmp_path):
+    db = tmp_path / "new.db"
+    with pytest.raises(RuntimeError, match="after the rows"), all_or_nothing(db) as store:
+        store.add_records(make_records())  # committed to the temporary file
+        raise RuntimeError("after the rows")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_all_or_nothing_writes_into_an_existing_file(tmp_path):
+    db = tmp_path / "r.db"
+    Store(db).close()
+    with all_or_nothing(db) as store:
+        assert store.url == resolve_url(db)
+        store.add_records(make_records())
+    assert len(Store(db, read_only=True).records()) == 4
+
+
+def test_all_or_nothing_never_overwrites_a_file_made_meanwhile(tmp_path):
+    db = tmp_path / "r.db"
+    with pytest.raises(UserError, match="created by another process meanwhile"):
+        with all_or_nothing(db) as store:
+            store.add_records(make_records())
+            with Store(db) as other:  # another process creates the file while the block runs
+                other.add_records(make_records(models=("M1",)))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.db"]
+    assert {r.model for r in Store(db, read_only=True).records()} == {"M1"}

@@ -53,6 +53,39 @@ def test_postgres_import_is_one_transaction(pg, tmp_path):
     assert len(pg.records()) == 6
 
 
+def test_postgres_import_writes_nothing_when_the_database_fails_mid_way(pg, tmp_path):
+    """A failure inside the database after every check (a trigger refusing trial 3): no row, no run."""
+    from smolmamba_cli.results.store import StoreError
+
+    pg.add_records(make_records(trials=(0,)))
+    before = (pg.records(), pg.runs())
+    path = tmp_path / "more.csv"
+    with open(path, "w") as f:  # a new model (a new run) and trials 1-4
+        write_csv(make_records(models=("B0", "M9"), trials=(1, 2, 3, 4)), f)
+    with pg.engine.begin() as c:
+        c.execute(
+            text(
+                "CREATE FUNCTION refuse() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN "
+                "IF NEW.trial = 3 THEN RAISE EXCEPTION 'injected failure'; END IF; RETURN NEW; END $$"
+            )
+        )
+        c.execute(text("CREATE TRIGGER refuse BEFORE INSERT ON rollouts FOR EACH ROW EXECUTE FUNCTION refuse()"))
+    try:
+        with pytest.raises(StoreError, match="the database refused a row, nothing imported: injected failure"):
+            import_csv(pg, path)
+    finally:
+        with pg.engine.begin() as c:
+            c.execute(text("DROP TRIGGER refuse ON rollouts"))
+            c.execute(text("DROP FUNCTION refuse()"))
+    assert (pg.records(), pg.runs()) == before
+
+
+def test_postgres_reads_the_provenance(pg):
+    assert pg.provenance() is None
+    pg.set_info(provenance="SYNTHETIC")
+    assert pg.provenance() == "SYNTHETIC"
+
+
 def test_postgres_protocols(pg):
     from smolmamba_cli.results.protocols import PROTOCOL_FIELDS
 

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from ..specs import csv_list
-from .common import DbOption, JsonOption, console, err_console, flag_errors, open_store, option_group
+from .common import DbOption, JsonOption, console, err_console, flag_errors, note_provenance, open_store, option_group
 
 ModelsOption = Annotated[str | None, typer.Option("--models", help="Comma-separated model labels (default: all).")]
 SuitesOption = Annotated[
@@ -132,6 +132,7 @@ def load_summary(
         )
     for warning in summary.warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
+    note_provenance(db)
     return summary
 
 
@@ -223,6 +224,7 @@ def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples,
     )
     for warning in rob.warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
+    note_provenance(db)
     return rob
 
 

@@ -32,6 +32,15 @@ def open_store(db: str | None, *, read_only: bool = False):
     return Store(db, read_only=read_only)
 
 
+def note_provenance(db: str | None) -> None:
+    """The database's recorded provenance as one line on stderr, so that what goes to stdout or a file stays
+    clean: the shipped example says there that its data are synthetic. Call it once the data are read."""
+    with open_store(db, read_only=True) as store:
+        provenance = store.provenance()
+    if provenance:
+        err_console.print(f"note: {provenance}", markup=False, highlight=False)
+
+
 def flag_errors(**flags: str):
     """Decorate a command so that library messages raised or written while it runs name the options' flags,
     not the library's parameters (errors.param): `--` + the parameter with dashes (max_steps: --max-steps),

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from .analysis import SUMMARY_FLAGS, OutFileOption, SummaryOptions
-from .common import DbOption, console, flag_errors, open_store, option_group
+from .common import DbOption, console, flag_errors, note_provenance, open_store, option_group
 
 IMPORT_HELP = "Bring rollouts from any LIBERO harness into the database."
 EXPORT_HELP = "Write rollouts, or the tables aggregated from them, out of the database."
@@ -22,8 +22,10 @@ def import_csv_cmd(
 ):
     """Import a rollout CSV. Every row is checked first; on any problem nothing is written."""
     from ..results.csvio import import_csv
+    from ..results.store import all_or_nothing
 
-    n = import_csv(open_store(db), file)
+    with all_or_nothing(db) as store:
+        n = import_csv(store, file)
     console.print(f"imported {n} rollouts from {file}")
 
 
@@ -72,5 +74,6 @@ def _export(db: str | None, fmt: str, out: Path | None) -> None:
 
     store = open_store(db, read_only=True)
     n = export_records(store.records(), fmt, out, store.protocol_fields())
+    note_provenance(db)
     if out is not None:
         console.print(f"wrote {n} rollouts to {out}")

@@ -8,7 +8,7 @@ import typer
 
 from ..specs import csv_list
 from .analysis import CiOption, ModelsOption, ProtocolOption, ResamplesOption
-from .common import DbOption, console, flag_errors
+from .common import DbOption, console, flag_errors, note_provenance
 
 
 @flag_errors()
@@ -55,3 +55,4 @@ def report_cmd(
         out,
     )
     console.print(f"wrote {html}\nwrote {md}", highlight=False)
+    note_provenance(db)

@@ -11,9 +11,9 @@ from pathlib import Path
 
 from ..errors import UserError
 from ..evaluation import suites
-from .protocols import canonical_json
+from .protocols import LATER_FIELDS, canonical_json
 from .records import RECORD_FIELDS, RolloutRecord
-from .store import Store
+from .store import Store, StoreError
 
 REQUIRED = ("model", "seed", "suite", "task_id", "horizon", "trial", "success")
 INT_FIELDS = {"seed", "task_id", "horizon", "trial", "init_state", "steps", "policy_calls", "protocol_id"}
@@ -85,6 +85,11 @@ def _parse_protocol(row: dict[str, str], rec: RolloutRecord, protocols: Protocol
         return []
     try:
         fields = json.loads(raw)
+        if not isinstance(fields, dict):
+            raise TypeError(f"a JSON object expected, got {type(fields).__name__}")
+        # canonical_json leaves out a field added later while it is None (protocols.LATER_FIELDS): the
+        # export of a protocol stored before it has no such key, which reads as None.
+        fields = dict.fromkeys(LATER_FIELDS) | fields
         canonical_json(fields)  # checks the field names
     except (ValueError, TypeError) as exc:
         return [f"protocol is not an smva protocol record: {exc}"]
@@ -135,6 +140,8 @@ def import_csv(store: Store, path: str | Path) -> int:
 
     Rows get the protocol of an smva export's `protocol` column (created here if new); other rows
     get the unknown protocol."""
+    from sqlalchemy.exc import DBAPIError
+
     protocols: Protocols = {}
     records = read_records(path, protocols)
     clash = sorted(records[key] for key in store.existing_keys(records))
@@ -142,7 +149,12 @@ def import_csv(store: Store, path: str | Path) -> int:
         raise ImportErrors(
             str(path), [f"line {line}: {_fmt_key(rec.key)} is already in the database" for line, rec in clash]
         )
-    return store.add_records((rec for _, rec in records.values()), protocols=protocols)
+    try:
+        return store.add_records((rec for _, rec in records.values()), protocols=protocols)
+    except DBAPIError as exc:  # the transaction was rolled back
+        raise StoreError(
+            f"{path}: the database refused a row, nothing imported: {str(exc.orig).strip().splitlines()[0]}"
+        ) from None
 
 
 def _plain(value):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import datetime as dt
+import functools
 import importlib.util
 import json
 import os
@@ -192,6 +193,7 @@ def migrations_dir() -> Path:
 _REVISION_LINE = re.compile(r"^(revision|down_revision)\s*(?::[^=]*)?=\s*(.+?)\s*$", re.M)
 
 
+@functools.cache  # read once a process: a command may open its database more than once
 def known_revisions() -> dict[str, tuple[str, ...]]:
     """Each revision of the scripts -> the revisions it follows, read from the files without Alembic.
 
@@ -666,6 +668,11 @@ class Store:
     def info(self) -> dict[str, str]:
         return dict(self._rows("SELECT key, value FROM info ORDER BY key"))
 
+    def provenance(self) -> str | None:
+        """Where the data come from, as recorded (the shipped example says it is synthetic); None if unsaid."""
+        rows = self._rows("SELECT value FROM info WHERE key = :key", {"key": "provenance"})
+        return rows[0][0] if rows else None
+
     def tables(self) -> list[str]:
         if self._reader is not None:
             rows = self._rows("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'")
@@ -673,6 +680,25 @@ class Store:
         from sqlalchemy import inspect
 
         return inspect(self.engine).get_table_names()
+
+
+@contextmanager
+def all_or_nothing(db: str | os.PathLike | None = None) -> Iterator[Store]:
+    """A writable Store for one write that must happen whole or not at all (an import).
+
+    A transaction undoes the rows of a failed write, but opening a new SQLite file has created it: so a file
+    that does not exist yet is built under a temporary name beside it, and appears only if the block succeeds."""
+    from ..fileio import atomic_path
+
+    path = _sqlite_path(resolve_url(db))
+    if path is None or path.exists():
+        with Store(db) as store:
+            yield store
+        return
+    if not path.parent.is_dir():
+        raise StoreError(f"cannot create database: directory {path.parent} does not exist")
+    with atomic_path(path, replace=False) as tmp, Store(tmp) as store:
+        yield store
 
 
 __all__ = [
@@ -687,6 +713,7 @@ __all__ = [
     "Task",
     "Store",
     "StoreError",
+    "all_or_nothing",
     "current_revision",
     "display_url",
     "head_revision",

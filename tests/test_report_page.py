@@ -242,3 +242,18 @@ def test_chromium_renders_every_image_without_errors(report_dir, tmp_path):
     assert pixels.shape == (2400, 1200)
     assert (pixels < 128).mean() > 0.01 and (pixels > 200).mean() > 0.5  # text and figures on a white page
     shutil.copy(shot, report_dir / "screenshot.png")  # kept beside the report, for a look
+
+
+def test_every_figure_is_what_its_command_draws(report_dir, tmp_path):
+    """The plot command under the report's figures, run as printed into another dir, draws the same PNGs."""
+    md = (report_dir / "report.md").read_text()
+    (cmd,) = set(re.findall(r"```sh\n(smva plot --db [^\n]*)\n```", md))
+    args = shlex.split(cmd)[1:]
+    assert args[args.index("--out") + 1] == str(report_dir)
+    args[args.index("--out") + 1] = str(tmp_path)
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    drawn = sorted(p.name for p in tmp_path.iterdir())
+    assert drawn == sorted(["success_vs_horizon.png", "success_vs_horizon_per_suite.png", "success_per_task.png"])
+    for name in drawn:
+        assert (tmp_path / name).read_bytes() == (report_dir / name).read_bytes(), name

@@ -131,6 +131,8 @@ def test_every_table_is_what_its_command_prints(db, report_dir, tmp_path, monkey
     assert markdown.tables_markdown(report.tables) == tables_md + "\n"  # the page holds these tables
     for table in report.tables:  # each table on its own, in the order of the page
         assert markdown.table_markdown(table) in markdown_text
+        notes = [line for line in markdown.table_markdown(table).splitlines() if re.match(r"\*[^*]", line)]
+        assert notes and len(set(notes)) == len(notes), notes  # a caption made of the notes is not repeated
     buf = io.StringIO()
     for table in report.tables:
         print_table(Console(file=buf, color_system=None, force_terminal=False), table)

@@ -56,7 +56,7 @@ def table_html(table: Table) -> str:
         + "</tbody>"
         for section in table.sections
     ]
-    notes = "".join(f'<p class="note">{escape(n)}</p>' for n in [table.caption, *table.notes])
+    notes = "".join(f'<p class="note">{escape(n)}</p>' for n in table.page_notes())
     return (
         f'<table id="table-{escape(table.name)}"><caption>{escape(table.title)}</caption>'
         f"<thead>{''.join(head)}</thead>{''.join(bodies)}</table>{notes}"

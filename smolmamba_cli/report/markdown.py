@@ -36,7 +36,7 @@ def table_markdown(table: Table) -> str:
         header.append(f"{escape(plain(group.label))} {label}" if group is not None and group.label else label)
     rows = [[_cell(v) for v in row] for section in table.sections for row in section]
     lines = [f"**{escape(table.title)}**", "", *_grid(header, rows, [c.numeric for c in table.columns]), ""]
-    lines += [f"*{escape(n)}*  " for n in [table.caption, *table.notes]]
+    lines += [f"*{escape(n)}*  " for n in table.page_notes()]
     return "\n".join(lines)
 
 

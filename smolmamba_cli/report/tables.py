@@ -203,6 +203,12 @@ class Table:
         if self.caption is None:
             object.__setattr__(self, "caption", " ".join(self.notes))
 
+    def page_notes(self) -> list[str]:
+        """The lines a page shows under the table: the caption, then the notes; a caption that is only the
+        notes joined (the default) is not shown twice."""
+        own = self.caption and self.caption != " ".join(self.notes)
+        return ([self.caption] if own else []) + self.notes
+
     def group_of(self, column: int) -> Group | None:
         """The header group above a column, if any."""
         start = 0

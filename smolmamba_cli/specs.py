@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 
-from .errors import UserError
+from .errors import UserError, param
 
 
 def csv_list(value: str | None, cast=str) -> list | None:
@@ -53,8 +53,18 @@ def parse_horizons(spec: str) -> list[int]:
     return horizons
 
 
-def parse_shard(spec: str | None) -> tuple[int, int]:
-    """'I/N' (1 <= I <= N) -> (I, N); None -> (1, 1)."""
+def parse_shard(spec: str | None, index: int | None = None, count: int | None = None) -> tuple[int, int]:
+    """The part of the grid to run as (I, N), I counting from 1: from 'I/N' (1 <= I <= N), or from a
+    0-based `index` of `count` parts (a job array's task id: SLURM's --array=0-15 with count 16);
+    neither -> (1, 1)."""
+    if index is not None or count is not None:
+        if spec is not None:
+            raise UserError(f"give {param('shard')} I/N or {param('shard_index')} with {param('shards')}, not both")
+        if index is None or count is None:
+            raise UserError(f"{param('shard_index')} and {param('shards')} go together")
+        if not 0 <= index < count:
+            raise UserError(f"shard index {index} of {count}: need 0 <= index < {param('shards')}")
+        return index + 1, count
     if spec is None:
         return 1, 1
     try:
@@ -62,7 +72,7 @@ def parse_shard(spec: str | None) -> tuple[int, int]:
     except ValueError:
         raise UserError(f"malformed shard {spec!r} (expected I/N, e.g. 2/4)") from None
     if not 1 <= index <= count:
-        raise UserError(f"shard {spec!r}: need 1 <= I <= N")
+        raise UserError(f"shard {spec!r}: need 1 <= I <= N (or {param('shard_index')} from 0)")
     return index, count
 
 

@@ -177,14 +177,16 @@ def png_size(path) -> tuple[int, int]:
 
 
 class FakeEnv:
-    """Records the actions it is given; succeeds or raises at a chosen step."""
+    """Records its resets, (init state, scene seed), and the actions it is given; succeeds or raises at a
+    chosen step."""
 
     def __init__(self, succeed_at=None, fail_at=None):
         self.succeed_at, self.fail_at = succeed_at, fail_at
-        self.actions, self.closed, self.trial = [], False, None
+        self.actions, self.closed, self.trial, self.resets = [], False, None, []
 
     def reset_to(self, k, seed=None):
         self.trial, self.actions = k, []
+        self.resets.append((k, seed))
         return {"trial": k}
 
     def step(self, action):

@@ -1,5 +1,7 @@
 """Common random numbers: noise and scenes depend only on the rollout's place in the grid, bit for bit."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -7,7 +9,8 @@ from conftest import FakeEnv, build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task
-from smolmamba_cli.evaluation.noise import chunk_noise, scene_seed
+from smolmamba_cli.evaluation.noise import NOISE_SCHEME, chunk_noise, draw, noise_key, scene_seed
+from smolmamba_cli.evaluation.suites import max_steps
 from smolmamba_cli.evaluation.sweep import run_sweep
 from smolmamba_cli.results.store import Store
 
@@ -31,6 +34,38 @@ def test_noise_is_a_function_of_its_key_only():
     seed = scene_seed(0, "libero_goal", 0, 3)
     assert seed == scene_seed(0, "libero_goal", 0, 3) != scene_seed(1, "libero_goal", 0, 3)
     assert 0 <= seed < 2**32
+
+
+def paper_grid_keys():
+    """(noise seed, suite, task, init state, horizon, policy call) of every policy call the paper's grid can
+    make: 4 suites x 10 tasks x 10 trials x N = 1, 25, 50, up to each suite's step limit."""
+    return [
+        (0, suite, task, k, n, call)
+        for suite in ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+        for task in range(10)
+        for k in range(10)
+        for n in (1, 25, 50)
+        for call in range(math.ceil(max_steps(suite) / n))
+    ]
+
+
+def test_the_paper_grid_draws_distinct_noise_and_scenes():
+    keys = paper_grid_keys()
+    assert len(keys) == 146_600
+    # crn-v1 seeded torch's mt19937, which keeps 32 bits of a seed: 4 pairs of these keys drew the same noise.
+    assert len({noise_key(*k) for k in keys}) == len(keys)
+    scenes = {k[:4] for k in keys}
+    assert len({scene_seed(*s) for s in scenes}) == len(scenes) == 400
+
+
+def test_the_noise_generator_uses_every_bit_of_its_key():
+    key = noise_key(**KEY)
+    assert 0 <= key < 2**128
+    draws = [draw(key ^ (1 << bit), (8,)) for bit in (0, 31, 32, 63, 64, 95, 96, 127)]
+    for i, a in enumerate(draws):
+        assert not torch.equal(a, draw(key, (8,)))
+        assert all(not torch.equal(a, b) for b in draws[i + 1 :])
+    assert NOISE_SCHEME == "crn-v2"  # the generator changed: rollouts of crn-v1 must not pool with these
 
 
 def test_b0_and_m1_draw_the_same_noise(tmp_path):
@@ -81,12 +116,16 @@ def test_an_episode_gets_its_own_noise_rows_in_any_batch(monkeypatch):
     monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
     task = Task("libero_goal", 0, "t", "t")
     batched, alone = NoiseRecorder(), NoiseRecorder()
-    rollout.run_trials([FakeEnv(), FakeEnv(), FakeEnv()], batched, task, [0, 1, 2], 2, max_steps=6)
-    rollout.run_trials([FakeEnv()], alone, task, [1], 2, max_steps=6)
+    envs, env = [FakeEnv(), FakeEnv(), FakeEnv()], FakeEnv()
+    rollout.run_trials(envs, batched, task, [0, 1, 2], 2, max_steps=6, noise_seed=7)
+    rollout.run_trials([env], alone, task, [1], 2, max_steps=6, noise_seed=7)
+    # Each reset gets the scene seed of its own init state, alone or in a batch.
+    assert [e.resets for e in envs] == [[(k, scene_seed(7, "libero_goal", 0, k))] for k in (0, 1, 2)]
+    assert env.resets == envs[1].resets and len({e.resets[0][1] for e in envs}) == 3
     assert len(batched.calls) == len(alone.calls) == 3
     for step, (b, a) in enumerate(zip(batched.calls, alone.calls)):
         assert torch.equal(b[1], a[0])
-        assert torch.equal(a[0], chunk_noise(0, "libero_goal", 0, 1, 2, step, (4, 7)))
+        assert torch.equal(a[0], chunk_noise(7, "libero_goal", 0, 1, 2, step, (4, 7)))
         assert not torch.equal(b[0], b[1])
 
 

@@ -1,6 +1,8 @@
 """The sweep grid: order, shards, resuming (also after SIGKILL, with worker processes), PostgreSQL."""
 
+import json
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -12,7 +14,7 @@ import pytest
 from conftest import build_tiny_checkpoint
 from sqlalchemy import text
 
-from smolmamba_cli.errors import UserError
+from smolmamba_cli.errors import ParamError, UserError
 from smolmamba_cli.evaluation.libero_env import EnvPool, suite_tasks
 from smolmamba_cli.evaluation.sweep import pending, plan, prepare, run_sweep, shard
 from smolmamba_cli.experts import inspect_checkpoint
@@ -66,6 +68,11 @@ def test_parse_horizons_and_shard():
     for bad in ("0/2", "3/2", "2", "1/2/3", "a/b", "-1/2"):
         with pytest.raises(UserError):
             parse_shard(bad)
+    # A job array's 0-based task id: index i of n is part i + 1 of n.
+    assert [parse_shard(None, i, 16) for i in range(16)] == [(i, 16) for i in range(1, 17)]
+    for bad in ((None, 16, 16), (None, -1, 16), (None, 0, 0), (None, 0, None), (None, None, 4), ("1/2", 0, 2)):
+        with pytest.raises(UserError):
+            parse_shard(*bad)
 
 
 @pytest.fixture(scope="module")
@@ -84,6 +91,38 @@ def test_checkpoint_inspection(checkpoints, tmp_path):
         inspect_checkpoint(tmp_path / "x")
 
 
+def _edited_copy(checkpoint: Path, dest: Path, seed: int, **config) -> Path:
+    """A copy of a checkpoint with another training seed and some config.json fields changed."""
+    shutil.copytree(checkpoint, dest)
+    for name, changes in (("smva_run.json", {"seed": seed}), ("config.json", config)):
+        (dest / name).write_text(json.dumps(json.loads((dest / name).read_text()) | changes))
+    return dest
+
+
+def test_checkpoints_of_one_sweep_need_one_noise_shape(checkpoints, tmp_path, monkeypatch, capsys):
+    from smolmamba_cli.cli import main
+
+    assert inspect_checkpoint(checkpoints[0]).max_action_dim == 32
+    narrow = _edited_copy(checkpoints[0], tmp_path / "b0-narrow", seed=2, max_action_dim=16)
+    short = _edited_copy(checkpoints[0], tmp_path / "b0-short", seed=3, chunk_size=10)
+    assert inspect_checkpoint(narrow).max_action_dim == 16
+    for other, shape in ((narrow, "50x16"), (short, "10x32")):
+        with pytest.raises(ParamError, match=f"checkpoints need one sampler noise shape .*50x32 .*{shape} for"):
+            prepare([checkpoints[0], other], ["libero_goal"], None, [1], 10, None)
+    prepare([checkpoints[0], checkpoints[1]], ["libero_goal"], None, [1], 10, None)  # B0 and M1 pair
+    run_dir = tmp_path / "cwd"
+    run_dir.mkdir()
+    monkeypatch.chdir(run_dir)
+    db = run_dir / "r.db"
+    argv = ["smva", "sweep", "--checkpoints", f"{checkpoints[0]},{narrow}", "--horizons", "1", "--db", str(db)]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as exc:
+        main()
+    err = capsys.readouterr().err.strip()
+    assert exc.value.code == 2 and err.count("\n") == 0 and "--checkpoints need one sampler noise shape" in err
+    assert list(run_dir.iterdir()) == []
+
+
 def test_param_counts_from_the_config_equal_the_loaded_policy(checkpoints):
     from smolmamba_cli.experts import checkpoint_param_counts, load_pretrained, param_counts
 
@@ -96,6 +135,10 @@ def test_param_counts_from_the_config_equal_the_loaded_policy(checkpoints):
         (["--horizons", "1,x"], "malformed horizons"),
         (["--horizons", "1", "--shard", "5/4"], "need 1 <= I <= N"),
         (["--horizons", "1", "--shard", "1-4"], "malformed shard"),
+        (["--horizons", "1", "--shard", "0/16"], "need 1 <= I <= N (or --shard-index from 0)"),
+        (["--horizons", "1", "--shard-index", "16", "--shards", "16"], "need 0 <= index < --shards"),
+        (["--horizons", "1", "--shard-index", "0"], "--shard-index and --shards go together"),
+        (["--horizons", "1", "--shard", "1/2", "--shard-index", "0", "--shards", "2"], "not both"),
         (["--horizons", "1", "--workers", "0"], "--workers must be at least 1"),
         (["--horizons", "1", "--suites", "all,libero_9"], "unknown suite 'libero_9'"),
         (["--horizons", "1", "--suites", "all,libero_goal_env"], "suite libero_goal_env is not usable here: BDDL"),

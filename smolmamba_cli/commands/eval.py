@@ -117,7 +117,18 @@ def sweep_cmd(
         ),
     ] = "all",
     options: RolloutOptions = RolloutOptions(),
-    shard: Annotated[str | None, typer.Option("--shard", help="Run part I of N of the grid, e.g. 2/4.")] = None,
+    shard: Annotated[
+        str | None, typer.Option("--shard", help="Run part I of N of the grid, counting from 1, e.g. 2/4.")
+    ] = None,
+    shard_index: Annotated[
+        int | None,
+        typer.Option(
+            "--shard-index",
+            help="Run part I of --shards N, counting from 0: a job array's task id (SLURM's --array=0-15 "
+            "with --shards 16).",
+        ),
+    ] = None,
+    shards: Annotated[int | None, typer.Option("--shards", help="The number of parts, with --shard-index.")] = None,
     workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
     retry_errors: Annotated[
         bool, typer.Option("--retry-errors", help="Rerun rollouts stored with a simulator error.")
@@ -126,7 +137,14 @@ def sweep_cmd(
 ):
     """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
     _sweep(
-        db, csv_list(checkpoints), suites, horizons, options, shard=shard, workers=workers, retry_errors=retry_errors
+        db,
+        csv_list(checkpoints),
+        suites,
+        horizons,
+        options,
+        shard=(shard, shard_index, shards),
+        workers=workers,
+        retry_errors=retry_errors,
     )
 
 
@@ -137,7 +155,7 @@ def _sweep(
     horizons,
     options: RolloutOptions,
     *,
-    shard=None,
+    shard=(None, None, None),  # --shard, --shard-index, --shards
     workers=1,
     retry_errors=False,
     video_dir=None,
@@ -149,7 +167,7 @@ def _sweep(
     from ..specs import parse_horizons, parse_ids, parse_shard
 
     suite_list, task_ids = parse_suites(suites), parse_ids(options.tasks, "task")
-    horizon_list, shard_spec = parse_horizons(horizons), parse_shard(shard)
+    horizon_list, shard_spec = parse_horizons(horizons), parse_shard(*shard)
     if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
         raise UserError(f"--video {video_dir} is not a directory")
     # Before the database is touched:
@@ -157,7 +175,7 @@ def _sweep(
     verdict = gate(options.allow_sim_drift, notify=lambda m: err_console.print(m, highlight=False))  # also before it
     if verdict != PASS:
         err_console.print(f"[yellow]warning:[/] simulator {verdict}", highlight=False)
-    with SweepDisplay() as display:
+    with SweepDisplay(_shard_label(shard)) as display:
         summary = run_sweep(
             open_store(db),
             checkpoints,
@@ -178,14 +196,22 @@ def _sweep(
         )
     console.print(
         f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "
-        f"{summary.total} in the grid" + (f" (shard {shard})" if shard else "")
+        f"{summary.total} in the grid{_shard_label(shard)}"
     )
+
+
+def _shard_label(shard) -> str:
+    """' (shard 2/4)' or ' (shard index 1 of 4)', as the user gave it; '' for the whole grid."""
+    spec, index, count = shard
+    if spec is not None:
+        return f" (shard {spec})"
+    return f" (shard index {index} of {count})" if index is not None else ""
 
 
 class SweepDisplay:
     """Live view of a sweep: rollouts done / total with ETA, and success rates per model and horizon."""
 
-    def __init__(self):
+    def __init__(self, where: str = ""):
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -206,11 +232,18 @@ class SweepDisplay:
         )
         self.task = None
         self.counts: dict[tuple[str, int], list[int]] = {}  # (label, horizon) -> [successes, rollouts, errors]
-        self.live = None
+        self.live, self.where = None, where  # where: the shard, as _shard_label names it
 
     def start(self, summary, _checkpoints) -> None:
         from rich.live import Live
 
+        # After a job array, a run of the whole grid without a shard says here what the shards left out.
+        missing = ", ".join(f"{label} seed {seed}: {n}" for (label, seed), n in sorted(summary.missing.items()))
+        console.print(
+            f"{summary.skipped} of {summary.total} rollouts in the grid{self.where} are stored; "
+            f"{summary.total - summary.skipped} missing" + (f" ({missing})" if missing else ""),
+            highlight=False,
+        )
         skipped = f" ({summary.skipped} already stored)" if summary.skipped else ""
         self.task = self.progress.add_task(f"rollouts{skipped}", total=summary.total - summary.skipped)
         self.live = Live(self._render(), console=console, refresh_per_second=2)

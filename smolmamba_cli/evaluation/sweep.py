@@ -66,6 +66,7 @@ class SweepSummary:
     ran: int = 0
     stored: int = 0
     errors: int = 0
+    missing: dict = dataclasses.field(default_factory=dict)  # (label, seed) -> rollouts not stored before the sweep
     outcomes: dict = dataclasses.field(default_factory=dict)  # (label, seed, horizon) -> [successes, rollouts]
 
     def add(self, record: RolloutRecord, stored: bool) -> None:
@@ -112,6 +113,10 @@ def prepare(
         if (c.label, c.seed) in seen:
             raise UserError(f"checkpoints {seen[c.label, c.seed]} and {c.path} are both {c.label} seed {c.seed}")
         seen[c.label, c.seed] = c.path
+    shapes = {(c.chunk_size, c.max_action_dim): c.path for c in ckpts}
+    if len(shapes) > 1:  # their noise would come from the same keys but differ: the models would not pair
+        shown = ", ".join(f"{n}x{d} for {path}" for (n, d), path in shapes.items())
+        raise ParamError("checkpoints", f"need one sampler noise shape (chunk size x max action dim), got {shown}")
     if not horizons:
         raise UserError("no horizon given")
     for c in ckpts:
@@ -179,6 +184,9 @@ def run_sweep(
     summary = SweepSummary(total=sum(j.size for j in jobs))
     todo = [p for j in jobs if (p := pending(j, done[j.checkpoint])) is not None]
     summary.skipped = summary.total - sum(j.size for j in todo)
+    for j in todo:
+        key = ckpts[j.checkpoint].label, ckpts[j.checkpoint].seed
+        summary.missing[key] = summary.missing.get(key, 0) + j.size
     if on_start is not None:
         on_start(summary, ckpts)
     if video_dir is not None:

@@ -77,6 +77,7 @@ class Checkpoint:
     mixer: str | None
     chunk_size: int
     camera_size: tuple[int, int]  # (height, width) of the policy's camera inputs
+    max_action_dim: int = 32  # the sampler noise is (chunk_size, max_action_dim); lerobot's default
 
 
 def inspect_checkpoint(path: str | os.PathLike) -> Checkpoint:
@@ -87,7 +88,7 @@ def inspect_checkpoint(path: str | os.PathLike) -> Checkpoint:
     info = read_run_info(ckpt)
     try:
         config = json.loads((ckpt / "config.json").read_text())
-        chunk_size = int(config["chunk_size"])
+        chunk_size, max_action_dim = int(config["chunk_size"]), int(config["max_action_dim"])
         image = next(f for k, f in config["input_features"].items() if k.startswith("observation.images."))
         camera_size = (int(image["shape"][1]), int(image["shape"][2]))
     except (OSError, ValueError, KeyError, TypeError, StopIteration, IndexError) as exc:
@@ -96,7 +97,7 @@ def inspect_checkpoint(path: str | os.PathLike) -> Checkpoint:
     label = info.get("label") or (label_of(mixer) if mixer else None)
     if label is None or "seed" not in info:
         raise UserError(f"{ckpt / RUN_INFO_FILE} must name the model label and training seed")
-    return Checkpoint(ckpt.resolve(), str(label), int(info["seed"]), mixer, chunk_size, camera_size)
+    return Checkpoint(ckpt.resolve(), str(label), int(info["seed"]), mixer, chunk_size, camera_size, max_action_dim)
 
 
 def checkpoint_param_counts(directory) -> dict:

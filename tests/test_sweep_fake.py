@@ -1,0 +1,287 @@
+"""run_sweep on fake environments and a fake policy, in seconds: the scene seed of every reset, alone and in a
+batch; rerunning and resuming; the README's job array; workers that die with their parent.
+
+The fakes stand in for the simulator (conftest.FakeEnv) and for a loaded checkpoint (zero actions); the grid,
+the store, the noise and the worker processes are the real ones.
+"""
+
+import os
+import re
+import shlex
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import FakeEnv, build_tiny_checkpoint
+
+from smolmamba_cli.evaluation import rollout, sim_gate, sweep
+from smolmamba_cli.evaluation.noise import scene_seed
+from smolmamba_cli.results.store import Store
+
+SUITE, NOISE_SEED, MAX_STEPS = "libero_goal", 5, 3
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+class FakePool:
+    """Stands in for EnvPool: fresh FakeEnvs for each request, every one kept to read its resets."""
+
+    def __init__(self):
+        self.envs = []  # (task, env)
+
+    def get(self, task, camera_size, n):
+        envs = [FakeEnv() for _ in range(n)]
+        self.envs += [(task, env) for env in envs]
+        return envs
+
+    def close(self):
+        pass
+
+    def resets(self) -> list[tuple]:
+        """(suite, task, init state, scene seed) of every reset, in order."""
+        return [(t.suite, t.task_id, k, seed) for t, env in self.envs for k, seed in env.resets]
+
+
+class FakePolicy:
+    """Stands in for a loaded checkpoint: zero actions; `calls` logs (label, trials) of each call."""
+
+    chunk_size, noise_shape = 4, (4, 7)
+
+    def __init__(self, label, calls):
+        self.label, self.calls = label, calls
+
+    def __call__(self, batch, noise):
+        assert noise.shape == (len(batch), *self.noise_shape)
+        self.calls.append((self.label, tuple(obs["trial"] for obs in batch)))
+        return np.zeros((len(batch), self.chunk_size, 7), np.float32)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ckpts")
+    return [build_tiny_checkpoint(root / "b0", "attention", seed=1), build_tiny_checkpoint(root / "m1", "mamba", 1)]
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    """The policy calls of every sweep in the test."""
+    log = []
+    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
+    monkeypatch.setattr(sweep._Runner, "policy", lambda self, i: FakePolicy(self.s.checkpoints[i].label, log))
+    monkeypatch.setattr(sweep, "EnvPool", FakePool)  # what the CLI's sweeps build
+    return log
+
+
+def key(record) -> tuple:
+    return record.model, record.suite, record.task_id, record.horizon, record.trial
+
+
+def run(store, checkpoints, pool, tasks=(0, 1), horizons=(1, 2), trials=3, **kwargs):
+    """run_sweep on the fakes; (summary, keys of the rollouts it ran, in order)."""
+    ran = []
+    summary = sweep.run_sweep(
+        store,
+        checkpoints,
+        [SUITE],
+        list(tasks),
+        list(horizons),
+        trials,
+        MAX_STEPS,
+        noise_seed=NOISE_SEED,
+        env_pool=pool,
+        device="cpu",
+        on_rollout=lambda record, stored: ran.append(key(record)),
+        **kwargs,
+    )
+    return summary, ran
+
+
+def grid(tasks=(0, 1), horizons=(1, 2), trials=3) -> set[tuple]:
+    return {(m, SUITE, t, h, k) for m in ("B0", "M1") for t in tasks for h in horizons for k in range(trials)}
+
+
+def test_every_reset_gets_the_scene_seed_of_its_key_alone_and_in_a_batch(checkpoints, calls, tmp_path):
+    batched = FakePool()
+    run(Store(tmp_path / "a.db"), checkpoints, batched)
+    assert {len(trials) for _, trials in calls} == {3}  # each task's three trials ran as one batch
+    expected = {(SUITE, t, k): scene_seed(NOISE_SEED, SUITE, t, k) for t in (0, 1) for k in range(3)}
+    assert len(set(expected.values())) == len(expected)
+    resets = batched.resets()
+    assert len(resets) == 2 * 2 * 2 * 3  # checkpoints x tasks x horizons x trials
+    assert {(s, t, k): seed for s, t, k, seed in resets} == expected
+
+    # Trial 2 alone: a resumed sweep whose trials 0 and 1 are stored already.
+    store, alone = Store(tmp_path / "b.db"), FakePool()
+    run(store, checkpoints, FakePool(), trials=2)
+    calls.clear()
+    run(store, checkpoints, alone)
+    assert {trials for _, trials in calls} == {(2,)}
+    assert sorted(set(alone.resets())) == [(SUITE, t, 2, expected[SUITE, t, 2]) for t in (0, 1)]
+
+
+def test_a_rerun_makes_no_policy_call(checkpoints, calls, tmp_path):
+    store = Store(tmp_path / "r.db")
+    first, ran = run(store, checkpoints, FakePool())
+    assert (first.total, first.skipped, first.ran) == (24, 0, 24) and set(ran) == grid() and calls
+    rows = store.records()
+    calls.clear()
+    pool = FakePool()
+    again, ran = run(store, checkpoints, pool)
+    assert (again.total, again.skipped, again.ran, again.missing) == (24, 24, 0, {})
+    assert calls == [] and ran == [] and pool.resets() == []
+    assert store.records() == rows
+
+
+def test_a_resumed_run_runs_exactly_the_missing_keys(checkpoints, calls, tmp_path):
+    store = Store(tmp_path / "r.db")
+    stored = []
+
+    def interrupt(record, _stored):  # Ctrl-C after the 7th stored rollout
+        stored.append(key(record))
+        if len(stored) == 7:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(
+            store,
+            checkpoints,
+            [SUITE],
+            [0, 1],
+            [1, 2],
+            3,
+            MAX_STEPS,
+            noise_seed=NOISE_SEED,
+            env_pool=FakePool(),
+            device="cpu",
+            on_rollout=interrupt,
+        )
+    assert {key(r) for r in store.records()} == set(stored)
+    summary, ran = run(store, checkpoints, FakePool())
+    assert sorted(ran) == sorted(grid() - set(stored)) and len(ran) == len(set(ran))
+    assert (summary.total, summary.skipped, summary.ran) == (24, 7, 17)
+    missing = {m: sum(k[0] == m for k in grid() - set(stored)) for m in ("B0", "M1")}
+    assert summary.missing == {(m, 1): n for m, n in missing.items() if n}
+    records = store.records()
+    assert len(records) == 24 and {key(r) for r in records} == grid()
+
+
+# ------------------------------------------------------------------------ the README's job array, through the CLI
+
+
+def readme_job_array() -> tuple[range, list[str]]:
+    """The task ids of the README's SLURM job array and its `smva sweep` command line."""
+    m = re.search(r"#SBATCH --array=(\d+)-(\d+)\n(smva sweep [^\n]+)\n", README.read_text())
+    assert m, "the README's SLURM example"
+    return range(int(m[1]), int(m[2]) + 1), shlex.split(m[3])
+
+
+def smva(argv, monkeypatch, capsys) -> str:
+    from smolmamba_cli.cli import main
+
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as exc:
+        main()
+    out, err = capsys.readouterr()
+    assert exc.value.code == 0, err
+    return out
+
+
+def test_the_readme_job_array_runs_the_grid_once_and_a_whole_run_reports_what_is_missing(
+    checkpoints, calls, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr(sim_gate, "gate", lambda *args, **kwargs: sim_gate.PASS)  # the simulator check
+    task_ids, argv = readme_job_array()
+    db = tmp_path / "r.db"
+    # The README's line with this test's checkpoints and database, and a tiny grid: 2 x 40 tasks x 1 x 1.
+    values = {"--checkpoints": ",".join(map(str, checkpoints)), "--db": str(db), "--horizons": "1", "--trials": "1"}
+    argv = [values.get(prev, a) for prev, a in zip(["", *argv], argv)] + ["--max-steps", "1"]
+    assert "$SLURM_ARRAY_TASK_ID" in argv and "--horizons" in argv and "--trials" in argv
+
+    total = 0
+    for i in task_ids:
+        out = smva([a.replace("$SLURM_ARRAY_TASK_ID", str(i)) for a in argv], monkeypatch, capsys)
+        m = re.search(r"(\d+) rollouts run \(0 errors\), (\d+) already stored, (\d+) in the grid", out)
+        assert m and m[1] == m[3] != "0" and m[2] == "0", out  # a shard of its own: nothing run twice
+        total += int(m[3])
+        if i == task_ids[-2]:  # all but the last shard done: a whole-grid run says what is left
+            with sqlite3.connect(db) as source, sqlite3.connect(tmp_path / "before-last.db") as copy:
+                source.backup(copy)  # with what is still in the write-ahead log
+    assert total == 80
+    rows = Store(db).records()
+    assert len(rows) == 80 and len({key(r) for r in rows}) == 80
+
+    whole = [a for a in argv if a not in ("--shard-index", "$SLURM_ARRAY_TASK_ID", "--shards", "16")]
+    out = smva(whole, monkeypatch, capsys)
+    assert "80 of 80 rollouts in the grid are stored; 0 missing\n" in out
+    assert "0 rollouts run (0 errors), 80 already stored, 80 in the grid" in out
+    # The last shard holds jobs 15, 31 (B0's 40 tasks come first), 47, 63 and 79 of the 80.
+    out = smva([str(tmp_path / "before-last.db") if a == str(db) else a for a in whole], monkeypatch, capsys)
+    assert "75 of 80 rollouts in the grid are stored; 5 missing (B0 seed 1: 2, M1 seed 1: 3)" in out
+    assert "5 rollouts run (0 errors), 75 already stored, 80 in the grid" in out
+
+
+# ---------------------------------------------------------------------------------------- worker processes
+
+PARENT = textwrap.dedent(
+    """
+    import os
+    import sys
+    import time
+    from pathlib import Path
+
+    from smolmamba_cli.evaluation import sweep
+    from smolmamba_cli.results.records import Task
+
+    def busy(self, job):  # stands in for a long job: says it started, then works on
+        (Path(os.environ["MARKS"]) / str(os.getpid())).touch()
+        time.sleep(300)
+
+    sweep._Runner.run = busy  # at the top level: spawned workers import this file too
+
+    if __name__ == "__main__":
+        jobs = sweep.plan(1, [Task("libero_goal", t) for t in range(4)], [1], 1)
+        settings = sweep._Settings(sys.argv[1], (), (), (), None, 0, False, None, "cpu")
+        sweep._run_in_processes(settings, jobs, 2, lambda *event: None)
+    """
+)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_parent_leaves_no_worker_behind(tmp_path):
+    db, marks = tmp_path / "r.db", tmp_path / "marks"
+    Store(db).close()
+    marks.mkdir()
+    (tmp_path / "parent.py").write_text(PARENT)
+    proc = subprocess.Popen(
+        [sys.executable, str(tmp_path / "parent.py"), str(db)], env={**os.environ, "MARKS": str(marks)}
+    )
+    workers = []
+    try:
+        deadline = time.time() + 90
+        while len(workers) < 2 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            workers = [int(p.name) for p in marks.iterdir()]
+        assert len(workers) == 2, "both workers should have started a job"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.time() + 10
+    while any(map(_alive, workers)) and time.time() < deadline:
+        time.sleep(0.1)
+    left = [w for w in workers if _alive(w)]
+    for w in left:  # do not leave them to the next test either
+        os.kill(w, signal.SIGKILL)
+    assert left == []

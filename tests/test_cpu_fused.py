@@ -1,6 +1,10 @@
 """The fused C++ inference forward of the selective scan on the CPU (cpu_fused.cpp) against the float64
 reference, in every combination of its options, layouts and dtypes; and where it is (and is not) used."""
 
+import platform
+import re
+from pathlib import Path
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -16,8 +20,72 @@ def test_the_kernel_builds_here():
     # `make setup` installs the compiler and ninja, so the kernel must build wherever the suite runs.
     assert cpu_fused.available(), "make setup installs g++ and ninja-build; see the log for the build error"
     assert scan_mod.inference_path("cpu") == "cpp"
-    # built for this CPU (-march=native): the name carries a tag of its instruction sets
-    assert cpu_fused.extension().__name__ == f"smva_cpu_fused_{cpu_fused._cpu_tag()}"
+    # built for this CPU (-march=native) and these flags: the name carries a tag of both
+    assert cpu_fused.extension().__name__ == f"smva_cpu_fused_{cpu_fused._build_tag()}"
+
+
+def test_a_changed_flag_set_gets_its_own_build(monkeypatch):
+    """torch's extension cache is keyed by name: a build cached under other flags must not be loaded."""
+    tag = cpu_fused._build_tag()
+    monkeypatch.setattr(cpu_fused, "CFLAGS", tuple(f for f in cpu_fused.CFLAGS if f != "-fno-finite-math-only"))
+    assert cpu_fused._build_tag() != tag
+    monkeypatch.setattr(cpu_fused, "CFLAGS", (*cpu_fused.CFLAGS, "-fno-finite-math-only"))
+    monkeypatch.setattr(cpu_fused, "LDFLAGS", ())
+    assert cpu_fused._build_tag() != tag
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="libmvec's variants are declared for x86_64")
+def test_the_loops_call_the_vector_exp_and_log1p():
+    """Without finite-math, glibc's headers no longer declare libmvec's functions; the .cpp does."""
+    built = Path(cpu_fused.extension().__file__).read_bytes()
+    assert re.search(rb"_ZGV\w+_expf", built) and re.search(rb"_ZGV\w+_log1pf", built)
+
+
+# Where silu and softplus saturate (exp(88.7) is float32's largest), beyond, far beyond, and denormals.
+EXTREMES = [1e4, -1e4, 100.0, -100.0, 89.0, -89.0, 88.0, -88.0, 20.5, -20.5, 0.0, 1e-40, -1e-40, 1.0, -1.0]
+
+
+def _spread(b: int, L: int, d: int, shift: int) -> torch.Tensor:
+    """(b, L, d) cycling through EXTREMES, so each value meets every vector lane and step."""
+    i = torch.arange(b * L * d).view(b, L, d)
+    return torch.tensor(EXTREMES)[(i * (shift + 1) + shift) % len(EXTREMES)]
+
+
+def assert_each_close(actual, expected):
+    """Entry by entry (a NaN fails), relative, with an absolute floor below the largest entry's 1e-6."""
+    atol = 1e-6 * expected.abs().max().item()
+    torch.testing.assert_close(actual.double(), expected.double(), rtol=1e-4, atol=atol)
+
+
+@pytest.mark.parametrize("softplus", [True, False])
+def test_fused_scan_at_extreme_values_matches_pytorch(softplus):
+    """Gate z and step delta (through softplus, or as given) at EXTREMES; u and B moderate."""
+    b, L, d, n = 2, 11, 40, 4
+    inputs = scan_inputs(b, L, d, n)
+    inputs["z"] = _spread(b, L, d, 0)
+    inputs["delta"] = _spread(b, L, d, 1) if softplus else _spread(b, L, d, 1).abs()
+    inputs["delta_bias"] = torch.zeros(d)
+    y = cpu_fused.selective_scan_cpu(**inputs, delta_softplus=softplus)
+    assert_each_close(y, ref_scan(**inputs, delta_softplus=softplus))
+    u_extreme = {**inputs, "u": _spread(b, L, d, 2), "z": None}  # the D skip and the state at them too
+    y = cpu_fused.selective_scan_cpu(**u_extreme, delta_softplus=softplus)
+    assert_each_close(y, ref_scan(**u_extreme, delta_softplus=softplus))
+
+
+@pytest.mark.parametrize("weights", ["last tap", "random"])
+def test_fused_conv_silu_at_extreme_values_matches_pytorch(weights):
+    b, L, d, K = 2, 9, 40, 4
+    conv = torch.nn.Conv1d(d, d, K, groups=d, padding=K - 1)
+    with torch.no_grad():
+        if weights == "last tap":  # the conv passes x through: silu at EXTREMES exactly
+            conv.weight.zero_()
+            conv.weight[:, :, -1] = 1.0
+            conv.bias.zero_()
+    x = _spread(b, L, d, 3)
+    y = cpu_fused.conv_silu_cpu(x, conv.weight, conv.bias)
+    with torch.no_grad():
+        ref = F.silu(conv(x.transpose(1, 2))[..., :L].transpose(1, 2))
+    assert_each_close(y, ref)
 
 
 @pytest.mark.parametrize("L", [1, CHUNK + 3, 50])

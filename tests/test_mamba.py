@@ -188,6 +188,19 @@ def test_inference_forward_matches_training_forward(monkeypatch):
     torch.testing.assert_close(y, y_train.detach(), rtol=0, atol=0)
 
 
+def test_block_inference_forward_matches_training_forward_on_large_inputs():
+    """Inputs scaled by 1e3 put gate and conv inputs far below -88.7, where silu is -0: on the CPU the
+    inference forward runs the fused C++ loops (when built), the training forward PyTorch's code."""
+    torch.manual_seed(0)
+    block = Mamba(32).eval()
+    u = 1e3 * torch.randn(2, 17, 32)
+    with torch.inference_mode():
+        fused = block(u)
+    trained = block(u).detach()
+    assert trained.isfinite().all() and fused.isfinite().all()
+    assert_close(fused, trained, tol=1e-5)
+
+
 def test_scan_path_choice_and_override(monkeypatch, caplog):
     monkeypatch.setattr(scan_mod, "_logged", set())
     assert scan_mod.available_paths("cpu") == ["torch"] and scan_mod.scan_path("cpu") == "torch"

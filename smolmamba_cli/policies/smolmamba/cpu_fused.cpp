@@ -13,6 +13,18 @@
 #include <utility>
 #include <vector>
 
+// glibc declares its vector expf and log1pf (libmvec) only under __FAST_MATH__, which GCC defines only with
+// every fast-math flag on; cpu_fused.py turns -ffinite-math-only off (with it, silu(-89) was NaN), so the
+// loops below declare them here to keep calling them.
+#if defined(__x86_64__) && !defined(__FAST_MATH__)
+extern "C" {
+#pragma omp declare simd notinbranch
+float expf(float) noexcept;
+#pragma omp declare simd notinbranch
+float log1pf(float) noexcept;
+}
+#endif
+
 namespace {
 
 // Rows of a (batch, L, width) tensor whose last dimension is contiguous.

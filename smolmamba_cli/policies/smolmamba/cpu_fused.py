@@ -22,25 +22,29 @@ import torch
 
 log = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("cpu_fused.cpp")
-# -ffast-math lets GCC call glibc's vector exp and log1p (libmvec); only when compiling: linking with it
-# would add crtfastmath.o, which turns on flush-to-zero for the whole process.
-CFLAGS = ["-O3", "-march=native", "-fopenmp-simd", "-ffast-math"]
-LDFLAGS = ["-lmvec"]
+# -ffast-math, only when compiling: linking with it would add crtfastmath.o, which turns on flush-to-zero
+# for the whole process. Less its finite-math assumption, under which GCC divides by a reciprocal estimate
+# refined by a Newton step: silu's x / (1 + exp(-x)) at x < -88.7 divides by inf and gave NaN, not -0.
+# The .cpp declares glibc's vector exp and log1p (libmvec) itself: its headers do so only under full
+# -ffast-math.
+CFLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-ffast-math", "-fno-finite-math-only")
+LDFLAGS = ("-lmvec",)
 # False keeps the CPU inference forwards in PyTorch (benchmarks compare the two).
 ENABLED = True
 
 
-def _cpu_tag() -> str:
-    """A short tag of this CPU's instruction sets: the build uses -march=native, so machines that share a
-    home directory (and torch's extension cache) with other CPUs each get their own build."""
+def _build_tag() -> str:
+    """A short tag of this CPU's instruction sets and the build flags, for the extension's name: the build
+    uses -march=native, so machines that share a home directory (and torch's extension cache) with other
+    CPUs each get their own build, and a changed flag set never loads a build cached under the old one."""
     import hashlib
     import platform
 
     try:
-        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+        cpu = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
     except (OSError, StopIteration):
-        flags = platform.processor() or platform.machine()
-    return hashlib.sha1(flags.encode()).hexdigest()[:8]
+        cpu = platform.processor() or platform.machine()
+    return hashlib.sha1("\n".join([cpu, *CFLAGS, *LDFLAGS]).encode()).hexdigest()[:8]
 
 
 @functools.cache
@@ -52,8 +56,9 @@ def extension():
         log.warning("fused CPU forwards unavailable: ninja not found; using PyTorch's")
         return None
     try:
-        name = f"smva_cpu_fused_{_cpu_tag()}"
-        return cpp_extension.load(name, [str(SOURCE)], extra_cflags=CFLAGS, extra_ldflags=LDFLAGS)
+        name = f"smva_cpu_fused_{_build_tag()}"
+        # copies: load appends torch's own flags to the lists it is given
+        return cpp_extension.load(name, [str(SOURCE)], extra_cflags=list(CFLAGS), extra_ldflags=list(LDFLAGS))
     except (RuntimeError, OSError) as exc:  # no compiler, or it failed: the message says which
         log.warning("fused CPU forwards unavailable (%s); using PyTorch's", str(exc).strip().splitlines()[-1])
         return None

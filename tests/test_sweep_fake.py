@@ -285,3 +285,54 @@ def test_a_killed_parent_leaves_no_worker_behind(tmp_path):
     for w in left:  # do not leave them to the next test either
         os.kill(w, signal.SIGKILL)
     assert left == []
+
+
+LATE_WORKER = textwrap.dedent(
+    """
+    import multiprocessing as mp
+    import os
+    import sys
+    import time
+    from pathlib import Path
+
+    from smolmamba_cli.evaluation import sweep
+
+    def late(marks):  # a worker still starting up (importing torch) when its parent is killed
+        marks = Path(marks)
+        (marks / "started").write_text(str(os.getpid()))
+        while not (marks / "go").exists():
+            time.sleep(0.05)
+        sweep._die_with_parent()
+        (marks / "survived").touch()
+        time.sleep(300)
+
+    if __name__ == "__main__":
+        worker = mp.get_context("spawn").Process(target=late, args=(sys.argv[1],), daemon=True)
+        worker.start()
+        worker.join()
+    """
+)
+
+
+@pytest.mark.timeout(120)
+def test_a_worker_whose_parent_died_while_it_started_exits(tmp_path):
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    (tmp_path / "parent.py").write_text(LATE_WORKER)
+    proc = subprocess.Popen([sys.executable, str(tmp_path / "parent.py"), str(marks)])
+    try:
+        deadline = time.time() + 90
+        while not (marks / "started").exists() and time.time() < deadline:
+            time.sleep(0.1)
+        worker = int((marks / "started").read_text())
+    finally:
+        proc.kill()
+        proc.wait()
+    (marks / "go").touch()
+    deadline = time.time() + 10
+    while _alive(worker) and not (marks / "survived").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    survived = (marks / "survived").exists() or _alive(worker)
+    if _alive(worker):
+        os.kill(worker, signal.SIGKILL)
+    assert not survived

@@ -352,14 +352,20 @@ def _run_in_processes(settings: _Settings, jobs: list[Job], workers: int, report
 
 
 def _die_with_parent() -> None:
-    """Linux: get SIGKILL when the parent dies, so a killed sweep leaves no workers storing rows behind."""
+    """Linux: get SIGKILL when the parent dies, so a killed sweep leaves no workers storing rows behind;
+    exit now if it died before this call (the signal is never sent then: the worker has another parent)."""
     import ctypes
+    import multiprocessing as mp
+    import os
     import signal
 
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
-        pass
+        return
+    parent = mp.parent_process()
+    if parent is not None and os.getppid() != parent.pid:
+        os._exit(1)
 
 
 def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:

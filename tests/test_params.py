@@ -18,9 +18,17 @@ def test_paper_counts_json():
     res = CliRunner().invoke(app, ["params", "--preset", "paper", "--json"])
     assert res.exit_code == 0, res.output
     counts = json.loads(res.stdout)
-    assert counts["B0"] == {"trainable": 99_880_992, "total": 450_046_176}
+    assert (counts["B0"]["trainable"], counts["B0"]["total"]) == (99_880_992, 450_046_176)
     assert counts["M1"]["trainable"] == 76_293_792
     assert counts["M1"]["total"] == 450_046_176 - (99_880_992 - 76_293_792)
+    # The table's rows: every component with its layers, summing to the totals.
+    b0, m1 = counts["B0"]["components"], counts["M1"]["components"]
+    assert b0["self_attn"] == {"trainable": 8 * 6_268_320, "total": 8 * 6_268_320, "layers": 8}
+    assert m1["mamba"] == {"trainable": 8 * 3_319_920, "total": 8 * 3_319_920, "layers": 8}
+    assert b0["vlm"]["trainable"] == 0 and b0["vlm"]["total"] == m1["vlm"]["total"]
+    for model in counts.values():
+        for key in ("trainable", "total"):
+            assert sum(c[key] for c in model["components"].values()) == model[key]
 
 
 def test_paper_components():

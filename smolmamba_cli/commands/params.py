@@ -26,7 +26,7 @@ def params_cmd(
 
     counts = expert_counts(preset)
     if json_out:
-        print(json.dumps({k: {"trainable": v["trainable"], "total": v["total"]} for k, v in counts.items()}))
+        print(json.dumps(counts))  # the table's rows too: per model, "components" with trainable, total, layers
         return
     b0, m1 = counts["B0"], counts["M1"]
     table = Table(title=f"Parameters, {preset} preset (built on the meta device)")

@@ -93,9 +93,20 @@ def load_benchmark(suite: str):
 
     classes = benchmark.get_benchmark_dict()
     if suite not in classes:
-        raise UserError(f"unknown suite {suite!r}: `smva suites` lists the {len(classes)} registered benchmarks")
+        raise UserError(
+            f"unknown suite {suite!r}{did_you_mean(suite, classes)}: "
+            f"`smva suites` lists the {len(classes)} registered benchmarks"
+        )
     with contextlib.redirect_stdout(io.StringIO()):  # it prints its task order on every construction
         return classes[suite]()
+
+
+def did_you_mean(name: str, known) -> str:
+    """ " (did you mean X?)" with the closest of `known` names, or "" when none is close."""
+    import difflib
+
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.8)
+    return f" (did you mean {close[0]}?)" if close else ""
 
 
 @functools.cache
@@ -249,8 +260,8 @@ def parse_suites(spec: str | None, *, usable_only: bool = True) -> list[str]:
                 raise UserError(f"group {item} has no usable suite here")
             out += named[item]
         elif item.startswith(GROUP_PREFIX):
-            known = ", ".join(g for g in named if g.startswith(GROUP_PREFIX))
-            raise UserError(f"unknown group {item!r} (known: all, {known})")
+            known = [g for g in named if g.startswith(GROUP_PREFIX)]
+            raise UserError(f"unknown group {item!r}{did_you_mean(item, known)} (known: all, {', '.join(known)})")
         elif usable_only:
             out.append(check_suite(item).name)
         else:

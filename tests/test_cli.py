@@ -91,3 +91,40 @@ def test_a_hub_id_without_the_hub_is_one_line_at_once(tmp_path, args, message):
     assert r.stderr.splitlines() == [message]
     assert not (tmp_path / "r.db").exists()
     print(f"hub error after {time.perf_counter() - start:.1f} s")
+
+
+def test_runs_fits_80_columns_and_keeps_each_path_on_one_line(tmp_path):
+    """At 80 columns the checkpoint column used to fold a path over 13 lines; now paths follow the table."""
+    from smolmamba_cli.results.store import Store
+
+    out = tmp_path / "outputs" / "train" / "B0_seed0"
+    checkpoint = out / "checkpoints" / "030000" / "pretrained_model"
+    with Store(tmp_path / "r.db") as store:
+        store.ensure_run(
+            "B0",
+            0,
+            mixer="attention",
+            status="done",
+            steps=30000,
+            trainable_params=99_880_992,
+            precision="lerobot",
+            param_dtypes={"trainable": {"bfloat16": 98_245_840, "float32": 1_635_152}},
+            checkpoint=str(checkpoint),
+            dataset="HuggingFaceVLA/libero",
+        )
+    env = {**os.environ, "COLUMNS": "80"}
+    r = subprocess.run(
+        [sys.executable, "-m", "smolmamba_cli", "runs", "--db", "r.db"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert all(len(line) <= 80 for line in lines[:-1]) and len(lines) <= 5, r.stdout
+    assert lines[-1] == (
+        "B0 seed 0: checkpoint outputs/train/B0_seed0/checkpoints/030000/pretrained_model, "
+        "dataset HuggingFaceVLA/libero"
+    )

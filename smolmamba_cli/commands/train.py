@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import typer
@@ -94,26 +95,30 @@ def train_cmd(
         wandb_artifacts=wandb_artifacts,
         tensorboard=tensorboard,
     )
-    result = train(
-        TrainOptions(
-            mixer=mixer,
-            seed=seed,
-            name=name,
-            dataset=dataset,
-            revision=revision,
-            steps=steps,
-            batch_size=batch_size,
-            output=output,
-            resume=resume,
-            preset=preset,
-            save_every=save_every,
-            num_workers=num_workers,
-            vlm=vlm,
-            precision=precision,
-            db=db,
-            tracking=tracking,
+    display = TrainDisplay()
+    with display:
+        result = train(
+            TrainOptions(
+                mixer=mixer,
+                seed=seed,
+                name=name,
+                dataset=dataset,
+                revision=revision,
+                steps=steps,
+                batch_size=batch_size,
+                output=output,
+                resume=resume,
+                preset=preset,
+                save_every=save_every,
+                num_workers=num_workers,
+                vlm=vlm,
+                precision=precision,
+                db=db,
+                tracking=tracking,
+            ),
+            on_start=display.start,
+            on_step=display.step,
         )
-    )
     if result.run_id is None:  # a non-main process of `accelerate launch`
         return
     loss = f"{result.final_loss:.4f}" if result.final_loss is not None else "n/a"
@@ -126,6 +131,60 @@ def train_cmd(
     console.print(
         f"run {result.run_id}: {result.step} steps, final loss {loss}, checkpoint {result.checkpoint}", highlight=False
     )
+
+
+class TrainDisplay:
+    """Progress of a training run on stderr: steps done / total, loss, lr, samples/s over the last 20
+    steps, ETA. Drawn from the loop's callback at most once a second, never from a thread of its own:
+    a refresh thread would take the GIL from the training step (and from kernel launches on a GPU)."""
+
+    REFRESH_S = 1.0
+
+    def __init__(self):
+        self.progress, self.task, self.total, self.window, self.drawn = None, None, 0, [], 0.0
+
+    def start(self, run_info: dict, start_step: int) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.progress = Progress(
+            TextColumn(f"[bold]{run_info['label']}[/] seed {run_info['seed']}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("loss {task.fields[loss]:.4f}"),
+            TextColumn("lr {task.fields[lr]:.2e}"),
+            TextColumn("{task.fields[sps]:.1f} samples/s"),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            auto_refresh=False,
+        )
+        self.total = run_info["steps"]
+        self.task = self.progress.add_task(
+            "train", total=self.total, completed=start_step, loss=float("nan"), lr=0.0, sps=0.0
+        )
+        self.progress.start()
+
+    def step(self, record: dict) -> None:
+        self.window = (self.window + [1 / record["samples_per_s"]])[-20:]  # seconds per sample
+        self.progress.update(
+            self.task,
+            completed=record["step"],
+            loss=record["loss"],
+            lr=record["lr"],
+            sps=len(self.window) / sum(self.window),
+        )
+        now = time.monotonic()
+        if now - self.drawn >= self.REFRESH_S or record["step"] == self.total:
+            self.progress.refresh()
+            self.drawn = now
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.progress is not None:
+            self.progress.stop()
 
 
 def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
@@ -160,15 +219,19 @@ def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
         ]
         console.print_json(json.dumps(rows, default=str))
         return
+    from rich import box
     from rich.table import Column, Table
 
     from ..training.precision import describe
 
+    # The paths go under the table, one line each: in a column they fold into pieces that cannot be copied.
     table = Table(
         *(Column(c, no_wrap=True) for c in ("label", "mixer", "seed", "status", "steps", "trainable")),
-        Column("precision", overflow="fold"),
-        Column("dataset", overflow="fold"),
-        Column("checkpoint", overflow="fold"),
+        Column("precision"),
+        box=box.SIMPLE_HEAD,
+        show_edge=False,
+        pad_edge=False,
+        collapse_padding=True,
     )
     for r in runs:
         table.add_row(
@@ -179,7 +242,19 @@ def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
             "" if r.steps is None else str(r.steps),
             "" if r.trainable_params is None else f"{r.trainable_params:,}",
             describe(r.precision, r.param_dtypes),
-            r.dataset or "",
-            r.checkpoint or "",
         )
     console.print(table)
+    for r in runs:
+        named = (("checkpoint", r.checkpoint), ("dataset", r.dataset))
+        paths = [f"{what} {_short_path(path)}" for what, path in named if path]
+        if paths:
+            console.print(f"{r.label} seed {r.seed}: " + ", ".join(paths), highlight=False)
+
+
+def _short_path(path: str) -> str:
+    """A path as the user would type it here: relative to the working directory when inside it, else from ~."""
+    p = Path(path)
+    for base, prefix in ((Path.cwd(), ""), (Path.home(), "~/")):
+        if p.is_absolute() and p.is_relative_to(base) and p != base:
+            return prefix + str(p.relative_to(base))
+    return path

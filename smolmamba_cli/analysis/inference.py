@@ -233,13 +233,18 @@ def mcnemar_p(b: int, c: int) -> float:
 
 def holm(pvalues: list[float]) -> list[float]:
     """Holm's step-down adjustment (controls the family-wise error), in the input order."""
-    p = np.asarray(pvalues, dtype=float)
-    m = len(p)
-    order = np.argsort(p, kind="stable")
-    adjusted = np.minimum(1.0, np.maximum.accumulate((m - np.arange(m)) * p[order]))
-    out = np.empty(m)
-    out[order] = adjusted
-    return out.tolist()
+    return holm_array(np.asarray(pvalues, dtype=float)).tolist()
+
+
+def holm_array(p: np.ndarray) -> np.ndarray:
+    """Holm's adjustment of each family along the last axis (the sequential simulations adjust many at once)."""
+    m = p.shape[-1]
+    order = np.argsort(p, axis=-1, kind="stable")
+    ranked = np.take_along_axis(p, order, axis=-1)
+    adjusted = np.minimum(1.0, np.maximum.accumulate((m - np.arange(m)) * ranked, axis=-1))
+    out = np.empty_like(adjusted)
+    np.put_along_axis(out, order, adjusted, axis=-1)
+    return out
 
 
 @dataclass(frozen=True)
@@ -248,26 +253,41 @@ class TrialPairs:
     init_mismatch: int  # pairs whose recorded init states differ
 
 
-def trial_pairs(records: Iterable, baseline: str, candidate: str) -> TrialPairs:
-    """Match the i-th seed of each model (ascending), suite, task, horizon and trial; crashed rows left out."""
+def matched_trials(records: Iterable, baseline: str, candidate: str) -> dict[tuple, tuple[bool, bool, bool]]:
+    """Match the i-th seed of each model (ascending), suite, task, horizon and trial; crashed rows left out.
+
+    {(seed index, suite, task, horizon, trial): (baseline succeeded, candidate succeeded, the recorded init
+    states differ)}, in the baseline's record order."""
     outcome: dict[str, dict[tuple, tuple[bool, int | None]]] = {baseline: {}, candidate: {}}
     for r in records:
         if r.model in outcome and r.error is None:
             outcome[r.model][(r.seed, r.suite, r.task_id, r.horizon, r.trial)] = (bool(r.success), r.init_state)
     rank = {m: {s: i for i, s in enumerate(sorted({k[0] for k in rows}))} for m, rows in outcome.items()}
     cand = {(rank[candidate][k[0]], *k[1:]): v for k, v in outcome[candidate].items()}
+    out = {}
+    for key, (base_ok, base_init) in outcome[baseline].items():
+        matched = (rank[baseline][key[0]], *key[1:])
+        other = cand.get(matched)
+        if other is not None:
+            cand_ok, cand_init = other
+            out[matched] = (
+                base_ok,
+                cand_ok,
+                base_init is not None and cand_init is not None and base_init != cand_init,
+            )
+    return out
+
+
+def trial_pairs(records: Iterable, baseline: str, candidate: str) -> TrialPairs:
+    """The discordant and matched pair counts per (suite, horizon) of matched_trials."""
     counts: dict[tuple[str, int], list[int]] = defaultdict(lambda: [0, 0, 0])
     mismatch = 0
-    for key, (base_ok, base_init) in outcome[baseline].items():
-        other = cand.get((rank[baseline][key[0]], *key[1:]))
-        if other is None:
-            continue
-        cand_ok, cand_init = other
-        cell = counts[(key[1], key[3])]
+    for (_, suite, _, horizon, _), (base_ok, cand_ok, differ) in matched_trials(records, baseline, candidate).items():
+        cell = counts[(suite, horizon)]
         cell[0] += base_ok and not cand_ok
         cell[1] += cand_ok and not base_ok
         cell[2] += 1
-        mismatch += base_init is not None and cand_init is not None and base_init != cand_init
+        mismatch += differ
     return TrialPairs({k: tuple(v) for k, v in sorted(counts.items())}, mismatch)
 
 

@@ -267,6 +267,71 @@ def _write_robustness(rob, fmt: str, out: Path | None) -> None:
     console.print(f"wrote {out}")
 
 
+SequentialOption = Annotated[
+    bool,
+    typer.Option(
+        "--sequential",
+        help="Instead: the anytime-valid sequential test of --candidate against --baseline, replaying the "
+        "rollouts in trial order (round k: trial k of every task and seed of both models); per horizon "
+        "(and suite with --by-suite) the decision, its round, the rollouts used, the e-value and the "
+        "anytime p, Holm-adjusted.",
+    ),
+]
+AlphaOption = Annotated[
+    float | None, typer.Option("--alpha", help="With --sequential: the family-wise error rate (default 0.05).")
+]
+TestOption = Annotated[
+    str | None,
+    typer.Option(
+        "--test",
+        help="With --sequential: 'paired' (default: an e-process on the discordant pairs) or 'step' (STEP, "
+        "unpaired; needs the sequentialized-barnard-tests package).",
+    ),
+]
+
+
+def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, out: Path | None) -> None:
+    """`smva stats --sequential`: the replay (analysis.sequential) as a table or JSON."""
+    import json
+
+    from ..analysis.selection import select_records
+    from ..analysis.sequential import check, replay
+    from ..errors import UserError
+    from ..evaluation.suites import parse_suites
+    from ..fileio import atomic_text
+    from ..report.sequential import sequential_json, sequential_tables
+    from ..report.terminal import print_table
+
+    check(alpha, test)
+    if fmt not in ("table", "json"):
+        raise UserError(f"--sequential writes table or json, not {fmt}")
+    suites = None if options.suites is None else parse_suites(options.suites, usable_only=False)
+    records, _ = select_records(db, csv_list(options.models), suites, csv_list(options.horizons, int), options.protocol)
+    rep = replay(
+        records,
+        options.baseline,
+        options.candidate,
+        alpha=alpha,
+        test=test,
+        by_suite=options.by_suite,
+        seed=options.seed,
+    )
+    note_provenance(db)
+    if fmt == "json":
+        text = json.dumps(sequential_json(rep), indent=2) + "\n"
+        if out is None:
+            console.file.write(text)
+            return
+        with atomic_text(out) as f:
+            f.write(text)
+        console.print(f"wrote {out}")
+        return
+    if out is not None:
+        raise UserError("--sequential writes its tables to the terminal; --format json writes a file")
+    for table in sequential_tables(rep):
+        print_table(console, table)
+
+
 def _few(items: list[str], shown: int = 3) -> str:
     return ", ".join(items[:shown]) + (f" and {len(items) - shown} more" if len(items) > shown else "")
 
@@ -299,6 +364,9 @@ def stats_cmd(
     ),
     out: OutFileOption = None,
     robustness: RobustnessOption = False,
+    sequential: SequentialOption = False,
+    alpha: AlphaOption = None,
+    test: TestOption = None,
 ):
     """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
     from ..errors import UserError
@@ -310,6 +378,11 @@ def stats_cmd(
         if fmt not in ("table", "json"):
             raise UserError(f"--json contradicts --format {fmt}")
         fmt = "json"
+    if sequential:
+        _sequential(db, options, 0.05 if alpha is None else alpha, test or "paired", fmt, out)
+        return
+    if alpha is not None or test is not None:
+        raise UserError(f"{'--alpha' if alpha is not None else '--test'} goes with --sequential")
     if robustness:
         rob = _robustness(
             db,

@@ -1,0 +1,393 @@
+"""Anytime-valid tests of candidate vs baseline on matched trial pairs, looked at after every round.
+
+Round k holds trial k of every task and seed of both models (trials matched as McNemar matches them,
+inference.matched_trials). Looking after each round and stopping once a difference shows keeps the
+error at alpha, which fixed-sample p-values do not.
+
+"paired" (the default): on the discordant pairs, b where only the baseline succeeded and c where only
+the candidate did, H0 says the candidate wins a discordant pair with probability 1/2. The e-value is
+the likelihood ratio of a Beta(PRIOR, PRIOR) mixture over that probability against 1/2,
+
+    E = B(PRIOR + c, PRIOR + b) / B(PRIOR, PRIOR) * 2^(b + c),
+
+a nonnegative martingale under H0, so by Ville's inequality P(E ever reaches 1/alpha) <= alpha. The
+anytime p is 1 / its running maximum (capped at 1). The prior is symmetric, so the test is two-sided:
+a rejection decides for whoever has more discordant wins.
+
+"step": STEP (Snyder et al., RSS 2025), through the sequentialized-barnard-tests package: an unpaired
+test of the two success rates (it ignores which trials were matched). It gives a decision, no p.
+
+Several cells (horizons, or suites x horizons) are one family. The paired test applies Holm to the
+anytime p-values after every round; STEP, which has no p, splits alpha over the cells (Bonferroni).
+Both keep the family-wise error at alpha however often one looks. A decided cell is frozen, as a
+sweep stops it: its later trials, if any were run, are not used. So `sequential` over the rollouts a
+sequential sweep has stored so far gives the cells the sweep must stop, and over a finished fixed
+sweep, the round a sequential one would have stopped at.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.special import betaln
+
+from ..errors import ParamError, UserError
+from .inference import holm_array, matched_trials
+
+TESTS = ("paired", "step")
+PRIOR = 10.0  # Beta(10, 10): sd 0.11 around 1/2, the moderate effects a sequential test is for (README)
+UNDECIDED = "undecided"
+STEP_PACKAGE = "sequentialized-barnard-tests"
+
+
+def check(alpha: float, test: str) -> None:
+    if not 0 < alpha < 1:
+        raise ParamError("alpha", f"must be between 0 and 1 (exclusive), got {alpha}")
+    if test not in TESTS:
+        raise ParamError("test", f"must be one of {', '.join(TESTS)} (got {test!r})")
+
+
+def log_e_value(b: np.ndarray, c: np.ndarray, prior: float = PRIOR) -> np.ndarray:
+    """log of the mixture likelihood ratio after b baseline and c candidate discordant wins (elementwise)."""
+    b, c = np.asarray(b, dtype=float), np.asarray(c, dtype=float)
+    return betaln(prior + c, prior + b) - betaln(prior, prior) + (b + c) * math.log(2)
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """What the paired test decides, per family (leading axes) and cell (last axis)."""
+
+    round: np.ndarray  # 0-based round of the decision, -1 undecided
+    sign: np.ndarray  # +1 candidate, -1 baseline, 0 undecided
+    log_e: np.ndarray  # (..., cells, rounds) the e-value's log after each round, frozen once decided
+    p: np.ndarray  # (..., cells, rounds) the anytime p after each round, frozen once decided
+    p_holm: np.ndarray  # (..., cells) Holm-adjusted anytime p after the last round
+
+
+def paired_decisions(b: np.ndarray, c: np.ndarray, alpha: float, prior: float = PRIOR) -> Decisions:
+    """The paired test on cumulative discordant counts b, c of shape (..., cells, rounds).
+
+    After each round the anytime p of every cell not yet decided is updated, Holm adjusts the family's,
+    and a cell whose adjusted p is <= alpha is decided, for the side with more wins, and frozen. Every
+    operation is over arrays, so the simulations run this code on many families at once."""
+    log_e = log_e_value(b, c, prior)
+    shape, rounds = log_e.shape[:-1], log_e.shape[-1]
+    decided = np.full(shape, -1)
+    sign = np.zeros(shape, dtype=int)
+    best = np.zeros(shape)  # running max of log E; E_0 = 1
+    frozen_e, frozen_p = np.empty(log_e.shape), np.empty(log_e.shape)
+    for r in range(rounds):
+        live = decided < 0
+        best = np.where(live, np.maximum(best, log_e[..., r]), best)
+        frozen_e[..., r] = np.where(live, log_e[..., r], frozen_e[..., r - 1] if r else 0.0)
+        frozen_p[..., r] = np.minimum(1.0, np.exp(-best))
+        now = live & (holm_array(frozen_p[..., r]) <= alpha)
+        decided = np.where(now, r, decided)
+        sign = np.where(now, np.sign(c[..., r] - b[..., r]).astype(int), sign)
+    return Decisions(decided, sign, frozen_e, frozen_p, holm_array(frozen_p[..., -1]))
+
+
+# --- the replay of stored rollouts ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CellPairs:
+    """The matched trial pairs of one cell in the order a sweep runs them: round, then suite, task, seed."""
+
+    base: np.ndarray  # (P,) bool: the baseline succeeded
+    cand: np.ndarray  # (P,) bool
+    round: np.ndarray  # (P,) 0-based round (index into Replay.trials)
+
+
+def cell_pairs(
+    records: Iterable, baseline: str, candidate: str, by_suite: bool = False
+) -> tuple[list[int], dict[tuple, CellPairs]]:
+    """The rounds (the trial indices, ascending) and each cell's pairs; a cell is (suite or None, horizon)."""
+    matched = matched_trials(records, baseline, candidate)
+    trials = sorted({key[4] for key in matched})
+    index = {t: i for i, t in enumerate(trials)}
+    grouped: dict[tuple, list] = defaultdict(list)
+    for (seed, suite, task, horizon, trial), (base_ok, cand_ok, _) in matched.items():
+        grouped[(suite if by_suite else None, horizon)].append((index[trial], suite, task, seed, base_ok, cand_ok))
+    cells = {}
+    for key in sorted(grouped, key=lambda k: (k[0] or "", k[1])):
+        rows = sorted(grouped[key])
+        cells[key] = CellPairs(
+            np.array([r[4] for r in rows], dtype=bool),
+            np.array([r[5] for r in rows], dtype=bool),
+            np.array([r[0] for r in rows], dtype=int),
+        )
+    return trials, cells
+
+
+@dataclass(frozen=True)
+class RoundValue:
+    round: int  # 1-based
+    b: int  # cumulative discordant pairs the baseline won
+    c: int
+    e_value: float
+    p_anytime: float
+
+
+@dataclass(frozen=True)
+class CellResult:
+    decision: str  # "candidate", "baseline" or "undecided"
+    round: int | None  # 1-based round of the decision
+    rounds: int  # rounds in the data
+    rollouts_used: int  # both models' rollouts up to the decision (all of them when undecided)
+    rollouts_total: int
+    e_value: float | None  # at the decision (or the last round); None for STEP
+    p_anytime: float | None
+    p_holm: float | None
+    path: list[RoundValue] = field(default_factory=list)  # after each round; empty for STEP
+
+
+@dataclass(frozen=True)
+class Replay:
+    test: str
+    alpha: float
+    baseline: str
+    candidate: str
+    trials: list[int]  # the trial index of each round
+    cells: dict[tuple, CellResult]  # (suite or None, horizon) -> result
+    by_suite: bool
+    notes: list[str]
+
+    def decided(self) -> dict[tuple, str]:
+        """The cells a sequential sweep stops: {cell: "candidate" or "baseline"}."""
+        return {k: r.decision for k, r in self.cells.items() if r.decision != UNDECIDED}
+
+
+def replay(
+    records: Iterable,
+    baseline: str,
+    candidate: str,
+    *,
+    alpha: float = 0.05,
+    test: str = "paired",
+    by_suite: bool = False,
+    seed: int = 0,
+) -> Replay:
+    """The sequential test over stored rollouts, round by round (module docstring). `seed` drives STEP's
+    randomised decisions, so a replay repeats exactly. A sweep in rounds calls it after each round on
+    the rollouts stored so far and stops the cells of `Replay.decided()`."""
+    check(alpha, test)
+    records = list(records)
+    present = {r.model for r in records}
+    if baseline == candidate or not {baseline, candidate} <= present:
+        raise UserError(
+            f"a sequential test needs two models, baseline {baseline} and candidate {candidate} "
+            f"(selected: {', '.join(sorted(present)) or 'none'})"
+        )
+    trials, cells = cell_pairs(records, baseline, candidate, by_suite)
+    if not cells:
+        raise UserError(f"no trial of {baseline} matches one of {candidate} (seed index, suite, task, horizon, trial)")
+    rounds = len(trials)
+    per_round = {k: np.bincount(p.round, minlength=rounds) for k, p in cells.items()}
+    if test == "paired":
+        results, notes = _paired(cells, per_round, rounds, alpha), []
+    else:
+        results, notes = _step(cells, per_round, rounds, alpha, seed)
+    return Replay(test, alpha, baseline, candidate, trials, results, by_suite, notes)
+
+
+def _used(pairs_per_round: np.ndarray, decided: int) -> int:
+    return 2 * int(pairs_per_round[: decided + 1].sum() if decided >= 0 else pairs_per_round.sum())
+
+
+def _paired(cells: dict, per_round: dict, rounds: int, alpha: float) -> dict[tuple, CellResult]:
+    keys = list(cells)
+    counts = np.zeros((2, len(keys), rounds), dtype=int)
+    for i, k in enumerate(keys):
+        p = cells[k]
+        counts[0, i] = np.bincount(p.round, weights=p.base & ~p.cand, minlength=rounds)
+        counts[1, i] = np.bincount(p.round, weights=p.cand & ~p.base, minlength=rounds)
+    b, c = counts.cumsum(axis=2)
+    d = paired_decisions(b, c, alpha)
+    out = {}
+    for i, k in enumerate(keys):
+        r = int(d.round[i])
+        at = r if r >= 0 else rounds - 1
+        upto = at + 1
+        path = [
+            RoundValue(j + 1, int(b[i, j]), int(c[i, j]), float(np.exp(d.log_e[i, j])), float(d.p[i, j]))
+            for j in range(upto)
+        ]
+        out[k] = CellResult(
+            {1: "candidate", -1: "baseline"}.get(int(d.sign[i]), UNDECIDED),
+            r + 1 if r >= 0 else None,
+            rounds,
+            _used(per_round[k], r),
+            _used(per_round[k], -1),
+            float(np.exp(d.log_e[i, at])),
+            float(d.p[i, at]),
+            float(d.p_holm[i]),
+            path,
+        )
+    return out
+
+
+# --- STEP -----------------------------------------------------------------------------------------
+
+
+def _step_module():
+    try:
+        import sequentialized_barnard_tests as sbt
+    except ImportError:
+        raise UserError(
+            f"test 'step' needs the {STEP_PACKAGE} package (pip install 'smolmamba-cli[step]'; licensed "
+            "CC BY-NC 4.0, non-commercial use only)"
+        ) from None
+    return sbt
+
+
+def step_policy(sbt, pairs: int, policy_alpha: float) -> int:
+    """The smallest stored STEP policy's n_max >= pairs at this alpha. A longer policy stays valid on
+    fewer pairs (stopping early can only spend less of alpha); a missing one the package would
+    synthesise in a subprocess that writes to stdout and takes minutes to hours, so it is asked for."""
+    root = Path(sbt.__file__).parent / "policies"
+    stored = []
+    for d in root.glob(f"n_max_*_alpha_{policy_alpha}_shape_parameter_0.0_pnorm_False"):
+        if (d / "policy_compressed.pkl").is_file():
+            stored.append(int(d.name.split("_")[2]))
+    fits = [n for n in stored if n >= pairs]
+    if not fits:
+        script = root.parent / "scripts" / "synthesize_general_step_policy.py"
+        raise UserError(
+            f"STEP has no stored policy for {pairs} pairs at alpha {policy_alpha:g} (the cell's alpha halved "
+            f"for two sides; {STEP_PACKAGE} ships 200 and 500 pairs at 0.05): synthesise it once with "
+            f"python {script} --n_max {pairs} --alpha {policy_alpha!r} (minutes; hours past 500 pairs)"
+        )
+    return min(fits)
+
+
+def _step(cells: dict, per_round: dict, rounds: int, alpha: float, seed: int) -> tuple[dict, list[str]]:
+    sbt = _step_module()
+    cell_alpha = alpha / len(cells)
+    out = {}
+    for k, p in cells.items():
+        # "ranking": two-sided at cell_alpha, each side's policy at cell_alpha / 2.
+        n_max = step_policy(sbt, len(p.base), cell_alpha / 2)
+        test = sbt.MirroredStepTest(
+            sbt.Hypothesis.P0LessThanP1, n_max, cell_alpha, random_seed=seed, inference_mode="ranking"
+        )
+        r, decision = -1, UNDECIDED
+        for base_ok, cand_ok, round_ in zip(p.base, p.cand, p.round):
+            result = test.step(int(base_ok), int(cand_ok))
+            if result.decision != sbt.Decision.FailToDecide:
+                r = int(round_)
+                decision = "candidate" if result.decision == sbt.Decision.AcceptAlternative else "baseline"
+                break
+        out[k] = CellResult(
+            decision,
+            r + 1 if r >= 0 else None,
+            rounds,
+            _used(per_round[k], r),
+            _used(per_round[k], -1),
+            None,
+            None,
+            None,
+        )
+    notes = [f"STEP tests each of the {len(cells)} cell(s) at alpha {cell_alpha:g} (Bonferroni: it gives no p)."]
+    return out, notes
+
+
+# --- planning by simulation -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Simulated:
+    """A sequential design's operating characteristics from simulated sweeps, one cell."""
+
+    sweeps: int
+    power: float  # share decided for the candidate
+    wrong: float  # share decided for the baseline
+    rollouts_expected: float  # mean rollouts of both models until the decision (the budget when undecided)
+    rollouts_budget: int
+    mcnemar_power: float  # fixed-sample McNemar at alpha on the whole budget, the same sweeps
+    # The fewest rounds whose fixed-sample McNemar reaches the sequential power, and its rollouts (None:
+    # not within the budget).
+    equal_power_rounds: int | None
+    equal_power_rollouts: int | None
+
+
+def simulate_outcomes(
+    base_rate: float,
+    effect: float,
+    task_sd: float,
+    base_sd: float,
+    tasks: int,
+    seeds: int,
+    rounds: int,
+    sweeps: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cumulative discordant counts b, c (sweeps, rounds) of simulated sweeps. Rates are in points: each
+    task's baseline rate varies over tasks with sd `base_sd`, its candidate - baseline difference with sd
+    `task_sd` (normal, clipped into [0, 100]); the two models' trials of a pair are independent given the
+    task, as power.py takes them (shared init states can only help)."""
+    p_base = np.clip((base_rate + rng.normal(0, base_sd, size=(sweeps, tasks))) / 100, 0, 1)
+    p_cand = np.clip(p_base + (effect + rng.normal(0, task_sd, size=(sweeps, tasks))) / 100, 0, 1)
+    pairs = tasks * seeds
+    wb = np.repeat(p_base * (1 - p_cand), seeds, axis=1)  # (sweeps, pairs): P(only the baseline succeeds)
+    wc = np.repeat(p_cand * (1 - p_base), seeds, axis=1)
+    u = rng.random((sweeps, rounds, pairs))
+    b = (u < wb[:, None, :]).sum(axis=2)
+    c = ((u >= wb[:, None, :]) & (u < (wb + wc)[:, None, :])).sum(axis=2)
+    return b.cumsum(axis=1), c.cumsum(axis=1)
+
+
+def mcnemar_rejects(b: np.ndarray, c: np.ndarray, alpha: float) -> np.ndarray:
+    """Elementwise: does McNemar's exact two-sided test reject at alpha (inference.mcnemar_p, vectorised)?"""
+    from scipy.stats import binom
+
+    n = b + c
+    p = np.minimum(1.0, 2 * binom.cdf(np.minimum(b, c), n, 0.5))
+    return (n > 0) & (p <= alpha)
+
+
+def simulate(
+    base_rate: float,
+    effect: float,
+    *,
+    task_sd: float,
+    base_sd: float = 0.0,
+    tasks: int,
+    seeds: int,
+    rounds: int,
+    alpha: float = 0.05,
+    sweeps: int = 2000,
+    seed: int = 0,
+) -> Simulated:
+    """The paired test's power and expected rollouts at this effect (points) and budget (`rounds` trials
+    per task and seed), beside fixed-sample McNemar on the same simulated sweeps."""
+    check(alpha, "paired")
+    if min(tasks, seeds, rounds, sweeps) < 1:
+        raise UserError("tasks, seeds, trials and sweeps must be >= 1")
+    if not 0 <= base_rate <= 100:
+        raise ParamError("rates", f"must be percentages, got {base_rate}")
+    rng = np.random.default_rng(seed)
+    b, c = simulate_outcomes(base_rate, effect, task_sd, base_sd, tasks, seeds, rounds, sweeps, rng)
+    d = paired_decisions(b[:, None, :], c[:, None, :], alpha)
+    r, sign = d.round[:, 0], d.sign[:, 0]
+    per_round = 2 * tasks * seeds
+    power = float((sign > 0).mean())
+    fixed = mcnemar_rejects(b, c, alpha) & (c > b)  # (sweeps, rounds): reject for the candidate after k rounds
+    by_rounds = fixed.mean(axis=0)
+    reach = np.flatnonzero(by_rounds >= power)
+    k = int(reach[0]) + 1 if len(reach) else None
+    return Simulated(
+        sweeps,
+        power,
+        float((sign < 0).mean()),
+        float(np.where(r >= 0, r + 1, rounds).mean() * per_round),
+        rounds * per_round,
+        float(by_rounds[-1]),
+        k,
+        None if k is None else k * per_round,
+    )

@@ -1,0 +1,142 @@
+"""The sequential analysis (analysis.sequential) as tables (report.tables) and JSON."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ..analysis.sequential import PRIOR, Replay, Simulated
+from .tables import Column, Count, Horizon, Mean, PValue, Table, Text
+
+TEST_NAMES = {
+    "paired": f"paired e-process on the discordant pairs (Beta({PRIOR:g}, {PRIOR:g}) mixture), Holm over the cells",
+    "step": "STEP (Snyder et al. 2025, unpaired), Bonferroni over the cells",
+}
+
+
+def _cell_label(key: tuple) -> list:
+    suite, horizon = key
+    return ([Text(suite)] if suite is not None else []) + [Horizon(horizon)]
+
+
+def _e(value: float | None) -> Text | None:
+    return None if value is None else Text(f"{value:.3g}")
+
+
+def sequential_tables(rep: Replay) -> list[Table]:
+    """The decision per cell; for the paired test also the anytime p after each round."""
+    label_columns = ([Column(Text("Suite"), numeric=False)] if rep.by_suite else []) + [
+        Column(Text("N"), numeric=False)
+    ]
+    rows = [
+        [
+            *_cell_label(k),
+            Text(r.decision),
+            Text("—" if r.round is None else f"{r.round} of {r.rounds}"),
+            Text(f"{r.rollouts_used} / {r.rollouts_total}"),
+            _e(r.e_value),
+            None if r.p_anytime is None else PValue(r.p_anytime),
+            None if r.p_holm is None else PValue(r.p_holm),
+        ]
+        for k, r in rep.cells.items()
+    ]
+    notes = [
+        f"{rep.candidate} vs {rep.baseline} at alpha {rep.alpha:g}, looked at after every round (round k: the "
+        f"k-th trial of every task and seed of both models): {TEST_NAMES[rep.test]}.",
+        "A decided cell stops there, as a sequential sweep stops it; rollouts count both models'.",
+        *rep.notes,
+    ]
+    decisions = Table(
+        name="sequential",
+        title="Anytime-valid sequential test",
+        columns=label_columns
+        + [
+            Column(Text("decision"), numeric=False),
+            Column(Text("round")),
+            Column(Text("rollouts used")),
+            Column(Text("e-value")),
+            Column(Text("p anytime")),
+            Column(Text("p Holm")),
+        ],
+        sections=[rows],
+        notes=notes,
+    )
+    if rep.test != "paired":
+        return [decisions]
+    rounds = len(rep.trials)
+    path_rows = [
+        [*_cell_label(k), *(PValue(v.p_anytime) for v in r.path), *([None] * (rounds - len(r.path)))]
+        for k, r in rep.cells.items()
+    ]
+    path = Table(
+        name="sequential_path",
+        title="Anytime p after each round",
+        columns=label_columns + [Column(Count(j + 1)) for j in range(rounds)],
+        sections=[path_rows],
+        notes=["1 / the running maximum of the e-value; — after the round a cell was decided."],
+    )
+    return [decisions, path]
+
+
+def sequential_json(rep: Replay) -> dict:
+    """`smva stats --sequential --json`: sequential{N: ...}, or sequential_by_suite{suite: {N: ...}}."""
+    methods = {"test": TEST_NAMES[rep.test], "alpha": rep.alpha, "rounds": rep.trials, "notes": rep.notes}
+    out: dict = {"baseline": rep.baseline, "candidate": rep.candidate, "test": rep.test, "alpha": rep.alpha}
+    cells = {k: dataclasses.asdict(r) for k, r in rep.cells.items()}
+    if rep.by_suite:
+        nested: dict = {}
+        for (suite, horizon), cell in cells.items():
+            nested.setdefault(suite, {})[str(horizon)] = cell
+        out["sequential_by_suite"] = nested
+    else:
+        out["sequential"] = {str(h): cell for (_, h), cell in cells.items()}
+    out["methods"] = methods
+    return out
+
+
+def simulated_table(sim: Simulated, contrast: str, design: tuple[int, int, int], alpha: float) -> Table:
+    """`smva power --sequential`: the paired sequential test beside fixed-sample McNemar, one budget."""
+    tasks, seeds, trials = design
+    rows = [
+        [
+            Text("sequential (paired)"),
+            Mean(100 * sim.power),
+            Mean(sim.rollouts_expected),
+            Count(sim.rollouts_budget),
+        ],
+        [Text("fixed McNemar, whole budget"), Mean(100 * sim.mcnemar_power), Count(sim.rollouts_budget), None],
+        [
+            Text("fixed McNemar, equal power"),
+            None if sim.equal_power_rounds is None else Mean(100 * sim.power),
+            None if sim.equal_power_rollouts is None else Count(sim.equal_power_rollouts),
+            None,
+        ],
+    ]
+    saved_share = None if sim.equal_power_rollouts is None else 1 - sim.rollouts_expected / sim.equal_power_rollouts
+    saved = (
+        "no fixed design within the budget reaches the sequential power"
+        if sim.equal_power_rollouts is None
+        else f"fixed McNemar reaches that power with {sim.equal_power_rounds} trials per task and seed, "
+        f"{sim.equal_power_rollouts} rollouts: the sequential test expects {abs(saved_share):.0%} "
+        f"{'fewer' if saved_share >= 0 else 'more'}"
+    )
+    return Table(
+        name="sequential_power",
+        title=f"Sequential design for {contrast}: {tasks} tasks x {seeds} seeds x up to {trials} trials",
+        columns=[
+            Column(Text("design"), numeric=False),
+            Column(Text("power (%)")),
+            Column(Text("rollouts")),
+            Column(Text("budget")),
+        ],
+        sections=[rows],
+        notes=[
+            f"{sim.sweeps} simulated sweeps at alpha {alpha:g}, looked at after every round; rollouts of both "
+            "models, expected until the decision (the budget when undecided).",
+            f"Power: decided for the candidate; for the baseline in {100 * sim.wrong:.1f}%.",
+            saved[0].upper() + saved[1:] + ".",
+        ],
+    )
+
+
+def simulated_json(sim: Simulated) -> dict:
+    return dataclasses.asdict(sim)

@@ -43,7 +43,10 @@ def bench(mixer: str, args) -> dict:
     from lerobot.utils.random_utils import set_seed
 
     from smolmamba_cli import experts
-    from smolmamba_cli.training.train import PRESET_OVERRIDES, make_accelerator, to_policy_batch, update
+    from smolmamba_cli.data.batch import to_policy_batch
+    from smolmamba_cli.training.options import PRESET_OVERRIDES
+    from smolmamba_cli.training.setup import make_accelerator
+    from smolmamba_cli.training.train import update
 
     accelerator = make_accelerator()
     device = str(accelerator.device)

@@ -11,7 +11,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from .training.train import TrainOptions, last_checkpoint, train
+from .training.options import TrainOptions, last_checkpoint
+from .training.train import train
 
 MIXERS = {"B0-tiny": "attention", "M1-tiny": "mamba"}
 LOG_FILE = "quickstart.log"  # in the output dir: what the libraries write (encoder, simulator, warnings)

@@ -264,7 +264,6 @@ def tiny_train_options(tmp_path: Path, root: Path, **overrides):
         dataset=str(root),
         output=tmp_path / "out",
         db=str(tmp_path / "r.db"),
-        progress=False,
     )
     return TrainOptions(**{**base, **overrides})
 

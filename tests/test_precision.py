@@ -1,21 +1,33 @@
 """`--precision lerobot` is lerobot-train's training step for SmolVLA, bit for bit (CPU, tiny backbone),
 with a random backbone (all fp32) and with pretrained VLM weights (lerobot then builds a bf16 expert);
-fp32 and bf16-mixed store fp32 trainable weights, bf16-mixed runs under autocast."""
+fp32 and bf16-mixed store fp32 trainable weights, bf16-mixed runs under autocast.
 
-import dataclasses
+smva's side is the trainer's own code: `options.plan`, `setup.setup` (policy, optimizer, scheduler, data
+loader, gradient clip), `update`. lerobot's side is built the way lerobot-train builds it, from
+`SmolVLAConfig()`'s defaults with only the tiny architecture's fields named here, so a default that
+drifts in smva shows. The steps take batches from the trainer's loader with their normalized actions
+scaled up, so that gradient clipping engages on every step."""
+
 import shutil
 
 import pytest
 import torch
 from accelerate.state import AcceleratorState
+from conftest import tiny_train_options
 
 from smolmamba_cli import experts
+from smolmamba_cli.data.batch import to_policy_batch
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.experts.tiny_backbone import build_tiny_backbone
-from smolmamba_cli.training import precision
-from smolmamba_cli.training.train import make_accelerator, to_policy_batch, update
+from smolmamba_cli.training import options, precision
+from smolmamba_cli.training.setup import make_accelerator, setup
+from smolmamba_cli.training.train import update
 
-B = 2
+STEPS = 3  # optimizer steps compared
+TOTAL_STEPS = 100  # the scheduler's horizon
+ACTION_SCALE = 30.0  # normalized actions x30: the pre-clip gradient norm passes lerobot's clip of 10
+TINY = {"resize_imgs_with_padding": (64, 64), "tokenizer_max_length": 32}  # the tiny preset's architecture
+TINY_LR = {"optimizer_lr": 1e-3, "scheduler_decay_lr": 2.5e-5}  # the tiny preset's schedule
 
 
 @pytest.fixture(autouse=True)
@@ -38,29 +50,10 @@ def pretrained_backbone(tmp_path_factory):
     return d
 
 
-def _config(vlm=None):
-    overrides = {"device": "cpu"}
-    if vlm is not None:
-        overrides.update(vlm_model_name=str(vlm), load_vlm_weights=True)
-    return experts.make_config("attention", "tiny", **overrides)
-
-
-def _batch(config):
-    g = torch.Generator().manual_seed(3)
-    raw = {
-        "observation.images.image": torch.rand(B, 3, 256, 256, generator=g),
-        "observation.images.image2": torch.rand(B, 3, 256, 256, generator=g),
-        "observation.state": torch.randn(B, 8, generator=g),
-        "action": torch.randn(B, 50, 7, generator=g),
-        "action_is_pad": torch.zeros(B, 50, dtype=torch.bool),
-        "task": ["put the bowl on the plate"] * B,
-    }
-    stats = {
-        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-        "action": {"mean": torch.zeros(7), "std": torch.ones(7)},
-    }
-    pre, _ = experts.make_processors(config, stats)
-    return to_policy_batch(raw, pre)
+def _load_backbone_weights(monkeypatch):
+    """The tiny preset, but with the backbone's weights loaded from `vlm` (the paper preset's way)."""
+    tiny = {**options.PRESET_OVERRIDES["tiny"], "load_vlm_weights": True}
+    monkeypatch.setitem(options.PRESET_OVERRIDES, "tiny", tiny)
 
 
 def _record_grads(policy) -> dict:
@@ -71,31 +64,53 @@ def _record_grads(policy) -> dict:
     return grads
 
 
-def _smva_step(config, batch, mode):
-    """One step the way smva's trainer sets it up (train._setup) and takes it (train.update)."""
-    torch.manual_seed(0)
-    policy = precision.apply(experts.make_policy(config, "cpu"), mode)
-    policy.train()
+def _smva_steps(tmp_path, tiny_root, mode="lerobot", vlm=None):
+    """STEPS steps the way `smva train` sets them up and takes them; returns what the reference needs."""
+    p = options.plan(tiny_train_options(tmp_path, tiny_root, steps=TOTAL_STEPS, precision=mode, vlm=vlm))
     acc = make_accelerator(mode)
-    opt = config.get_optimizer_preset().build([q for q in policy.parameters() if q.requires_grad])
-    sched = config.get_scheduler_preset().build(opt, 100)
-    policy, opt, sched = acc.prepare(policy, opt, sched)
-    grads = _record_grads(policy)
+    s = setup(p, acc)
+    loader = iter(s.loader)
+    batches = []
+    for _ in range(STEPS):
+        batch = to_policy_batch(next(loader), s.pre)
+        batch["action"] = batch["action"] * ACTION_SCALE
+        batches.append(batch)
+    grads = _record_grads(s.policy)
     torch.manual_seed(1)  # flow-matching noise and time
-    loss, _ = update(policy, dict(batch), opt, sched, acc, config.get_optimizer_preset().grad_clip_norm)
-    return policy, float(loss), grads, acc
+    losses, norms = [], []
+    for batch in batches:
+        loss, norm = update(s.policy, dict(batch), s.optimizer, s.scheduler, acc, s.grad_clip)
+        losses.append(float(loss))
+        norms.append(float(norm))
+    return s.policy, batches, losses, norms, grads, acc
 
 
-def _lerobot_step(config, batch):
-    """One step of lerobot-train: its Accelerator choice, optimizer/scheduler presets and `update_policy`."""
+def _reference_config(tiny_root, **fields):
+    """lerobot-train's SmolVLA config: SmolVLAConfig() defaults, the given fields, and the features
+    lerobot's make_policy reads from the dataset."""
+    from lerobot.configs.types import FeatureType
+    from lerobot.datasets import LeRobotDatasetMetadata
+    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    features = dataset_to_policy_features(LeRobotDatasetMetadata("local/tiny", root=tiny_root).features)
+    return SmolVLAConfig(
+        device="cpu",
+        input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
+        output_features={k: f for k, f in features.items() if f.type is FeatureType.ACTION},
+        **fields,
+    )
+
+
+def _lerobot_steps(cfg, batches):
+    """lerobot-train's steps: its Accelerator choice, optimizer/scheduler presets and `update_policy`."""
     from accelerate import Accelerator
     from accelerate.utils import DistributedDataParallelKwargs
-    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
     from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
     from lerobot.scripts.lerobot_train import update_policy
     from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
+    from lerobot.utils.random_utils import set_seed
 
-    cfg = SmolVLAConfig(**{f.name: getattr(config, f.name) for f in dataclasses.fields(SmolVLAConfig) if f.init})
     # lerobot_train.train: mixed precision from the config's `dtype`, else `use_amp` (SmolVLA: neither).
     assert not hasattr(cfg, "dtype") and not cfg.use_amp
     acc = Accelerator(
@@ -104,53 +119,59 @@ def _lerobot_step(config, batch):
         cpu=True,
         kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)],
     )
-    torch.manual_seed(0)
+    set_seed(0)  # lerobot_train.train seeds before make_policy, as smva's setup does with the run's seed
     with experts.factory.quiet():
         policy = SmolVLAPolicy(cfg).to(cfg.device)
     opt = cfg.get_optimizer_preset().build(policy.get_optim_params())
-    sched = cfg.get_scheduler_preset().build(opt, 100)
+    sched = cfg.get_scheduler_preset().build(opt, TOTAL_STEPS)
     policy, opt, sched = acc.prepare(policy, opt, sched)
     grads = _record_grads(policy)
-    metrics = MetricsTracker(
-        B,
-        10,
-        1,
-        {
-            "loss": AverageMeter("loss", ":.3f"),
-            "grad_norm": AverageMeter("g", ":.3f"),
-            "lr": AverageMeter("lr", ":.1e"),
-            "update_s": AverageMeter("s", ":.3f"),
-        },
-    )
+    meters = {k: AverageMeter(k, ":.3f") for k in ("loss", "grad_norm", "lr", "update_s")}
+    metrics = MetricsTracker(len(batches[0]["action"]), 10, 1, meters)
     torch.manual_seed(1)
-    metrics, _ = update_policy(
-        metrics, policy, dict(batch), opt, cfg.get_optimizer_preset().grad_clip_norm, acc, lr_scheduler=sched
-    )
-    return policy, metrics.loss.val, grads
+    losses, norms = [], []
+    for batch in batches:
+        metrics, _ = update_policy(
+            metrics, policy, dict(batch), opt, cfg.get_optimizer_preset().grad_clip_norm, acc, lr_scheduler=sched
+        )
+        losses.append(metrics.loss.val)
+        norms.append(metrics.grad_norm.val)
+    return policy, losses, norms, grads
 
 
-def _assert_same_step(config):
-    batch = _batch(config)
-    ours, our_loss, our_grads, _ = _smva_step(config, batch, "lerobot")
+def _assert_same_steps(tmp_path, tiny_root, reference_fields, vlm=None):
+    ours, batches, our_losses, our_norms, our_grads, _ = _smva_steps(tmp_path, tiny_root, vlm=vlm)
     AcceleratorState._reset_state(reset_partial_state=True)
-    theirs, their_loss, their_grads = _lerobot_step(config, batch)
-    assert our_loss == their_loss
+    cfg = _reference_config(tiny_root, **reference_fields)
+    theirs, their_losses, their_norms, their_grads = _lerobot_steps(cfg, batches)
+    clip = cfg.get_optimizer_preset().grad_clip_norm
+    assert min(their_norms) > clip, (their_norms, clip)  # the pre-clip norm: clipping engaged on every step
+    assert our_losses == their_losses and our_norms == their_norms
     assert our_grads.keys() == their_grads.keys() and our_grads
-    for name, g in our_grads.items():
+    for name, g in our_grads.items():  # the last step's gradients
         assert torch.equal(g, their_grads[name]), name
     theirs_after = theirs.state_dict()
-    for name, t in ours.state_dict().items():  # weights after AdamW
+    for name, t in ours.state_dict().items():  # weights after STEPS AdamW updates
         assert t.dtype == theirs_after[name].dtype and torch.equal(t, theirs_after[name]), name
     return ours
 
 
-def test_lerobot_precision_is_lerobot_train_step_random_backbone():
-    policy = _assert_same_step(_config())
+def test_lerobot_precision_is_lerobot_train_defaults_random_backbone(tmp_path, tiny_root, monkeypatch):
+    # Without the tiny preset's schedule, smva's optimizer and scheduler are its defaults (the paper
+    # preset's): they must be SmolVLAConfig's.
+    monkeypatch.setitem(options.PRESET_OVERRIDES, "tiny", {})
+    fields = {"vlm_model_name": str(build_tiny_backbone()), "load_vlm_weights": False, **TINY}
+    policy = _assert_same_steps(tmp_path, tiny_root, fields)
     assert precision.param_dtypes(policy)["trainable"].keys() == {"float32"}
 
 
-def test_lerobot_precision_is_lerobot_train_step_pretrained_backbone(pretrained_backbone):
-    policy = _assert_same_step(_config(pretrained_backbone))
+def test_lerobot_precision_is_lerobot_train_tiny_preset_pretrained_backbone(
+    tmp_path, tiny_root, pretrained_backbone, monkeypatch
+):
+    # The tiny preset's schedule, with the backbone's weights loaded (lerobot then builds a bf16 expert).
+    _load_backbone_weights(monkeypatch)
+    fields = {"vlm_model_name": str(pretrained_backbone), "load_vlm_weights": True, **TINY, **TINY_LR}
+    policy = _assert_same_steps(tmp_path, tiny_root, fields, vlm=pretrained_backbone)
     dtypes = precision.param_dtypes(policy)
     # lerobot's expert in bf16 (from the VLM's loaded text config), the projections in fp32
     assert set(dtypes["trainable"]) == {"bfloat16", "float32"}
@@ -159,13 +180,13 @@ def test_lerobot_precision_is_lerobot_train_step_pretrained_backbone(pretrained_
 
 
 @pytest.mark.parametrize("mode", ["fp32", "bf16-mixed"])
-def test_fp32_master_weights(pretrained_backbone, mode):
-    config = _config(pretrained_backbone)
-    policy, loss, grads, acc = _smva_step(config, _batch(config), mode)
+def test_fp32_master_weights(tmp_path, tiny_root, pretrained_backbone, monkeypatch, mode):
+    _load_backbone_weights(monkeypatch)
+    policy, _, losses, _, grads, acc = _smva_steps(tmp_path, tiny_root, mode, vlm=pretrained_backbone)
     assert precision.param_dtypes(policy)["trainable"].keys() == {"float32"}
     assert all(g.dtype == torch.float32 for g in grads.values())
     assert acc.mixed_precision == ("bf16" if mode == "bf16-mixed" else "no")
-    assert torch.isfinite(torch.tensor(loss))
+    assert all(torch.isfinite(torch.tensor(losses)))
 
 
 def test_bf16_mixed_runs_under_autocast():
@@ -191,12 +212,14 @@ def test_eval_records_the_dtypes_it_runs_in(pretrained_backbone, tmp_path):
     computes in: a lerobot-precision B0 with a bf16 expert loads as bf16 + fp32, with every dtype kept."""
     from smolmamba_cli.evaluation.protocol import EVAL_PRECISION, policy_dtype
 
-    config = _config(pretrained_backbone)
+    config = experts.make_config(
+        "attention", "tiny", device="cpu", vlm_model_name=str(pretrained_backbone), load_vlm_weights=True
+    )
     policy = experts.make_policy(config, "cpu")
     pre, post = experts.make_processors(config, {})
     ckpt = experts.save_pretrained(tmp_path / "ckpt", policy, pre, post, {"label": "B0", "seed": 0})
     loaded, *_ = experts.load_pretrained(ckpt, "cpu")
     dtypes = {str(p.dtype).removeprefix("torch.") for p in loaded.parameters()}
-    assert dtypes == {"bfloat16", "float32"} and policy_dtype(ckpt) == "bfloat16+float32"
+    assert dtypes == {"bfloat16", "float32"} and policy_dtype(ckpt) == "expert bf16, rest bf16+fp32"
     assert precision.param_dtypes(loaded) == precision.param_dtypes(policy)
     assert EVAL_PRECISION == "saved-dtypes"

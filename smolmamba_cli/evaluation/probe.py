@@ -46,8 +46,8 @@ def predict_chunks(
     import torch
     from torch.utils.data import default_collate
 
+    from ..data.batch import to_policy_batch
     from ..data.datasets import ACTION
-    from ..training.train import to_policy_batch
 
     cfg = policy.config
     noise = torch.randn(

@@ -55,8 +55,12 @@ class TrainingLog:
         return records[-1] if records else None
 
     def append(self, record: dict) -> None:
+        self.extend([record])
+
+    def extend(self, records: list[dict]) -> None:
+        """Append records in one write (the trainer writes its buffered steps together)."""
         with open(self.path, "a", encoding="utf-8") as f:
-            f.write(json.dumps(record) + "\n")
+            f.write("".join(json.dumps(r) + "\n" for r in records))
 
 
 def plot_loss_curves(

@@ -12,7 +12,7 @@ import pytest
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.evaluation import doctor, sim_check, sim_gate, stack
-from smolmamba_cli.evaluation.protocol import PACKAGES
+from smolmamba_cli.evaluation.protocol import PACKAGES, device_label
 from smolmamba_cli.evaluation.settle import Pose
 
 SMVA = str(Path(sys.executable).with_name("smva"))
@@ -326,7 +326,7 @@ def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, pert
     (rollout,) = store.records()
     fields = store.protocol_fields()[rollout.protocol_id]
     verdict = fields["sim_check"]
-    assert fields["device"] == "cpu, scan cpp" and set(fields["versions"]) == set(PACKAGES)
+    assert fields["device"] == device_label("cpu") and set(fields["versions"]) == set(PACKAGES)
     assert verdict.startswith("drift allowed: libero_spatial 5 (init 0: akita_black_bowl_1_main 48.0 mm")
 
     monkeypatch.setattr(sys, "argv", [*argv, "--allow-sim-drift", "--noise-seed", "1"])  # another protocol

@@ -294,7 +294,8 @@ def test_the_device_is_recorded_as_the_protocol_names_it():
 
     from smolmamba_cli.evaluation.protocol import device_label, eval_device
 
-    assert device_label("cpu") == "cpu, scan cpp" and eval_device("cpu") == "cpu"  # test_cpu_fused.py
+    capability = torch.backends.cpu.get_cpu_capability().lower()  # test_protocol_fields.py, test_cpu_fused.py
+    assert device_label("cpu") == f"cpu ({capability}), scan cpp" and eval_device("cpu") == "cpu"
     assert eval_device(None) == ("cuda" if torch.cuda.is_available() else "cpu")
     if torch.cuda.is_available():
         assert device_label("cuda").startswith(f"cuda ({torch.cuda.get_device_name(0)}), scan ")

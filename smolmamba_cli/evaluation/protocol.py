@@ -7,6 +7,7 @@ saved tensors, so a sweep can refuse to mix protocols in one run before it store
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 from .libero_env import SETTLE_STEPS
 from .noise import NOISE_SCHEME
@@ -44,11 +45,45 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
+# Saved tensors of the action expert (lerobot's SmolVLMWithExpertModel.lm_expert), B0's and M1's alike.
+EXPERT_TENSORS = ".vlm_with_expert.lm_expert."
+_SHORT = {"bfloat16": "bf16", "float16": "fp16", "float32": "fp32", "float64": "fp64"}
+
+
 def policy_dtype(checkpoint_dir) -> str:
-    """The floating dtypes of a checkpoint's saved tensors, e.g. 'float32' or 'bfloat16+float32'."""
+    """The dtype of the action expert's saved weights and the dtypes of the rest, e.g. 'expert bf16, rest
+    bf16+fp32' (the column holds 32 characters).
+
+    The expert's dtype is the one holding most of its elements: M1's Mamba blocks keep A_log and D in
+    float32 whatever the expert's dtype (as mamba_ssm does), so B0 and M1 trained alike read the same."""
+    import math
+
+    from safetensors import safe_open
+
     from ..experts import saved_dtypes
 
-    return "+".join(sorted(set(saved_dtypes(checkpoint_dir).values()))) or "none"
+    dtypes = saved_dtypes(checkpoint_dir)
+    sizes: dict[str, int] = {}
+    with safe_open(str(Path(checkpoint_dir) / "model.safetensors"), framework="pt") as f:
+        for name, dtype in dtypes.items():
+            if EXPERT_TENSORS in name:
+                sizes[dtype] = sizes.get(dtype, 0) + math.prod(f.get_slice(name).get_shape())
+    expert = max(sizes, key=sizes.get) if sizes else None
+    rest = sorted({d for name, d in dtypes.items() if EXPERT_TENSORS not in name})
+
+    def short(names):
+        return "+".join(_SHORT.get(d, d) for d in names) or "none"
+
+    return f"expert {short([expert] if expert else [])}, rest {short(rest)}"
+
+
+def precision_label(checkpoint_dir) -> str:
+    """How the policy computes at evaluation and how it was trained (smva_run.json's precision, see
+    training.precision), e.g. 'saved-dtypes, trained lerobot': under lerobot and fp32 precision the
+    saved dtypes can read alike when the frozen VLM is in bf16."""
+    from ..experts import read_run_info
+
+    return f"{EVAL_PRECISION}, trained {read_run_info(checkpoint_dir).get('precision') or 'unknown'}"
 
 
 def eval_device(device: str | None) -> str:
@@ -60,16 +95,25 @@ def eval_device(device: str | None) -> str:
 
 def device_label(device: str) -> str:
     """The device as a protocol records it, with the selective scan a Mamba expert's forwards run there:
-    'cpu, scan cpp', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3), scan triton'.
+    the CPU's capability, 'cpu (avx2), scan cpp', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3), scan
+    triton'.
 
-    Kernels differ by device type, GPU model and scan implementation, and with them the actions' rounding.
+    Kernels differ by device type, CPU capability (`ATEN_CPU_CAPABILITY=default` vs `avx2` changes the
+    bits of exp and of linear layers), GPU model and scan implementation, and with them the actions'
+    rounding. Protocols stored before the capability was recorded ('cpu, scan cpp') keep their fields
+    and fingerprints, and differ from a new one by `device`.
     The scan is named for every policy, so that B0 and M1 evaluated together share one protocol."""
     import torch
 
     from ..policies.smolmamba.selective_scan import inference_path
 
     dev = torch.device(device)
-    name = f"{dev.type} ({torch.cuda.get_device_name(dev)})" if dev.type == "cuda" else dev.type
+    if dev.type == "cuda":
+        name = f"cuda ({torch.cuda.get_device_name(dev)})"
+    elif dev.type == "cpu":  # the instruction set PyTorch picks its kernels for (ATEN_CPU_CAPABILITY)
+        name = f"cpu ({torch.backends.cpu.get_cpu_capability().lower()})"
+    else:
+        name = dev.type
     return f"{name}, scan {inference_path(dev)}"
 
 
@@ -90,7 +134,7 @@ def sweep_protocol(
         "settle_steps": SETTLE_STEPS,
         "camera_size": f"{height}x{width}",
         "policy_dtype": policy_dtype(checkpoint.path),
-        "precision": EVAL_PRECISION,
+        "precision": precision_label(checkpoint.path),
         "device": device_label(device),
         "noise_scheme": NOISE_SCHEME,
         "noise_seed": noise_seed,
@@ -100,11 +144,13 @@ def sweep_protocol(
 
 __all__ = [
     "EVAL_PRECISION",
+    "EXPERT_TENSORS",
     "NOT_CHECKED",
     "PACKAGES",
     "device_label",
     "eval_device",
     "package_versions",
     "policy_dtype",
+    "precision_label",
     "sweep_protocol",
 ]

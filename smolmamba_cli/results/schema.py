@@ -85,7 +85,7 @@ class Protocol(Base):
     camera_size: Mapped[str | None] = mapped_column(String(32))  # "HxW"
     policy_dtype: Mapped[str | None] = mapped_column(String(32))
     precision: Mapped[str | None] = mapped_column(String(32))
-    device: Mapped[str | None] = mapped_column(String(128))  # "cpu, scan cpp", "cuda (GPU model), scan triton"
+    device: Mapped[str | None] = mapped_column(String(128))  # "cpu (avx2), scan cpp", "cuda (GPU model), scan triton"
     noise_scheme: Mapped[str | None] = mapped_column(String(64))
     noise_seed: Mapped[int | None] = mapped_column(BigInteger)
     sim_check: Mapped[str | None] = mapped_column(Text)  # the simulator check's verdict

@@ -80,6 +80,7 @@ class Session:
     counts: dict
     config: object
     revision: str | None
+    accelerator: object
 
 
 def setup(p: Plan, accelerator) -> Session:
@@ -162,15 +163,17 @@ def setup(p: Plan, accelerator) -> Session:
         experts.param_counts(accelerator.unwrap_model(policy)),
         config,
         data.revision,
+        accelerator,
     )
 
 
-def save(p: Plan, step: int, s: Session, accelerator) -> Path:
+def save(p: Plan, step: int, s: Session) -> Path:
     """lerobot's layout: pretrained_model (experts.save_pretrained) + training_state, then `last` -> it."""
     from lerobot.common.train_utils import get_step_checkpoint_dir, save_training_state, update_last_checkpoint
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR
 
     ckpt = get_step_checkpoint_dir(p.output, p.opts.steps, step)
+    accelerator = s.accelerator
     world = accelerator.num_processes
     accelerator.wait_for_everyone()
     if accelerator.is_main_process:
@@ -208,10 +211,10 @@ def config_record(config, p: Plan, world: int) -> dict:
     }
 
 
-def run_row(p: Plan, s: Session, world: int) -> tuple[dict, dict]:
+def run_row(p: Plan, s: Session) -> tuple[dict, dict]:
     """The run row's fields, and the config tracking receives (the row's config, run info, parameter
     counts, versions)."""
-    record, found = config_record(s.config, p, world), versions()
+    record, found = config_record(s.config, p, s.accelerator.num_processes), versions()
     row = {
         "label": p.label,
         "seed": p.opts.seed,

@@ -29,7 +29,7 @@ from ..data.batch import to_policy_batch
 from ..errors import UserError, param
 from .options import Plan, TrainOptions, plan
 from .recorder import Recorder, Silent
-from .setup import make_accelerator, run_row, save, setup
+from .setup import Session, make_accelerator, run_row, save, setup
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +86,7 @@ def train(
             p.output.mkdir(parents=True, exist_ok=True)
         s = setup(p, accelerator)
         if main:
-            row, tracking_config = run_row(p, s, accelerator.num_processes)
+            row, tracking_config = run_row(p, s)
             recorder = Recorder.open(
                 store,
                 output=p.output,
@@ -99,7 +99,7 @@ def train(
                 on_start(s.run_info, s.step)
         else:
             recorder, on_step = Silent(), None
-        return _loop(p, s, accelerator, recorder, on_step)
+        return _loop(p, s, recorder, on_step)
     finally:
         if store is not None:
             store.close()
@@ -107,11 +107,11 @@ def train(
         torch.set_num_threads(threads)
 
 
-def _loop(p: Plan, s, accelerator, recorder, on_step) -> TrainResult:
+def _loop(p: Plan, s: Session, recorder, on_step) -> TrainResult:
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR
     from lerobot.utils.utils import cycle
 
-    steps, batch_size, world = p.opts.steps, p.opts.batch_size, accelerator.num_processes
+    accelerator, steps, batch_size = s.accelerator, p.opts.steps, p.opts.batch_size
     step = s.step
     checkpoint = p.resume_from / PRETRAINED_MODEL_DIR if p.resume_from is not None else None
     loss = recorder.last["loss"] if recorder.last else None
@@ -125,7 +125,7 @@ def _loop(p: Plan, s, accelerator, recorder, on_step) -> TrainResult:
                 batch = to_policy_batch(next(batches), s.pre)
                 t1 = time.perf_counter()
                 loss_t, grad_norm = update(s.policy, batch, s.optimizer, s.scheduler, accelerator, s.grad_clip)
-                if world > 1:
+                if accelerator.num_processes > 1:
                     loss_t = accelerator.reduce(loss_t, reduction="mean")
                 loss, step, t2 = loss_t.item(), step + 1, time.perf_counter()  # item() syncs: the step is done
                 record = {
@@ -145,7 +145,7 @@ def _loop(p: Plan, s, accelerator, recorder, on_step) -> TrainResult:
                     raise UserError(f"loss is {loss} at step {step}: training diverged")
                 stop_now = _agree(stop.requested, accelerator)
                 if step % p.save_every == 0 or step == steps or stop_now:
-                    checkpoint = save(p, step, s, accelerator)
+                    checkpoint = save(p, step, s)
                     recorder.saved(step, checkpoint)
                 if stop_now:
                     status = "interrupted"

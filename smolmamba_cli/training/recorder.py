@@ -20,10 +20,10 @@ FLUSH_EVERY_S = 1.0
 class Recorder:
     """The main process's records of one run (`open` creates or updates its row)."""
 
-    def __init__(self, store, run_id: int, log: TrainingLog, tracking: Tracking, last: dict | None):
+    def __init__(self, store, run_id: int, log: TrainingLog, tracking: Tracking, last: dict | None, saved_step: int):
         self.store, self.run_id, self.log, self.tracking = store, run_id, log, tracking
         self.last = last  # the newest log record a resumed run keeps (None for a new run)
-        self.saved_step = last["step"] if last else 0
+        self.saved_step = saved_step  # the step of the newest checkpoint
         self._pending: list[dict] = []
         self._flushed_at = time.monotonic()
 
@@ -45,9 +45,7 @@ class Recorder:
             start_step=start_step,
             config=tracking_config,
         )
-        recorder = cls(store, run_id, log, tracking, last)
-        recorder.saved_step = start_step
-        return recorder
+        return cls(store, run_id, log, tracking, last, start_step)
 
     def step(self, record: dict) -> None:
         """One optimizer step's record: step, loss, lr, grad_norm, samples_per_s, data_s, update_s, elapsed_s."""

@@ -367,3 +367,47 @@ def plan(
         bootstrap,
         effect,
     )
+
+
+def sequential_design(
+    plan: Plan,
+    baseline_rates: tuple[float, float],
+    *,
+    alpha: float = 0.05,
+    sweeps: int = 2000,
+    seed: int = 0,
+):
+    """`smva power --sequential`: the paired sequential test (analysis.sequential.simulate) at the plan's
+    effect (the pilot's estimate unless one was given), the plan's first design as the budget (its trials
+    are the rounds), and the difference's spread over tasks of the plan; `baseline_rates` is the
+    baseline's rate and its sd over tasks (points, see baseline_spread)."""
+    from .sequential import simulate
+
+    c = plan.components
+    tasks, seeds, trials = plan.design
+    return simulate(
+        baseline_rates[0],
+        c.estimate if plan.effect is None else plan.effect,
+        task_sd=math.sqrt(c.between_tasks),
+        base_sd=baseline_rates[1],
+        tasks=tasks,
+        seeds=seeds,
+        rounds=trials,
+        alpha=alpha,
+        sweeps=sweeps,
+        seed=seed,
+    )
+
+
+def baseline_spread(rates: list, baseline: str, horizon: int | None = None) -> tuple[float, float]:
+    """The mean over tasks of the baseline's rate (each task over its seeds) at `horizon` (default: the
+    pilot's largest, as `plan` takes it) and its sd over tasks, in points."""
+    h = max(r.horizon for r in rates) if horizon is None else horizon
+    by_task: dict = {}
+    for r in rates:
+        if r.model == baseline and r.horizon == h:
+            by_task.setdefault(r.task, []).append(r.rate)
+    if not by_task:
+        raise UserError(f"{baseline} has no rollouts at N={h}")
+    means = np.array([np.mean(v) for v in by_task.values()])
+    return float(means.mean()), float(means.std(ddof=1)) if len(means) > 1 else 0.0

@@ -259,9 +259,10 @@ def step_policy(sbt, pairs: int, policy_alpha: float) -> int:
     if not fits:
         script = root.parent / "scripts" / "synthesize_general_step_policy.py"
         raise UserError(
-            f"STEP has no stored policy for {pairs} pairs at alpha {policy_alpha:g} (the cell's alpha halved "
-            f"for two sides; {STEP_PACKAGE} ships 200 and 500 pairs at 0.05): synthesise it once with "
-            f"python {script} --n_max {pairs} --alpha {policy_alpha!r} (minutes; hours past 500 pairs)"
+            f"STEP has no stored policy for {pairs} pairs at alpha {policy_alpha:g} (alpha split over the "
+            f"cells, halved for two sides; {STEP_PACKAGE} ships 200 and 500 pairs at 0.05): synthesise it "
+            f"once with python {script} --n_max {pairs} --alpha {policy_alpha!r} (a minute of CPU at 200 "
+            "pairs, growing as about n_max^2.3)"
         )
     return min(fits)
 

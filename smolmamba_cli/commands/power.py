@@ -65,6 +65,14 @@ def power_cmd(
         "--bootstrap",
         help="'tasks+seeds': generalise over retraining too (the seed terms count); 'tasks': for these trained seeds.",
     ),
+    sequential: bool = typer.Option(
+        False,
+        "--sequential",
+        help="Also the anytime-valid paired test (smva stats --sequential) at --effect (default: the pilot's) "
+        "with the first design as the budget, by simulated sweeps: its power and expected rollouts to a "
+        "decision, beside fixed-sample McNemar at 1 - --ci.",
+    ),
+    sweeps: int = typer.Option(2000, "--sweeps", help="With --sequential: simulated sweeps."),
 ):
     """Trials per task, seeds and tasks needed for a CI half-width, or the power to detect an effect."""
     import json
@@ -72,7 +80,7 @@ def power_cmd(
     from ..analysis.power import plan
     from ..errors import UserError
     from ..report.formats import plan_json
-    from ..report.tables import plan_tables
+    from ..report.power import plan_tables
     from ..report.terminal import print_table
 
     pair = csv_list(interaction, int)
@@ -99,8 +107,23 @@ def power_cmd(
         level=ci,
         bootstrap=bootstrap,
     )
+    simulated = None
+    if sequential:
+        from ..analysis.power import baseline_spread, sequential_design
+
+        if pair is not None:
+            raise UserError("--sequential plans the difference at one horizon, not --interaction")
+        spread = (given[0], 0.0) if given is not None else baseline_spread(pilot, baseline, horizon)
+        simulated = sequential_design(result, spread, alpha=1 - ci, sweeps=sweeps)
     if json_out:
-        console.out(json.dumps(plan_json(result), indent=2), highlight=False)
+        from ..report.sequential import simulated_json
+
+        extra = {} if simulated is None else {"sequential": simulated_json(simulated)}
+        console.out(json.dumps(plan_json(result) | extra, indent=2), highlight=False)
         return
     for table in plan_tables(result):
         print_table(console, table)
+    if simulated is not None:
+        from ..report.sequential import simulated_table
+
+        print_table(console, simulated_table(simulated, result.contrast, result.design, 1 - ci))

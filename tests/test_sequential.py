@@ -1,0 +1,278 @@
+"""analysis.sequential: the paired e-process checked against its definition, its error rates under
+peeking after every round checked by simulating many sweeps, the replay of stored rollouts (what a
+sequential sweep stops on), STEP through its package, and the CLI (smva stats/power --sequential)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from conftest import make_records, smva
+from scipy import integrate
+from scipy.stats import beta as beta_dist
+
+from smolmamba_cli.analysis.inference import holm
+from smolmamba_cli.analysis.sequential import (
+    PRIOR,
+    log_e_value,
+    mcnemar_rejects,
+    paired_decisions,
+    replay,
+    simulate,
+    simulate_outcomes,
+)
+from smolmamba_cli.errors import UserError
+
+ALPHA = 0.05
+SWEEPS = 10_000  # per scenario: the issue asks for at least 10,000 simulated sweeps
+
+
+@pytest.mark.parametrize("b,c", [(0, 0), (3, 9), (40, 25), (193, 283)])
+def test_e_value_is_the_mixture_likelihood_ratio(b, c):
+    """E = integral of theta^c (1 - theta)^b over Beta(PRIOR, PRIOR), divided by 2^-(b + c)."""
+
+    def integrand(t):
+        return math.exp(c * math.log(t) + b * math.log1p(-t) + (b + c) * math.log(2)) * beta_dist.pdf(t, PRIOR, PRIOR)
+
+    expected, _ = integrate.quad(integrand, 0, 1, points=[c / max(b + c, 1)], limit=200)
+    assert math.exp(log_e_value(b, c)) == pytest.approx(expected, rel=1e-6)
+
+
+def _null_counts(rng, base_rate, base_sd, *, cells=1, sweeps=SWEEPS, tasks=40, seeds=3, rounds=10):
+    """(sweeps, cells, rounds) cumulative discordant counts of sweeps where both models share every
+    task's rate: the tasks differ (base_sd), the models do not."""
+    b, c = zip(
+        *(simulate_outcomes(base_rate, 0.0, 0.0, base_sd, tasks, seeds, rounds, sweeps, rng) for _ in range(cells))
+    )
+    return np.stack(b, axis=1), np.stack(c, axis=1)
+
+
+@pytest.mark.parametrize("base_rate,base_sd", [(50, 0), (15, 5), (85, 10), (60, 30)])
+def test_type_one_error_with_a_look_after_every_round(base_rate, base_sd):
+    rng = np.random.default_rng(base_rate)
+    b, c = _null_counts(rng, base_rate, base_sd)
+    d = paired_decisions(b, c, ALPHA)
+    error = float((d.round[:, 0] >= 0).mean())
+    assert error <= ALPHA
+    # The same looks with fixed-sample McNemar after every round: the optional stopping the test guards
+    # against, and which these simulations are sized to see.
+    naive = float(mcnemar_rejects(b[:, 0], c[:, 0], ALPHA).any(axis=1).mean())
+    assert naive > ALPHA
+
+
+def test_holm_holds_the_family_wise_error():
+    """Six cells (horizons, or suites x horizons) with no difference, then with a real one in the first:
+    a decision in any cell without a difference counts against the family. Each cell tested alone at
+    alpha, the family errs more often than alpha: the correction is needed."""
+    rng = np.random.default_rng(7)
+    cells = 6
+    b, c = _null_counts(rng, 55, 20, cells=cells)
+    d = paired_decisions(b, c, ALPHA)
+    assert float((d.round >= 0).any(axis=1).mean()) <= ALPHA
+    alone = paired_decisions(b.reshape(-1, 1, b.shape[-1]), c.reshape(-1, 1, c.shape[-1]), ALPHA)
+    assert float((alone.round.reshape(-1, cells) >= 0).any(axis=1).mean()) > ALPHA
+
+    b[:, 0], c[:, 0] = simulate_outcomes(50, 15, 5, 20, 40, 3, 10, SWEEPS, rng)
+    d = paired_decisions(b, c, ALPHA)
+    assert float((d.round[:, 1:] >= 0).any(axis=1).mean()) <= ALPHA
+    assert float((d.sign[:, 0] > 0).mean()) > 0.9  # the real difference is found
+    # Holm's adjusted p of the last round is the step-down adjustment of the frozen anytime p-values.
+    assert d.p_holm[0].tolist() == pytest.approx(holm(d.p[0, :, -1].tolist()))
+
+
+def test_a_decided_cell_is_frozen_and_decisions_only_accumulate():
+    """After its decision a cell's p and e-value stay, whatever later rounds hold, as a stopped sweep has them."""
+    b = np.array([[[0, 0, 0, 0, 30]], [[0, 1, 2, 40, 80]]])  # (families, cells, rounds)
+    c = np.array([[[0, 0, 0, 0, 30]], [[30, 60, 90, 90, 90]]])
+    d = paired_decisions(b, c, ALPHA)
+    assert d.round[:, 0].tolist() == [-1, 0] and d.sign[:, 0].tolist() == [0, 1]
+    assert np.all(d.p[1, 0] == d.p[1, 0, 0]) and np.all(d.log_e[1, 0] == d.log_e[1, 0, 0])
+    assert d.p[0, 0, -1] == 1.0  # b = c: the mixture is below 1, never evidence
+
+
+# --- the replay of stored rollouts ---------------------------------------------------------------
+
+
+def _grid(success, trials=10, horizons=(50,), suites=("libero_goal",), tasks=range(20), seeds=(0, 1)):
+    return make_records(
+        models=("B0", "M1"),
+        seeds=seeds,
+        suites=suites,
+        tasks=tuple(tasks),
+        horizons=horizons,
+        trials=tuple(range(trials)),
+        success=success,
+    )
+
+
+MODELS = {"B0": 0, "M1": 1}
+
+
+RATES = {"B0": 0.4, "M1": 0.8}
+
+
+def _coin(model, seed, suite, task, horizon, trial, rates=RATES):
+    """Reproducible outcomes: success with the model's rate at horizon 50, 0.6 for both at other horizons."""
+    rate = rates[model] if horizon == 50 else 0.6
+    return np.random.default_rng([MODELS[model], seed, len(suite), task, horizon, trial]).random() < rate
+
+
+def test_replay_decides_and_counts_rollouts():
+    records = _grid(_coin, horizons=(1, 50))
+    rep = replay(records, "B0", "M1")
+    n50, n1 = rep.cells[(None, 50)], rep.cells[(None, 1)]
+    assert n50.decision == "candidate" and n50.round is not None and n50.round < 10
+    assert n50.rollouts_total == 2 * 20 * 2 * 10 and n50.rollouts_used == 2 * 20 * 2 * n50.round
+    assert n50.p_holm <= ALPHA < n1.p_holm and n1.decision == "undecided" and n1.round is None
+    assert n1.rollouts_used == n1.rollouts_total and len(n1.path) == n1.rounds == 10
+    assert [v.round for v in n50.path] == list(range(1, n50.round + 1))
+    assert n50.p_anytime == n50.path[-1].p_anytime == pytest.approx(min(1, 1 / max(v.e_value for v in n50.path)))
+    swapped = replay(records, "M1", "B0").cells[(None, 50)]
+    assert (swapped.decision, swapped.round) == ("baseline", n50.round)
+
+
+def test_replay_of_the_rounds_a_sweep_ran_stops_where_the_full_replay_does():
+    """What a sequential sweep relies on: replaying the rollouts up to any round gives the decisions of
+    the full replay for the cells decided by then, and later rounds (run by a fixed sweep) change nothing."""
+    records = _grid(_coin, horizons=(1, 50), suites=("libero_goal", "libero_10"))
+    full = replay(records, "B0", "M1", by_suite=True)
+    decided = {k: r for k, r in full.cells.items() if r.round is not None}
+    assert decided
+    for k in range(1, 11):
+        partial = replay([r for r in records if r.trial < k], "B0", "M1", by_suite=True)
+        expected = {key: (r.decision, r.round) for key, r in decided.items() if r.round <= k}
+        assert {key: (partial.cells[key].decision, partial.cells[key].round) for key in partial.decided()} == expected
+    # A decided cell's later rounds, turned against the candidate, do not reopen it.
+    cell, first = next(iter(decided.items()))
+    flipped = [
+        dataclasses.replace(r, success=r.model == "B0")
+        if (r.suite, r.horizon) == cell and r.trial >= first.round
+        else r
+        for r in records
+    ]
+    again = replay(flipped, "B0", "M1", by_suite=True).cells[cell]
+    assert (again.decision, again.round, again.e_value) == (first.decision, first.round, first.e_value)
+
+
+def test_replay_needs_two_models_and_a_valid_alpha():
+    records = _grid(_coin, trials=2)
+    with pytest.raises(UserError, match="two models"):
+        replay([r for r in records if r.model == "B0"], "B0", "M1")
+    with pytest.raises(UserError, match="alpha must be between 0 and 1"):
+        replay(records, "B0", "M1", alpha=1.0)
+    with pytest.raises(UserError, match="test must be one of paired, step"):
+        replay(records, "B0", "M1", test="sprt")
+
+
+# --- STEP ------------------------------------------------------------------------------------------
+
+
+def test_step_decides_on_a_clear_difference_and_repeats():
+    pytest.importorskip("sequentialized_barnard_tests")
+    records = _grid(lambda m, *key: _coin(m, *key, rates={"B0": 0.2, "M1": 0.9}), trials=4)  # 160 pairs
+    rep = replay(records, "B0", "M1", test="step", alpha=0.1)  # two-sided: each side at 0.05, as shipped
+    cell = rep.cells[(None, 50)]
+    assert cell.decision == "candidate" and cell.round is not None
+    assert cell.rollouts_used == 2 * 40 * cell.round and cell.e_value is None and cell.p_anytime is None
+    assert replay(records, "B0", "M1", test="step", alpha=0.1) == rep
+    assert replay(records, "M1", "B0", test="step", alpha=0.1).cells[(None, 50)].decision == "baseline"
+    same = _grid(lambda m, *key: _coin("B0", *key), trials=4)
+    assert replay(same, "B0", "M1", test="step", alpha=0.1).cells[(None, 50)].decision == "undecided"
+
+
+def test_step_without_a_stored_policy_is_one_line():
+    pytest.importorskip("sequentialized_barnard_tests")
+    with pytest.raises(UserError, match="no stored policy for 160 pairs at alpha 0.0125") as err:
+        replay(_grid(_coin, trials=4, horizons=(1, 50)), "B0", "M1", test="step")
+    assert "\n" not in str(err.value) and "synthesize_general_step_policy.py --n_max 160" in str(err.value)
+
+
+def test_step_without_the_package_says_how_to_install_it(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_step(name, *args, **kwargs):
+        if name == "sequentialized_barnard_tests":
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_step)
+    with pytest.raises(UserError, match=r"needs the sequentialized-barnard-tests package \(pip install"):
+        replay(_grid(_coin, trials=2), "B0", "M1", test="step")
+
+
+# --- planning by simulation --------------------------------------------------------------------------
+
+
+def test_simulated_power_against_fixed_mcnemar():
+    no_effect = simulate(50, 0, task_sd=0, tasks=20, seeds=2, rounds=10, sweeps=4000)
+    assert no_effect.power + no_effect.wrong <= ALPHA and no_effect.mcnemar_power <= ALPHA
+    sim = simulate(50, 15, task_sd=5, base_sd=10, tasks=20, seeds=2, rounds=20, sweeps=2000)
+    assert 0.5 < sim.power <= sim.mcnemar_power and sim.rollouts_budget == 2 * 20 * 2 * 20
+    assert sim.rollouts_expected < 0.6 * sim.rollouts_budget  # a clear effect stops early
+    assert sim.equal_power_rounds <= 20 and sim.equal_power_rollouts == sim.equal_power_rounds * 80
+    assert simulate(50, 15, task_sd=5, base_sd=10, tasks=20, seeds=2, rounds=20, sweeps=2000) == sim
+
+
+# --- the commands ------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def seq_db(db_of):
+    return db_of(_grid(_coin, horizons=(1, 50)))
+
+
+def test_stats_sequential_json(seq_db):
+    out = smva("stats", "--db", seq_db, "--sequential", "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    cell = data["sequential"]["50"]
+    expected = "decision round rounds rollouts_used rollouts_total e_value p_anytime p_holm path".split()
+    assert list(cell) == expected and cell["decision"] == "candidate" and data["sequential"]["1"]["round"] is None
+    assert (data["test"], data["alpha"], data["baseline"], data["candidate"]) == ("paired", 0.05, "B0", "M1")
+    by_suite = json.loads(smva("stats", "--db", seq_db, "--sequential", "--by-suite", "--json").stdout)
+    assert list(by_suite["sequential_by_suite"]["libero_goal"]) == ["1", "50"]
+
+
+def test_stats_sequential_table(seq_db):
+    out = smva("stats", "--db", seq_db, "--sequential", "--alpha", "0.01")
+    assert out.returncode == 0, out.stderr
+    assert "Anytime-valid sequential test" in out.stdout and "Anytime p after each round" in out.stdout
+    assert "at alpha 0.01" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (("--alpha", "0"), "--alpha must be between 0 and 1"),
+        (("--alpha", "1.5"), "--alpha must be between 0 and 1"),
+        (("--test", "sprt"), "--test must be one of paired, step"),
+        (("--models", "B0"), "needs two models"),
+        (("--format", "csv"), "writes table or json"),
+    ],
+)
+def test_stats_sequential_bad_input_is_one_line(seq_db, args, message):
+    out = smva("stats", "--db", seq_db, "--sequential", *args)
+    assert out.returncode == 2 and out.stdout == ""
+    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_alpha_without_sequential_is_refused(seq_db):
+    out = smva("stats", "--db", seq_db, "--alpha", "0.1")
+    assert out.returncode == 2 and "--alpha goes with --sequential" in out.stderr
+
+
+def test_power_sequential(seq_db):
+    out = smva("power", "--db", seq_db, "--sequential", "--sweeps", "500", "--json")
+    assert out.returncode == 0, out.stderr
+    sim = json.loads(out.stdout)["sequential"]
+    assert sim["sweeps"] == 500 and sim["rollouts_budget"] == 2 * 20 * 2 * 10
+    assert 0 <= sim["power"] <= 1 and sim["rollouts_expected"] <= sim["rollouts_budget"]
+    table = smva("power", "--rates", "50,65", "--task-sd", "5", "--sequential", "--sweeps", "500")
+    assert table.returncode == 0 and "Sequential design" in table.stdout and "fixed McNemar" in table.stdout
+    bad = smva("power", "--db", seq_db, "--sequential", "--interaction", "1,50")
+    assert bad.returncode == 2 and "not --interaction" in bad.stderr

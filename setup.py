@@ -2,7 +2,7 @@
 
 `[tool.setuptools.packages.find]` finds only folders under smolmamba_cli/, and it cannot be combined
 with a list of extra packages; so the packages are found here and the Alembic scripts mapped in as
-smolmamba_cli.migrations (smolmamba_cli.results.store finds them there, or in a checkout's migrations/).
+smolmamba_cli.migrations (smolmamba_cli.results.connection finds them there, or in a checkout's migrations/).
 """
 
 from setuptools import find_namespace_packages, setup

@@ -1,4 +1,4 @@
-"""Alembic environment: smva always hands in an open connection (see smolmamba_cli.results.store)."""
+"""Alembic environment: smva always hands in an open connection (see smolmamba_cli.results.connection)."""
 
 from alembic import context
 
@@ -6,7 +6,7 @@ from smolmamba_cli.results.schema import metadata
 
 connection = context.config.attributes.get("connection")
 if connection is None:
-    raise RuntimeError("run migrations through `smva db upgrade` (smolmamba_cli.results.store.upgrade)")
+    raise RuntimeError("run migrations through `smva db upgrade` (smolmamba_cli.results.connection.upgrade)")
 
 context.configure(
     connection=connection,

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from smolmamba_cli.analysis.stats import summarize
-from smolmamba_cli.results.store import Store, head_revision
+from smolmamba_cli.results.connection import head_revision
+from smolmamba_cli.results.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "results.db.example"

@@ -5,7 +5,8 @@ from conftest import smva
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
-from smolmamba_cli.results.store import Store, current_revision, head_revision, make_engine, resolve_url, upgrade
+from smolmamba_cli.results.connection import current_revision, head_revision, make_engine, resolve_url, upgrade
+from smolmamba_cli.results.store import Store
 
 
 def _old_database(path, revision: str, run: str, rollout: str, rows: list[dict]) -> None:
@@ -81,7 +82,7 @@ def test_downgrade_to_first_and_back(tmp_path):
     upgrade(store.engine, "head")
     from alembic import command
 
-    from smolmamba_cli.results.store import _alembic_config
+    from smolmamba_cli.results.connection import _alembic_config
 
     with store.engine.begin() as c:
         command.downgrade(_alembic_config(c), "0001")

@@ -9,15 +9,8 @@ from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.results.store import (
-    Store,
-    StoreError,
-    all_or_nothing,
-    current_revision,
-    display_url,
-    head_revision,
-    resolve_url,
-)
+from smolmamba_cli.results.connection import current_revision, display_url, head_revision, resolve_url
+from smolmamba_cli.results.store import Store, StoreError, all_or_nothing
 
 
 @pytest.fixture

@@ -7,8 +7,9 @@ import pytest
 from conftest import make_records
 from sqlalchemy import text
 
+from smolmamba_cli.results.connection import current_revision, head_revision
 from smolmamba_cli.results.csvio import import_csv, write_csv
-from smolmamba_cli.results.store import Store, current_revision, head_revision
+from smolmamba_cli.results.store import Store
 
 
 @pytest.fixture
@@ -107,7 +108,7 @@ def test_postgres_protocols(pg):
 def test_postgres_upgrade_from_0003_with_data(postgres_url):
     from sqlalchemy import create_engine
 
-    from smolmamba_cli.results.store import upgrade
+    from smolmamba_cli.results.connection import upgrade
 
     base, _, _ = postgres_url.rpartition("/")
     admin = create_engine(f"{base}/postgres", isolation_level="AUTOCOMMIT")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from smolmamba_cli.results.store import head_revision
+from smolmamba_cli.results.connection import head_revision
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -93,7 +93,7 @@ def test_an_install_of_the_wheel_opens_a_database(wheel, tmp_path):
     r = run(
         sys.executable,
         "-c",
-        "import smolmamba_cli; from smolmamba_cli.results.store import migrations_dir; "
+        "import smolmamba_cli; from smolmamba_cli.results.connection import migrations_dir; "
         "print(smolmamba_cli.__file__); print(migrations_dir())",
     )
     assert r.returncode == 0, r.stderr

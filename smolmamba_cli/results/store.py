@@ -1,32 +1,25 @@
-"""The results database: one small layer that every command reads and writes through.
+"""The Store: runs, rollouts, protocols and probe curves in the results database, read and written as records.
 
-`--db` / `SMVA_DB` take a file path (SQLite, the default `results.db`) or any SQLAlchemy URL.
-Opening a database for writing creates it and upgrades it to the newest Alembic revision; opening it
-read-only never creates or changes a file. Every write is one transaction.
-
-Writes go through SQLAlchemy's ORM (results.schema). Reads are SQL text that runs unchanged on
-SQLAlchemy (any backend) and on the standard library's sqlite3: a reading command on an SQLite file
-(`smva stats`, ...) never imports SQLAlchemy, which would cost more than its whole job
-(benchmarks/bench_startup.py). So SQLAlchemy and the schema are imported where a write needs them.
+results.connection opens the database (`--db`); every command reads and writes through a Store.
+Every write is one transaction, through SQLAlchemy's ORM (results.schema). Reads are SQL text that runs
+unchanged on SQLAlchemy (any backend) and on the standard library's sqlite3, which a reading command on an
+SQLite file uses alone (see results.connection). So SQLAlchemy and the schema are imported where a write
+needs them.
 """
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import datetime as dt
-import functools
-import importlib.util
 import json
 import os
-import re
 import sqlite3
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
-from ..errors import UserError, param
+from ..errors import param
+from .connection import StoreError, connect, display_url, resolve_url, sqlite_path
 from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict
 from .records import (
     PROBE_COLUMNS,
@@ -45,16 +38,7 @@ if TYPE_CHECKING:
     from sqlalchemy import Engine
     from sqlalchemy.orm import Session
 
-DEFAULT_DB = "results.db"
-# The Alembic scripts: the top-level migrations/ of a checkout, shipped as this package in a wheel.
-CHECKOUT_MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
-MIGRATIONS_PACKAGE = "smolmamba_cli.migrations"
-SQLITE_BUSY_TIMEOUT_MS = 60_000
-
-
-class StoreError(UserError):
-    """A database problem worth one clear line to the user."""
-
+T = TypeVar("T")
 
 # --- reading rows as records --------------------------------------------------------------------
 # Raw values differ by driver: SQLite hands back JSON as text, booleans as 0/1 and datetimes as naive
@@ -144,170 +128,6 @@ def _run_record(run) -> RunRecord:
     return RunRecord(*(getattr(run, c) for c in RUN_COLUMNS))
 
 
-def resolve_url(db: str | os.PathLike | None = None) -> str:
-    """A path becomes an absolute SQLite URL; anything with '://' is taken as an SQLAlchemy URL."""
-    db = str(db or os.environ.get("SMVA_DB") or DEFAULT_DB)
-    if "://" in db:
-        return db
-    return f"sqlite:///{Path(db).expanduser().resolve()}"
-
-
-def make_engine(url: str, *, wal: bool = True, **engine_args) -> Engine:
-    """An engine; for SQLite with the pragmas concurrent writers need.
-
-    `wal=False` leaves the journal mode alone, so reading a file (a shipped example, say) never
-    rewrites its header."""
-    from sqlalchemy import create_engine, event
-
-    if not url.startswith("sqlite"):
-        return create_engine(url, pool_pre_ping=True)
-    engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}, **engine_args)
-
-    @event.listens_for(engine, "connect")
-    def _sqlite_pragmas(dbapi_conn, _record):
-        dbapi_conn.isolation_level = None  # we issue BEGIN ourselves, below
-        cur = dbapi_conn.cursor()
-        if wal:
-            cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute("PRAGMA foreign_keys=ON")
-        cur.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
-        cur.close()
-
-    @event.listens_for(engine, "begin")
-    def _begin_immediate(conn):
-        # Take the write lock up front: a deferred transaction that upgrades from read to write
-        # fails at once with SQLITE_BUSY under concurrent writers instead of waiting its turn.
-        conn.exec_driver_sql("BEGIN IMMEDIATE")
-
-    return engine
-
-
-def migrations_dir() -> Path:
-    """Where the Alembic scripts are: inside the installed package, else the checkout's migrations/."""
-    spec = importlib.util.find_spec(MIGRATIONS_PACKAGE)
-    if spec is not None and spec.submodule_search_locations:
-        return Path(next(iter(spec.submodule_search_locations)))
-    return CHECKOUT_MIGRATIONS
-
-
-_REVISION_LINE = re.compile(r"^(revision|down_revision)\s*(?::[^=]*)?=\s*(.+?)\s*$", re.M)
-
-
-@functools.cache  # read once a process: a command may open its database more than once
-def known_revisions() -> dict[str, tuple[str, ...]]:
-    """Each revision of the scripts -> the revisions it follows, read from the files without Alembic.
-
-    Opening a database only compares its revision with the head: importing Alembic and building its
-    script directory would cost more than the query a reading command runs (see bench_startup.py)."""
-    versions = migrations_dir() / "versions"
-    if not versions.is_dir():
-        raise StoreError(f"Alembic migrations not found at {versions.parent}")
-    revisions = {}
-    for path in sorted(versions.glob("*.py")):
-        fields = {k: ast.literal_eval(v) for k, v in _REVISION_LINE.findall(path.read_text())}
-        if "revision" in fields:
-            down = fields.get("down_revision") or ()
-            revisions[fields["revision"]] = tuple(down) if isinstance(down, (tuple, list)) else (down,)
-    return revisions
-
-
-def head_revision() -> str:
-    """The newest revision: the one no other revision follows."""
-    revisions = known_revisions()
-    heads = set(revisions) - {down for downs in revisions.values() for down in downs}
-    if len(heads) != 1:
-        raise StoreError(f"the migrations in {migrations_dir()} have {len(heads)} heads, not one")
-    return heads.pop()
-
-
-def current_revision(engine: Engine) -> str | None:
-    """The database's Alembic revision (None for an empty database), read without Alembic."""
-    from sqlalchemy import inspect, text
-
-    with engine.connect() as conn:
-        if not inspect(conn).has_table("alembic_version"):
-            return None
-        return conn.execute(text("SELECT version_num FROM alembic_version")).scalar()
-
-
-def _alembic_config(connection=None):
-    from alembic.config import Config
-
-    cfg = Config()
-    cfg.set_main_option("script_location", str(migrations_dir()))
-    cfg.attributes["connection"] = connection
-    return cfg
-
-
-def _check_known(revision: str | None, where: str) -> None:
-    if revision is not None and revision not in known_revisions():
-        raise StoreError(
-            f"{where} was written by a newer smva (revision {revision}; this one knows up to "
-            f"{head_revision()}): upgrade smva to use it"
-        )
-
-
-def upgrade(engine: Engine, revision: str = "head") -> None:
-    from alembic import command
-
-    _check_known(current_revision(engine), _where(str(engine.url)))
-    # One transaction (BEGIN IMMEDIATE on SQLite), so processes opening a new file at once
-    # upgrade it one after the other and the later ones find nothing left to do.
-    with engine.begin() as conn:
-        command.upgrade(_alembic_config(conn), revision)
-
-
-def _sqlite_path(url: str) -> Path | None:
-    return Path(url.removeprefix("sqlite:///")) if url.startswith("sqlite:///") else None
-
-
-def display_url(url: str) -> str:
-    """The database as `--db` takes it: an SQLite file's path, any other URL without its password."""
-    path = _sqlite_path(url)
-    if path is not None:
-        return str(path)
-    from sqlalchemy import make_url
-
-    return make_url(url).render_as_string(hide_password=True)
-
-
-def _where(url: str) -> str:
-    return f"the database {display_url(url)}"
-
-
-def _upgraded_copy(path: Path) -> Engine:
-    """An in-memory copy of an SQLite file, upgraded to the head: reading an older file never changes it."""
-    from sqlalchemy.pool import StaticPool
-
-    memory = sqlite3.connect(":memory:", check_same_thread=False)
-    source = sqlite3.connect(path)
-    try:
-        source.backup(memory)
-    finally:
-        source.close()
-    engine = make_engine("sqlite://", wal=False, creator=lambda: memory, poolclass=StaticPool)
-    upgrade(engine)
-    return engine
-
-
-def _open_sqlite_read_only(path: Path) -> tuple[sqlite3.Connection, str | None]:
-    """A read-only stdlib connection to an SQLite file, and the file's Alembic revision.
-
-    Opened read-write (mode=rw never creates the file) but query-only: a read-only connection could not
-    remove the -wal and -shm files of a WAL database when it closes, so reading would leave them behind."""
-    conn = sqlite3.connect(f"{path.as_uri()}?mode=rw", uri=True, timeout=SQLITE_BUSY_TIMEOUT_MS / 1000)
-    try:
-        conn.execute("PRAGMA query_only = ON")
-        found = conn.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'alembic_version'")
-        revision = conn.execute("SELECT version_num FROM alembic_version").fetchone()[0] if found.fetchone() else None
-    except sqlite3.DatabaseError as exc:
-        conn.close()
-        if "not a database" in str(exc):
-            raise StoreError(f"{path} is not an SQLite database") from None
-        raise StoreError(f"cannot open the database {path}: {str(exc).strip().splitlines()[0]}") from None
-    return conn, revision
-
-
 class Store:
     """Runs and rollouts in one database. `Store(db)` opens it, creating and upgrading it as needed.
 
@@ -316,48 +136,25 @@ class Store:
     at an older revision through an upgraded in-memory copy. Reads return records (results.records)."""
 
     def __init__(self, db: str | os.PathLike | None = None, *, migrate: bool = True, read_only: bool = False):
+        """Open the database; use it as a context manager (`with Store(db) as store:`), which closes it.
+
+        Args:
+            db: a file path (SQLite) or an SQLAlchemy URL; None takes `SMVA_DB`, else `results.db`.
+            migrate: upgrade the schema to the newest revision (a reader reads an upgraded copy); False
+                opens it at its revision (`smva db`).
+            read_only: never create or change a file (the reading commands); writes raise StoreError.
+
+        Raises:
+            StoreError: the database is missing (read_only), unreadable, or of a newer smva.
+        """
         self.url = resolve_url(db)
-        path = _sqlite_path(self.url)
-        if path is not None:
-            if read_only and not path.is_file():
-                raise StoreError(f"no database at {path}")
-            if not path.parent.is_dir():
-                raise StoreError(f"cannot create database: directory {path.parent} does not exist")
-        where = _where(self.url)
-        self.engine: Engine | None = None
-        self._reader: sqlite3.Connection | None = None
+        self.engine: Engine | None
+        self._reader: sqlite3.Connection | None
+        self.engine, self._reader, self.revision = connect(self.url, migrate=migrate, read_only=read_only)
         self._unknown_id: int | None = None
-        if read_only and path is not None:
-            self._reader, self.revision = _open_sqlite_read_only(path)
-        else:
-            self.engine = make_engine(self.url, wal=not read_only)
-            self.revision = self._engine_revision(path, where)
-        if migrate:
-            _check_known(self.revision, where)
-            if self.revision != head_revision():  # also for readers: the queries expect the newest schema
-                if not read_only:
-                    upgrade(self.engine)
-                elif path is not None:
-                    self._reader.close()
-                    self._reader, self.engine = None, _upgraded_copy(path)
-                else:
-                    raise StoreError(
-                        f"{where} is at revision {self.revision or '(empty)'}, older than this smva's "
-                        f"{head_revision()}: run `smva db upgrade` first"
-                    )
-
-    def _engine_revision(self, path: Path | None, where: str) -> str | None:
-        from sqlalchemy.exc import DBAPIError
-
-        try:
-            return current_revision(self.engine)
-        except DBAPIError as exc:
-            self.engine.dispose()
-            if path is not None and "not a database" in str(exc.orig):
-                raise StoreError(f"{path} is not an SQLite database") from None
-            raise StoreError(f"cannot open {where}: {str(exc.orig).strip().splitlines()[0]}") from None
 
     def close(self) -> None:
+        """Close the sqlite3 connection or dispose of the engine's pool."""
         if self._reader is not None:
             self._reader.close()
         if self.engine is not None:
@@ -371,8 +168,13 @@ class Store:
 
     @contextmanager
     def transaction(self) -> Iterator[Session]:
+        """An ORM session in one transaction, committed when the block ends, rolled back if it raises.
+
+        Raises:
+            StoreError: the Store was opened read-only.
+        """
         if self.engine is None:
-            raise StoreError(f"{_where(self.url)} was opened read-only")
+            raise StoreError(f"the database {display_url(self.url)} was opened read-only")
         from sqlalchemy.orm import Session
 
         with Session(self.engine, expire_on_commit=False) as session, session.begin():
@@ -387,6 +189,19 @@ class Store:
         with self.engine.connect() as conn:
             return [tuple(row) for row in conn.execute(text(sql), params or {})]
 
+    def _get_or_create(self, find_or_add: Callable[[Session], T]) -> T:
+        """find_or_add(session) in a transaction; once more if another process added the same unique row
+        between its read and its insert (the insert fails, the second read finds the row)."""
+        from sqlalchemy.exc import IntegrityError
+
+        try:
+            with self.transaction() as s:
+                return find_or_add(s)
+        except IntegrityError:
+            pass
+        with self.transaction() as s:
+            return find_or_add(s)
+
     # --- runs -------------------------------------------------------------------------------
 
     def find_run(self, label: str, seed: int) -> RunRecord | None:
@@ -397,29 +212,35 @@ class Store:
         return _decoded(RunRecord, RUN_COLUMNS, rows)[0] if rows else None
 
     def ensure_run(self, label: str, seed: int, **fields) -> RunRecord:
-        """The run for (label, seed), created if new; given fields that are not None are updated."""
+        """The run for (label, seed), created if new, in one transaction.
+
+        Args:
+            label: the run's model label (B0, M1, ...).
+            seed: its training seed.
+            **fields: other results.schema.Run columns (mixer, status, checkpoint, ...); those that are not
+                None are set on the run, new or stored.
+
+        Returns:
+            The run as stored after the write.
+        """
         from sqlalchemy import select
-        from sqlalchemy.exc import IntegrityError
 
         from .schema import Run
 
         fields = {k: v for k, v in fields.items() if v is not None}
-        for attempt in range(2):
-            try:
-                with self.transaction() as s:
-                    run = s.scalar(select(Run).where(Run.label == label, Run.seed == seed))
-                    if run is None:
-                        run = Run(label=label, seed=seed, **fields)
-                        s.add(run)
-                    else:
-                        for k, v in fields.items():
-                            setattr(run, k, v)
-                    s.flush()
-                    return _run_record(run)
-            except IntegrityError:
-                if attempt:  # another process created it between our read and insert
-                    raise
-        raise AssertionError("unreachable")
+
+        def find_or_add(s: Session) -> RunRecord:
+            run = s.scalar(select(Run).where(Run.label == label, Run.seed == seed))
+            if run is None:
+                run = Run(label=label, seed=seed, **fields)
+                s.add(run)
+            else:
+                for k, v in fields.items():
+                    setattr(run, k, v)
+            s.flush()
+            return _run_record(run)
+
+        return self._get_or_create(find_or_add)
 
     def update_run(self, run_id: int, **fields) -> RunRecord:
         from .schema import Run
@@ -440,17 +261,15 @@ class Store:
     # --- protocols --------------------------------------------------------------------------
 
     def ensure_protocol(self, fields: dict) -> int:
-        """The id of the protocol with exactly these fields (see results.protocols), created if new."""
-        from sqlalchemy.exc import IntegrityError
+        """The id of the protocol with exactly these fields, created if new.
 
-        for attempt in range(2):
-            try:
-                with self.transaction() as s:
-                    return _get_or_add_protocol(s, fields)
-            except IntegrityError:
-                if attempt:  # another process created it between our read and insert
-                    raise
-        raise AssertionError("unreachable")
+        Args:
+            fields: every results.protocols.PROTOCOL_FIELDS name -> its value.
+
+        Returns:
+            The protocol's id; equal fields give the same id (their fingerprint is unique).
+        """
+        return self._get_or_create(lambda s: _get_or_add_protocol(s, fields))
 
     def unknown_protocol_id(self) -> int:
         """The protocol of rollouts whose protocol was never recorded (made by migration 0004)."""
@@ -479,10 +298,17 @@ class Store:
     # --- rollouts ---------------------------------------------------------------------------
 
     def add_rollout(self, run_id: int, *, replace_error: bool = False, **fields) -> bool:
-        """Store one rollout in its own transaction. False if its key is already stored.
+        """Store one rollout in its own transaction.
 
-        With `replace_error`, a stored error row with the same key is replaced (a retry).
-        Without a `protocol_id` the rollout gets the unknown protocol."""
+        Args:
+            run_id: the run it belongs to (ensure_run's id).
+            replace_error: replace a stored error row with the same trial key (a retry).
+            **fields: results.schema.Rollout columns: the trial key (suite, task_id, horizon, trial),
+                success and the rest; without a `protocol_id` the rollout gets the unknown protocol.
+
+        Returns:
+            True if stored; False if a rollout with its key is already stored (nothing changes).
+        """
         from sqlalchemy import delete
         from sqlalchemy.exc import IntegrityError
 
@@ -529,9 +355,20 @@ class Store:
     ) -> int:
         """Store many rollouts in ONE transaction (all or nothing); runs are created as needed.
 
-        A record without a protocol_id gets the unknown protocol. With `protocols` (the records'
-        protocol ids in another database -> fields, as in an export), each is found or created here
-        and a record whose id is not in it gets the unknown protocol."""
+        Args:
+            records: the rollouts; each one's (model, seed) names its run. A record without a protocol_id
+                gets the unknown protocol.
+            run_fields: model label -> results.schema.Run columns for the runs this creates.
+            protocols: the records' protocol ids in another database -> their fields (None: unknown), as in
+                an export; each is found or created here, and a record whose id is not in it gets the
+                unknown protocol. Without it, protocol ids are this database's.
+
+        Returns:
+            The number of rollouts stored.
+
+        Raises:
+            sqlalchemy.exc.IntegrityError: a record's key is already stored (nothing is written).
+        """
         from sqlalchemy import insert, select
 
         from .schema import Rollout, Run, utcnow
@@ -568,7 +405,15 @@ class Store:
         horizons: Iterable[int] | None = None,
         protocol: int | None = None,
     ) -> list[RolloutRecord]:
-        """Rollouts as records, ordered by their key; filters are optional."""
+        """Stored rollouts as records, ordered by their key (model, seed, suite, task_id, horizon, trial).
+
+        Args:
+            models, suites, horizons: keep only these (None: all; an empty list selects nothing).
+            protocol: keep only the rollouts made under this protocol id (None: all).
+
+        Returns:
+            One RolloutRecord per rollout, error rows included.
+        """
         params: dict = {}
         where = []
         if protocol is not None:
@@ -593,8 +438,19 @@ class Store:
         return [suite for (suite,) in self._rows("SELECT DISTINCT suite FROM rollouts ORDER BY suite")]
 
     def poolable_records(self, protocol: int | None = None, **filters) -> list[RolloutRecord]:
-        """records(**filters) of `protocol` (all if None); StoreError if they come from protocols that
-        differ, naming them: such rollouts are never pooled into one statistic."""
+        """The records a statistic may pool: all made under one protocol.
+
+        Args:
+            protocol: the protocol id to select (None: every stored one, which must then not differ).
+            **filters: models, suites, horizons, as records takes them.
+
+        Returns:
+            records(**filters, protocol=protocol).
+
+        Raises:
+            StoreError: an unknown protocol id, or rollouts from protocols that differ (it names them):
+                such rollouts are never pooled into one statistic.
+        """
         protocols = self.protocol_fields()
         if protocol is not None and protocol not in protocols:
             raise StoreError(f"no protocol {protocol} (known: {', '.join(map(str, protocols))})")
@@ -618,9 +474,17 @@ class Store:
     # --- chunk-error probe ------------------------------------------------------------------
 
     def replace_probe(self, run_id: int, dataset: str, split: str, rows: Iterable[dict]) -> int:
-        """Replace the run's probe curve on (dataset, split) by `rows` in ONE transaction.
+        """Replace the run's probe curve on (dataset, split) by `rows` in ONE transaction: a re-run never
+        mixes with an old one.
 
-        Each row holds the ProbeRecord fields from position on; a re-run never mixes with an old one."""
+        Args:
+            run_id: the probed run.
+            dataset, split: the dataset and its episodes the curve was measured on.
+            rows: one dict per point, with the ProbeRecord fields from `position` on.
+
+        Returns:
+            The number of points stored.
+        """
         from sqlalchemy import delete
 
         from .schema import ProbeError
@@ -640,7 +504,14 @@ class Store:
     def probe_rows(
         self, models: Iterable[str] | None = None, dataset: str | None = None, split: str | None = None
     ) -> list[ProbeRecord]:
-        """Stored probe points, ordered by model, seed, dataset, split, metric, position; filters optional."""
+        """Stored probe points, ordered by model, seed, dataset, split, metric, position.
+
+        Args:
+            models, dataset, split: keep only these (None: all).
+
+        Returns:
+            One ProbeRecord per point of each curve.
+        """
         params: dict = {}
         where = [] if models is None else [_in("runs.label", "model", models, params)]
         for name, value in (("dataset", dataset), ("split", split)):
@@ -690,7 +561,7 @@ def all_or_nothing(db: str | os.PathLike | None = None) -> Iterator[Store]:
     that does not exist yet is built under a temporary name beside it, and appears only if the block succeeds."""
     from ..fileio import atomic_path
 
-    path = _sqlite_path(resolve_url(db))
+    path = sqlite_path(resolve_url(db))
     if path is None or path.exists():
         with Store(db) as store:
             yield store
@@ -702,7 +573,6 @@ def all_or_nothing(db: str | os.PathLike | None = None) -> Iterator[Store]:
 
 
 __all__ = [
-    "DEFAULT_DB",
     "PROBE_COLUMNS",
     "RECORD_FIELDS",
     "ROLLOUT_COLUMNS",
@@ -714,12 +584,5 @@ __all__ = [
     "Store",
     "StoreError",
     "all_or_nothing",
-    "current_revision",
-    "display_url",
-    "head_revision",
-    "known_revisions",
-    "migrations_dir",
     "protocol_dict",
-    "resolve_url",
-    "upgrade",
 ]

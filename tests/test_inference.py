@@ -24,7 +24,8 @@ from smolmamba_cli.analysis.intervals import clopper_pearson, proportions, wilso
 from smolmamba_cli.analysis.stats import TaskRate, interaction, summarize, task_rates
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.report.formats import to_json
-from smolmamba_cli.report.tables import horizon_table, plain
+from smolmamba_cli.report.paper import horizon_table
+from smolmamba_cli.report.tables import plain
 from smolmamba_cli.results.store import RolloutRecord
 
 # --- intervals -----------------------------------------------------------------------------------

@@ -243,7 +243,7 @@ def test_the_notes_of_smva_power_are_sentences(tmp_path):
     from smolmamba_cli.analysis.power import plan
     from smolmamba_cli.analysis.selection import select_records
     from smolmamba_cli.analysis.stats import task_rates
-    from smolmamba_cli.report.tables import plan_tables
+    from smolmamba_cli.report.power import plan_tables
 
     # The example pilot: both models vary less between seeds than their trials would, two notes in a row.
     db = tmp_path / "example.db"

@@ -21,7 +21,8 @@ from smolmamba_cli.analysis.probe import curve_rows, frame_errors, position_curv
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report import html, latex, markdown, page
-from smolmamba_cli.report.tables import paper_tables, plain
+from smolmamba_cli.report.paper import paper_tables
+from smolmamba_cli.report.tables import plain
 from smolmamba_cli.report.terminal import print_table
 from smolmamba_cli.results.store import Store
 from smolmamba_cli.training.log import TrainingLog

@@ -1,4 +1,4 @@
-"""The tables of the paired tests and of the rates' intervals (report.tables), and their `smva stats` options."""
+"""The tables of the paired tests and of the rates' intervals (report.inference), and their `smva stats` options."""
 
 from __future__ import annotations
 
@@ -14,23 +14,16 @@ from typer.testing import CliRunner
 from smolmamba_cli.analysis.selection import summarize_selection
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
-from smolmamba_cli.report.latex import render
-from smolmamba_cli.report.tables import (
-    Count,
-    Drop,
-    Horizon,
-    PValue,
-    Rate,
-    Signed,
-    Text,
+from smolmamba_cli.report.inference import (
     comparison_table,
-    horizon_table,
     per_task_table,
-    plain,
     pooled_table,
     suite_comparison_table,
     summary_tables,
 )
+from smolmamba_cli.report.latex import render
+from smolmamba_cli.report.paper import horizon_table
+from smolmamba_cli.report.tables import Count, Drop, Horizon, PValue, Rate, Signed, Text, plain
 
 
 @pytest.fixture(scope="module")

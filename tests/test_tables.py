@@ -1,11 +1,12 @@
-"""smolmamba_cli.report.tables: the one model of the paper's tables that every renderer draws."""
+"""smolmamba_cli.report.tables, the one table model every renderer draws; the paper's tables in it (report.paper)."""
 
 from __future__ import annotations
 
 from conftest import hand_records
 
 from smolmamba_cli.analysis.stats import summarize
-from smolmamba_cli.report.tables import Drop, Horizon, Mean, MeanStd, Signed, Text, horizon_table, plain, suite_table
+from smolmamba_cli.report.paper import horizon_table, suite_table
+from smolmamba_cli.report.tables import Drop, Horizon, Mean, MeanStd, Signed, Text, plain
 
 
 def test_horizon_table_cells_and_bold():

@@ -11,7 +11,8 @@ from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplo
 
 from ..analysis.stats import CellStats, Summary
 from ..fileio import save_figure
-from .tables import SUITE_LABELS, scope
+from .paper import scope
+from .tables import SUITE_LABELS
 
 OVERALL_FILE = "success_vs_horizon.png"
 SUITES_FILE = "success_vs_horizon_per_suite.png"

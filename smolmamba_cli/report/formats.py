@@ -1,7 +1,7 @@
 """The aggregated tables (a stats.Summary) as text files: JSON, CSV, LaTeX or Markdown, to a file or stdout.
 
 JSON and CSV are the unrounded numbers of the Summary, for other programs; LaTeX and Markdown draw the
-tables of report.tables, as the terminal does (Markdown: exactly as `smva report`'s page holds them)."""
+tables of report.inference, as the terminal does (Markdown: exactly as `smva report`'s page holds them)."""
 
 from __future__ import annotations
 
@@ -212,8 +212,8 @@ def render(summary: Summary, fmt: str) -> str:
     if fmt == "latex":
         return latex.render(summary)
     if fmt == "markdown":
+        from .inference import summary_tables
         from .markdown import tables_markdown
-        from .tables import summary_tables
 
         return tables_markdown(summary_tables(summary))
     raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")

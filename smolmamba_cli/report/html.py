@@ -1,4 +1,4 @@
-"""A report.page.Report as one self-contained HTML page: styles inline, figures as base64 PNG data URIs,
+"""A report.document.Report as one self-contained HTML page: styles inline, figures as base64 PNG data URIs,
 no script and no reference to anything outside the file, so it opens offline and can be mailed as is."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import base64
 from html import escape
 from pathlib import Path
 
-from .page import Listing, Report, blocks
+from .document import Listing, Report, blocks
 from .tables import Table, bold, plain
 
 STYLE = """

@@ -1,4 +1,4 @@
-"""The paper's tables (report.tables) in LaTeX (booktabs), each a float ready to `\\input`.
+"""Tables (report.tables' model) in LaTeX (booktabs), each a float ready to `\\input`.
 
 Needs `booktabs` and `amsmath` in the preamble.
 """
@@ -8,7 +8,8 @@ from __future__ import annotations
 import re
 
 from ..analysis.stats import Summary
-from .tables import DiffOf, Drop, Horizon, Notation, Table, Text, number, summary_tables
+from .inference import summary_tables
+from .tables import DiffOf, Drop, Horizon, Notation, Table, Text, number
 
 MISSING = "--"
 _SPECIALS = {

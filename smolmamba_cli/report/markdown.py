@@ -1,10 +1,10 @@
-"""A report.page.Report as Markdown (GitHub's tables); figures are the PNG files beside it."""
+"""A report.document.Report as Markdown (GitHub's tables); figures are the PNG files beside it."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .page import Listing, Report, blocks
+from .document import Listing, Report, blocks
 from .tables import Table, bold, plain
 
 _SPECIALS = str.maketrans(

@@ -1,10 +1,11 @@
 """`smva report`: everything the database knows about the experiment, gathered for one shareable page.
 
 `build` reads the store once, writes the figures as PNG files into the output dir and returns a
-Report: the tables `smva stats` prints for the same selection (report.tables' model: the paper's two,
-the paired tests, the pooled rates), the figures, the warnings `smva stats` gives, the protocols and
+report.document.Report: the tables `smva stats` prints for the same selection (report.inference's
+summary_tables: the paper's two, the paired tests, the pooled rates), the figures, the warnings `smva stats` gives, the protocols and
 software versions the rollouts and runs were made under, and for the tables and each figure the
-command that reproduces it. report.html and report.markdown draw it; `write` writes both.
+command that reproduces it. report.html and report.markdown draw it; `write` writes both (the renderers
+know nothing of this module).
 """
 
 from __future__ import annotations
@@ -16,41 +17,11 @@ from collections import Counter
 from pathlib import Path
 
 from ..errors import UserError, param
-from .tables import Table
+from . import html, markdown
+from .document import Figure, Listing, Report
 
 HTML_FILE = "report.html"
 MARKDOWN_FILE = "report.md"
-
-
-@dataclasses.dataclass(frozen=True)
-class Figure:
-    file: str  # a PNG beside the report
-    title: str
-    command: str  # the command that draws it again
-
-
-@dataclasses.dataclass(frozen=True)
-class Listing:
-    """A small table of provenance: plain-text columns and rows."""
-
-    title: str
-    columns: list[str]
-    rows: list[list[str]]
-
-
-@dataclasses.dataclass(frozen=True)
-class Report:
-    title: str
-    source: str  # the database URL, password hidden
-    generated: str  # UTC time
-    tables: list[Table]
-    tables_command: str  # prints `tables` on the terminal
-    markdown_command: str  # prints them as report.md holds them, byte for byte
-    latex_command: str
-    figures: list[Figure]
-    warnings: list[str]
-    provenance: list[Listing]
-    notes: list[str]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,28 +35,6 @@ class ReportOptions:
     level: float = 0.95
     seed: int = 0  # the bootstrap's: a report is reproducible
     title: str = "SmolVLA action experts on LIBERO: attention vs Mamba-1"
-
-
-def blocks(report: Report) -> list[tuple[str, object]]:
-    """The page's content in reading order, as (kind, value) blocks that each renderer draws the same way.
-
-    Kinds: title, meta, note, heading, warning (str); table (tables.Table); command (str); figure
-    (Figure); listing (Listing)."""
-    out: list[tuple[str, object]] = [("title", report.title), ("meta", f"From {report.source}, {report.generated}.")]
-    out += [("note", n) for n in report.notes]
-    if report.warnings:
-        out += [("heading", "Warnings"), *(("warning", w) for w in report.warnings)]
-    out += [
-        ("heading", "Tables"),
-        *(("table", t) for t in report.tables),
-        ("note", "Reproduce (on the terminal; as Markdown, as this page's Markdown twin holds them; as LaTeX):"),
-        ("command", report.tables_command),
-        ("command", report.markdown_command),
-        ("command", report.latex_command),
-    ]
-    out += [("heading", "Figures"), *(("figure", f) for f in report.figures)]
-    out += [("heading", "Provenance"), *(("listing", x) for x in report.provenance)]
-    return out
 
 
 def _cmd(*args) -> str:
@@ -223,13 +172,13 @@ def build(opts: ReportOptions, out: Path) -> Report:
     """Read the database, write the figures into `out`, and return what the page shows."""
     from ..analysis.selection import select_records
     from ..analysis.stats import summarize
-    from ..results.store import Store, display_url
+    from ..results.connection import display_url
+    from ..results.store import Store
     from . import figures as success_figures
     from .heatmap import PER_TASK_FILE, plot_per_task
-    from .tables import summary_tables
+    from .inference import summary_tables
 
-    store = Store(opts.db, read_only=True)
-    try:
+    with Store(opts.db, read_only=True) as store:
         db = display_url(store.url)
         runs = [r for r in store.runs() if not opts.models or r.label in opts.models]
         # The selection of `smva stats` and `smva plot` (the four base suites), so that the commands
@@ -297,14 +246,11 @@ def build(opts: ReportOptions, out: Path) -> Report:
             provenance=[_protocols(store, counts), _runs(runs)],
             notes=notes,
         )
-    finally:
-        store.close()
 
 
 def write(opts: ReportOptions, out: str | Path) -> tuple[Path, Path]:
     """report.html (self-contained: images inline) and report.md (+ its PNGs) into `out`."""
     from ..fileio import atomic_text
-    from . import html, markdown
 
     out = Path(out).expanduser()
     report = build(opts, out.absolute())

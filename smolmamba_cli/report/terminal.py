@@ -1,4 +1,4 @@
-"""The paper's tables (report.tables) drawn with rich: on the terminal, or as plain text."""
+"""Tables (report.tables' model) drawn with rich: on the terminal, or as plain text."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from rich.markup import escape
 from rich.table import Table as RichTable
 
 from ..analysis.stats import Summary
-from .tables import Table, bold, plain, summary_tables
+from .inference import summary_tables
+from .tables import Table, bold, plain
 
 
 def _markup(cell) -> str:

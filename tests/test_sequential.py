@@ -183,6 +183,19 @@ def test_step_decides_on_a_clear_difference_and_repeats():
     assert replay(same, "B0", "M1", test="step", alpha=0.1).cells[(None, 50)].decision == "undecided"
 
 
+def test_step_sized_by_the_planned_trials_stops_where_the_full_replay_does():
+    """A sweep's calls after each round and the replay of its rollouts must use one STEP policy: sized by
+    the planned trials, not by the pairs stored so far (160 of 240 would pick the 200-pair policy)."""
+    pytest.importorskip("sequentialized_barnard_tests")
+    records = _grid(lambda m, *key: _coin(m, *key, rates={"B0": 0.45, "M1": 0.75}), trials=6)
+    full = replay(records, "B0", "M1", test="step", alpha=0.1, planned_trials=6).cells[(None, 50)]
+    assert full.decision == "candidate" and 1 < full.round < 6
+    for k in range(1, 7):
+        part = replay([r for r in records if r.trial < k], "B0", "M1", test="step", alpha=0.1, planned_trials=6)
+        cell = part.cells[(None, 50)]
+        assert (cell.decision, cell.round) == ((full.decision, full.round) if k >= full.round else ("undecided", None))
+
+
 def test_step_without_a_stored_policy_is_one_line():
     pytest.importorskip("sequentialized_barnard_tests")
     with pytest.raises(UserError, match="no stored policy for 160 pairs at alpha 0.0125") as err:

@@ -172,10 +172,13 @@ def replay(
     test: str = "paired",
     by_suite: bool = False,
     seed: int = 0,
+    planned_trials: int | None = None,
 ) -> Replay:
     """The sequential test over stored rollouts, round by round (module docstring). `seed` drives STEP's
-    randomised decisions, so a replay repeats exactly. A sweep in rounds calls it after each round on
-    the rollouts stored so far and stops the cells of `Replay.decided()`."""
+    randomised decisions, so a replay repeats exactly. A sweep in rounds calls it after each complete
+    round on the rollouts stored so far and stops the cells of `Replay.decided()`; it passes the trials
+    it plans (`planned_trials`), from which STEP sizes its policy, so that every round's call and the
+    replay of the stopped sweep use the same one (without it, the pairs stored)."""
     check(alpha, test)
     records = list(records)
     present = {r.model for r in records}
@@ -192,7 +195,7 @@ def replay(
     if test == "paired":
         results, notes = _paired(cells, per_round, rounds, alpha), []
     else:
-        results, notes = _step(cells, per_round, rounds, alpha, seed)
+        results, notes = _step(cells, per_round, rounds, alpha, seed, planned_trials)
     return Replay(test, alpha, baseline, candidate, trials, results, by_suite, notes)
 
 
@@ -267,13 +270,16 @@ def step_policy(sbt, pairs: int, policy_alpha: float) -> int:
     return min(fits)
 
 
-def _step(cells: dict, per_round: dict, rounds: int, alpha: float, seed: int) -> tuple[dict, list[str]]:
+def _step(
+    cells: dict, per_round: dict, rounds: int, alpha: float, seed: int, planned_trials: int | None
+) -> tuple[dict, list[str]]:
     sbt = _step_module()
     cell_alpha = alpha / len(cells)
     out = {}
     for k, p in cells.items():
+        pairs = len(p.base) if planned_trials is None else int(per_round[k].max()) * planned_trials
         # "ranking": two-sided at cell_alpha, each side's policy at cell_alpha / 2.
-        n_max = step_policy(sbt, len(p.base), cell_alpha / 2)
+        n_max = step_policy(sbt, pairs, cell_alpha / 2)
         test = sbt.MirroredStepTest(
             sbt.Hypothesis.P0LessThanP1, n_max, cell_alpha, random_seed=seed, inference_mode="ranking"
         )

@@ -131,10 +131,10 @@ def test_structure(policies, configs):
     b0 = policies["attention"].model.vlm_with_expert
     m1 = policies["mamba"].model.vlm_with_expert
     assert type(b0).__name__ == "SmolVLMWithExpertModel"
-    assert type(m1).__name__ == "SmolVLMWithMambaExpertModel"
+    assert type(m1).__name__ == "SmolVLMWithMixerExpertModel"
     kinds = [type(layer).__name__ for layer in m1.lm_expert.layers]
     assert kinds == ["MambaMixerLayer", "LlamaDecoderLayer", "MambaMixerLayer", "LlamaDecoderLayer"]
-    assert m1.mamba_layers == {0: 0, 2: 2}
+    assert m1.mixer_layers == {0: 0, 2: 2}
     assert not any(isinstance(layer, MambaMixerLayer) for layer in b0.lm_expert.layers)
 
 

@@ -1,4 +1,4 @@
-"""`smva params`: trainable and total parameters of B0 and M1, per component."""
+"""`smva params`: trainable and total parameters of B0 and M1 per component, and of every mixer's expert."""
 
 from __future__ import annotations
 
@@ -19,14 +19,16 @@ def params_cmd(
     ] = "paper",
     json_out: JsonOption = False,
 ):
-    """Count the parameters of both experts (built on the meta device: no weights, no download)."""
+    """Count the parameters of B0 and M1 per component, and of every mixer's expert (built on the meta device:
+    no weights, no download)."""
     from rich.table import Table
 
     from ..experts.params import expert_counts, reduction
 
     counts = expert_counts(preset)
     if json_out:
-        print(json.dumps(counts))  # the table's rows too: per model, "components" with trainable, total, layers
+        # Every mixer's model by label, with the table's rows: "components" with trainable, total, layers.
+        print(json.dumps(counts))
         return
     b0, m1 = counts["B0"], counts["M1"]
     table = Table(title=f"Parameters, {preset} preset (built on the meta device)")
@@ -38,8 +40,9 @@ def params_cmd(
     def change(a: int, b: int) -> str:
         return f"{reduction(a, b):+.1f}%" if a else ("new" if b else "")
 
-    for name, a in b0["components"].items():
-        b = m1["components"].get(name, {"trainable": 0, "total": 0})
+    none = {"trainable": 0, "total": 0}
+    for name in dict.fromkeys([*m1["components"], *b0["components"]]):  # both models' components, in order
+        a, b = b0["components"].get(name, {**none, "layers": 0}), m1["components"].get(name, none)
         frozen = a["total"] and not a["trainable"] and not b["trainable"]
         layers = f"{a['layers']} -> {b.get('layers', 0)}" if "layers" in a else ""
         table.add_row(
@@ -68,3 +71,29 @@ def params_cmd(
             per.append(f"{name} {c['total'] // c['layers']:,}")
     if per:
         console.print("per expert layer: " + ", ".join(per))
+    console.print(mixers_table(counts, preset))
+
+
+def mixers_table(counts: dict, preset: str):
+    """One row per mixer: the layers that replace the expert's self-attention layers, and the model's counts."""
+    from rich.table import Table
+
+    from ..experts.params import reduction
+
+    b0 = counts["B0"]
+    replaced = b0["components"]["self_attn"]["layers"]
+    table = Table(title=f"Every mixer, {preset} preset: its blocks in place of the {replaced} self-attention layers")
+    for col in ("model", "mixer", "per layer", "trainable", "total", "trainable vs B0"):
+        table.add_column(col, justify="left" if col in ("model", "mixer") else "right")
+    for label, c in counts.items():
+        kind = "self_attn" if c["mixer"] == "attention" else c["mixer"]
+        block = c["components"][kind]
+        table.add_row(
+            label,
+            c["mixer"],
+            f"{block['total'] // block['layers']:,}" if block["layers"] else "",
+            f"{c['trainable']:,}",
+            f"{c['total']:,}",
+            f"{reduction(b0['trainable'], c['trainable']):+.1f}%",
+        )
+    return table

@@ -1,7 +1,8 @@
-"""The two action experts of the study: configs, policies and processors.
+"""The action experts of the study: configs, policies and processors.
 
 B0 = lerobot's SmolVLA unchanged (temporal_mixer "attention"); M1 = its 8 expert self-attention decoder
-layers replaced by pre-norm residual Mamba-1 blocks (temporal_mixer "mamba"). Presets:
+layers replaced by pre-norm residual Mamba-1 blocks (temporal_mixer "mamba"); every other mixer of the
+registry (policies/smolmamba/mixers: gru, conv, mlp, none) replaces them the same way. Presets:
 
 - "paper": SmolVLA's defaults on SmolVLM2-500M-Video-Instruct with its pretrained weights (hub id or a
   local copy passed as `vlm`);
@@ -18,11 +19,13 @@ import os
 from typing import Any
 
 from ..errors import UserError
+from ..policies.smolmamba.mixers import SPECS
 
 PAPER_VLM = "HuggingFaceTB/SmolVLM2-500M-Video-Instruct"
 PRESETS = ("paper", "paper-arch", "tiny")
-LABELS = {"attention": "B0", "mamba": "M1"}
-_MIXER_ALIASES = {"attention": "attention", "mamba": "mamba", "b0": "attention", "m1": "mamba"}
+# Each mixer's default model label (B0, M1, GRU, ...); a mixer is named by its name or its label.
+LABELS = {name: spec.label for name, spec in SPECS.items()}
+_MIXER_ALIASES = {**{name: name for name in SPECS}, **{spec.label.lower(): name for name, spec in SPECS.items()}}
 
 
 def _features():
@@ -44,21 +47,25 @@ LIBERO_FEATURES = {**LIBERO_INPUT_FEATURES, **LIBERO_OUTPUT_FEATURES}
 
 
 def mixer_name(mixer: str) -> str:
-    """'attention' | 'mamba' (also accepts the labels 'B0' / 'M1'); anything else is a UserError."""
+    """A registered mixer's name from its name or label ('B0' -> 'attention'); anything else is a UserError."""
     key = str(mixer).strip().lower()
     if key not in _MIXER_ALIASES:
-        raise UserError(f"unknown mixer {mixer!r} (choose attention/B0 or mamba/M1)")
+        choices = ", ".join(
+            name if spec.label.lower() == name else f"{name}/{spec.label}" for name, spec in SPECS.items()
+        )
+        raise UserError(f"unknown mixer {mixer!r} (choose {choices})")
     return _MIXER_ALIASES[key]
 
 
 def label_of(config_or_mixer) -> str:
-    """'B0' or 'M1' for a config or mixer name."""
+    """The default label (B0, M1, GRU, ...) of a config or mixer name."""
     mixer = getattr(config_or_mixer, "temporal_mixer", config_or_mixer)
     return LABELS[mixer_name(mixer)]
 
 
 def make_config(mixer: str, preset: str = "paper", vlm: str | None = None, **overrides):
-    """A `SmolMambaConfig` for mixer "attention" (B0) or "mamba" (M1) at a preset, with field overrides."""
+    """A `SmolMambaConfig` for a registered mixer ("attention": B0, "mamba": M1, ...) at a preset, with field
+    overrides (a mixer's width options among them)."""
     from ..policies.smolmamba import SmolMambaConfig
 
     mixer = mixer_name(mixer)

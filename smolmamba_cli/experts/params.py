@@ -1,4 +1,5 @@
-"""Parameter counts of B0 and M1, built on the meta device (no weights allocated, nothing downloaded)."""
+"""Parameter counts of every mixer's expert (B0, M1, ...), built on the meta device (no weights allocated,
+nothing downloaded)."""
 
 from __future__ import annotations
 
@@ -6,21 +7,22 @@ PARAM_PRESETS = ("paper", "tiny")
 
 
 def expert_counts(preset: str = "paper") -> dict:
-    """{"B0": counts, "M1": counts} with `experts.param_counts` for each model.
+    """{label: counts} for every registered mixer in registry order (B0, M1, GRU, ...): `param_counts`
+    of its model, with "mixer" its name.
 
     preset "paper" is the paper's architecture (SmolVLM2-500M-Video-Instruct, first 16 layers, expert
     width 0.75) built from the shipped config with load_vlm_weights=False; "tiny" is the test backbone.
     """
     from ..errors import UserError
-    from .factory import make_config, make_policy
+    from .factory import LABELS, make_config, make_policy
 
     if preset not in PARAM_PRESETS:
         raise UserError(f"unknown preset {preset!r} (choose from {', '.join(PARAM_PRESETS)})")
     config_preset = "paper-arch" if preset == "paper" else "tiny"
     out = {}
-    for label, mixer in (("B0", "attention"), ("M1", "mamba")):
+    for mixer, label in LABELS.items():
         config = make_config(mixer, config_preset, device="cpu")
-        out[label] = param_counts(make_policy(config, device="meta"))
+        out[label] = {"mixer": mixer, **param_counts(make_policy(config, device="meta"))}
     return out
 
 
@@ -33,20 +35,23 @@ def param_counts(policy) -> dict:
     """Trainable and total parameters of a policy, overall and per component.
 
     {"trainable", "total", "components": {name: {"trainable", "total", "layers"}}} with components
-    vlm, self_attn, mamba, cross_attn (expert decoder layers by kind), expert_norm, projections; their
-    totals sum to the overall total (shared tensors counted once).
+    vlm, self_attn, the mixer's layers under its name (mamba, gru, ...; none: the removed layers, 0
+    parameters), cross_attn (expert decoder layers by kind), expert_norm, projections; their totals sum
+    to the overall total (shared tensors counted once).
     """
-    from ..policies.smolmamba import MambaMixerLayer
+    from ..policies.smolmamba.mixers import MixerLayer
 
     model = policy.model
     vwe = model.vlm_with_expert
     n = vwe.self_attn_every_n_layers
     cross = "cross" in vwe.attention_mode
-    groups: dict[str, list] = {k: [] for k in ("vlm", "self_attn", "mamba", "cross_attn", "expert_norm", "projections")}
+    mixer = policy.config.temporal_mixer
+    layer_kinds = ("self_attn", mixer, "cross_attn") if mixer != "attention" else ("self_attn", "cross_attn")
+    groups: dict[str, list] = {k: [] for k in ("vlm", *layer_kinds, "expert_norm", "projections")}
     groups["vlm"].append(vwe.vlm)
     for k, layer in enumerate(vwe.lm_expert.layers):
-        if isinstance(layer, MambaMixerLayer):
-            groups["mamba"].append(layer)
+        if isinstance(layer, MixerLayer):
+            groups[layer.name].append(layer)
         elif cross and n > 0 and k % n != 0:
             groups["cross_attn"].append(layer)
         else:
@@ -58,7 +63,7 @@ def param_counts(policy) -> dict:
     seen: set[int] = set()
     comps: dict[str, dict] = {}
     # Layers first, so that the lm_expert catch-all only counts what is left.
-    for key in ("vlm", "self_attn", "mamba", "cross_attn", "projections", "expert_norm"):
+    for key in ("vlm", *layer_kinds, "projections", "expert_norm"):
         tr = tot = 0
         for module in groups[key]:
             for p in module.parameters():
@@ -68,7 +73,7 @@ def param_counts(policy) -> dict:
                 tot += p.numel()
                 tr += p.numel() if p.requires_grad else 0
         comps[key] = {"trainable": tr, "total": tot}
-        if key in ("self_attn", "mamba", "cross_attn"):
+        if key in layer_kinds:
             comps[key]["layers"] = len(groups[key])
     rest_tr = rest_tot = 0
     for p in policy.parameters():
@@ -80,7 +85,7 @@ def param_counts(policy) -> dict:
         comps["other"] = {"trainable": rest_tr, "total": rest_tot}
     ordered = {
         k: comps[k]
-        for k in ("vlm", "self_attn", "mamba", "cross_attn", "expert_norm", "projections", "other")
+        for k in ("vlm", *layer_kinds, "expert_norm", "projections", "other")
         if k in comps
     }
     return {

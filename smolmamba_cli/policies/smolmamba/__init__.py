@@ -1,7 +1,9 @@
-"""SmolMamba: lerobot's SmolVLA whose action expert mixes time with attention (B0) or Mamba-1 (M1)."""
+"""SmolMamba: lerobot's SmolVLA whose action expert mixes time with a registered mixer: attention (B0),
+Mamba-1 (M1), or a control (see mixers/)."""
 
-from .configuration_smolmamba import BACKBONE_SUBDIR, MIXERS, SmolMambaConfig, use_checkpoint_vlm, vlm_available
-from .modeling_smolmamba import MambaMixerLayer, SmolMambaPolicy, SmolVLMWithMambaExpertModel
+from .configuration_smolmamba import BACKBONE_SUBDIR, SmolMambaConfig, use_checkpoint_vlm, vlm_available
+from .mixers import MIXERS
+from .modeling_smolmamba import MambaMixerLayer, SmolMambaPolicy, SmolVLMWithMixerExpertModel
 from .processor_smolmamba import make_smolmamba_pre_post_processors
 
 __all__ = [
@@ -10,7 +12,7 @@ __all__ = [
     "MambaMixerLayer",
     "SmolMambaConfig",
     "SmolMambaPolicy",
-    "SmolVLMWithMambaExpertModel",
+    "SmolVLMWithMixerExpertModel",
     "make_smolmamba_pre_post_processors",
     "use_checkpoint_vlm",
     "vlm_available",

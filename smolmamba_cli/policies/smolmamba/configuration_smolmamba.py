@@ -8,7 +8,8 @@ from pathlib import Path
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
-MIXERS = ("attention", "mamba")
+from .mixers import get as mixer_spec
+
 # A checkpoint keeps the VLM's config, processor and tokenizer (no weights) here, so that it loads offline.
 BACKBONE_SUBDIR = "vlm_backbone"
 
@@ -18,28 +19,33 @@ BACKBONE_SUBDIR = "vlm_backbone"
 class SmolMambaConfig(SmolVLAConfig):
     """SmolVLA with a choice of temporal mixer for the action expert's self-attention layers.
 
-    temporal_mixer="attention" is exactly lerobot's SmolVLA (model B0). With "mamba" (model M1) every
-    self-attention decoder layer of the expert (expert layer i with i % self_attn_every_n_layers == 0)
-    becomes a pre-norm residual Mamba-1 block `x + Mamba(RMSNorm(x))` over the action positions; the
-    cross-attention layers, the frozen VLM, the projections, the loss and the sampler are unchanged.
+    temporal_mixer="attention" is exactly lerobot's SmolVLA (model B0). Any other mixer of the registry
+    (`mixers/`) replaces every self-attention decoder layer of the expert (expert layer i with
+    i % self_attn_every_n_layers == 0) by its pre-norm residual block over the action positions, e.g.
+    "mamba" (model M1) by `x + Mamba(RMSNorm(x))`; the cross-attention layers, the frozen VLM, the
+    projections, the loss and the sampler are unchanged. Each block's width options are fields here
+    (prefixed by its mixer's name), so that a checkpoint's config.json rebuilds the same blocks.
     """
 
     temporal_mixer: str = "attention"
     mamba_d_state: int = 16
     mamba_d_conv: int = 4
     mamba_expand: int = 2
+    gru_expand: int = 1
+    conv_kernel: int = 4
+    conv_expand: int = 2
+    mlp_expand: int = 2
 
     def __post_init__(self):
         super().__post_init__()
-        if self.temporal_mixer not in MIXERS:
-            raise ValueError(f"temporal_mixer must be one of {MIXERS}, got {self.temporal_mixer!r}")
-        if self.temporal_mixer == "mamba":
+        spec = mixer_spec(self.temporal_mixer)
+        if spec.layer is not None:
             if "cross" not in self.attention_mode or self.self_attn_every_n_layers <= 0:
                 raise ValueError(
-                    "temporal_mixer='mamba' replaces the expert's interleaved self-attention layers: it needs "
-                    "attention_mode='cross_attn' and self_attn_every_n_layers > 0"
+                    f"temporal_mixer={self.temporal_mixer!r} replaces the expert's interleaved self-attention "
+                    "layers: it needs attention_mode='cross_attn' and self_attn_every_n_layers > 0"
                 )
-            for name in ("mamba_d_state", "mamba_d_conv", "mamba_expand"):
+            for name in spec.options:
                 if int(getattr(self, name)) <= 0:
                     raise ValueError(f"{name} must be positive")
 

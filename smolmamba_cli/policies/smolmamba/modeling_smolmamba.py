@@ -1,96 +1,61 @@
-"""SmolMamba policy: lerobot's SmolVLAPolicy whose action expert can mix time with Mamba-1 (model M1).
+"""SmolMamba policy: lerobot's SmolVLAPolicy whose action expert mixes time with a mixer of the registry.
 
-Nothing of lerobot is copied: `SmolMambaPolicy` subclasses `SmolVLAPolicy`, and for the Mamba mixer it
-turns the policy's `SmolVLMWithExpertModel` into a `SmolVLMWithMambaExpertModel` (same object, new
-class) whose two overridden hooks make lerobot's unchanged `forward` loop run a Mamba block on the
-expert stream at the self-attention layer indices:
+Nothing of lerobot is copied: `SmolMambaPolicy` subclasses `SmolVLAPolicy`, and for any mixer but
+attention it turns the policy's `SmolVLMWithExpertModel` into a `SmolVLMWithMixerExpertModel` (same
+object, new class) whose two overridden hooks make lerobot's unchanged `forward` loop run the mixer's
+block on the expert stream at the self-attention layer indices:
 
 - `get_model_layers` reports no expert layer at those indices, so lerobot's loop passes the expert
   stream through untouched there (it only runs the VLM layer's o_proj/MLP for the prefix), and
   `forward_attn_layer` computes attention over the prefix only;
-- `forward_attn_layer` applies the Mamba block to the expert stream first (in the list that lerobot's
+- `forward_attn_layer` applies the mixer block to the expert stream first (in the list that lerobot's
   loop reads back), then lets lerobot run the frozen VLM layer over the prefix, which fills the prefix
   KV cache exactly as for B0 (the cross-attention layers read those keys/values).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
-import torch
 from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 from lerobot.policies.smolvla.smolvlm_with_expert import SmolVLMWithExpertModel
 from torch import nn
 
+from . import mixers
 from .configuration_smolmamba import SmolMambaConfig, use_checkpoint_vlm
+from .mixers.mamba import MambaMixerLayer
+
+__all__ = ["MambaMixerLayer", "SmolMambaPolicy", "SmolVLMWithMixerExpertModel"]
 
 
-def _rms_norm(d_model: int, eps: float) -> nn.Module:
-    """RMSNorm with a weight only, computed in float32 like the expert's own norms."""
-    from transformers.models.llama.modeling_llama import LlamaRMSNorm
+class SmolVLMWithMixerExpertModel(SmolVLMWithExpertModel):
+    """lerobot's VLM + action expert with mixer layers in place of the expert's self-attention layers.
 
-    return LlamaRMSNorm(d_model, eps=eps)
-
-
-class MambaMixerLayer(nn.Module):
-    """Pre-norm residual Mamba-1 block `x + Mamba(RMSNorm(x))` over the sequence (action) dimension.
-
-    It replaces a whole expert self-attention decoder layer (attention, MLP and both norms).
+    Build it with `convert(model, make_layer)` from an existing `SmolVLMWithExpertModel`.
     """
 
-    def __init__(
-        self,
-        d_model: int,
-        d_state: int = 16,
-        d_conv: int = 4,
-        expand: int = 2,
-        eps: float = 1e-5,
-        device=None,
-        dtype=None,
-    ):
-        super().__init__()
-        from .mamba import Mamba
-
-        self.d_model = d_model
-        self.norm = _rms_norm(d_model, eps).to(device=device, dtype=dtype)
-        # Mamba keeps A_log and D in float32 whatever `dtype` is (as mamba_ssm does).
-        self.mixer = Mamba(d_model, d_state=d_state, d_conv=d_conv, expand=expand, device=device, dtype=dtype)
-
-    def forward(self, hidden_states: torch.Tensor) -> torch.Tensor:
-        hidden_states = hidden_states.to(self.norm.weight.dtype)
-        return hidden_states + self.mixer(self.norm(hidden_states))
-
-
-class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
-    """lerobot's VLM + action expert with Mamba blocks in place of the expert's self-attention layers.
-
-    Build it with `convert(model, ...)` from an existing `SmolVLMWithExpertModel`.
-    """
-
-    # VLM layer index -> index in lm_expert.layers of the MambaMixerLayer used there (set by convert).
-    mamba_layers: dict[int, int]
+    # VLM layer index -> index in lm_expert.layers of the mixer layer used there (set by convert).
+    mixer_layers: dict[int, int]
 
     @classmethod
     def convert(
-        cls,
-        model: SmolVLMWithExpertModel,
-        d_state: int = 16,
-        d_conv: int = 4,
-        expand: int = 2,
-    ) -> SmolVLMWithMambaExpertModel:
-        """Turn `model` (in place) into this class, replacing every expert self-attention decoder layer."""
+        cls, model: SmolVLMWithExpertModel, make_layer: Callable[..., nn.Module]
+    ) -> SmolVLMWithMixerExpertModel:
+        """Turn `model` (in place) into this class, replacing every expert self-attention decoder layer by
+        `make_layer(d_model, eps, device, dtype)`."""
         if isinstance(model, cls):
             return model
         n = model.self_attn_every_n_layers
         if "cross" not in model.attention_mode or n <= 0:
-            raise ValueError("the Mamba mixer needs attention_mode 'cross_attn' and self_attn_every_n_layers > 0")
+            raise ValueError("a mixer needs attention_mode 'cross_attn' and self_attn_every_n_layers > 0")
         # Which expert layer lerobot's forward uses at each VLM layer index (None: none there).
         expert_at = SmolVLMWithExpertModel.get_model_layers(model, [model.get_vlm_model().text_model, model.lm_expert])[
             1
         ]
         index_of = {id(layer): k for k, layer in enumerate(model.lm_expert.layers)}
         eps = model.lm_expert.config.rms_norm_eps
-        mamba_layers: dict[int, int] = {}
+        mixer_layers: dict[int, int] = {}
         for k, layer in enumerate(list(model.lm_expert.layers)):
             if k % n != 0:  # a cross-attention layer (lerobot reshaped its k/v projections): kept
                 continue
@@ -102,20 +67,18 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
                         "treats as cross-attention; use num_expert_layers = num_vlm_layers (the default)"
                     )
             ref = next(layer.parameters())
-            model.lm_expert.layers[k] = MambaMixerLayer(
-                model.expert_hidden_size, d_state, d_conv, expand, eps, device=ref.device, dtype=ref.dtype
-            )
+            model.lm_expert.layers[k] = make_layer(model.expert_hidden_size, eps, ref.device, ref.dtype)
             for i in vlm_indices:
-                mamba_layers[i] = k
+                mixer_layers[i] = k
         model.__class__ = cls
-        model.mamba_layers = mamba_layers
+        model.mixer_layers = mixer_layers
         return model
 
     def get_model_layers(self, models: list) -> list:
         vlm_layers, expert_layers = super().get_model_layers(models)
-        # No expert layer at the Mamba indices: lerobot's loop then leaves the expert stream as it is
+        # No expert layer at the mixer indices: lerobot's loop then leaves the expert stream as it is
         # (our forward_attn_layer has already mixed it) and attends over the prefix only.
-        expert_layers = [None if i in self.mamba_layers else layer for i, layer in enumerate(expert_layers)]
+        expert_layers = [None if i in self.mixer_layers else layer for i, layer in enumerate(expert_layers)]
         return [vlm_layers, expert_layers]
 
     def forward(self, attention_mask=None, position_ids=None, past_key_values=None, inputs_embeds=None, use_cache=None):
@@ -131,7 +94,7 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
     def forward_attn_layer(self, model_layers, inputs_embeds, layer_idx, *args, past_key_values=None, **kwargs):
         # SmolVLA's other arguments (position_ids, attention_mask, batch_size, head_dim, use_cache) pass through;
         # lerobot's loop gives past_key_values by keyword.
-        k = self.mamba_layers.get(layer_idx)
+        k = self.mixer_layers.get(layer_idx)
         if k is not None:
             if inputs_embeds[1] is not None:
                 # lerobot's forward loop reads the expert stream back from this same list object after this
@@ -139,7 +102,7 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
                 inputs_embeds[1] = self.lm_expert.layers[k](inputs_embeds[1])
             if inputs_embeds[0] is None:  # denoising with a filled prefix cache: nothing to attend over
                 return [None], past_key_values
-        # Attention layers as SmolVLA's; at a Mamba index the frozen VLM layer still runs over the prefix
+        # Attention layers as SmolVLA's; at a mixer index the frozen VLM layer still runs over the prefix
         # (and fills the same KV cache as B0 at prefill).
         return super().forward_attn_layer(
             model_layers, inputs_embeds, layer_idx, *args, past_key_values=past_key_values, **kwargs
@@ -147,7 +110,7 @@ class SmolVLMWithMambaExpertModel(SmolVLMWithExpertModel):
 
 
 class SmolMambaPolicy(SmolVLAPolicy):
-    """SmolVLA (temporal_mixer="attention", B0) or SmolVLA with a Mamba-1 action expert ("mamba", M1)."""
+    """SmolVLA (temporal_mixer="attention", B0) or SmolVLA with another mixer's action expert ("mamba": M1)."""
 
     config_class = SmolMambaConfig
     name = "smolmamba"
@@ -166,10 +129,9 @@ class SmolMambaPolicy(SmolVLAPolicy):
 
     def __init__(self, config: SmolMambaConfig, **kwargs):
         super().__init__(config, **kwargs)
-        if config.temporal_mixer == "mamba":
-            SmolVLMWithMambaExpertModel.convert(
+        spec = mixers.get(config.temporal_mixer)
+        if spec.layer is not None:
+            SmolVLMWithMixerExpertModel.convert(
                 self.model.vlm_with_expert,
-                d_state=config.mamba_d_state,
-                d_conv=config.mamba_d_conv,
-                expand=config.mamba_expand,
+                lambda d_model, eps, device, dtype: spec.build(config, d_model, eps, device=device, dtype=dtype),
             )

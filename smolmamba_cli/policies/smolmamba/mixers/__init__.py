@@ -1,0 +1,26 @@
+"""The registry of temporal mixers for the action expert: one module per mixer.
+
+Each mixer (but `attention`, lerobot's own layers) is a layer class that replaces every self-attention
+decoder layer of the expert (expert layer i with i % self_attn_every_n_layers == 0), a pre-norm residual
+block over the action positions; the cross-attention layers, the frozen VLM, the projections, the loss
+and the sampler are unchanged. `SPECS` lists them in the order tables show them.
+"""
+
+from __future__ import annotations
+
+from . import attention, conv, gru, mamba, mlp, none
+from .base import MixerLayer, ResidualMixerLayer
+from .spec import MixerSpec
+
+SPECS: dict[str, MixerSpec] = {m.SPEC.name: m.SPEC for m in (attention, mamba, gru, conv, mlp, none)}
+MIXERS = tuple(SPECS)
+
+
+def get(name: str) -> MixerSpec:
+    """The spec of a registered mixer; ValueError naming the registered ones otherwise."""
+    if name not in SPECS:
+        raise ValueError(f"temporal_mixer must be one of {', '.join(MIXERS)}, got {name!r}")
+    return SPECS[name]
+
+
+__all__ = ["MIXERS", "SPECS", "MixerLayer", "MixerSpec", "ResidualMixerLayer", "get"]

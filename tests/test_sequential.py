@@ -229,6 +229,8 @@ def test_simulated_power_against_fixed_mcnemar():
     assert sim.rollouts_expected < 0.6 * sim.rollouts_budget  # a clear effect stops early
     assert sim.equal_power_rounds <= 20 and sim.equal_power_rollouts == sim.equal_power_rounds * 80
     assert simulate(50, 15, task_sd=5, base_sd=10, tasks=20, seeds=2, rounds=20, sweeps=2000) == sim
+    worse = simulate(50, -15, task_sd=5, base_sd=10, tasks=20, seeds=2, rounds=20, sweeps=2000)
+    assert worse.power == pytest.approx(sim.power, abs=0.05) and worse.wrong < 0.01  # decided for the baseline
 
 
 # --- the commands ------------------------------------------------------------------------------------

@@ -312,8 +312,8 @@ class Simulated:
     """A sequential design's operating characteristics from simulated sweeps, one cell."""
 
     sweeps: int
-    power: float  # share decided for the candidate
-    wrong: float  # share decided for the baseline
+    power: float  # share decided for the side of the effect (the candidate when it is >= 0)
+    wrong: float  # share decided for the other side
     rollouts_expected: float  # mean rollouts of both models until the decision (the budget when undecided)
     rollouts_budget: int
     mcnemar_power: float  # fixed-sample McNemar at alpha on the whole budget, the same sweeps
@@ -383,15 +383,17 @@ def simulate(
     d = paired_decisions(b[:, None, :], c[:, None, :], alpha)
     r, sign = d.round[:, 0], d.sign[:, 0]
     per_round = 2 * tasks * seeds
-    power = float((sign > 0).mean())
-    fixed = mcnemar_rejects(b, c, alpha) & (c > b)  # (sweeps, rounds): reject for the candidate after k rounds
+    side = 1 if effect >= 0 else -1  # the right decision
+    power = float((sign == side).mean())
+    # (sweeps, rounds): McNemar on the first k rounds rejects for the right side.
+    fixed = mcnemar_rejects(b, c, alpha) & (np.sign(c - b) == side)
     by_rounds = fixed.mean(axis=0)
     reach = np.flatnonzero(by_rounds >= power)
     k = int(reach[0]) + 1 if len(reach) else None
     return Simulated(
         sweeps,
         power,
-        float((sign < 0).mean()),
+        float((sign == -side).mean()),
         float(np.where(r >= 0, r + 1, rounds).mean() * per_round),
         rounds * per_round,
         float(by_rounds[-1]),

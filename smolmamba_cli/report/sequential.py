@@ -132,7 +132,7 @@ def simulated_table(sim: Simulated, contrast: str, design: tuple[int, int, int],
         notes=[
             f"{sim.sweeps} simulated sweeps at alpha {alpha:g}, looked at after every round; rollouts of both "
             "models, expected until the decision (the budget when undecided).",
-            f"Power: decided for the candidate; for the baseline in {100 * sim.wrong:.1f}%.",
+            f"Power: decided for the side of the effect; for the other side in {100 * sim.wrong:.1f}%.",
             saved[0].upper() + saved[1:] + ".",
         ],
     )

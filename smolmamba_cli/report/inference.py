@@ -1,6 +1,6 @@
 """The inference tables of a stats.Summary (report.tables' model): the paired comparison (bootstrap
 difference, McNemar with Holm, the interaction), McNemar per suite, and the pooled and per-task rates with
-their intervals; and `summary_tables`, everything `smva stats` shows."""
+their intervals; and `summary_tables`, what `smva stats` shows."""
 
 from __future__ import annotations
 

@@ -45,13 +45,13 @@ def _means(cells: list[CellStats | None]) -> list[Cell]:
 
 def model_grid(label: str, models: list[str], horizons: list[int]) -> tuple[list[Column], list[Group]]:
     """The columns of a grid with a column per horizon and model, after the row labels, and the horizon
-    headers over them."""
+    headers over them: Table 2's, and report.inference's rate grids."""
     columns = [Column(Text(label), numeric=False), *(Column(Text(m)) for _ in horizons for m in models)]
     return columns, [Group(None, 1), *(Group(Horizon(h), len(models), rule=True) for h in horizons)]
 
 
 def resampling(summary: Summary) -> str:
-    """The bootstrap's parameters, e.g. '10,000 resamples, seed 0'."""
+    """The bootstrap's parameters, e.g. '10,000 resamples, seed 0' (Table 1's note, and the inference tables')."""
     seed = "unseeded" if summary.seed is None else f"seed {summary.seed}"
     return f"{summary.resamples:,} resamples, {seed}"
 

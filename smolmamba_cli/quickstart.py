@@ -93,22 +93,22 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     checkpoints = train_models(opts, log)
     paths = list(checkpoints.values())
     prepare(paths, [opts.suite], list(opts.tasks), opts.horizons, opts.trials, opts.max_steps)
-    store = Store(opts.db)
     log(
         f"sweeping {opts.suite} tasks {list(opts.tasks)} at N={list(opts.horizons)}, {opts.trials} trials, "
         f"at most {opts.max_steps} steps each"
     )
-    run_sweep(
-        store,
-        paths,
-        [opts.suite],
-        list(opts.tasks),
-        list(opts.horizons),
-        opts.trials,
-        opts.max_steps,
-        on_start=on_start,
-        on_rollout=on_rollout,
-    )
+    with Store(opts.db) as store:
+        run_sweep(
+            store,
+            paths,
+            [opts.suite],
+            list(opts.tasks),
+            list(opts.horizons),
+            opts.trials,
+            opts.max_steps,
+            on_start=on_start,
+            on_rollout=on_rollout,
+        )
     log(f"probing the chunk error of both policies on {opts.probe_frames} frames per episode of the tiny dataset")
     probes = list(
         probe_checkpoints(
@@ -121,9 +121,9 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
             log=lambda msg: log(f"  {msg}"),
         )
     )
-    summary = summarize(
-        store.records(models=list(MIXERS)), models=list(MIXERS), pair=tuple(MIXERS), resamples=RESAMPLES, seed=0
-    )
+    with Store(opts.db, read_only=True) as store:
+        records = store.records(models=list(MIXERS))
+    summary = summarize(records, models=list(MIXERS), pair=tuple(MIXERS), resamples=RESAMPLES, seed=0)
     log("writing the report")
     html, _ = write(
         ReportOptions(

@@ -8,9 +8,7 @@ import pytest
 from conftest import make_records
 
 from smolmamba_cli.cli import main
-from smolmamba_cli.results.store import (
-    Store,
-    StoreError,
+from smolmamba_cli.results.connection import (
     current_revision,
     head_revision,
     known_revisions,
@@ -19,6 +17,7 @@ from smolmamba_cli.results.store import (
     resolve_url,
     upgrade,
 )
+from smolmamba_cli.results.store import Store, StoreError
 
 # Every command that only reads the database, with what it needs besides --db.
 READERS = {
@@ -169,3 +168,28 @@ def test_opening_an_up_to_date_database_does_not_load_alembic(tmp_path):
     )
     r = subprocess.run([sys.executable, "-c", code, str(db)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.parametrize("name", [*READERS, "protocols"])
+def test_a_reader_closes_every_store_it_opens(name, tmp_path, monkeypatch, capsys):
+    db = tmp_path / "r.db"
+    with Store(db) as store:  # a base suite and its perturbation, for --robustness
+        store.add_records(
+            make_records(models=("B0", "M1"), suites=("libero_goal", "libero_goal_lan"), success=lambda *k: k[-1] % 2)
+        )
+    opened, closed = [], set()
+    open_store, close_store = Store.__init__, Store.close
+
+    def tracked_open(self, *args, **kwargs):
+        open_store(self, *args, **kwargs)
+        opened.append(self)  # held here: no Store is closed by being dropped
+
+    def tracked_close(self):
+        close_store(self)
+        closed.add(id(self))
+
+    monkeypatch.setattr(Store, "__init__", tracked_open)
+    monkeypatch.setattr(Store, "close", tracked_close)
+    code, _, err = smva(monkeypatch, capsys, [*READERS.get(name, [name]), "--db", str(db)], tmp_path)
+    assert code == 0, err
+    assert opened and [id(s) in closed for s in opened] == [True] * len(opened)

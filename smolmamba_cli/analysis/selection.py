@@ -22,16 +22,16 @@ def select_records(
     from ..evaluation.suites import BASE_SUITES
     from ..results.store import Store
 
-    store = Store(db, read_only=True)
-    others = [] if suites is not None else [s for s in store.suites() if s not in BASE_SUITES]
-    if models:
-        known = {run.label for run in store.runs()}
-        bad = [m for m in models if m not in known]
-        if bad:
-            raise UserError(f"unknown model(s) {', '.join(bad)} (known: {', '.join(sorted(known)) or 'none'})")
-    records = store.poolable_records(
-        protocol, models=models, suites=list(BASE_SUITES) if suites is None else suites, horizons=horizons
-    )
+    with Store(db, read_only=True) as store:
+        others = [] if suites is not None else [s for s in store.suites() if s not in BASE_SUITES]
+        if models:
+            known = {run.label for run in store.runs()}
+            bad = [m for m in models if m not in known]
+            if bad:
+                raise UserError(f"unknown model(s) {', '.join(bad)} (known: {', '.join(sorted(known)) or 'none'})")
+        records = store.poolable_records(
+            protocol, models=models, suites=list(BASE_SUITES) if suites is None else suites, horizons=horizons
+        )
     if not records:
         raise UserError(
             "no rollouts match the selection"

@@ -198,15 +198,15 @@ def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples,
 
     model_list, horizon_list = csv_list(models), csv_list(horizons, int)
     suite_list = parse_suites(suites or "all,pro:all", usable_only=False)
-    store = open_store(db, read_only=True)
-    stored = set(store.suites())
-    wanted = [s for s in suite_list if s in stored]
-    # A perturbed suite needs its base suite's rollouts, selected or not.
-    perturbations = registry_perturbations(wanted)
-    wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
-    records = (
-        store.poolable_records(protocol, models=model_list, suites=wanted, horizons=horizon_list) if wanted else []
-    )
+    with open_store(db, read_only=True) as store:
+        stored = set(store.suites())
+        wanted = [s for s in suite_list if s in stored]
+        # A perturbed suite needs its base suite's rollouts, selected or not.
+        perturbations = registry_perturbations(wanted)
+        wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
+        records = (
+            store.poolable_records(protocol, models=model_list, suites=wanted, horizons=horizon_list) if wanted else []
+        )
     if not records:
         raise UserError(f"no rollouts of the selected suites in {store.url}")
     rates = task_rates(records)
@@ -490,6 +490,8 @@ def plot_cmd(
     _make_dir(out)
     paths = write_figures(summary, out, pair)
     if per_task:
-        paths.append(plot_per_task(summary, open_store(db, read_only=True).task_names(), out / PER_TASK_FILE, pair))
+        with open_store(db, read_only=True) as store:
+            names = store.task_names()
+        paths.append(plot_per_task(summary, names, out / PER_TASK_FILE, pair))
     for path in paths:
         console.print(f"wrote {path}")

@@ -72,8 +72,8 @@ def _export(db: str | None, fmt: str, out: Path | None) -> None:
     if fmt == "parquet" and out is None:
         raise UserError("parquet needs --out FILE")
 
-    store = open_store(db, read_only=True)
-    n = export_records(store.records(), fmt, out, store.protocol_fields())
+    with open_store(db, read_only=True) as store:
+        n = export_records(store.records(), fmt, out, store.protocol_fields())
     note_provenance(db)
     if out is not None:
         console.print(f"wrote {n} rollouts to {out}")

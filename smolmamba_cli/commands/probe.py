@@ -120,7 +120,8 @@ def probe_cmd(
     if plot is not None:
         source = resolve_source(dataset, revision)
         split = episodes.strip()
-        store = open_store(db, read_only=True)
-        curves_by_run = curves_from_records(store.probe_rows(dataset=dataset_name(source, revision), split=split))
+        with open_store(db, read_only=True) as store:
+            rows = store.probe_rows(dataset=dataset_name(source, revision), split=split)
+        curves_by_run = curves_from_records(rows)
         title = f"Chunk error vs position on {Path(source.name).name}, episodes {split} (shaded: {ci:.0%} CI)"
         console.print(f"wrote {plot_curves(curves_by_run, plot, title)}")

@@ -42,7 +42,8 @@ def protocols_cmd(db: DbOption = None, json_out: JsonOption = False):
     the number of rollouts under each. `smva stats --protocol ID` selects one."""
     import json
 
-    rows = protocol_rows(open_store(db, read_only=True))
+    with open_store(db, read_only=True) as store:
+        rows = protocol_rows(store)
     if json_out:
         console.print_json(json.dumps(rows))
         return

@@ -196,7 +196,8 @@ class TrainDisplay:
 def runs_cmd(db: DbOption = None, json_out: JsonOption = False):
     """List the trained (or imported) runs: label, mixer, seed, status, steps, parameters, training precision
     (with the trainable parameters' dtypes), checkpoint."""
-    runs = open_store(db, read_only=True).runs()
+    with open_store(db, read_only=True) as store:
+        runs = store.runs()
     if json_out:
         rows = [
             {

@@ -32,6 +32,7 @@ from smolmamba_cli import experts  # noqa: E402
 from smolmamba_cli.evaluation import sweep  # noqa: E402
 from smolmamba_cli.evaluation.libero_env import CAMERAS, EnvPool, suite_tasks  # noqa: E402
 from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials  # noqa: E402
+from smolmamba_cli.evaluation.spec import SweepSpec  # noqa: E402
 from smolmamba_cli.evaluation.suites import max_steps as suite_max_steps  # noqa: E402
 from smolmamba_cli.results.store import Store  # noqa: E402
 
@@ -88,9 +89,15 @@ def main() -> None:
         bare.append(time.perf_counter() - t0)
         store = Store(work / f"bench{rep}.db")  # a fresh database: nothing to skip
         t0 = time.perf_counter()
-        summary = sweep.run_sweep(
-            store, [ckpt], [task.suite], [task.task_id], [1], trials=len(trials), max_steps=steps, env_pool=pool
+        spec = SweepSpec(
+            checkpoints=[ckpt],
+            suites=[task.suite],
+            task_ids=[task.task_id],
+            horizons=[1],
+            trials=len(trials),
+            max_steps=steps,
         )
+        summary = sweep.run_sweep(store, spec, env_pool=pool)
         harness.append(time.perf_counter() - t0)
         assert summary.ran == len(trials) and summary.errors == 0
     print(

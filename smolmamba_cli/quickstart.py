@@ -83,6 +83,7 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     # Cheap checks first: a bad suite or task fails before minutes of recording and training.
     from .evaluation.libero_env import suite_tasks
     from .evaluation.probe import probe_checkpoints
+    from .evaluation.spec import SweepSpec
     from .evaluation.sweep import prepare, run_sweep
     from .report.page import ReportOptions, write
     from .results.store import Store
@@ -92,23 +93,21 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     dataset = build_tiny_dataset()
     checkpoints = train_models(opts, log)
     paths = list(checkpoints.values())
-    prepare(paths, [opts.suite], list(opts.tasks), opts.horizons, opts.trials, opts.max_steps)
+    spec = SweepSpec(
+        checkpoints=paths,
+        suites=(opts.suite,),
+        task_ids=opts.tasks,
+        horizons=opts.horizons,
+        trials=opts.trials,
+        max_steps=opts.max_steps,
+    )
+    prepare(spec)
     log(
         f"sweeping {opts.suite} tasks {list(opts.tasks)} at N={list(opts.horizons)}, {opts.trials} trials, "
         f"at most {opts.max_steps} steps each"
     )
     with Store(opts.db) as store:
-        run_sweep(
-            store,
-            paths,
-            [opts.suite],
-            list(opts.tasks),
-            list(opts.horizons),
-            opts.trials,
-            opts.max_steps,
-            on_start=on_start,
-            on_rollout=on_rollout,
-        )
+        run_sweep(store, spec, on_start=on_start, on_rollout=on_rollout)
     log(f"probing the chunk error of both policies on {opts.probe_frames} frames per episode of the tiny dataset")
     probes = list(
         probe_checkpoints(

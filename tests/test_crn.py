@@ -1,5 +1,6 @@
 """Common random numbers: noise and scenes depend only on the rollout's place in the grid, bit for bit."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -10,6 +11,7 @@ from conftest import FakeEnv, build_tiny_checkpoint
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task
 from smolmamba_cli.evaluation.noise import NOISE_SCHEME, chunk_noise, draw, noise_key, scene_seed
+from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.evaluation.suites import max_steps
 from smolmamba_cli.evaluation.sweep import run_sweep
 from smolmamba_cli.results.store import Store
@@ -160,12 +162,14 @@ def recorded(monkeypatch):
 @pytest.mark.slow
 def test_rollout_is_the_same_alone_in_a_batch_after_resume_and_in_a_shard(tmp_path, recorded):
     ckpt = build_tiny_checkpoint(tmp_path / "m1", "mamba")
-    args = ([ckpt], ["libero_goal"])
+    spec = SweepSpec(
+        checkpoints=[ckpt], suites=["libero_goal"], task_ids=[TASK_ID], horizons=[HORIZON], max_steps=MAX_STEPS
+    )
     pool = EnvPool()
     try:
         # A: trials 0 and 1 together, in one batch.
         first = Store(tmp_path / "a.db")
-        run_sweep(first, *args, [TASK_ID], [HORIZON], trials=2, max_steps=MAX_STEPS, env_pool=pool)
+        run_sweep(first, dataclasses.replace(spec, trials=2), env_pool=pool)
         a = {k: (recorded["actions"].pop(k), recorded["scenes"].pop(k)) for k in (0, 1)}
         pool.close()  # fresh simulators, and other global generator states
         torch.manual_seed(1234)
@@ -173,12 +177,11 @@ def test_rollout_is_the_same_alone_in_a_batch_after_resume_and_in_a_shard(tmp_pa
         # B: a resumed sweep in shard 1 of 2 (task 1 is shard 2's); trial 0 at N=2 is stored already, so
         # trial 1 runs alone, after a batch at N=1 on the same simulators.
         second = Store(tmp_path / "b.db")
-        run_sweep(second, *args, [TASK_ID], [HORIZON], trials=1, max_steps=MAX_STEPS, env_pool=pool)
+        run_sweep(second, dataclasses.replace(spec, trials=1), env_pool=pool)
         alone0 = recorded["actions"].pop(0), recorded["scenes"].pop(0)
         recorded.clear()
-        summary = run_sweep(
-            second, *args, [TASK_ID, 1], [1, HORIZON], trials=2, max_steps=MAX_STEPS, env_pool=pool, shard_spec=(1, 2)
-        )
+        resumed = dataclasses.replace(spec, task_ids=[TASK_ID, 1], horizons=[1, HORIZON], trials=2, shard=(1, 2))
+        summary = run_sweep(second, resumed, env_pool=pool)
     finally:
         pool.close()
     assert (summary.total, summary.skipped, summary.ran) == (4, 1, 3)

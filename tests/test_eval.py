@@ -1,5 +1,6 @@
 """Rollouts: the batch loop on fake envs (exact), then `smva eval` on the real simulator with a tiny policy."""
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from conftest import FakeEnv, build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import libero_env, rollout
 from smolmamba_cli.evaluation.libero_env import EnvPool, Task
+from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.evaluation.sweep import run_sweep
 from smolmamba_cli.results.store import Store
 
@@ -112,9 +114,10 @@ def test_eval_stores_rollouts_and_honours_n(checkpoint, pool, tmp_path, monkeypa
     store = Store(tmp_path / "r.db")
     for horizon in (2, 1):
         calls.clear()
-        summary = run_sweep(
-            store, [checkpoint], ["libero_object"], [0], [horizon], trials=2, max_steps=5, env_pool=pool
+        spec = SweepSpec(
+            checkpoints=[checkpoint], suites=["libero_object"], task_ids=[0], horizons=[horizon], trials=2, max_steps=5
         )
+        summary = run_sweep(store, spec, env_pool=pool)
         assert (summary.ran, summary.stored, summary.errors) == (2, 2, 0)
         assert calls == [2] * math.ceil(5 / horizon)  # measured: one batched call per N steps
         envs = pool.get(TASK, (256, 256), 2)
@@ -131,7 +134,10 @@ def test_eval_stores_rollouts_and_honours_n(checkpoint, pool, tmp_path, monkeypa
     assert run.mixer == "mamba" and run.checkpoint == str(checkpoint.resolve()) and run.trainable_params > 0
 
     calls.clear()
-    again = run_sweep(store, [checkpoint], ["libero_object"], [0], [1, 2], trials=2, max_steps=5, env_pool=pool)
+    spec = SweepSpec(
+        checkpoints=[checkpoint], suites=["libero_object"], task_ids=[0], horizons=[1, 2], trials=2, max_steps=5
+    )
+    again = run_sweep(store, spec, env_pool=pool)
     assert (again.total, again.skipped, again.ran) == (4, 4, 0) and calls == []
     assert len(store.records()) == 4
 
@@ -154,16 +160,18 @@ def test_error_rows_and_retry(checkpoint, pool, tmp_path, monkeypatch):
     monkeypatch.setattr(env_cls, "reset_to", reset_to)
     monkeypatch.setattr(env_cls, "step", failing_step)
     store = Store(tmp_path / "r.db")
-    args = (store, [checkpoint], ["libero_object"], [0], [3])
-    first = run_sweep(*args, trials=2, max_steps=4, env_pool=pool)
+    spec = SweepSpec(
+        checkpoints=[checkpoint], suites=["libero_object"], task_ids=[0], horizons=[3], trials=2, max_steps=4
+    )
+    first = run_sweep(store, spec, env_pool=pool)
     assert (first.ran, first.errors) == (2, 1)
     rows = {r.trial: r for r in store.records()}
     assert rows[1].error == "RuntimeError: simulated MuJoCo instability" and not rows[1].success
     assert rows[1].steps == 2 and rows[0].error is None and rows[0].steps == 4
-    assert run_sweep(*args, trials=2, max_steps=4, env_pool=pool).ran == 0  # errors count as done
+    assert run_sweep(store, spec, env_pool=pool).ran == 0  # errors count as done
 
     monkeypatch.setattr(env_cls, "step", real_step)
-    retry = run_sweep(*args, trials=2, max_steps=4, retry_errors=True, env_pool=pool)
+    retry = run_sweep(store, dataclasses.replace(spec, retry_errors=True), env_pool=pool)
     assert (retry.ran, retry.stored, retry.errors) == (1, 1, 0)
     rows = {r.trial: r for r in store.records()}
     assert len(rows) == 2 and rows[1].error is None and rows[1].steps == 4
@@ -175,17 +183,16 @@ def test_video_of_each_rollout(checkpoint, pool, tmp_path):
     import av
 
     store = Store(tmp_path / "r.db")
-    run_sweep(
-        store,
-        [checkpoint],
-        ["libero_object"],
-        [0],
-        [4],
+    spec = SweepSpec(
+        checkpoints=[checkpoint],
+        suites=["libero_object"],
+        task_ids=[0],
+        horizons=[4],
         trials=1,
         max_steps=3,
         video_dir=tmp_path / "videos",
-        env_pool=pool,
     )
+    run_sweep(store, spec, env_pool=pool)
     names = sorted(p.name for p in (tmp_path / "videos").iterdir())
     assert names == ["M1_seed0_libero_object_task0_trial0_N4.mp4"]  # no partial file left
     with av.open(str(tmp_path / "videos" / names[0])) as container:

@@ -63,11 +63,20 @@ def test_suite_runs_in_the_simulator(suite):
 def test_sweep_of_a_perturbed_suite_stores_its_rows(tmp_path):
     from conftest import build_tiny_checkpoint
 
+    from smolmamba_cli.evaluation.spec import SweepSpec
     from smolmamba_cli.evaluation.sweep import run_sweep
 
     checkpoint = build_tiny_checkpoint(tmp_path / "m1")
     store = Store(tmp_path / "r.db")
-    summary = run_sweep(store, [checkpoint], suites.parse_suites("pro:lan")[2:3], [0], [2], trials=1, max_steps=3)
+    spec = SweepSpec(
+        checkpoints=[checkpoint],
+        suites=suites.parse_suites("pro:lan")[2:3],
+        task_ids=[0],
+        horizons=[2],
+        trials=1,
+        max_steps=3,
+    )
+    summary = run_sweep(store, spec)
     assert (summary.ran, summary.errors) == (1, 0)
     (row,) = store.records()
     assert (row.suite, row.task_id, row.steps, row.error) == ("libero_goal_lan", 0, 3, None)

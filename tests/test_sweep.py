@@ -1,7 +1,9 @@
 """The sweep grid: order, shards, resuming (also after SIGKILL, with worker processes), PostgreSQL."""
 
+import dataclasses
 import json
 import os
+import pickle
 import shutil
 import signal
 import sqlite3
@@ -16,6 +18,7 @@ from sqlalchemy import text
 
 from smolmamba_cli.errors import ParamError, UserError
 from smolmamba_cli.evaluation.libero_env import EnvPool, suite_tasks
+from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.evaluation.sweep import pending, plan, prepare, run_sweep, shard
 from smolmamba_cli.experts import inspect_checkpoint
 from smolmamba_cli.results.store import Store
@@ -59,6 +62,30 @@ def test_pending_drops_stored_keys():
     assert pending(left, {("libero_10", 4, 50, 0), ("libero_10", 4, 50, 2)}) is None
 
 
+def test_a_spec_keeps_lists_as_tuples_and_reaches_a_worker_whole(tmp_path):
+    spec = SweepSpec(
+        checkpoints=[str(tmp_path / "b0")],
+        suites=["libero_goal"],
+        task_ids=[0, 3],
+        horizons=[1, 50],
+        shard=[2, 4],
+        video_dir=str(tmp_path / "videos"),
+    )
+    assert (spec.checkpoints, spec.suites, spec.task_ids, spec.horizons, spec.shard, spec.video_dir) == (
+        (tmp_path / "b0",),
+        ("libero_goal",),
+        (0, 3),
+        (1, 50),
+        (2, 4),
+        tmp_path / "videos",
+    )
+    assert pickle.loads(pickle.dumps(spec)) == spec and hash(dataclasses.replace(spec)) == hash(spec)  # spawn
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.trials = 3
+    with pytest.raises(TypeError, match="suites: expected a sequence, got the string 'libero_goal'"):
+        SweepSpec(checkpoints=[], suites="libero_goal", horizons=[1])
+
+
 def test_parse_horizons_and_shard():
     assert parse_horizons("1,25,50") == [1, 25, 50]
     assert parse_shard("2/4") == (2, 4) and parse_shard(None) == (1, 1)
@@ -85,7 +112,7 @@ def test_checkpoint_inspection(checkpoints, tmp_path):
     b0 = inspect_checkpoint(checkpoints[0])
     assert (b0.label, b0.seed, b0.mixer, b0.chunk_size, b0.camera_size) == ("B0", 1, "attention", 50, (256, 256))
     with pytest.raises(UserError, match="both B0 seed 1"):
-        prepare([checkpoints[0], checkpoints[0]], ["libero_goal"], None, [1], 10, None)
+        prepare(SweepSpec(checkpoints=[checkpoints[0], checkpoints[0]], suites=["libero_goal"], horizons=[1]))
     (tmp_path / "x").mkdir()
     with pytest.raises(UserError, match="no checkpoint"):
         inspect_checkpoint(tmp_path / "x")
@@ -108,8 +135,8 @@ def test_checkpoints_of_one_sweep_need_one_noise_shape(checkpoints, tmp_path, mo
     assert inspect_checkpoint(narrow).max_action_dim == 16
     for other, shape in ((narrow, "50x16"), (short, "10x32")):
         with pytest.raises(ParamError, match=f"checkpoints need one sampler noise shape .*50x32 .*{shape} for"):
-            prepare([checkpoints[0], other], ["libero_goal"], None, [1], 10, None)
-    prepare([checkpoints[0], checkpoints[1]], ["libero_goal"], None, [1], 10, None)  # B0 and M1 pair
+            prepare(SweepSpec(checkpoints=[checkpoints[0], other], suites=["libero_goal"], horizons=[1]))
+    prepare(SweepSpec(checkpoints=checkpoints, suites=["libero_goal"], horizons=[1]))  # B0 and M1 pair
     run_dir = tmp_path / "cwd"
     run_dir.mkdir()
     monkeypatch.chdir(run_dir)
@@ -239,8 +266,10 @@ def test_sigkilled_sweep_completes_on_rerun_exactly_once(checkpoints, tmp_path):
 def test_sweep_on_postgres(checkpoints, postgres_url):
     store, pool = Store(postgres_url), EnvPool()
     try:
-        args = (store, checkpoints[:1], ["libero_object"], [1], [2, 50])
-        summary = run_sweep(*args, trials=1, max_steps=3, env_pool=pool)
+        spec = SweepSpec(
+            checkpoints=checkpoints[:1], suites=["libero_object"], task_ids=[1], horizons=[2, 50], trials=1, max_steps=3
+        )
+        summary = run_sweep(store, spec, env_pool=pool)
         assert (summary.total, summary.ran, summary.stored, summary.errors) == (2, 2, 2, 0)
         assert summary.outcomes == {("B0", 1, 2): [0, 1], ("B0", 1, 50): [0, 1]}
         rows = store.records(models=["B0"])
@@ -248,7 +277,7 @@ def test_sweep_on_postgres(checkpoints, postgres_url):
             ("libero_object", 1, 2, 0, 3, 2),
             ("libero_object", 1, 50, 0, 3, 1),
         ]
-        assert run_sweep(*args, trials=1, max_steps=3, env_pool=pool).skipped == 2
+        assert run_sweep(store, spec, env_pool=pool).skipped == 2
     finally:
         pool.close()
         with store.engine.begin() as c:

@@ -22,6 +22,7 @@ from conftest import FakeEnv, build_tiny_checkpoint
 
 from smolmamba_cli.evaluation import rollout, sim_gate, sweep
 from smolmamba_cli.evaluation.noise import scene_seed
+from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.results.store import Store
 
 SUITE, NOISE_SEED, MAX_STEPS = "libero_goal", 5, 3
@@ -72,7 +73,7 @@ def calls(monkeypatch):
     """The policy calls of every sweep in the test."""
     log = []
     monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
-    monkeypatch.setattr(sweep._Runner, "policy", lambda self, i: FakePolicy(self.s.checkpoints[i].label, log))
+    monkeypatch.setattr(sweep._Runner, "policy", lambda self, i: FakePolicy(self.runs.checkpoints[i].label, log))
     monkeypatch.setattr(sweep, "EnvPool", FakePool)  # what the CLI's sweeps build
     return log
 
@@ -81,22 +82,24 @@ def key(record) -> tuple:
     return record.model, record.suite, record.task_id, record.horizon, record.trial
 
 
-def run(store, checkpoints, pool, tasks=(0, 1), horizons=(1, 2), trials=3, **kwargs):
+def fake_spec(checkpoints, tasks=(0, 1), horizons=(1, 2), trials=3) -> SweepSpec:
+    return SweepSpec(
+        checkpoints=checkpoints,
+        suites=[SUITE],
+        task_ids=tasks,
+        horizons=horizons,
+        trials=trials,
+        max_steps=MAX_STEPS,
+        noise_seed=NOISE_SEED,
+        device="cpu",
+    )
+
+
+def run(store, checkpoints, pool, **grid):
     """run_sweep on the fakes; (summary, keys of the rollouts it ran, in order)."""
     ran = []
     summary = sweep.run_sweep(
-        store,
-        checkpoints,
-        [SUITE],
-        list(tasks),
-        list(horizons),
-        trials,
-        MAX_STEPS,
-        noise_seed=NOISE_SEED,
-        env_pool=pool,
-        device="cpu",
-        on_rollout=lambda record, stored: ran.append(key(record)),
-        **kwargs,
+        store, fake_spec(checkpoints, **grid), env_pool=pool, on_rollout=lambda record, stored: ran.append(key(record))
     )
     return summary, ran
 
@@ -147,19 +150,7 @@ def test_a_resumed_run_runs_exactly_the_missing_keys(checkpoints, calls, tmp_pat
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        sweep.run_sweep(
-            store,
-            checkpoints,
-            [SUITE],
-            [0, 1],
-            [1, 2],
-            3,
-            MAX_STEPS,
-            noise_seed=NOISE_SEED,
-            env_pool=FakePool(),
-            device="cpu",
-            on_rollout=interrupt,
-        )
+        sweep.run_sweep(store, fake_spec(checkpoints), env_pool=FakePool(), on_rollout=interrupt)
     assert {key(r) for r in store.records()} == set(stored)
     summary, ran = run(store, checkpoints, FakePool())
     assert sorted(ran) == sorted(grid() - set(stored)) and len(ran) == len(set(ran))
@@ -235,6 +226,7 @@ PARENT = textwrap.dedent(
     from pathlib import Path
 
     from smolmamba_cli.evaluation import sweep
+    from smolmamba_cli.evaluation.spec import SweepSpec
     from smolmamba_cli.results.records import Task
 
     def busy(self, job):  # stands in for a long job: says it started, then works on
@@ -245,8 +237,8 @@ PARENT = textwrap.dedent(
 
     if __name__ == "__main__":
         jobs = sweep.plan(1, [Task("libero_goal", t) for t in range(4)], [1], 1)
-        settings = sweep._Settings(sys.argv[1], (), (), (), None, 0, False, None, "cpu")
-        sweep._run_in_processes(settings, jobs, 2, lambda *event: None)
+        spec = SweepSpec(checkpoints=(), suites=["libero_goal"], horizons=[1], trials=1, device="cpu")
+        sweep._run_in_processes(spec, sweep._Runs(sys.argv[1], (), (), ()), jobs, 2, lambda *event: None)
     """
 )
 

@@ -1,14 +1,18 @@
-"""`smva eval` (one checkpoint, one suite, one horizon) and `smva sweep` (the whole grid) on LIBERO."""
+"""`smva eval` (one checkpoint, one suite, one horizon) and `smva sweep` (the whole grid) on LIBERO.
+
+Each builds its SweepSpec from its flags once, and the library runs it (evaluation.sweep.run_sweep).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ..specs import csv_list
+from ..evaluation.spec import SweepSpec
+from ..specs import csv_list, parse_horizons, parse_ids, parse_shard
 from .common import DbOption, console, err_console, flag_errors, open_store, option_group
 
 TasksOption = Annotated[
@@ -61,21 +65,21 @@ AllowProtocolOption = Annotated[
 ]
 
 
-@dataclass(frozen=True)
-class RolloutOptions:
-    """The options of how rollouts run and are stored, shared by `smva eval` and `smva sweep`
-    (common.option_group)."""
+@dataclasses.dataclass(frozen=True)
+class SweepFlags:
+    """The flags `smva eval` and `smva sweep` share (common.option_group), as typed; each command turns them,
+    with its own, into its SweepSpec. Their defaults are the spec's."""
 
-    tasks: TasksOption = None
-    trials: TrialsOption = 10
-    max_steps: MaxStepsOption = None
-    noise_seed: NoiseSeedOption = 0
-    allow_protocol_change: AllowProtocolOption = False
-    allow_sim_drift: AllowDriftOption = False
+    tasks: TasksOption = SweepSpec.task_ids  # a spec of ids such as 0-9 (specs.parse_ids); None: all
+    trials: TrialsOption = SweepSpec.trials
+    max_steps: MaxStepsOption = SweepSpec.max_steps
+    noise_seed: NoiseSeedOption = SweepSpec.noise_seed
+    allow_protocol_change: AllowProtocolOption = SweepSpec.allow_protocol_change
+    allow_sim_drift: AllowDriftOption = False  # the spec records the simulator check's verdict it leads to
 
 
 @flag_errors()
-@option_group(RolloutOptions)
+@option_group(SweepFlags)
 def eval_cmd(
     checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
     suite: Annotated[
@@ -88,18 +92,19 @@ def eval_cmd(
         int,
         typer.Option("--horizon", help="Execution horizon N: actions executed per predicted chunk before replanning."),
     ],
-    options: RolloutOptions = RolloutOptions(),
+    options: SweepFlags = SweepFlags(),
     video: Annotated[
         Path | None, typer.Option("--video", help="Write an MP4 per rollout (agent view | wrist) to this directory.")
     ] = None,
     db: DbOption = None,
 ):
     """Evaluate one checkpoint on one suite at one horizon; rollouts already stored are skipped."""
-    _sweep(db, [str(checkpoint)], suite, str(horizon), options, video_dir=video)
+    spec = _spec(options, [checkpoint], suite, str(horizon), video_dir=video)
+    _sweep(db, spec, options.allow_sim_drift)
 
 
 @flag_errors()
-@option_group(RolloutOptions)
+@option_group(SweepFlags)
 def sweep_cmd(
     checkpoints: Annotated[
         str,
@@ -116,7 +121,7 @@ def sweep_cmd(
             "@FILE (a file listing them). `smva suites` lists them.",
         ),
     ] = "all",
-    options: RolloutOptions = RolloutOptions(),
+    options: SweepFlags = SweepFlags(),
     shard: Annotated[
         str | None, typer.Option("--shard", help="Run part I of N of the grid, counting from 1, e.g. 2/4.")
     ] = None,
@@ -129,82 +134,72 @@ def sweep_cmd(
         ),
     ] = None,
     shards: Annotated[int | None, typer.Option("--shards", help="The number of parts, with --shard-index.")] = None,
-    workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = 1,
+    workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = SweepSpec.workers,
     retry_errors: Annotated[
         bool, typer.Option("--retry-errors", help="Rerun rollouts stored with a simulator error.")
-    ] = False,
+    ] = SweepSpec.retry_errors,
     db: DbOption = None,
 ):
     """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
-    _sweep(
-        db,
+    where = _shard_label(shard, shard_index, shards)
+    spec = _spec(
+        options,
         csv_list(checkpoints),
         suites,
         horizons,
-        options,
-        shard=(shard, shard_index, shards),
+        shard=parse_shard(shard, shard_index, shards),
         workers=workers,
         retry_errors=retry_errors,
     )
+    _sweep(db, spec, options.allow_sim_drift, where)
 
 
-def _sweep(
-    db,
-    checkpoints,
-    suites,
-    horizons,
-    options: RolloutOptions,
-    *,
-    shard=(None, None, None),  # --shard, --shard-index, --shards
-    workers=1,
-    retry_errors=False,
-    video_dir=None,
-) -> None:
-    from ..errors import UserError
-    from ..evaluation.sim_gate import PASS, gate
+def _spec(flags: SweepFlags, checkpoints: list, suites: str, horizons: str, **how) -> SweepSpec:
+    """The spec of a command's flags: the shared ones, the grid's strings parsed, and `how` (SweepSpec fields)
+    as given. A malformed string is a one-line error that names its flag."""
     from ..evaluation.suites import parse_suites
-    from ..evaluation.sweep import prepare, run_sweep
-    from ..specs import parse_horizons, parse_ids, parse_shard
 
-    suite_list, task_ids = parse_suites(suites), parse_ids(options.tasks, "task")
-    horizon_list, shard_spec = parse_horizons(horizons), parse_shard(*shard)
-    if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
-        raise UserError(f"--video {video_dir} is not a directory")
-    # Before the database is touched:
-    prepare(checkpoints, suite_list, task_ids, horizon_list, options.trials, options.max_steps, workers)
-    verdict = gate(options.allow_sim_drift, notify=lambda m: err_console.print(m, highlight=False))  # also before it
-    if verdict != PASS:
-        err_console.print(f"[yellow]warning:[/] simulator {verdict}", highlight=False)
-    with SweepDisplay(_shard_label(shard)) as display:
-        summary = run_sweep(
-            open_store(db),
-            checkpoints,
-            suite_list,
-            task_ids,
-            horizon_list,
-            options.trials,
-            options.max_steps,
-            noise_seed=options.noise_seed,
-            allow_protocol_change=options.allow_protocol_change,
-            sim_check=verdict,
-            shard_spec=shard_spec,
-            workers=workers,
-            retry_errors=retry_errors,
-            video_dir=video_dir,
-            on_start=display.start,
-            on_rollout=display.rollout,
-        )
-    console.print(
-        f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "
-        f"{summary.total} in the grid{_shard_label(shard)}"
+    return SweepSpec(
+        checkpoints=checkpoints,
+        suites=parse_suites(suites),
+        task_ids=parse_ids(flags.tasks, "task"),
+        horizons=parse_horizons(horizons),
+        trials=flags.trials,
+        max_steps=flags.max_steps,
+        noise_seed=flags.noise_seed,
+        allow_protocol_change=flags.allow_protocol_change,
+        **how,
     )
 
 
-def _shard_label(shard) -> str:
-    """' (shard 2/4)' or ' (shard index 1 of 4)', as the user gave it; '' for the whole grid."""
-    spec, index, count = shard
-    if spec is not None:
-        return f" (shard {spec})"
+def _sweep(db, spec: SweepSpec, allow_sim_drift: bool, where: str = "") -> None:
+    """Check the spec and the simulator, then run it into the database `db`; `where` names the shard."""
+    from ..errors import UserError
+    from ..evaluation.sim_gate import PASS, gate
+    from ..evaluation.sweep import prepare, run_sweep
+
+    video_dir = spec.video_dir
+    if video_dir is not None and video_dir.exists() and not video_dir.is_dir():
+        raise UserError(f"--video {video_dir} is not a directory")
+    # Before the database is touched:
+    prepare(spec)
+    verdict = gate(allow_sim_drift, notify=lambda m: err_console.print(m, highlight=False))  # also before it
+    if verdict != PASS:
+        err_console.print(f"[yellow]warning:[/] simulator {verdict}", highlight=False)
+    spec = dataclasses.replace(spec, sim_check=verdict)  # known only now: bad flags fail before the check
+    with open_store(db) as store, SweepDisplay(where) as display:
+        summary = run_sweep(store, spec, on_start=display.start, on_rollout=display.rollout)
+    console.print(
+        f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "
+        f"{summary.total} in the grid{where}"
+    )
+
+
+def _shard_label(shard: str | None, index: int | None, count: int | None) -> str:
+    """' (shard 2/4)' or ' (shard index 1 of 4)', as the user gave it (--shard, --shard-index, --shards); ''
+    for the whole grid."""
+    if shard is not None:
+        return f" (shard {shard})"
     return f" (shard index {index} of {count})" if index is not None else ""
 
 
@@ -250,10 +245,10 @@ class SweepDisplay:
         self.live.start()
 
     def rollout(self, record, _stored: bool) -> None:
-        c = self.counts.setdefault((record.model, record.horizon), [0, 0, 0])
-        c[0] += record.success
-        c[1] += 1
-        c[2] += record.error is not None
+        counts = self.counts.setdefault((record.model, record.horizon), [0, 0, 0])
+        counts[0] += record.success
+        counts[1] += 1
+        counts[2] += record.error is not None
         self.progress.advance(self.task)
         self.live.update(self._render())
 
@@ -265,8 +260,8 @@ class SweepDisplay:
         for label in sorted({m for m, _ in self.counts}):
             cells = []
             for h in sorted({h for _, h in self.counts}):
-                s, n, e = self.counts.get((label, h), (0, 0, 0))
-                cells.append(f"{100 * s / n:.1f}% ({s}/{n})" + (f", {e} err" if e else "") if n else "")
+                wins, n, errors = self.counts.get((label, h), (0, 0, 0))
+                cells.append(f"{100 * wins / n:.1f}% ({wins}/{n})" + (f", {errors} err" if errors else "") if n else "")
             table.add_row(label, *cells)
         return Group(self.progress, table) if self.counts else self.progress
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from .libero_env import SETTLE_STEPS
 from .noise import NOISE_SCHEME
+from .spec import NOT_CHECKED  # the simulator check's verdict when none ran
 from .suites import max_steps as suite_max_steps
 
 # Key in the protocol -> distribution name: the simulator stack and what computes the policy (triton and
@@ -29,7 +30,6 @@ PACKAGES = {
 }
 # How the policy computes at evaluation: in the dtypes it was saved in, without autocast (rollout.ChunkPolicy).
 EVAL_PRECISION = "saved-dtypes"
-NOT_CHECKED = "not-checked"  # the simulator check's verdict when none ran
 
 
 def package_versions() -> dict[str, str | None]:

@@ -1,8 +1,9 @@
 """The evaluation grid: checkpoints x suites x tasks x horizons x trials, run resumably.
 
-A job is one checkpoint on one task: all its horizons and trials, run with the same policy and the
-same environments. Jobs come in a fixed order; `--shard I/N` takes every N-th job from the I-th,
-and `workers` processes take jobs from a queue, each writing its own rows. Every rollout is stored
+What to run comes as one SweepSpec (evaluation.spec). A job is one checkpoint on one task: all its
+horizons and trials, run with the same policy and the same environments. The plan is the grid's jobs
+in a fixed order; a shard (I, N) takes every N-th job from the I-th, and `workers` processes take
+jobs from a queue, each writing its own rows. Every rollout is stored
 in its own transaction as it ends, and a rerun skips the keys already stored, so an interrupted
 sweep loses at most the rollouts in flight and the table's unique key rules out duplicates.
 Every rollout points at its protocol (evaluation.protocol); a run's rollouts share one unless the
@@ -22,10 +23,11 @@ from ..errors import ParamError, UserError, param
 from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord, Task
 from .libero_env import EnvPool, init_states, suite_tasks
-from .protocol import NOT_CHECKED, eval_device, sweep_protocol
+from .protocol import eval_device, sweep_protocol
+from .spec import SweepSpec
 from .suites import max_steps as suite_max_steps
 
-if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to plan a sweep
+if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to check a spec or list its jobs
     from ..experts.checkpoints import Checkpoint
 
 
@@ -41,7 +43,7 @@ class Job:
 
 
 def plan(n_checkpoints: int, tasks: Sequence[Task], horizons: Sequence[int], trials: int) -> list[Job]:
-    """Every job of the grid, in the sweep's order."""
+    """The plan: every job of the grid, in the sweep's order."""
     grid = tuple((h, tuple(range(trials))) for h in horizons)
     return [Job(c, t, grid) for c in range(n_checkpoints) for t in tasks]
 
@@ -53,8 +55,8 @@ def shard(jobs: Sequence[Job], index: int, count: int) -> list[Job]:
 
 def pending(job: Job, done: set[tuple]) -> Job | None:
     """The job without what is stored already (`done`: the run's Store.done_keys); None if nothing is left."""
-    t = job.task
-    left = tuple((h, tuple(k for k in ks if (t.suite, t.task_id, h, k) not in done)) for h, ks in job.trials)
+    task = job.task
+    left = tuple((h, tuple(k for k in ks if (task.suite, task.task_id, h, k) not in done)) for h, ks in job.trials)
     left = tuple((h, ks) for h, ks in left if ks)
     return dataclasses.replace(job, trials=left) if left else None
 
@@ -79,63 +81,57 @@ class SweepSummary:
 
 
 @dataclasses.dataclass(frozen=True)
-class _Settings:
+class _Runs:
+    """Where a sweep's rollouts go, which a worker receives with the spec: the store's URL and, for each of
+    the spec's checkpoints in its order, the checkpoint inspected, its run and its protocol."""
+
     url: str
     checkpoints: tuple[Checkpoint, ...]
     run_ids: tuple[int, ...]
     protocol_ids: tuple[int, ...]
-    max_steps: int | None
-    noise_seed: int
-    retry_errors: bool
-    video_dir: Path | None
-    device: str
 
 
-def prepare(
-    checkpoints: Sequence[str | Path],
-    suites: Sequence[str],
-    task_ids: list[int] | None,
-    horizons: Sequence[int],
-    trials: int,
-    max_steps: int | None,
-    workers: int = 1,
-) -> tuple[list[Checkpoint], list[Task]]:
-    """Check every input (checkpoints, tasks, horizons vs chunk sizes, trials) before anything is written."""
+def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
+    """Check every input of the spec (checkpoints, tasks, horizons vs chunk sizes, trials, limits, workers)
+    before anything is written; return its checkpoints inspected and its tasks, in the grid's order."""
     from ..experts.checkpoints import inspect_checkpoint
 
-    if workers < 1:
-        raise ParamError("workers", f"must be at least 1, got {workers}")
-    ckpts = [inspect_checkpoint(p) for p in checkpoints]
+    if spec.workers < 1:
+        raise ParamError("workers", f"must be at least 1, got {spec.workers}")
+    ckpts = [inspect_checkpoint(path) for path in spec.checkpoints]
     if not ckpts:
         raise UserError("no checkpoint given")
     seen: dict[tuple[str, int], Path] = {}
-    for c in ckpts:
-        if (c.label, c.seed) in seen:
-            raise UserError(f"checkpoints {seen[c.label, c.seed]} and {c.path} are both {c.label} seed {c.seed}")
-        seen[c.label, c.seed] = c.path
-    shapes = {(c.chunk_size, c.max_action_dim): c.path for c in ckpts}
+    for ckpt in ckpts:
+        if (ckpt.label, ckpt.seed) in seen:
+            raise UserError(
+                f"checkpoints {seen[ckpt.label, ckpt.seed]} and {ckpt.path} are both {ckpt.label} seed {ckpt.seed}"
+            )
+        seen[ckpt.label, ckpt.seed] = ckpt.path
+    shapes = {(ckpt.chunk_size, ckpt.max_action_dim): ckpt.path for ckpt in ckpts}
     if len(shapes) > 1:  # their noise would come from the same keys but differ: the models would not pair
         shown = ", ".join(f"{n}x{d} for {path}" for (n, d), path in shapes.items())
         raise ParamError("checkpoints", f"need one sampler noise shape (chunk size x max action dim), got {shown}")
-    if not horizons:
+    if not spec.horizons:
         raise UserError("no horizon given")
-    for c in ckpts:
-        for n in horizons:
-            if not 1 <= n <= c.chunk_size:
-                raise UserError(f"horizon N={n} is outside 1..{c.chunk_size} (chunk size of {c.path})")
-    tasks = [t for s in suites for t in suite_tasks(s, task_ids)]
-    if trials < 1:
-        raise ParamError("trials", f"must be at least 1, got {trials}")
-    for t in tasks:
-        if trials > len(init_states(t)):
+    for ckpt in ckpts:
+        for n in spec.horizons:
+            if not 1 <= n <= ckpt.chunk_size:
+                raise UserError(f"horizon N={n} is outside 1..{ckpt.chunk_size} (chunk size of {ckpt.path})")
+    task_ids = None if spec.task_ids is None else list(spec.task_ids)
+    tasks = [task for suite in spec.suites for task in suite_tasks(suite, task_ids)]
+    if spec.trials < 1:
+        raise ParamError("trials", f"must be at least 1, got {spec.trials}")
+    for task in tasks:
+        if spec.trials > len(init_states(task)):
             raise UserError(
-                f"{t.suite} task {t.task_id} has {len(init_states(t))} init states, "
-                f"fewer than {trials} trials (trial k starts from init state k)"
+                f"{task.suite} task {task.task_id} has {len(init_states(task))} init states, "
+                f"fewer than {spec.trials} trials (trial k starts from init state k)"
             )
-    if max_steps is not None and max_steps < 1:
-        raise ParamError("max_steps", f"must be at least 1, got {max_steps}")
-    if max_steps is None:
-        unknown = [s for s in suites if suite_max_steps(s) is None]
+    if spec.max_steps is not None and spec.max_steps < 1:
+        raise ParamError("max_steps", f"must be at least 1, got {spec.max_steps}")
+    if spec.max_steps is None:
+        unknown = [suite for suite in spec.suites if suite_max_steps(suite) is None]
         if unknown:
             raise ParamError("max_steps", f"is needed: no step limit known for {', '.join(unknown)}")
     return ckpts, tasks
@@ -143,75 +139,67 @@ def prepare(
 
 def run_sweep(
     store,
-    checkpoints: Sequence[str | Path],
-    suites: Sequence[str],
-    task_ids: list[int] | None,
-    horizons: Sequence[int],
-    trials: int = 10,
-    max_steps: int | None = None,
+    spec: SweepSpec,
     *,
-    noise_seed: int = 0,
-    allow_protocol_change: bool = False,
-    sim_check: str = NOT_CHECKED,
-    shard_spec: tuple[int, int] = (1, 1),
-    workers: int = 1,
-    retry_errors: bool = False,
-    video_dir: str | Path | None = None,
-    device: str | None = None,
     env_pool: EnvPool | None = None,
     on_start: Callable[[SweepSummary, list[Checkpoint]], None] | None = None,
     on_rollout: Callable[[RolloutRecord, bool], None] | None = None,
 ) -> SweepSummary:
-    """Run what is not stored yet of the grid (or of one shard of it) and return what happened.
+    """Run what is not stored yet of the spec's grid (or of its shard) and return what happened.
 
-    `max_steps` None means the suite's default; `device` None means CUDA when available. `noise_seed`
-    seeds the common random numbers; `sim_check` is the simulator check's verdict, recorded in the
-    protocol. A run that has rollouts under another protocol is refused unless `allow_protocol_change`.
-    An `env_pool`
-    (single process only) is used and left open, so that consecutive sweeps share environments.
-    `on_start(summary, checkpoints)` is called once the plan is known, `on_rollout(record, stored)` per
-    finished rollout (stored is False if another process stored the same key first).
+    Args:
+        store: the results.Store the rollouts go to; worker processes open their own on its URL.
+        spec: the grid (C checkpoints x T tasks over its suites x H horizons x K trials: C*T*H*K rollouts)
+            and how to run it. It is checked (`prepare`) before anything is written. A run that has
+            rollouts under another protocol is refused unless spec.allow_protocol_change.
+        env_pool: environments to use and leave open, so that consecutive sweeps share them (one process
+            only: with spec.workers > 1 each worker builds its own).
+        on_start: `on_start(summary, checkpoints)`, once the jobs to run are known: the summary with total,
+            skipped and missing set, and the C inspected experts.Checkpoint in the spec's order.
+        on_rollout: `on_rollout(record, stored)` per finished rollout, in this process; stored is False if
+            another process stored the same key first.
+
+    Returns:
+        SweepSummary: total (the shard's rollouts, C*T*H*K for the whole grid), skipped (stored before),
+        ran, stored, errors; missing {(label, seed): rollouts not stored before}; outcomes
+        {(label, seed, horizon): [successes, rollouts]} of those that ran.
     """
-    ckpts, tasks = prepare(checkpoints, suites, task_ids, horizons, trials, max_steps, workers)
-    device = eval_device(device)
-    protocols = [sweep_protocol(c, suites, max_steps, noise_seed, sim_check, device) for c in ckpts]
-    if not allow_protocol_change:
+    ckpts, tasks = prepare(spec)
+    spec = dataclasses.replace(spec, device=eval_device(spec.device))  # None: what every worker would pick
+    protocols = [
+        sweep_protocol(ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device)
+        for ckpt in ckpts
+    ]
+    if not spec.allow_protocol_change:
         check_protocols(store, ckpts, protocols)
-    run_ids = [_ensure_run(store, c) for c in ckpts]
-    protocol_ids = [store.ensure_protocol(p) for p in protocols]
-    jobs = shard(plan(len(ckpts), tasks, horizons, trials), *shard_spec)
-    done = [store.done_keys(r, include_errors=not retry_errors) for r in run_ids]
-    summary = SweepSummary(total=sum(j.size for j in jobs))
-    todo = [p for j in jobs if (p := pending(j, done[j.checkpoint])) is not None]
-    summary.skipped = summary.total - sum(j.size for j in todo)
-    for j in todo:
-        key = ckpts[j.checkpoint].label, ckpts[j.checkpoint].seed
-        summary.missing[key] = summary.missing.get(key, 0) + j.size
-    if on_start is not None:
-        on_start(summary, ckpts)
-    if video_dir is not None:
-        Path(video_dir).mkdir(parents=True, exist_ok=True)
-    settings = _Settings(
+    runs = _Runs(
         store.url,
         tuple(ckpts),
-        tuple(run_ids),
-        tuple(protocol_ids),
-        max_steps,
-        noise_seed,
-        retry_errors,
-        Path(video_dir) if video_dir is not None else None,
-        device,
+        tuple(_ensure_run(store, ckpt) for ckpt in ckpts),
+        tuple(store.ensure_protocol(fields) for fields in protocols),
     )
+    jobs = shard(plan(len(ckpts), tasks, spec.horizons, spec.trials), *spec.shard)
+    done = [store.done_keys(run_id, include_errors=not spec.retry_errors) for run_id in runs.run_ids]
+    summary = SweepSummary(total=sum(job.size for job in jobs))
+    todo = [left for job in jobs if (left := pending(job, done[job.checkpoint])) is not None]
+    summary.skipped = summary.total - sum(job.size for job in todo)
+    for job in todo:
+        key = ckpts[job.checkpoint].label, ckpts[job.checkpoint].seed
+        summary.missing[key] = summary.missing.get(key, 0) + job.size
+    if on_start is not None:
+        on_start(summary, ckpts)
+    if spec.video_dir is not None:
+        spec.video_dir.mkdir(parents=True, exist_ok=True)
 
     def report(record: RolloutRecord, stored: bool) -> None:
         summary.add(record, stored)
         if on_rollout is not None:
             on_rollout(record, stored)
 
-    workers = min(workers, len(todo))
+    workers = min(spec.workers, len(todo))
     if workers <= 1:
         pool = env_pool or EnvPool()
-        runner = _Runner(settings, store, report, pool)
+        runner = _Runner(spec, runs, store, report, pool)
         try:
             for job in todo:
                 runner.run(job)
@@ -219,7 +207,7 @@ def run_sweep(
             if env_pool is None:
                 pool.close()
     else:
-        _run_in_processes(settings, todo, workers, report)
+        _run_in_processes(spec, runs, todo, workers, report)
     return summary
 
 
@@ -254,8 +242,8 @@ def _ensure_run(store, ckpt: Checkpoint) -> int:
 class _Runner:
     """Runs jobs one after another, keeping the last policy (and, in the pool, the last task's envs)."""
 
-    def __init__(self, settings: _Settings, store, emit: Callable[[RolloutRecord, bool], None], pool: EnvPool):
-        self.s, self.store, self.emit, self.pool = settings, store, emit, pool
+    def __init__(self, spec: SweepSpec, runs: _Runs, store, emit: Callable[[RolloutRecord, bool], None], pool: EnvPool):
+        self.spec, self.runs, self.store, self.emit, self.pool = spec, runs, store, emit, pool
         self._policy_key = self._policy = None
 
     def policy(self, index: int):
@@ -264,7 +252,7 @@ class _Runner:
             from .rollout import ChunkPolicy
 
             self._policy = None  # free the previous one first: paper-size policies are large
-            policy, pre, post, _info = load_pretrained(self.s.checkpoints[index].path, self.s.device)
+            policy, pre, post, _info = load_pretrained(self.runs.checkpoints[index].path, self.spec.device)
             self._policy, self._policy_key = ChunkPolicy(policy, pre, post), index
         return self._policy
 
@@ -272,18 +260,16 @@ class _Runner:
         from .rollout import run_trials
         from .video import VideoWriter, video_name
 
-        ckpt, task = self.s.checkpoints[job.checkpoint], job.task
+        ckpt, task, video_dir = self.runs.checkpoints[job.checkpoint], job.task, self.spec.video_dir
         policy = self.policy(job.checkpoint)
-        max_steps = self.s.max_steps or suite_max_steps(task.suite)
+        max_steps = self.spec.max_steps or suite_max_steps(task.suite)
         for horizon, trials in job.trials:
             envs = self.pool.get(task, ckpt.camera_size, len(trials))
             videos = (
                 None
-                if self.s.video_dir is None
+                if video_dir is None
                 else {
-                    k: VideoWriter(
-                        self.s.video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k, horizon)
-                    )
+                    k: VideoWriter(video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k, horizon))
                     for k in trials
                 }
             )
@@ -295,26 +281,27 @@ class _Runner:
                     trials,
                     horizon,
                     max_steps,
-                    noise_seed=self.s.noise_seed,
+                    noise_seed=self.spec.noise_seed,
                     model=ckpt.label,
                     seed=ckpt.seed,
                     videos=videos,
-                    on_done=lambda r: self.store_record(job, r),
+                    on_done=lambda record: self.store_record(job, record),
                 )
             finally:  # interrupted: drop the unfinished videos (finished ones are already in place)
-                for v in (videos or {}).values():
-                    v.abort()
+                for video in (videos or {}).values():
+                    video.abort()
 
     def store_record(self, job: Job, record: RolloutRecord) -> None:
-        record = dataclasses.replace(record, protocol_id=self.s.protocol_ids[job.checkpoint])
-        stored = self.store.add_record(self.s.run_ids[job.checkpoint], record, replace_error=self.s.retry_errors)
+        record = dataclasses.replace(record, protocol_id=self.runs.protocol_ids[job.checkpoint])
+        run_id = self.runs.run_ids[job.checkpoint]
+        stored = self.store.add_record(run_id, record, replace_error=self.spec.retry_errors)
         self.emit(record, stored)
 
 
 # ------------------------------------------------------------------------------ worker processes
 
 
-def _run_in_processes(settings: _Settings, jobs: list[Job], workers: int, report) -> None:
+def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: int, report) -> None:
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # a fresh interpreter each: no inherited EGL contexts or torch threads
@@ -323,16 +310,18 @@ def _run_in_processes(settings: _Settings, jobs: list[Job], workers: int, report
         job_q.put(job)
     for _ in range(workers):
         job_q.put(None)
-    procs = [ctx.Process(target=_worker, args=(settings, workers, job_q, event_q), daemon=True) for _ in range(workers)]
-    for p in procs:
-        p.start()
+    procs = [
+        ctx.Process(target=_worker, args=(spec, runs, workers, job_q, event_q), daemon=True) for _ in range(workers)
+    ]
+    for proc in procs:
+        proc.start()
     try:
         running = workers
         while running:
             try:
                 kind, payload = event_q.get(timeout=2.0)
             except queue.Empty:
-                dead = [p for p in procs if p.exitcode not in (None, 0)]
+                dead = [proc for proc in procs if proc.exitcode not in (None, 0)]
                 if dead:
                     raise RuntimeError(f"sweep worker died (exit code {dead[0].exitcode})") from None
                 continue
@@ -345,10 +334,10 @@ def _run_in_processes(settings: _Settings, jobs: list[Job], workers: int, report
             else:
                 raise RuntimeError(f"sweep worker failed:\n{payload}")
     finally:
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-            p.join()
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
 
 
 def _die_with_parent() -> None:
@@ -368,7 +357,8 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
+def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q) -> None:
+    """One worker process: `workers` of them share the cores; each opens the store and builds its own envs."""
     import os
 
     import torch
@@ -378,8 +368,8 @@ def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
     _die_with_parent()
     # Share the cores: W workers each running torch on all of them thrash (seconds per call on 2 busy cores).
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
-    store, pool = Store(settings.url, migrate=False), EnvPool()
-    runner = _Runner(settings, store, lambda record, stored: event_q.put(("rollout", (record, stored))), pool)
+    store, pool = Store(runs.url, migrate=False), EnvPool()
+    runner = _Runner(spec, runs, store, lambda record, stored: event_q.put(("rollout", (record, stored))), pool)
     try:
         for job in iter(job_q.get, None):
             runner.run(job)
@@ -393,4 +383,4 @@ def _worker(settings: _Settings, workers: int, job_q, event_q) -> None:
         store.close()
 
 
-__all__ = ["Job", "SweepSummary", "check_protocols", "pending", "plan", "prepare", "run_sweep", "shard"]
+__all__ = ["Job", "SweepSpec", "SweepSummary", "check_protocols", "pending", "plan", "prepare", "run_sweep", "shard"]

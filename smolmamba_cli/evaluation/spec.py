@@ -1,0 +1,77 @@
+"""What a sweep runs and how: one frozen spec, built once (by a command from its flags, or by a script) and
+passed whole to run_sweep and to each worker process.
+
+The sweep's defaults are written here only: the commands' flags take theirs from the spec. Standard library
+only, so that the commands can read the defaults without importing the simulator's stack.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+NOT_CHECKED = "not-checked"  # the simulator check's verdict when none ran
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class SweepSpec:
+    """One sweep: its grid, limits and noise, what it is allowed, and where and how it runs.
+
+    The grid, whose keys are its rollouts' (checkpoint x suite x task x horizon x trial):
+        checkpoints: checkpoint directories, one run (label + seed) each.
+        suites: suite names, groups already expanded (evaluation.suites.parse_suites).
+        task_ids: the tasks of each suite; None: all of them.
+        horizons: execution horizons N, each within 1..the checkpoints' chunk size.
+        trials: rollouts per task and horizon; trial k starts from init state k.
+    Limits:
+        max_steps: the step limit of each rollout; None: each suite's own (evaluation.suites.max_steps).
+    Noise:
+        noise_seed: the seed of the common random numbers (evaluation.noise).
+    Allowances, each recorded with the rollouts or decided against what is stored:
+        allow_protocol_change: add rollouts to a run that has rollouts under another protocol.
+        sim_check: the simulator check's verdict (evaluation.sim_gate) as the protocol records it: "pass ...",
+            "drift allowed: ..." where --allow-sim-drift let a drifting stack run, or NOT_CHECKED.
+        retry_errors: rerun the rollouts stored with a simulator error.
+    Where and how it runs:
+        shard: (I, N): part I of N of the grid, I counting from 1 (sweep.shard).
+        workers: worker processes.
+        video_dir: an MP4 per rollout goes here; None: no videos.
+        device: the policies' torch device; None: CUDA when available. The protocol records it.
+    Of these, only the grid's axes key a rollout; the limits, noise, sim_check and device are its protocol.
+    """
+
+    # The grid. Inference delays and execution modes (issue 21) are axes of it: they key rollouts.
+    checkpoints: tuple[Path, ...]
+    suites: tuple[str, ...]
+    task_ids: tuple[int, ...] | None = None
+    horizons: tuple[int, ...]
+    trials: int = 10
+    # Limits. Sequential stopping (issue 22: test, alpha) goes beside them: it decides which trials run.
+    max_steps: int | None = None
+    # Noise.
+    noise_seed: int = 0
+    # Allowances.
+    allow_protocol_change: bool = False
+    sim_check: str = NOT_CHECKED
+    retry_errors: bool = False
+    # Where and how. The engine (issue 24) goes here; its batching, which can flip an outcome's last bits, is
+    # recorded in the protocol like the device.
+    shard: tuple[int, int] = (1, 1)
+    workers: int = 1
+    video_dir: Path | None = None
+    device: str | None = None
+
+    def __post_init__(self) -> None:
+        # Lists are accepted and kept as tuples: a spec is immutable, hashable, and pickled to each worker.
+        for name in ("checkpoints", "suites", "task_ids", "horizons", "shard"):
+            values = getattr(self, name)
+            if isinstance(values, str):  # one suite name is not a sequence of one-letter suites
+                raise TypeError(f"{name}: expected a sequence, got the string {values!r}")
+            if values is not None:
+                object.__setattr__(self, name, tuple(values))  # the dataclass way to set a frozen field
+        object.__setattr__(self, "checkpoints", tuple(map(Path, self.checkpoints)))
+        if self.video_dir is not None:
+            object.__setattr__(self, "video_dir", Path(self.video_dir))
+
+
+__all__ = ["NOT_CHECKED", "SweepSpec"]

@@ -66,6 +66,36 @@ def test_run_is_unique_on_label_and_seed_and_updates(store):
         store.update_run(999, steps=1)
 
 
+def test_get_or_create_reads_again_after_losing_a_race(store):
+    """ensure_run and ensure_protocol's helper: an insert that another writer beat (a unique row
+    now there) rolls back, and the second try finds the row; a second failure is raised."""
+    from sqlalchemy import select
+
+    from smolmamba_cli.results.schema import Run
+
+    theirs = store.ensure_run("B0", 0)  # what the other writer inserted between our read and insert
+    tries = []
+
+    def find_or_add(s):
+        tries.append(len(tries))
+        found = None if len(tries) == 1 else s.scalar(select(Run.id).where(Run.label == "B0", Run.seed == 0))
+        if found is None:  # the first read missed it
+            s.add(Run(label="B0", seed=0, mixer="attention"))
+            s.flush()
+        return found
+
+    assert store._get_or_create(find_or_add) == theirs.id
+    assert tries == [0, 1]
+    assert [(r.label, r.seed, r.mixer) for r in store.runs()] == [("B0", 0, None)]  # the loser's write undone
+
+    def always_clash(s):
+        s.add(Run(label="B0", seed=0))
+        s.flush()
+
+    with pytest.raises(IntegrityError):
+        store._get_or_create(always_clash)
+
+
 def test_a_duplicate_rollout_is_never_stored(store):
     run = store.ensure_run("B0", 0)
     key = dict(suite="libero_10", task_id=3, horizon=25, trial=7)

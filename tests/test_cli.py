@@ -128,3 +128,25 @@ def test_runs_fits_80_columns_and_keeps_each_path_on_one_line(tmp_path):
         "B0 seed 0: checkpoint outputs/train/B0_seed0/checkpoints/030000/pretrained_model, "
         "dataset HuggingFaceVLA/libero"
     )
+
+
+def test_a_commands_library_chatter_goes_to_the_log(tmp_path, tiny_root):
+    """`smva probe` of an M1 loads its fused CPU forwards through torch.utils.cpp_extension, which says on
+    import that no CUDA runtime is found when a CUDA toolkit (CUDA_HOME) is there and no GPU."""
+    from conftest import build_tiny_checkpoint
+
+    checkpoint = build_tiny_checkpoint(tmp_path / "M1")
+    (tmp_path / "cuda").mkdir()
+    env = _env(tmp_path, CUDA_HOME=str(tmp_path / "cuda"), CUDA_VISIBLE_DEVICES="", HF_HUB_OFFLINE="1")
+    args = ["probe", "--checkpoints", str(checkpoint), "--dataset", str(tiny_root), "--frames-per-episode", "2"]
+    r = subprocess.run(
+        [sys.executable, "-m", "smolmamba_cli", *args, "--resamples", "100", "--db", str(tmp_path / "r.db")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "CUDA" not in r.stderr, r.stderr
+    log = (tmp_path / "cache" / "smva.log").read_text()
+    assert f"torch.utils.cpp_extension: No CUDA runtime is found, using CUDA_HOME='{tmp_path / 'cuda'}'" in log

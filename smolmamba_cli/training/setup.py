@@ -84,6 +84,8 @@ class Session:
 
 
 def setup(p: Plan, accelerator) -> Session:
+    """The run of a plan, built once: a new policy and processors, or the checkpoint's on resume (with
+    its optimizer, scheduler and RNG states), and a loader positioned at the resumed step's sample."""
     from lerobot.common.train_utils import load_training_state
     from lerobot.datasets import EpisodeAwareSampler, compute_sampler_state
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR

@@ -27,8 +27,9 @@ def test_concurrent_writers_lose_nothing(tmp_path):
     for p in procs:
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err
-    recs = Store(db).records()
+    with Store(db) as store:
+        recs, runs = store.records(), store.runs()
     assert len(recs) == workers * n + n  # every worker's own rows, and each contended key exactly once
     assert len({r.key for r in recs}) == len(recs)
     assert sum(r.task_id == 99 for r in recs) == n
-    assert len(Store(db).runs()) == 1
+    assert len(runs) == 1

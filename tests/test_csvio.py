@@ -18,30 +18,32 @@ def write(path: Path, body: str, header: str = HEADER) -> Path:
 
 
 def test_round_trip_reproduces_every_column(tmp_path):
-    src = Store(tmp_path / "a.db")
-    run = src.ensure_run("M1", 1, mixer="mamba")
-    src.add_rollout(
-        run.id,
-        suite="libero_10",
-        task_id=9,
-        task_name="put both moka pots on the stove",
-        horizon=50,
-        trial=3,
-        init_state=3,
-        success=False,
-        steps=520,
-        policy_calls=11,
-        wall_seconds=61.25,
-        error="RuntimeError: boom",
-    )
-    src.add_records(make_records(models=("B0",), horizons=(1, 25)))
+    with Store(tmp_path / "a.db") as src:
+        run = src.ensure_run("M1", 1, mixer="mamba")
+        src.add_rollout(
+            run.id,
+            suite="libero_10",
+            task_id=9,
+            task_name="put both moka pots on the stove",
+            horizon=50,
+            trial=3,
+            init_state=3,
+            success=False,
+            steps=520,
+            policy_calls=11,
+            wall_seconds=61.25,
+            error="RuntimeError: boom",
+        )
+        src.add_records(make_records(models=("B0",), horizons=(1, 25)))
+        stored = src.records()
     out = tmp_path / "rollouts.csv"
     r = smva("export", "csv", "--out", str(out), "--db", str(tmp_path / "a.db"))
     assert r.returncode == 0, r.stderr
     r = smva("import", "csv", str(out), "--db", str(tmp_path / "b.db"))
     assert r.returncode == 0, r.stderr
     assert "imported 9 rollouts" in r.stdout
-    assert Store(tmp_path / "b.db").records() == src.records()
+    with Store(tmp_path / "b.db") as dst:
+        assert dst.records() == stored
 
 
 def test_optional_columns_may_be_absent_or_in_any_order(tmp_path):
@@ -88,7 +90,8 @@ def test_bad_rows_are_reported_by_line_and_nothing_is_written(tmp_path, row, pro
     r = smva("import", "csv", str(path), "--db", str(db))
     assert r.returncode == 2
     assert problem in r.stderr and "nothing imported" in r.stderr
-    assert Store(db).records() == []
+    with Store(db) as store:
+        assert store.records() == []
 
 
 def test_any_registered_suite_is_accepted(tmp_path):
@@ -114,12 +117,12 @@ def test_every_problem_is_listed(tmp_path):
 
 
 def test_rows_already_in_the_database_are_refused_whole(tmp_path):
-    store = Store(tmp_path / "r.db")
-    store.add_records(make_records(tasks=(0,), trials=(0,)))
-    path = write(tmp_path / "more.csv", "B0,0,libero_goal,5,1,0,1\nB0,0,libero_goal,0,1,0,0\n")
-    with pytest.raises(ImportErrors, match="line 3: .* is already in the database"):
-        import_csv(store, path)
-    assert len(store.records()) == 1
+    with Store(tmp_path / "r.db") as store:
+        store.add_records(make_records(tasks=(0,), trials=(0,)))
+        path = write(tmp_path / "more.csv", "B0,0,libero_goal,5,1,0,1\nB0,0,libero_goal,0,1,0,0\n")
+        with pytest.raises(ImportErrors, match="line 3: .* is already in the database"):
+            import_csv(store, path)
+        assert len(store.records()) == 1
 
 
 def test_header_and_file_problems(tmp_path):
@@ -136,12 +139,12 @@ def test_export_to_a_missing_directory_fails_cleanly(tmp_path):
 
 
 def test_export_to_stdout(tmp_path):
-    store = Store(tmp_path / "r.db")
-    store.add_records(make_records(trials=(0,)))
     import io
 
-    buf = io.StringIO()
-    assert write_csv(store.records(), buf) == 2
+    with Store(tmp_path / "r.db") as store:
+        store.add_records(make_records(trials=(0,)))
+        buf = io.StringIO()
+        assert write_csv(store.records(), buf) == 2
     r = smva("export", "csv", "--db", str(tmp_path / "r.db"))
     assert r.stdout.splitlines()[0] == buf.getvalue().splitlines()[0]
     assert len(r.stdout.splitlines()) == 3
@@ -153,8 +156,8 @@ def test_jsonl_and_parquet_exports_hold_every_row_and_column(tmp_path):
     import pyarrow.parquet as pq
 
     db = str(tmp_path / "r.db")
-    store = Store(db)
-    store.add_records(make_records(tasks=(0, 1, 2), success=lambda *k: k[3] != 1))
+    with Store(db) as store:
+        store.add_records(make_records(tasks=(0, 1, 2), success=lambda *k: k[3] != 1))
     r = smva("export", "rollouts", "--format", "jsonl", "--out", str(tmp_path / "r.jsonl"), "--db", db)
     assert r.returncode == 0, r.stderr
     rows = [json.loads(line) for line in (tmp_path / "r.jsonl").read_text().splitlines()]

@@ -34,23 +34,23 @@ def test_upgrade_from_first_revision_keeps_data(tmp_path):
         [{"t": trial, "s": trial % 2} for trial in range(3)],
     )
 
-    store = Store(db)  # opening upgrades
-    assert current_revision(store.engine) == head_revision() != "0001"
-    (run,) = store.runs()
-    assert (run.label, run.mixer, run.seed, run.trainable_params, run.status) == (
-        "B0",
-        "attention",
-        0,
-        99_880_992,
-        "imported",
-    )
-    recs = store.records()
-    assert [(r.trial, r.success, r.steps, r.task_name) for r in recs] == [
-        (0, False, 99, "open the drawer"),
-        (1, True, 99, "open the drawer"),
-        (2, False, 99, "open the drawer"),
-    ]
-    assert store.info() == {}
+    with Store(db) as store:  # opening upgrades
+        assert current_revision(store.engine) == head_revision() != "0001"
+        (run,) = store.runs()
+        assert (run.label, run.mixer, run.seed, run.trainable_params, run.status) == (
+            "B0",
+            "attention",
+            0,
+            99_880_992,
+            "imported",
+        )
+        recs = store.records()
+        assert [(r.trial, r.success, r.steps, r.task_name) for r in recs] == [
+            (0, False, 99, "open the drawer"),
+            (1, True, 99, "open the drawer"),
+            (2, False, 99, "open the drawer"),
+        ]
+        assert store.info() == {}
 
 
 def test_suite_column_widened_by_0005(tmp_path):
@@ -77,18 +77,18 @@ def test_db_commands(tmp_path):
 
 
 def test_downgrade_to_first_and_back(tmp_path):
-    store = Store(tmp_path / "d.db")
-    store.set_info(provenance="x")
-    upgrade(store.engine, "head")
-    from alembic import command
+    with Store(tmp_path / "d.db") as store:
+        store.set_info(provenance="x")
+        upgrade(store.engine, "head")
+        from alembic import command
 
-    from smolmamba_cli.results.connection import _alembic_config
+        from smolmamba_cli.results.connection import _alembic_config
 
-    with store.engine.begin() as c:
-        command.downgrade(_alembic_config(c), "0001")
-    assert current_revision(store.engine) == "0001"
-    upgrade(store.engine)
-    assert current_revision(store.engine) == head_revision()
+        with store.engine.begin() as c:
+            command.downgrade(_alembic_config(c), "0001")
+        assert current_revision(store.engine) == "0001"
+        upgrade(store.engine)
+        assert current_revision(store.engine) == head_revision()
 
 
 def test_upgrade_from_0003_marks_every_rollout_unknown(tmp_path):
@@ -102,23 +102,23 @@ def test_upgrade_from_0003_marks_every_rollout_unknown(tmp_path):
         [{"t": trial} for trial in range(2)],
     )
 
-    store = Store(db)
-    assert current_revision(store.engine) == head_revision()
-    (unknown,) = store.protocols()
-    assert unknown.fingerprint == "unknown" and unknown.versions is None and unknown.noise_seed is None
-    assert store.unknown_protocol_id() == unknown.id
-    assert [r.protocol_id for r in store.records()] == [unknown.id, unknown.id]
-    assert store.protocol_counts() == {unknown.id: 2}
-    (run,) = store.runs()
-    assert (run.label, run.precision, run.param_dtypes) == ("M1", None, None)
-    with store.engine.begin() as c:  # the column is required now and points at a protocol row
-        with pytest.raises(IntegrityError):
-            c.execute(
-                text(
-                    "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at, "
-                    "protocol_id) VALUES (1, 'libero_10', 3, 50, 9, 1, '2026-01-01', 999)"
+    with Store(db) as store:
+        assert current_revision(store.engine) == head_revision()
+        (unknown,) = store.protocols()
+        assert unknown.fingerprint == "unknown" and unknown.versions is None and unknown.noise_seed is None
+        assert store.unknown_protocol_id() == unknown.id
+        assert [r.protocol_id for r in store.records()] == [unknown.id, unknown.id]
+        assert store.protocol_counts() == {unknown.id: 2}
+        (run,) = store.runs()
+        assert (run.label, run.precision, run.param_dtypes) == ("M1", None, None)
+        with store.engine.begin() as c:  # the column is required now and points at a protocol row
+            with pytest.raises(IntegrityError):
+                c.execute(
+                    text(
+                        "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at, "
+                        "protocol_id) VALUES (1, 'libero_10', 3, 50, 9, 1, '2026-01-01', 999)"
+                    )
                 )
-            )
 
 
 def test_protocols_stored_before_0006_keep_their_fingerprints(tmp_path):
@@ -139,7 +139,7 @@ def test_protocols_stored_before_0006_keep_their_fingerprints(tmp_path):
             {"fp": fingerprint(fields)},
         )
     engine.dispose()
-    store = Store(tmp_path / "p.db")
-    assert store.protocol_fields()[7] == old | {"device": None}
-    assert store.ensure_protocol(fields) == 7
-    assert store.ensure_protocol(fields | {"device": "cpu"}) != 7
+    with Store(tmp_path / "p.db") as store:
+        assert store.protocol_fields()[7] == old | {"device": None}
+        assert store.ensure_protocol(fields) == 7
+        assert store.ensure_protocol(fields | {"device": "cpu"}) != 7

@@ -238,7 +238,8 @@ def test_a_read_only_store_refuses_writes_and_leaves_no_files(tmp_path):
         with pytest.raises(StoreError, match=f"^the database {db} was opened read-only$"):
             r.add_records(make_records(trials=(5,)))
     assert sorted(p.name for p in tmp_path.iterdir()) == before == ["r.db"]
-    assert len(Store(db, read_only=True).records()) == 4
+    with Store(db, read_only=True) as r:
+        assert len(r.records()) == 4
 
 
 # --- all_or_nothing: a failed write into a new file leaves no file ----------------------------------------
@@ -269,7 +270,8 @@ def test_all_or_nothing_writes_into_an_existing_file(tmp_path):
     with all_or_nothing(db) as store:
         assert store.url == resolve_url(db)
         store.add_records(make_records())
-    assert len(Store(db, read_only=True).records()) == 4
+    with Store(db, read_only=True) as r:
+        assert len(r.records()) == 4
 
 
 def test_all_or_nothing_never_overwrites_a_file_made_meanwhile(tmp_path):
@@ -280,4 +282,5 @@ def test_all_or_nothing_never_overwrites_a_file_made_meanwhile(tmp_path):
             with Store(db) as other:  # another process creates the file while the block runs
                 other.add_records(make_records(models=("M1",)))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.db"]
-    assert {r.model for r in Store(db, read_only=True).records()} == {"M1"}
+    with Store(db, read_only=True) as r:
+        assert {x.model for x in r.records()} == {"M1"}

@@ -14,11 +14,10 @@ from smolmamba_cli.results.store import Store
 
 @pytest.fixture
 def pg(postgres_url):
-    store = Store(postgres_url)
-    yield store
-    with store.engine.begin() as c:
-        c.execute(text("TRUNCATE rollouts, runs, info RESTART IDENTITY CASCADE"))
-    store.close()
+    with Store(postgres_url) as store:
+        yield store
+        with store.engine.begin() as c:
+            c.execute(text("TRUNCATE rollouts, runs, info RESTART IDENTITY CASCADE"))
 
 
 def test_postgres_upgrades_and_stores(pg):
@@ -127,12 +126,11 @@ def test_postgres_upgrade_from_0003_with_data(postgres_url):
             )
         )
     engine.dispose()
-    store = Store(f"{base}/smva_v3")
-    assert current_revision(store.engine) == head_revision()
-    (rec,) = store.records()
-    assert rec.protocol_id == store.unknown_protocol_id()
-    assert store.protocol_counts() == {rec.protocol_id: 1}
-    store.close()
+    with Store(f"{base}/smva_v3") as store:
+        assert current_revision(store.engine) == head_revision()
+        (rec,) = store.records()
+        assert rec.protocol_id == store.unknown_protocol_id()
+        assert store.protocol_counts() == {rec.protocol_id: 1}
 
 
 def test_postgres_reads_decode_like_the_sqlite3_reader(pg, tmp_path):

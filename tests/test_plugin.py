@@ -50,6 +50,11 @@ def m1(tmp_path_factory) -> Path:
     return build_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "m1", "mamba", seed=0)
 
 
+@pytest.fixture(scope="module")
+def gru(tmp_path_factory) -> Path:
+    return build_tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "gru", "gru", seed=0)
+
+
 # lerobot's loading path, as lerobot-eval runs it (plugins, config by path, make_policy, processors); it
 # prints what the test checks. No smolmamba_cli import before lerobot's plugin discovery.
 LEROBOT_LOAD = """
@@ -77,10 +82,11 @@ print(json.dumps({"policy": type(policy).__name__, "mixer": policy.config.tempor
 
 
 @pytest.mark.slow
-def test_lerobots_loader_builds_m1_from_a_checkpoint_path(plugin_env, m1, tmp_path):
+@pytest.mark.parametrize("mixer", ["mamba", "gru"])  # M1, and a mixer of the registry with its width option
+def test_lerobots_loader_builds_m1_and_gru_from_a_checkpoint_path(plugin_env, mixer, request, tmp_path):
     # Move the checkpoint and let the VLM it names vanish: the copy it keeps must serve lerobot's loader.
     moved = tmp_path / "moved"
-    shutil.copytree(m1, moved)
+    shutil.copytree(request.getfixturevalue({"mamba": "m1", "gru": "gru"}[mixer]), moved)
     config = json.loads((moved / "config.json").read_text())
     config["vlm_model_name"] = str(tmp_path / "gone-vlm")
     (moved / "config.json").write_text(json.dumps(config))
@@ -95,7 +101,7 @@ def test_lerobots_loader_builds_m1_from_a_checkpoint_path(plugin_env, m1, tmp_pa
     )
     assert r.returncode == 0, r.stderr[-3000:]
     got = json.loads(r.stdout.strip().splitlines()[-1])
-    assert got["policy"] == "SmolMambaPolicy" and got["mixer"] == "mamba"
+    assert got["policy"] == "SmolMambaPolicy" and got["mixer"] == mixer
     assert got["vlm"] == str(moved / "vlm_backbone")
     assert got["mamba"] > 0 and got["missing"] == [] and got["equal"], got
 

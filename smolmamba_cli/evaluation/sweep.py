@@ -3,11 +3,11 @@
 What to run comes as one SweepSpec (evaluation.spec). A job is one checkpoint on one task: all its
 horizons and trials, run with the same policy and the same environments. The plan is the grid's jobs
 in a fixed order; a shard (I, N) takes every N-th job from the I-th, and `workers` processes take
-jobs from a queue, each writing its own rows. Every rollout is stored
-in its own transaction as it ends, and a rerun skips the keys already stored, so an interrupted
-sweep loses at most the rollouts in flight and the table's unique key rules out duplicates.
-Every rollout points at its protocol (evaluation.protocol); a run's rollouts share one unless the
-caller allows a change. Scenes and sampler noise are common random numbers (evaluation.noise).
+jobs from a queue, each writing its own rows. Every rollout is stored in its own transaction as it
+ends, and a rerun skips the keys already stored, so an interrupted sweep loses at most the rollouts
+in flight and the table's unique key rules out duplicates. Every rollout points at its protocol
+(evaluation.protocol); a run's rollouts share one unless the spec allows a change. Scenes and
+sampler noise are common random numbers (evaluation.noise).
 """
 
 from __future__ import annotations
@@ -39,13 +39,13 @@ class Job:
 
     @property
     def size(self) -> int:
-        return sum(len(t) for _, t in self.trials)
+        return sum(len(trials) for _, trials in self.trials)
 
 
 def plan(n_checkpoints: int, tasks: Sequence[Task], horizons: Sequence[int], trials: int) -> list[Job]:
     """The plan: every job of the grid, in the sweep's order."""
     grid = tuple((h, tuple(range(trials))) for h in horizons)
-    return [Job(c, t, grid) for c in range(n_checkpoints) for t in tasks]
+    return [Job(checkpoint, task, grid) for checkpoint in range(n_checkpoints) for task in tasks]
 
 
 def shard(jobs: Sequence[Job], index: int, count: int) -> list[Job]:

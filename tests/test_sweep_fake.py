@@ -216,6 +216,32 @@ def test_the_readme_job_array_runs_the_grid_once_and_a_whole_run_reports_what_is
     assert "5 rollouts run (0 errors), 75 already stored, 80 in the grid" in out
 
 
+def test_the_simulator_check_verdict_is_the_protocol_of_every_rollout(
+    checkpoints, calls, tmp_path, monkeypatch, capsys
+):
+    verdict, asked = "drift allowed: libero_spatial 5 (a stand-in for the physics check)", []
+    monkeypatch.setattr(sim_gate, "gate", lambda allow_sim_drift, **kwargs: asked.append(allow_sim_drift) or verdict)
+    db = tmp_path / "r.db"
+    grid = ["--suites", SUITE, "--tasks", "0", "--horizons", "1", "--trials", "1", "--max-steps", "1"]
+    smva(
+        [
+            "smva",
+            "sweep",
+            "--checkpoints",
+            ",".join(map(str, checkpoints)),
+            *grid,
+            "--allow-sim-drift",
+            "--db",
+            str(db),
+        ],
+        monkeypatch,
+        capsys,
+    )
+    with Store(db) as store:
+        rows, fields = store.records(), store.protocol_fields()
+    assert asked == [True] and len(rows) == 2 and {fields[r.protocol_id]["sim_check"] for r in rows} == {verdict}
+
+
 # ---------------------------------------------------------------------------------------- worker processes
 
 PARENT = textwrap.dedent(

@@ -223,20 +223,8 @@ def test_the_simulator_check_verdict_is_the_protocol_of_every_rollout(
     monkeypatch.setattr(sim_gate, "gate", lambda allow_sim_drift, **kwargs: asked.append(allow_sim_drift) or verdict)
     db = tmp_path / "r.db"
     grid = ["--suites", SUITE, "--tasks", "0", "--horizons", "1", "--trials", "1", "--max-steps", "1"]
-    smva(
-        [
-            "smva",
-            "sweep",
-            "--checkpoints",
-            ",".join(map(str, checkpoints)),
-            *grid,
-            "--allow-sim-drift",
-            "--db",
-            str(db),
-        ],
-        monkeypatch,
-        capsys,
-    )
+    argv = ["smva", "sweep", "--checkpoints", ",".join(map(str, checkpoints)), *grid, "--allow-sim-drift"]
+    smva([*argv, "--db", str(db)], monkeypatch, capsys)
     with Store(db) as store:
         rows, fields = store.records(), store.protocol_fields()
     assert asked == [True] and len(rows) == 2 and {fields[r.protocol_id]["sim_check"] for r in rows} == {verdict}

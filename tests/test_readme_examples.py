@@ -97,7 +97,7 @@ CASES: dict[str, Case] = {
     "smva stats --paired --format latex --out tables.tex": Case("run", files=("tables.tex",)),
     "smva report --out report": Case("run", files=("report/report.html", "report/report.md")),
     "smva params [...]": Case("synopsis", run=("params", "--preset", "tiny", "--json")),
-    "smva train --mixer attention|mamba --seed S [...]": Case("synopsis"),
+    "smva train --mixer attention|mamba|gru|conv|mlp|none --seed S [...]": Case("synopsis"),
     "smva runs [...]": Case("synopsis", run=("runs", "--json")),
     "smva train --mixer attention --seed 0": Case("hub", message=PAPER_VLM_MISSING),
     "smva train --mixer mamba --seed 0 --dataset /data/libero --vlm /models/SmolVLM2-500M-Video-Instruct": Case(
@@ -147,6 +147,7 @@ CASES: dict[str, Case] = {
         "robustness", message=NO_PERTURBED, files=("figures/robustness_drop.png",)
     ),
     "smva stats --robustness [...]": Case("synopsis"),
+    "smva stats --sequential [...]": Case("synopsis", run=("stats", "--sequential", "--json")),
     "smva stats [...]": Case(
         "synopsis", run=("stats", "--paired", "--interaction", "1,50", "--by-suite", "--resamples", "200", "--json")
     ),
@@ -264,6 +265,7 @@ def _smva(argv, cwd: Path, env: dict) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow  # a process each: 3 to 8 minutes in all on 2 shared cores
 @pytest.mark.parametrize("example", RUNS, ids=[e[5:70] for e in RUNS])
 def test_example_runs(example, tmp_path, request):
     case = CASES[key(example)]

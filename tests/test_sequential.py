@@ -268,6 +268,7 @@ def test_stats_sequential_table(seq_db):
         (("--test", "sprt"), "--test must be one of paired, step"),
         (("--models", "B0"), "needs two models"),
         (("--format", "csv"), "writes table or json"),
+        (("--robustness",), "separate analyses"),
     ],
 )
 def test_stats_sequential_bad_input_is_one_line(seq_db, args, message):

@@ -379,6 +379,8 @@ def stats_cmd(
             raise UserError(f"--json contradicts --format {fmt}")
         fmt = "json"
     if sequential:
+        if robustness:
+            raise UserError("--sequential and --robustness are separate analyses: give one")
         _sequential(db, options, 0.05 if alpha is None else alpha, test or "paired", fmt, out)
         return
     if alpha is not None or test is not None:

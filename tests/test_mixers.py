@@ -20,6 +20,7 @@ from smolmamba_cli.errors import UserError
 from smolmamba_cli.policies.smolmamba import mixers
 from smolmamba_cli.policies.smolmamba.mixers.conv import ConvMixerLayer
 from smolmamba_cli.policies.smolmamba.mixers.gru import GRUMixerLayer
+from smolmamba_cli.policies.smolmamba.mixers.mamba2 import Mamba2, ssd_scan
 
 MIXERS = mixers.MIXERS
 B, CHUNK = 2, 50
@@ -35,7 +36,7 @@ def test_registry_names_labels_and_the_train_flag():
     for name, spec in mixers.SPECS.items():
         assert E.mixer_name(name) == E.mixer_name(spec.label) == E.mixer_name(spec.label.lower()) == name
         assert E.label_of(name) == spec.label
-    with pytest.raises(UserError, match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, gru, conv"):
+    with pytest.raises(UserError, match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, mamba2/M2, gru, conv, mlp, none\)$"):
         E.mixer_name("lstm")
     # `smva train --mixer`'s help is written out (no torch import for `smva runs`): it must name each mixer.
     flag_help = inspect.signature(train_cmd).parameters["mixer"].default.help
@@ -65,6 +66,9 @@ def test_paper_counts_of_every_mixer(tmp_path_factory, monkeypatch):
     d, self_attn = 720, 6_268_320
     per_layer = {  # each with its RMSNorm (d)
         "mamba": 3_319_920,
+        # in_proj (z, x, B, C, dt of 30 heads), conv over x, B, C (kernel 4 + bias), dt_bias, A_log, D, gated
+        # norm, out_proj
+        "mamba2": d * (4 * d + 2 * 128 + 30) + (2 * d + 2 * 128) * 5 + 3 * 30 + 2 * d + 2 * d * d + d,
         "gru": 3 * (2 * d * d + 2 * d) + d,  # weights ih and hh, two biases, for 3 gates
         "conv": d * 4 * d + 2 * d * 4 + 2 * d + 2 * d * d + d,  # in_proj, depthwise conv (kernel 4), out_proj
         "mlp": d * 4 * d + 2 * d * d + d,  # in_proj (u and z), out_proj
@@ -192,6 +196,70 @@ def test_gru_matches_a_hand_written_loop(expand):
         y = y @ layer.mixer.out_proj.weight.T
     with torch.no_grad():
         torch.testing.assert_close(layer(x), x + y, rtol=1e-12, atol=1e-12)
+
+
+def _ssd_inputs(b=2, L=13, H=3, P=4, N=5, dtype=torch.float64):
+    g = torch.Generator().manual_seed(0)
+    return (
+        torch.randn(b, L, H, P, generator=g, dtype=dtype),
+        torch.rand(b, L, H, generator=g, dtype=dtype) * 0.5 + 0.01,
+        -torch.rand(H, generator=g, dtype=dtype) * 2 - 0.1,
+        torch.randn(b, L, N, generator=g, dtype=dtype),
+        torch.randn(b, L, N, generator=g, dtype=dtype),
+    )
+
+
+def test_ssd_scan_is_the_recurrence():
+    """The quadratic SSD form equals h_t = exp(dt_t A) h_{t-1} + dt_t x_t B_t^T, y_t = h_t C_t, in float64."""
+    x, dt, A, B, C = _ssd_inputs()
+    h = x.new_zeros(x.shape[0], x.shape[2], x.shape[3], B.shape[-1])  # (b, H, P, N)
+    ys = []
+    for t in range(x.shape[1]):
+        decay = torch.exp(dt[:, t] * A)[..., None, None]
+        h = decay * h + (dt[:, t, :, None] * x[:, t])[..., None] * B[:, t, None, None, :]
+        ys.append((h * C[:, t, None, None, :]).sum(-1))
+    torch.testing.assert_close(ssd_scan(x, dt, A, B, C), torch.stack(ys, dim=1), rtol=1e-12, atol=1e-12)
+
+
+def test_ssd_scan_gradients_against_finite_differences():
+    inputs = tuple(t.requires_grad_() for t in _ssd_inputs(b=1, L=6, H=2, P=2, N=3))
+    assert torch.autograd.gradcheck(ssd_scan, inputs)
+
+
+@pytest.mark.parametrize("direction", ["ours into transformers", "transformers into ours"])
+def test_mamba2_matches_transformers_mamba2mixer(direction):
+    """transformers' Mamba2Mixer (its torch path, n_groups 1) on the same weights, state dicts loading both ways."""
+    from transformers import Mamba2Config
+    from transformers.models.mamba2.modeling_mamba2 import Mamba2Mixer
+
+    torch.manual_seed(0)
+    d, n, p = 32, 16, 8
+    ours = Mamba2(d, d_state=n, head_dim=p)
+    config = Mamba2Config(
+        hidden_size=d,
+        state_size=n,
+        conv_kernel=4,
+        expand=2,
+        head_dim=p,
+        num_heads=2 * d // p,
+        n_groups=1,
+        use_bias=False,
+        use_conv_bias=True,
+        layer_norm_epsilon=1e-5,
+        chunk_size=16,  # several chunks over 50 positions: their chunked scan against our one quadratic form
+    )
+    theirs = Mamba2Mixer(config, layer_idx=0)
+    with torch.no_grad():  # random weights in every tensor, not the inits
+        for t in [*ours.parameters(), *theirs.parameters()]:
+            t.uniform_(-0.5, 0.5)
+    if direction == "ours into transformers":
+        theirs.load_state_dict(ours.state_dict())
+    else:
+        ours.load_state_dict(theirs.state_dict())
+    x = torch.randn(2, CHUNK, d)
+    with torch.no_grad():
+        a, b = ours(x), theirs(x)
+    assert (a - b).abs().max() <= 1e-5 * b.abs().max()
 
 
 # ------------------------------------------------------------------------ train, save, reload, resume, roll out

@@ -31,6 +31,10 @@ class SmolMambaConfig(SmolVLAConfig):
     mamba_d_state: int = 16
     mamba_d_conv: int = 4
     mamba_expand: int = 2
+    mamba2_d_state: int = 128
+    mamba2_d_conv: int = 4
+    mamba2_expand: int = 2
+    mamba2_head_dim: int = 48
     gru_expand: int = 1
     conv_kernel: int = 4
     conv_expand: int = 2

@@ -1,5 +1,5 @@
-"""The pipeline's values, free of the database: a LIBERO task, a run, a protocol, a rollout, a point of a
-probe curve.
+"""The pipeline's values, free of the database: a run, a protocol, a rollout, a point of a probe curve (a
+LIBERO task, the key they share, is smolmamba_cli.libero.suites.Task).
 
 results.schema holds the database rows; these are what the rest of the code passes around (the
 simulator loop returns RolloutRecords, the store reads and writes them, the statistics read them).
@@ -8,27 +8,8 @@ simulator loop returns RolloutRecords, the store reads and writes them, the stat
 from __future__ import annotations
 
 import dataclasses
-from operator import itemgetter
 
-
-class Task(tuple):
-    """One LIBERO task. It is its key, the pair (suite, task_id): it compares, hashes, sorts and unpacks
-    as that pair (so ("libero_goal", 0) finds it in a dict), and carries the benchmark's name and
-    language instruction when it came from the benchmark."""
-
-    suite: str = property(itemgetter(0))  # type: ignore[assignment]
-    task_id: int = property(itemgetter(1))  # type: ignore[assignment]
-
-    def __new__(cls, suite: str, task_id: int, name: str | None = None, language: str | None = None):
-        task = super().__new__(cls, (suite, task_id))
-        task.name, task.language = name, language
-        return task
-
-    def __reduce__(self):  # pickled to sweep workers: keep the name and instruction
-        return Task, (*self, self.name, self.language)
-
-    def __repr__(self) -> str:
-        return f"Task({self.suite!r}, {self.task_id!r}, name={self.name!r})"
+from ..libero.suites import Task
 
 
 # A rollout's key: which run (model, seed), then which trial of the run (Store.done_keys).

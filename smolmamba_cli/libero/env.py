@@ -17,8 +17,7 @@ import os
 import numpy as np
 
 from ..errors import UserError
-from ..results.records import Task
-from .suites import check_suite, instruction, load_benchmark
+from .suites import Task, check_suite, instruction, load_benchmark
 
 # Before the first MuJoCo import: render off-screen (EGL) unless the user chose otherwise.
 os.environ.setdefault("MUJOCO_GL", "egl")

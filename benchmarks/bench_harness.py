@@ -30,10 +30,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from smolmamba_cli import experts  # noqa: E402
 from smolmamba_cli.evaluation import sweep  # noqa: E402
-from smolmamba_cli.evaluation.libero_env import CAMERAS, EnvPool, suite_tasks  # noqa: E402
 from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials  # noqa: E402
 from smolmamba_cli.evaluation.spec import SweepSpec  # noqa: E402
-from smolmamba_cli.evaluation.suites import max_steps as suite_max_steps  # noqa: E402
+from smolmamba_cli.libero.env import CAMERAS, EnvPool, suite_tasks  # noqa: E402
+from smolmamba_cli.libero.suites import max_steps as suite_max_steps  # noqa: E402
 from smolmamba_cli.results.store import Store  # noqa: E402
 
 

@@ -18,9 +18,9 @@ from collections import Counter
 import torch
 
 from smolmamba_cli import experts
-from smolmamba_cli.evaluation.libero_env import EnvPool, policy_inputs, suite_tasks
 from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials
-from smolmamba_cli.evaluation.suites import max_steps as suite_max_steps
+from smolmamba_cli.libero.env import EnvPool, policy_inputs, suite_tasks
+from smolmamba_cli.libero.suites import max_steps as suite_max_steps
 
 
 def build(mixer: str, preset: str, device: str) -> ChunkPolicy:

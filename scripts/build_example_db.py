@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from smolmamba_cli.evaluation.suites import BASE_SUITES as SUITES
-from smolmamba_cli.evaluation.suites import max_steps as suite_max_steps
 from smolmamba_cli.fileio import atomic_path
+from smolmamba_cli.libero.suites import BASE_SUITES as SUITES
+from smolmamba_cli.libero.suites import max_steps as suite_max_steps
 from smolmamba_cli.results.store import RolloutRecord, Store
 
 SEED = 20250101

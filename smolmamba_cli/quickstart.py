@@ -79,12 +79,12 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     """Train, sweep, probe, write the report; return the summary, the probe curves and the report's path."""
     from .analysis.stats import summarize
     from .data.tiny_dataset import build_tiny_dataset
-
-    # Cheap checks first: a bad suite or task fails before minutes of recording and training.
-    from .evaluation.libero_env import suite_tasks
     from .evaluation.probe import probe_checkpoints
     from .evaluation.spec import SweepSpec
     from .evaluation.sweep import prepare, run_sweep
+
+    # Cheap checks first: a bad suite or task fails before minutes of recording and training.
+    from .libero.env import suite_tasks
     from .report.page import ReportOptions, write
     from .results.store import Store
 

@@ -1,6 +1,6 @@
 """Parsers of the strings given on the command line (lists, id ranges, horizons, shards, episodes).
 
-Suite specs need the benchmark registry: evaluation.suites.parse_suites reads them.
+Suite specs need the benchmark registry: libero.suites.parse_suites reads them.
 
 Each turns a spec into values or raises a one-line UserError that quotes the spec and an example.
 """

@@ -8,12 +8,13 @@ import pytest
 import torch
 from conftest import FakeEnv, build_tiny_checkpoint
 
-from smolmamba_cli.evaluation import libero_env, rollout
-from smolmamba_cli.evaluation.libero_env import EnvPool, Task
+from smolmamba_cli.evaluation import rollout
 from smolmamba_cli.evaluation.noise import NOISE_SCHEME, chunk_noise, draw, noise_key, scene_seed
 from smolmamba_cli.evaluation.spec import SweepSpec
-from smolmamba_cli.evaluation.suites import max_steps
 from smolmamba_cli.evaluation.sweep import run_sweep
+from smolmamba_cli.libero import env as libero_env
+from smolmamba_cli.libero.env import EnvPool
+from smolmamba_cli.libero.suites import Task, max_steps
 from smolmamba_cli.results.store import Store
 
 KEY = dict(noise_seed=0, suite="libero_goal", task_id=0, init_state=3, horizon=25, step=2)

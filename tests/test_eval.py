@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 from conftest import FakeEnv, build_tiny_checkpoint
 
-from smolmamba_cli.evaluation import libero_env, rollout
-from smolmamba_cli.evaluation.libero_env import EnvPool, Task
+from smolmamba_cli.evaluation import rollout
 from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.evaluation.sweep import run_sweep
+from smolmamba_cli.libero import env as libero_env
+from smolmamba_cli.libero.env import EnvPool
+from smolmamba_cli.libero.suites import Task
 from smolmamba_cli.results.store import Store
 
 SMVA = Path(sys.executable).with_name("smva")

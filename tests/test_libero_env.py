@@ -6,8 +6,8 @@ import torch
 
 from smolmamba_cli import specs
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.evaluation import libero_env
-from smolmamba_cli.evaluation.suites import BASE_SUITES
+from smolmamba_cli.libero import env as libero_env
+from smolmamba_cli.libero.suites import BASE_SUITES
 
 
 def test_parse_ids():

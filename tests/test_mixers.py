@@ -285,7 +285,7 @@ class _Envs:
 def test_trains_saves_reloads_resumes_bit_exactly_and_rolls_out(mixer, tiny_root, tmp_path, monkeypatch):
     from smolmamba_cli.evaluation import rollout
     from smolmamba_cli.evaluation.rollout import ChunkPolicy
-    from smolmamba_cli.results.records import Task
+    from smolmamba_cli.libero.suites import Task
     from smolmamba_cli.results.store import Store
     from smolmamba_cli.training.log import read_log
     from smolmamba_cli.training.train import train

@@ -97,7 +97,7 @@ CASES: dict[str, Case] = {
     "smva stats --paired --format latex --out tables.tex": Case("run", files=("tables.tex",)),
     "smva report --out report": Case("run", files=("report/report.html", "report/report.md")),
     "smva params [...]": Case("synopsis", run=("params", "--preset", "tiny", "--json")),
-    "smva train --mixer attention|mamba|gru|conv|mlp|none --seed S [...]": Case("synopsis"),
+    "smva train --mixer A|B --seed S [...]": Case("synopsis"),
     "smva runs [...]": Case("synopsis", run=("runs", "--json")),
     "smva train --mixer attention --seed 0": Case("hub", message=PAPER_VLM_MISSING),
     "smva train --mixer mamba --seed 0 --dataset /data/libero --vlm /models/SmolVLM2-500M-Video-Instruct": Case(
@@ -172,10 +172,10 @@ CASES: dict[str, Case] = {
         files=("results.db",),
     ),
     "smva export csv [...]": Case("synopsis", run=("export", "csv", "--out", "rollouts.csv")),
-    "smva export rollouts --format csv|jsonl|parquet [...]": Case(
+    "smva export rollouts --format A|B [...]": Case(
         "synopsis", run=("export", "rollouts", "--format", "jsonl", "--out", "rollouts.jsonl")
     ),
-    "smva export stats --format json|csv|latex [...]": Case(
+    "smva export stats --format A|B [...]": Case(
         "synopsis", run=("export", "stats", "--format", "json", "--out", "stats.json")
     ),
     "smva db upgrade [...]": Case("synopsis", run=("db", "current")),
@@ -183,9 +183,11 @@ CASES: dict[str, Case] = {
 
 
 def key(example: str) -> str:
-    """A usage line is known by what precedes its first `[` (its options are checked against the command's
-    whatever they are); any other example by its whole text."""
-    return example.split(" [", 1)[0] + " [...]" if " [" in example else example
+    """A usage line is known by what precedes its first `[`, alternatives `a|b|...` as `A|B` (its options
+    are checked against the command's whatever they are); any other example by its whole text."""
+    if " [" not in example:
+        return example
+    return re.sub(r"\S+\|\S+", "A|B", example.split(" [", 1)[0]) + " [...]"
 
 
 EXAMPLES = readme_examples()
@@ -252,7 +254,7 @@ def _example_protocol() -> str:
 
 
 def _has_perturbed_rollouts() -> bool:
-    from smolmamba_cli.evaluation.suites import BASE_SUITES
+    from smolmamba_cli.libero.suites import BASE_SUITES
 
     with sqlite3.connect(f"file:{EXAMPLE_DB}?mode=ro", uri=True) as conn:
         suites = {s for (s,) in conn.execute("SELECT DISTINCT suite FROM rollouts")}

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pickle
 
-from smolmamba_cli.results.records import ROLLOUT_COLUMNS, TRIAL_KEY, RolloutRecord, Task
+from smolmamba_cli.libero.suites import Task
+from smolmamba_cli.results.records import ROLLOUT_COLUMNS, TRIAL_KEY, RolloutRecord
 
 
 def test_a_task_is_its_key():

@@ -30,7 +30,7 @@ def test_postgres_upgrades_and_stores(pg):
 
 
 def test_postgres_stores_the_longest_registered_suite_name(pg):
-    from smolmamba_cli.evaluation.suites import registry_names
+    from smolmamba_cli.libero.suites import registry_names
 
     longest = max(registry_names(), key=len)
     assert len(longest) > 32  # what the 0004 migration widened the column for

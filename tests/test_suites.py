@@ -8,8 +8,8 @@ import sys
 import pytest
 
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.evaluation import suites
-from smolmamba_cli.evaluation.libero_env import suite_tasks
+from smolmamba_cli.libero import suites
+from smolmamba_cli.libero.env import suite_tasks
 
 
 def test_registry_lists_all_83_benchmarks():

@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.evaluation import libero_env, rollout, suites
+from smolmamba_cli.evaluation import rollout
+from smolmamba_cli.libero import env as libero_env
+from smolmamba_cli.libero import suites
 from smolmamba_cli.results.store import Store
 
 STEPS = 5

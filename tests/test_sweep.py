@@ -17,10 +17,10 @@ from conftest import build_tiny_checkpoint
 from sqlalchemy import text
 
 from smolmamba_cli.errors import ParamError, UserError
-from smolmamba_cli.evaluation.libero_env import EnvPool, suite_tasks
 from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.evaluation.sweep import pending, plan, prepare, run_sweep, shard
 from smolmamba_cli.experts import inspect_checkpoint
+from smolmamba_cli.libero.env import EnvPool, suite_tasks
 from smolmamba_cli.results.store import Store
 from smolmamba_cli.specs import parse_horizons, parse_shard
 

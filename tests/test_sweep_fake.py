@@ -241,7 +241,7 @@ PARENT = textwrap.dedent(
 
     from smolmamba_cli.evaluation import sweep
     from smolmamba_cli.evaluation.spec import SweepSpec
-    from smolmamba_cli.results.records import Task
+    from smolmamba_cli.libero.suites import Task
 
     def busy(self, job):  # stands in for a long job: says it started, then works on
         (Path(os.environ["MARKS"]) / str(os.getpid())).touch()

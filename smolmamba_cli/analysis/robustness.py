@@ -1,7 +1,7 @@
 """Robustness under LIBERO-PRO perturbations, per model and horizon, as pure functions over task rates.
 
 A perturbed suite is compared with its base suite task by task: each perturbed task that maps to a
-base task (the mapping is the registry's, evaluation.suites.base_task_map) forms a pair, and a
+base task (the mapping is the registry's, libero.suites.base_task_map) forms a pair, and a
 model's rates on the two (each averaged over its seeds) give the pair's difference. The drop is the
 base rate minus the perturbed rate, in points (positive: worse under the perturbation), with a
 percentile bootstrap CI; `rate` and `base_rate` are means over the same pairs. The model difference
@@ -218,7 +218,7 @@ def to_json(rob: Robustness) -> dict:
 
 def registry_perturbations(suites: Iterable[str]) -> list[Perturbation]:
     """The perturbed suites among these, with base suite, family and task mapping from the registry."""
-    from ..evaluation.suites import base_task_map, known_suite, suite_info
+    from ..libero.suites import base_task_map, known_suite, suite_info
 
     out = []
     for s in suites:

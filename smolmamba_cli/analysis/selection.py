@@ -19,7 +19,7 @@ def select_records(
     it), and the stored suites that the default leaves out. None selects everything, except for suites:
     the paper's four base suites, as its tables mean. UserError if a model is unknown, nothing matches,
     or the rollouts come from protocols that differ (Store.poolable_records)."""
-    from ..evaluation.suites import BASE_SUITES
+    from ..libero.suites import BASE_SUITES
     from ..results.store import Store
 
     with Store(db, read_only=True) as store:

@@ -16,8 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ParamError, UserError
-from ..evaluation.suites import BASE_SUITES
-from ..results.records import Task
+from ..libero.suites import BASE_SUITES, Task
 from .inference import (
     BOOTSTRAP_NAMES,
     EXACT_MAX_TASKS,

@@ -116,11 +116,11 @@ def load_summary(
 ):
     """The summary of the selected rollouts (analysis.selection), its notes and warnings printed to stderr.
 
-    `suites`: any registered suite or group (evaluation.suites.parse_suites); None: the paper's four."""
+    `suites`: any registered suite or group (libero.suites.parse_suites); None: the paper's four."""
     from rich.markup import escape
 
     from ..analysis.selection import summarize_selection
-    from ..evaluation.suites import parse_suites
+    from ..libero.suites import parse_suites
 
     suite_list = None if suites is None else parse_suites(suites, usable_only=False)
     summary, others = summarize_selection(db, csv_list(models), suite_list, csv_list(horizons, int), protocol, **kwargs)
@@ -194,7 +194,7 @@ def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples,
     from ..analysis.robustness import registry_perturbations, robustness
     from ..analysis.stats import task_rates
     from ..errors import UserError
-    from ..evaluation.suites import parse_suites
+    from ..libero.suites import parse_suites
 
     model_list, horizon_list = csv_list(models), csv_list(horizons, int)
     suite_list = parse_suites(suites or "all,pro:all", usable_only=False)
@@ -297,8 +297,8 @@ def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, 
     from ..analysis.selection import select_records
     from ..analysis.sequential import check, replay
     from ..errors import UserError
-    from ..evaluation.suites import parse_suites
     from ..fileio import atomic_text
+    from ..libero.suites import parse_suites
     from ..report.sequential import sequential_json, sequential_tables
     from ..report.terminal import print_table
 

@@ -12,7 +12,7 @@ def suites_cmd(json_out: JsonOption = False):
 
     Any usable suite, or a group (all, pro:all, pro:<family>) or @FILE listing them, goes to
     `smva eval --suite` / `smva sweep --suites`."""
-    from ..evaluation.suites import all_suites, groups, suite_json
+    from ..libero.suites import all_suites, groups, suite_json
 
     infos, named = all_suites(), groups()
     if json_out:

@@ -4,7 +4,7 @@ Two episodes (two tasks, 60 frames each, 64x64 cameras, 10 fps like the hub's LI
 by a noisy scripted controller: the end effector moves towards a random goal near its start and the
 gripper closes half-way. 60 frames hold whole 50-step chunks, so `smva probe` runs on it too. The
 actions thus depend on what the cameras and the state show, so a policy's loss can fall. Observations
-are exactly what evaluation feeds the policy (`libero_env.policy_inputs`: flipped images, 8-dim state).
+are exactly what evaluation feeds the policy (`libero.env.policy_inputs`: flipped images, 8-dim state).
 Frames are stored as MP4 like `lerobot/libero`.
 
 The default copy lives in the smva cache (`$SMVA_CACHE`, else ~/.cache/smva) and is recorded once;
@@ -57,7 +57,7 @@ def features(layout: str = "lerobot", camera_size: tuple[int, int] = CAMERA_SIZE
 
 def record_episodes(seed: int = 0) -> Iterator[list[dict]]:
     """Episodes of frames {policy key: array, "task": text}, cameras as HWC uint8, from the simulator."""
-    from ..evaluation import libero_env
+    from ..libero import env as libero_env
 
     rng = np.random.default_rng(seed)
     env = task = None

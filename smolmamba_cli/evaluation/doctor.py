@@ -107,7 +107,7 @@ def check_rendering(probe=probe_backend) -> Check:
 
 def agentview_depth_rows() -> tuple[float, float]:
     """Mean scene depth (metres) of the top and bottom quarter of the processed agent-view image."""
-    from .libero_env import make_env, policy_inputs, suite_tasks
+    from ..libero.env import make_env, policy_inputs, suite_tasks
 
     suite, task_id, k = ORIENTATION_SCENE
     task = suite_tasks(suite, [task_id])[0]

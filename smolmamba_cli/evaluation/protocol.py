@@ -9,10 +9,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from .libero_env import SETTLE_STEPS
+from ..libero.env import SETTLE_STEPS
+from ..libero.suites import max_steps as suite_max_steps
 from .noise import NOISE_SCHEME
 from .spec import NOT_CHECKED  # the simulator check's verdict when none ran
-from .suites import max_steps as suite_max_steps
 
 # Key in the protocol -> distribution name: the simulator stack and what computes the policy (triton and
 # mamba-ssm decide M1's selective scan on CUDA).

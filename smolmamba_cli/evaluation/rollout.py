@@ -17,8 +17,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..results.records import RolloutRecord, Task
-from .libero_env import policy_inputs, view_frame
+from ..libero.env import policy_inputs, view_frame
+from ..libero.suites import Task
+from ..results.records import RolloutRecord
 from .noise import chunk_noise, scene_seed
 
 MAX_ERROR_CHARS = 500

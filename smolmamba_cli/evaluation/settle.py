@@ -15,7 +15,8 @@ import os
 
 import numpy as np
 
-from .libero_env import SETTLE_STEPS, Task, init_states
+from ..libero.env import SETTLE_STEPS, init_states
+from ..libero.suites import Task
 
 SETTLE_ACTION = (0, 0, 0, 0, 0, 0, -1)  # lerobot's get_libero_dummy_action(): arm still, gripper open
 
@@ -66,7 +67,7 @@ class PhysicsEnv:
 
 
 def _task_record(task: Task):
-    from .suites import load_benchmark
+    from ..libero.suites import load_benchmark
 
     return load_benchmark(task.suite).get_task(task.task_id)
 

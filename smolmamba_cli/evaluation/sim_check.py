@@ -15,7 +15,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from ..errors import UserError
-from .libero_env import SETTLE_STEPS, Task, suite_tasks
+from ..libero.env import SETTLE_STEPS, suite_tasks
+from ..libero.suites import Task
 from .settle import PhysicsEnv, Pose, angle_deg, pose_problem, position_mm
 
 REFERENCE_PATH = Path(__file__).with_name("reference_poses.json")
@@ -66,7 +67,7 @@ def measure(
 
 def plan(full: bool) -> list[tuple[Task, list[int]]]:
     """What the check settles: every task x init states 0-9, or the quick scenes."""
-    from .suites import BASE_SUITES
+    from ..libero.suites import BASE_SUITES
 
     if full:
         return [(t, list(REFERENCE_INIT_STATES)) for s in BASE_SUITES for t in suite_tasks(s)]

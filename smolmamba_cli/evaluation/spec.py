@@ -19,12 +19,12 @@ class SweepSpec:
 
     The grid, whose keys are its rollouts' (checkpoint x suite x task x horizon x trial):
         checkpoints: checkpoint directories, one run (label + seed) each.
-        suites: suite names, groups already expanded (evaluation.suites.parse_suites).
+        suites: suite names, groups already expanded (libero.suites.parse_suites).
         task_ids: the tasks of each suite; None: all of them.
         horizons: execution horizons N, each within 1..the checkpoints' chunk size.
         trials: rollouts per task and horizon; trial k starts from init state k.
     Limits:
-        max_steps: the step limit of each rollout; None: each suite's own (evaluation.suites.max_steps).
+        max_steps: the step limit of each rollout; None: each suite's own (libero.suites.max_steps).
     Noise:
         noise_seed: the seed of the common random numbers (evaluation.noise).
     Allowances, each recorded with the rollouts or decided against what is stored:

@@ -20,12 +20,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import ParamError, UserError, param
+from ..libero.env import EnvPool, init_states, suite_tasks
+from ..libero.suites import Task
+from ..libero.suites import max_steps as suite_max_steps
 from ..results.protocols import describe_differences
-from ..results.records import RolloutRecord, Task
-from .libero_env import EnvPool, init_states, suite_tasks
+from ..results.records import RolloutRecord
 from .protocol import eval_device, sweep_protocol
 from .spec import SweepSpec
-from .suites import max_steps as suite_max_steps
 
 if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to check a spec or list its jobs
     from ..experts.checkpoints import Checkpoint

@@ -15,7 +15,7 @@ from matplotlib.figure import Figure  # a bare Figure renders with Agg: no pyplo
 
 from ..analysis.stats import Summary, suite_order, task_means
 from ..fileio import save_figure
-from ..results.records import Task
+from ..libero.suites import Task
 from .tables import SUITE_LABELS
 
 PER_TASK_FILE = "success_per_task.png"

@@ -10,7 +10,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from ..errors import UserError
-from ..evaluation import suites
+from ..libero import suites
 from .protocols import LATER_FIELDS, canonical_json
 from .records import RECORD_FIELDS, RolloutRecord
 from .store import Store, StoreError

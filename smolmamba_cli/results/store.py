@@ -19,6 +19,7 @@ from contextlib import contextmanager
 from typing import TYPE_CHECKING, TypeVar
 
 from ..errors import param
+from ..libero.suites import Task
 from .connection import StoreError, connect, display_url, resolve_url, sqlite_path
 from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict
 from .records import (
@@ -30,7 +31,6 @@ from .records import (
     ProtocolRecord,
     RolloutRecord,
     RunRecord,
-    Task,
     field_names,
 )
 

@@ -62,7 +62,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    from conftest import build_tiny_checkpoint
+    from helpers.checkpoints import build_tiny_checkpoint
 
     task = suite_tasks(args.suite, [args.task])[0]
     work = Path(tempfile.mkdtemp(prefix="smva-bench-"))

@@ -7,7 +7,7 @@ import sys
 import time
 
 import pytest
-from conftest import smva
+from helpers.cli import smva
 
 
 @pytest.mark.parametrize(
@@ -133,7 +133,7 @@ def test_runs_fits_80_columns_and_keeps_each_path_on_one_line(tmp_path):
 def test_a_commands_library_chatter_goes_to_the_log(tmp_path, tiny_root):
     """`smva probe` of an M1 loads its fused CPU forwards through torch.utils.cpp_extension, which says on
     import that no CUDA runtime is found when a CUDA toolkit (CUDA_HOME) is there and no GPU."""
-    from conftest import build_tiny_checkpoint
+    from helpers.checkpoints import build_tiny_checkpoint
 
     checkpoint = build_tiny_checkpoint(tmp_path / "M1")
     (tmp_path / "cuda").mkdir()

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv, build_tiny_checkpoint
+from helpers.checkpoints import build_tiny_checkpoint
+from helpers.fake_env import FakeEnv
 
 from smolmamba_cli.evaluation import rollout
 from smolmamba_cli.evaluation.noise import NOISE_SCHEME, chunk_noise, draw, noise_key, scene_seed

@@ -3,7 +3,8 @@
 from pathlib import Path
 
 import pytest
-from conftest import make_records, smva
+from helpers.cli import smva
+from helpers.records import make_records
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.csvio import ImportErrors, import_csv, read_records, write_csv

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from conftest import write_stateless_dataset
+from helpers.datasets import write_stateless_dataset
 
 from smolmamba_cli.data.datasets import (
     ACTION,

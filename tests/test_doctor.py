@@ -284,7 +284,7 @@ def test_doctor_refuses_a_bad_reference(tmp_path):
 @pytest.mark.sim
 @pytest.mark.slow
 def test_eval_refuses_drift_and_records_allow_sim_drift(cache, monkeypatch, perturbed_reference, tmp_path, capsys):
-    from conftest import build_tiny_checkpoint
+    from helpers.checkpoints import build_tiny_checkpoint
 
     from smolmamba_cli.cli import main
     from smolmamba_cli.results.store import Store

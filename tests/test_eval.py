@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FakeEnv, build_tiny_checkpoint
+from helpers.checkpoints import build_tiny_checkpoint
+from helpers.fake_env import FakeEnv
 
 from smolmamba_cli.evaluation import rollout
 from smolmamba_cli.evaluation.spec import SweepSpec

@@ -8,7 +8,8 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import make_records, smva
+from helpers.cli import smva
+from helpers.records import make_records
 
 from smolmamba_cli.results.store import Store
 

@@ -6,8 +6,8 @@ import csv
 import io
 import json
 
-from conftest import hand_records
-from conftest import smva as _smva
+from helpers.cli import smva as _smva
+from helpers.records import hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize

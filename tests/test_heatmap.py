@@ -5,7 +5,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from conftest import HAND_TABLE, hand_records, png_size
+from helpers.png import png_size
+from helpers.records import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import HAND_TABLE, hand_records
+from helpers.records import HAND_TABLE, hand_records
 from scipy.stats import binomtest
 
 from smolmamba_cli.analysis.inference import (

@@ -6,7 +6,8 @@ import re
 import shutil
 
 import pytest
-from conftest import HAND_TABLE, assert_latex_compiles, hand_records
+from helpers.latex import assert_latex_compiles
+from helpers.records import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.stats import summarize

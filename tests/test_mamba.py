@@ -6,7 +6,7 @@ import importlib.util
 import pytest
 import torch
 import torch.nn.functional as F
-from conftest import assert_close, ref_scan, scan_grads, scan_inputs
+from helpers.scan_refs import assert_close, ref_scan, scan_grads, scan_inputs
 
 from smolmamba_cli.policies.smolmamba import cpu_fused
 from smolmamba_cli.policies.smolmamba import selective_scan as scan_mod

@@ -1,7 +1,7 @@
 """Alembic: a database made at the first revision, holding data, upgrades with nothing lost."""
 
 import pytest
-from conftest import smva
+from helpers.cli import smva
 from sqlalchemy import text
 from sqlalchemy.exc import IntegrityError
 

@@ -10,7 +10,8 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from conftest import FakeEnv, tiny_train_options
+from helpers.fake_env import FakeEnv
+from helpers.training import tiny_train_options
 from typer.testing import CliRunner
 
 from smolmamba_cli import experts as E
@@ -36,7 +37,9 @@ def test_registry_names_labels_and_the_train_flag():
     for name, spec in mixers.SPECS.items():
         assert E.mixer_name(name) == E.mixer_name(spec.label) == E.mixer_name(spec.label.lower()) == name
         assert E.label_of(name) == spec.label
-    with pytest.raises(UserError, match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, mamba2/M2, gru, conv, mlp, none\)$"):
+    with pytest.raises(
+        UserError, match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, mamba2/M2, gru, conv, mlp, none\)$"
+    ):
         E.mixer_name("lstm")
     # `smva train --mixer`'s help is written out (no torch import for `smva runs`): it must name each mixer.
     flag_help = inspect.signature(train_cmd).parameters["mixer"].default.help

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from conftest import HAND_TABLE, hand_records, make_records, png_size
+from helpers.png import png_size
+from helpers.records import HAND_TABLE, hand_records, make_records
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.text import Text
 from typer.testing import CliRunner

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import build_tiny_checkpoint
+from helpers.checkpoints import build_tiny_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "plugins" / "lerobot_policy_smolmamba"

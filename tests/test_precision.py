@@ -13,7 +13,7 @@ import shutil
 import pytest
 import torch
 from accelerate.state import AcceleratorState
-from conftest import tiny_train_options
+from helpers.training import tiny_train_options
 
 from smolmamba_cli import experts
 from smolmamba_cli.data.batch import to_policy_batch

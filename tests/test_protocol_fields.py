@@ -11,7 +11,7 @@ import sys
 
 import pytest
 import torch
-from conftest import make_records
+from helpers.records import make_records
 
 from smolmamba_cli import experts
 from smolmamba_cli.evaluation.protocol import device_label, sweep_protocol

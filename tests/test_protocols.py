@@ -5,7 +5,7 @@ import hashlib
 import json
 
 import pytest
-from conftest import make_records
+from helpers.records import make_records
 
 from smolmamba_cli.results.csvio import export_records, import_csv
 from smolmamba_cli.results.protocols import (

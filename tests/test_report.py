@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
+from helpers.records import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
 
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.report.formats import to_json

@@ -9,7 +9,7 @@ from html import escape
 from html.parser import HTMLParser
 
 import pytest
-from conftest import make_records
+from helpers.records import make_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app

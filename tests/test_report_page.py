@@ -13,7 +13,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import make_records
+from helpers.records import make_records
 from rich.console import Console
 from typer.testing import CliRunner
 

@@ -5,7 +5,9 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import assert_latex_compiles, make_records, smva
+from helpers.cli import smva
+from helpers.latex import assert_latex_compiles
+from helpers.records import make_records
 
 from smolmamba_cli.analysis.inference import bootstrap_ci
 from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json

@@ -10,7 +10,8 @@ import math
 
 import numpy as np
 import pytest
-from conftest import make_records, smva
+from helpers.cli import smva
+from helpers.records import make_records
 from scipy import integrate
 from scipy.stats import beta as beta_dist
 

@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 import pytest
-from conftest import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
-from conftest import smva as _smva
+from helpers.cli import smva as _smva
+from helpers.records import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.inference import bootstrap_ci
@@ -17,7 +17,7 @@ from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.records import RolloutRecord
 
-# HAND_TABLE (conftest) by hand (rates in %, per seed = mean over the seed's tasks, std over seeds with ddof=0):
+# HAND_TABLE (helpers.records) by hand (rates in %, per seed = mean over the seed's tasks, std over seeds with ddof=0):
 #   B0 N=1:  spatial seeds {87.5, 75}   -> 81.25 +- 6.25   goal {75, 87.5}   -> 81.25 +- 6.25
 #            overall {81.25, 81.25}     -> 81.25 +- 0
 #   B0 N=50: spatial {37.5, 50}         -> 43.75 +- 6.25   goal {37.5, 37.5} -> 37.5 +- 0

@@ -7,7 +7,8 @@ import shutil
 from pathlib import Path
 
 import pytest
-from conftest import assert_latex_compiles, hand_records
+from helpers.latex import assert_latex_compiles
+from helpers.records import hand_records
 from scipy.stats import binomtest
 from typer.testing import CliRunner
 

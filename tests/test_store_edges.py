@@ -5,7 +5,7 @@ import sqlite3
 import sys
 
 import pytest
-from conftest import make_records
+from helpers.records import make_records
 
 from smolmamba_cli.cli import main
 from smolmamba_cli.results.connection import (

@@ -4,7 +4,7 @@ import dataclasses
 import datetime as dt
 
 import pytest
-from conftest import make_records
+from helpers.records import make_records
 from sqlalchemy import text
 
 from smolmamba_cli.results.connection import current_revision, head_revision

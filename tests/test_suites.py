@@ -157,7 +157,7 @@ def test_smva_suites_lists_every_benchmark():
 
 
 def test_stats_keeps_the_four_suites_and_notes_the_others(tmp_path):
-    from conftest import make_records
+    from helpers.records import make_records
 
     from smolmamba_cli.results.store import Store
 

@@ -63,7 +63,7 @@ def test_suite_runs_in_the_simulator(suite):
 @pytest.mark.sim
 @pytest.mark.slow
 def test_sweep_of_a_perturbed_suite_stores_its_rows(tmp_path):
-    from conftest import build_tiny_checkpoint
+    from helpers.checkpoints import build_tiny_checkpoint
 
     from smolmamba_cli.evaluation.spec import SweepSpec
     from smolmamba_cli.evaluation.sweep import run_sweep

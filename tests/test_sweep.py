@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import build_tiny_checkpoint
+from helpers.checkpoints import build_tiny_checkpoint
 from sqlalchemy import text
 
 from smolmamba_cli.errors import ParamError, UserError

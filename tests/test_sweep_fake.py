@@ -1,7 +1,7 @@
 """run_sweep on fake environments and a fake policy, in seconds: the scene seed of every reset, alone and in a
 batch; rerunning and resuming; the README's job array; workers that die with their parent.
 
-The fakes stand in for the simulator (conftest.FakeEnv) and for a loaded checkpoint (zero actions); the grid,
+The fakes stand in for the simulator (helpers.fake_env.FakeEnv) and for a loaded checkpoint (zero actions); the grid,
 the store, the noise and the worker processes are the real ones.
 """
 
@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import FakeEnv, build_tiny_checkpoint
+from helpers.checkpoints import build_tiny_checkpoint
+from helpers.fake_env import FakeEnv
 
 from smolmamba_cli.evaluation import rollout, sim_gate, sweep
 from smolmamba_cli.evaluation.noise import scene_seed

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from conftest import hand_records
+from helpers.records import hand_records
 
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.report.paper import horizon_table, suite_table

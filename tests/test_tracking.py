@@ -5,7 +5,7 @@ import struct
 import sys
 
 import pytest
-from conftest import tiny_train_options
+from helpers.training import tiny_train_options
 from typer.testing import CliRunner
 
 from smolmamba_cli.cli import app

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import tiny_train_options, write_stateless_dataset
+from helpers.datasets import write_stateless_dataset
+from helpers.training import tiny_train_options
 from typer.testing import CliRunner
 
 from smolmamba_cli import experts

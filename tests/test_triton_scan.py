@@ -13,7 +13,7 @@ import sys
 
 import pytest
 import torch
-from conftest import assert_close, ref_scan, scan_grads, scan_inputs
+from helpers.scan_refs import assert_close, ref_scan, scan_grads, scan_inputs
 
 import smolmamba_cli
 

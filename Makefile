@@ -39,8 +39,11 @@ $(VENV)/.installed: $(VENV)/bin/python pyproject.toml setup.py constraints.txt p
 demo: setup
 	$(VENV)/bin/smva quickstart
 
+# Both cores: whole test files go to pytest-xdist workers (--dist loadfile), since a file's tests share its
+# module fixtures and some build on the one before (test_doctor's verdict cache). TEST_WORKERS=0: one process.
+TEST_WORKERS ?= 2
 test: setup
-	$(VENV)/bin/pytest -q
+	$(VENV)/bin/pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench: setup
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

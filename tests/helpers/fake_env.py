@@ -1,0 +1,25 @@
+"""A stand-in for the simulator's environment."""
+
+
+class FakeEnv:
+    """Records its resets, (init state, scene seed), and the actions it is given; succeeds or raises at a
+    chosen step."""
+
+    def __init__(self, succeed_at=None, fail_at=None):
+        self.succeed_at, self.fail_at = succeed_at, fail_at
+        self.actions, self.closed, self.trial, self.resets = [], False, None, []
+
+    def reset_to(self, k, seed=None):
+        self.trial, self.actions = k, []
+        self.resets.append((k, seed))
+        return {"trial": k}
+
+    def step(self, action):
+        if len(self.actions) + 1 == self.fail_at:
+            raise RuntimeError("MuJoCo exploded\nsecond line")
+        self.actions.append(action.copy())
+        done = len(self.actions) == self.succeed_at
+        return {"trial": self.trial}, float(done), done, False, {"is_success": done}
+
+    def close(self):
+        self.closed = True

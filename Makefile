@@ -56,10 +56,11 @@ gpu-wheels: setup
 	$(PY) -m pip download -q --no-deps -c constraints.txt -d build/gpu-wheels $(GPU_WHEELS)
 	@du -sh build/gpu-wheels
 
-# ruff's rules and style are configured in pyproject.toml.
+# ruff's rules and style, and the layers contract that lint-imports checks, are configured in pyproject.toml.
 lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports --no-cache --no-logo
 
 example-db: setup
 	$(PY) scripts/build_example_db.py results.db.example

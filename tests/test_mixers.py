@@ -10,6 +10,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from helpers.fake_env import FakeEnv
 from helpers.training import tiny_train_options
 from typer.testing import CliRunner
@@ -20,6 +21,7 @@ from smolmamba_cli.commands.train import train_cmd
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.policies.smolmamba import mixers
 from smolmamba_cli.policies.smolmamba.mixers.conv import ConvMixerLayer
+from smolmamba_cli.policies.smolmamba.mixers.gated_deltanet import gated_delta_rule
 from smolmamba_cli.policies.smolmamba.mixers.gru import GRUMixerLayer
 from smolmamba_cli.policies.smolmamba.mixers.mamba2 import Mamba2, ssd_scan
 
@@ -38,7 +40,9 @@ def test_registry_names_labels_and_the_train_flag():
         assert E.mixer_name(name) == E.mixer_name(spec.label) == E.mixer_name(spec.label.lower()) == name
         assert E.label_of(name) == spec.label
     with pytest.raises(
-        UserError, match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, mamba2/M2, gru, conv, mlp, none\)$"
+        UserError,
+        match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, mamba2/M2, gated-deltanet/GDN, gru, conv, "
+        r"mlp, none\)$",
     ):
         E.mixer_name("lstm")
     # `smva train --mixer`'s help is written out (no torch import for `smva runs`): it must name each mixer.
@@ -72,6 +76,9 @@ def test_paper_counts_of_every_mixer(tmp_path_factory, monkeypatch):
         # in_proj (z, x, B, C, dt of 30 heads), conv over x, B, C (kernel 4 + bias), dt_bias, A_log, D, gated
         # norm, out_proj
         "mamba2": d * (4 * d + 2 * 128 + 30) + (2 * d + 2 * 128) * 5 + 3 * 30 + 2 * d + 2 * d * d + d,
+        # q, k (6 heads of 96), v and the output gate (6 x 192), o_proj, a and b (per head), 3 convs (kernel 4),
+        # A_log, dt_bias, the output norm (192)
+        "gated-deltanet": 2 * d * 576 + 3 * d * 1152 + 2 * d * 6 + (576 + 576 + 1152) * 4 + 12 + 192 + d,
         "gru": 3 * (2 * d * d + 2 * d) + d,  # weights ih and hh, two biases, for 3 gates
         "conv": d * 4 * d + 2 * d * 4 + 2 * d + 2 * d * d + d,  # in_proj, depthwise conv (kernel 4), out_proj
         "mlp": d * 4 * d + 2 * d * d + d,  # in_proj (u and z), out_proj
@@ -263,6 +270,33 @@ def test_mamba2_matches_transformers_mamba2mixer(direction):
     with torch.no_grad():
         a, b = ours(x), theirs(x)
     assert (a - b).abs().max() <= 1e-5 * b.abs().max()
+
+
+def _delta_inputs(b=2, L=CHUNK, H=3, dk=4, dv=6, dtype=torch.float32):
+    g = torch.Generator().manual_seed(0)
+    q, k = (F.normalize(torch.randn(b, L, H, dk, generator=g, dtype=dtype), dim=-1) for _ in range(2))
+    return (
+        q,
+        k,
+        torch.randn(b, L, H, dv, generator=g, dtype=dtype),
+        -torch.rand(b, L, H, generator=g, dtype=dtype) * 0.5,  # log decays
+        torch.rand(b, L, H, generator=g, dtype=dtype),
+    )
+
+
+def test_gated_delta_rule_matches_transformers_chunked_form():
+    """Against transformers' torch_chunk_gated_delta_rule (Qwen3-Next; chunks of 16, its WY form), float32."""
+    from transformers.models.qwen3_next.modeling_qwen3_next import torch_chunk_gated_delta_rule
+
+    q, k, v, g, beta = _delta_inputs()
+    theirs, _ = torch_chunk_gated_delta_rule(q, k, v, g, beta, chunk_size=16)
+    ours = gated_delta_rule(q, k, v, g, beta)
+    assert (ours - theirs).abs().max() <= 1e-5 * theirs.abs().max()
+
+
+def test_gated_delta_rule_gradients_against_finite_differences():
+    inputs = tuple(t.requires_grad_() for t in _delta_inputs(b=1, L=5, H=2, dk=3, dv=2, dtype=torch.float64))
+    assert torch.autograd.gradcheck(gated_delta_rule, inputs)
 
 
 # ------------------------------------------------------------------------ train, save, reload, resume, roll out

@@ -24,7 +24,8 @@ class SmolMambaConfig(SmolVLAConfig):
     i % self_attn_every_n_layers == 0) by its pre-norm residual block over the action positions, e.g.
     "mamba" (model M1) by `x + Mamba(RMSNorm(x))`; the cross-attention layers, the frozen VLM, the
     projections, the loss and the sampler are unchanged. Each block's width options are fields here
-    (prefixed by its mixer's name), so that a checkpoint's config.json rebuilds the same blocks.
+    (prefixed by its mixer's name, gdn_ for gated-deltanet), so that a checkpoint's config.json rebuilds
+    the same blocks.
     """
 
     temporal_mixer: str = "attention"
@@ -35,6 +36,10 @@ class SmolMambaConfig(SmolVLAConfig):
     mamba2_d_conv: int = 4
     mamba2_expand: int = 2
     mamba2_head_dim: int = 48
+    gdn_num_heads: int = 6
+    gdn_head_dim: int = 96
+    gdn_expand_v: int = 2
+    gdn_d_conv: int = 4
     gru_expand: int = 1
     conv_kernel: int = 4
     conv_expand: int = 2

@@ -11,7 +11,6 @@ import dataclasses
 
 from ..libero.suites import Task
 
-
 # A rollout's key: which run (model, seed), then which trial of the run (Store.done_keys).
 RUN_KEY = ("model", "seed")
 TRIAL_KEY = ("suite", "task_id", "horizon", "trial")

@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize, task_means, task_rates
 from smolmamba_cli.results.csvio import import_csv, read_records, write_csv
 from smolmamba_cli.results.store import Store
@@ -152,12 +153,12 @@ def main():
         }
         for i in range(args.repeats):
             stats["summarize + paired bootstrap (numpy)"].append(
-                ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0))
+                ms(lambda: summarize(records, InferenceSpec(resamples=RESAMPLES), pair=("B0", "M1")))
             )
             stats["Store.records() (read the DB)"].append(ms(source.records))
             stats["paired bootstrap, pure-Python loop"].append(ms(lambda: loop_bootstrap(records)))
             stats[full].append(
-                ms(lambda: summarize(records, pair=("B0", "M1"), resamples=RESAMPLES, seed=0, bootstrap="tasks+seeds"))
+                ms(lambda: summarize(records, InferenceSpec(RESAMPLES, bootstrap="tasks+seeds"), pair=("B0", "M1")))
             )
             stats[plain].append(ms(lambda: loop_full(records)))
 

@@ -77,6 +77,7 @@ class QuickstartResult:
 
 def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> QuickstartResult:
     """Train, sweep, probe, write the report; return the summary, the probe curves and the report's path."""
+    from .analysis.spec import InferenceSpec
     from .analysis.stats import summarize
     from .data.tiny_dataset import build_tiny_dataset
     from .evaluation.probe import probe_checkpoints
@@ -122,7 +123,8 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     )
     with Store(opts.db, read_only=True) as store:
         records = store.records(models=list(MIXERS))
-    summary = summarize(records, models=list(MIXERS), pair=tuple(MIXERS), resamples=RESAMPLES, seed=0)
+    inference = InferenceSpec(resamples=RESAMPLES)
+    summary = summarize(records, inference, models=list(MIXERS), pair=tuple(MIXERS))
     log("writing the report")
     html, _ = write(
         ReportOptions(
@@ -130,7 +132,7 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
             models=list(MIXERS),
             baseline="B0-tiny",
             candidate="M1-tiny",
-            resamples=RESAMPLES,
+            spec=inference,
             title="smva quickstart (toy scale: the numbers mean nothing)",
         ),
         opts.output / "report",

@@ -21,6 +21,7 @@ from smolmamba_cli.analysis.inference import (
     trial_pairs,
 )
 from smolmamba_cli.analysis.intervals import clopper_pearson, proportions, wilson
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import TaskRate, interaction, summarize, task_rates
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.report.formats import to_json
@@ -260,7 +261,7 @@ def test_interaction_matches_hand_values():
     #   contrasts (-37.5, -25, -12.5, -25) -> -25. Sign flips: only all-+ and all-- reach |sum| 100: p = 2/16.
     #   Bootstrap: a resample mean is -25 + 3.125 (k_a - k_c), k_a / k_c the draws of -12.5 / -37.5;
     #   P(k_c - k_a = 4) = 0.4%, P(= 3) = 3.1%, so the 2.5% quantile is -34.375, and by symmetry -15.625.
-    result = interaction(task_rates(hand_records()), "B0", "M1", (1, 50), resamples=10_000, seed=3)
+    result = interaction(task_rates(hand_records()), "B0", "M1", (1, 50), InferenceSpec(resamples=10_000, seed=3))
     assert (result.baseline_drop, result.candidate_drop, result.diff) == pytest.approx((40.625, 15.625, -25.0))
     assert (result.ci_low, result.ci_high) == pytest.approx((-34.375, -15.625))
     assert result.p == pytest.approx(0.125) and result.exact and result.permutations == 16
@@ -287,7 +288,7 @@ def test_interaction_horizons_are_checked():
     with pytest.raises(UserError, match="interaction needs a baseline/candidate pair"):
         summarize(hand_records(), interaction_at=(1, 50))
     with pytest.raises(UserError, match="bootstrap must be one of tasks, tasks.seeds"):
-        summarize(hand_records(), pair=("B0", "M1"), bootstrap="seeds")
+        summarize(hand_records(), InferenceSpec(bootstrap="seeds"), pair=("B0", "M1"))
 
 
 # --- holes in the grid ---------------------------------------------------------------------------
@@ -309,7 +310,9 @@ def _interrupted_sweep() -> list[RolloutRecord]:
 
 @pytest.mark.parametrize("bootstrap", ["tasks", "tasks+seeds"])
 def test_a_seed_missing_a_horizon_is_left_out_of_the_interaction_and_the_drops(bootstrap):
-    summary = summarize(_interrupted_sweep(), pair=("B0", "M1"), resamples=2000, seed=0, bootstrap=bootstrap)
+    summary = summarize(
+        _interrupted_sweep(), InferenceSpec(resamples=2000, seed=0, bootstrap=bootstrap), pair=("B0", "M1")
+    )
     it = summary.interaction[(1, 50)]
     # Averaging M1's N=1 over seeds 0-2 but N=50 over seeds 0-1 gave M1 drop 13.3 and an interaction of -26.7.
     assert (it.baseline_drop, it.candidate_drop, it.diff) == pytest.approx((40.0, 40.0, 0.0))

@@ -10,6 +10,7 @@ from helpers.latex import assert_latex_compiles
 from helpers.records import HAND_TABLE, hand_records
 from typer.testing import CliRunner
 
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.latex import cell, escape, render, signed
@@ -19,7 +20,7 @@ from smolmamba_cli.results.store import Store
 
 @pytest.fixture(scope="module")
 def summary():
-    return summarize(hand_records(), pair=("B0", "M1"), resamples=10_000, seed=7)
+    return summarize(hand_records(), InferenceSpec(resamples=10_000, seed=7), pair=("B0", "M1"))
 
 
 def _row(tex: str, label: str) -> str:

@@ -10,6 +10,7 @@ from matplotlib.text import Text
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.robustness import registry_perturbations, robustness
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize, task_rates
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.figures import DPI, OVERALL_FILE, SUITES_FILE, overall_figure, suites_figure, write_figures
@@ -113,7 +114,7 @@ def test_titles_fit_and_gap_labels_clear_the_legend(n_suites):
 def test_robustness_figure_fits_any_number_of_families(families):
     suites = ("libero_goal", *(f"libero_goal_{f}" for f in families))
     records = make_records(models=("B0", "M1"), suites=suites, tasks=(0, 1), horizons=(1, 50))
-    rob = robustness(task_rates(records), registry_perturbations(list(suites)), resamples=50, seed=0)
+    rob = robustness(task_rates(records), registry_perturbations(list(suites)), InferenceSpec(resamples=50, seed=0))
     fig = robustness_figure(rob)
     assert [ax.get_title().split(" (")[0] for ax in fig.axes] == list(families)
     assert _layout_problems(fig) == []

@@ -7,6 +7,7 @@ import json
 import pytest
 from helpers.records import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
 
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.report.formats import to_json
 from smolmamba_cli.report.terminal import render_plain
@@ -14,7 +15,7 @@ from smolmamba_cli.report.terminal import render_plain
 
 @pytest.fixture(scope="module")
 def summary():
-    return summarize(hand_records(), pair=("B0", "M1"), resamples=2_000, seed=1)
+    return summarize(hand_records(), InferenceSpec(resamples=2_000, seed=1), pair=("B0", "M1"))
 
 
 def test_json_shape(summary):

@@ -18,6 +18,7 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.probe import curve_rows, frame_errors, position_curves
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report import html, latex, markdown, page
@@ -82,7 +83,7 @@ def report_dir(db, tmp_path_factory):
 
 def test_page_holds_the_tables_warnings_provenance_and_commands(db, report_dir):
     text, md = (report_dir / "report.html").read_text(), (report_dir / "report.md").read_text()
-    summary = summarize(db[1], pair=("B0", "M1"), resamples=300, seed=0)
+    summary = summarize(db[1], InferenceSpec(resamples=300, seed=0), pair=("B0", "M1"))
     assert summary.warnings  # the missing rollout
     for table in paper_tables(summary):  # every cell of both tables, CIs included
         assert f"<caption>{table.title}</caption>" in text and f"**{table.title}**" in md
@@ -122,7 +123,7 @@ def test_every_table_is_what_its_command_prints(db, report_dir, tmp_path, monkey
         printed.append(result.stdout)
     terminal, markdown_text, _ = printed
     assert markdown_text == tables_md + "\n"
-    report = page.build(page.ReportOptions(db=str(db[0]), resamples=300), tmp_path / "again")
+    report = page.build(page.ReportOptions(db=str(db[0]), spec=InferenceSpec(resamples=300)), tmp_path / "again")
     assert [t.title for t in report.tables] == [
         "Mean success rate (%) over 2 suites, 6 tasks",
         "Per-suite success rate (%)",
@@ -163,7 +164,9 @@ def test_html_is_self_contained_and_markdown_references_its_pngs(report_dir):
 
 
 def test_without_the_pair_the_page_says_so(db, tmp_path):
-    html_path, _ = page.write(page.ReportOptions(db=str(db[0]), models=["M1"], resamples=100), tmp_path / "lib")
+    html_path, _ = page.write(
+        page.ReportOptions(db=str(db[0]), models=["M1"], spec=InferenceSpec(resamples=100)), tmp_path / "lib"
+    )
     text = html_path.read_text()
     # The library names its options; `smva report` the flags.
     assert "No paired comparison: B0 and M1 are not both in the data (models: M1); choose two of them with " in text

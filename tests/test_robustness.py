@@ -11,6 +11,7 @@ from helpers.records import make_records
 
 from smolmamba_cli.analysis.inference import bootstrap_ci
 from smolmamba_cli.analysis.robustness import Perturbation, registry_perturbations, robustness, to_json
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import TaskRate, task_rates
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.store import RolloutRecord, Store
@@ -38,7 +39,7 @@ def _records():
 
 
 def test_drops_and_their_difference_match_hand_values():
-    rob = robustness(task_rates(_records()), PERTURBATIONS, pair=("X", "Y"), resamples=4000, seed=1)
+    rob = robustness(task_rates(_records()), PERTURBATIONS, InferenceSpec(resamples=4000, seed=1), pair=("X", "Y"))
     x, y = rob.drops["P"]["X"][1], rob.drops["P"]["Y"][1]
     # X: perturbed 50, 0, 100 vs base 100, 50, 100 (task 3 maps to nothing and is left out).
     assert (x.rate, x.base_rate, x.drop, x.n_tasks) == pytest.approx((50.0, 250 / 3, 100 / 3, 3))
@@ -55,7 +56,9 @@ def test_drops_and_their_difference_match_hand_values():
 
 
 def test_json_shape():
-    out = to_json(robustness(task_rates(_records()), PERTURBATIONS, pair=("X", "Y"), resamples=100, seed=0))
+    out = to_json(
+        robustness(task_rates(_records()), PERTURBATIONS, InferenceSpec(resamples=100, seed=0), pair=("X", "Y"))
+    )
     p = out["robustness"]["P"]
     assert (p["base"], p["family"]) == ("B", "lan")
     assert set(p["X"]["1"]) == {"rate", "base_rate", "drop", "ci_low", "ci_high", "n_tasks", "n_base_tasks"}
@@ -78,7 +81,7 @@ def test_suite_without_its_base_is_left_out_with_a_warning(tmp_path):
 
 
 def test_a_horizon_without_rollouts_is_named():
-    rob = robustness(task_rates(_records()), PERTURBATIONS, resamples=10, seed=0, asked_horizons=[1, 50])
+    rob = robustness(task_rates(_records()), PERTURBATIONS, InferenceSpec(resamples=10, seed=0), asked_horizons=[1, 50])
     assert rob.warnings[0] == "no rollouts at N=50 in the selection, left out: the tables show N=1"
 
 
@@ -148,7 +151,7 @@ def _family_of_perturbations(n_base: int, n_suites: int) -> tuple[list, list[Per
 
 def test_a_family_row_resamples_base_tasks():
     rates, perturbations = _family_of_perturbations(40, 5)
-    rob = robustness(rates, perturbations, pair=("X", "Y"), resamples=4000, seed=2)
+    rob = robustness(rates, perturbations, InferenceSpec(resamples=4000, seed=2), pair=("X", "Y"))
     fam, diff = rob.families["f"]["X"][1], rob.diffs["family:f"][1]
     assert (fam.n_tasks, fam.n_base_tasks, diff.n_base_tasks) == (200, 40, 40)
     # The 200 pairs as independent: the interval of the old pooled bootstrap.

@@ -11,7 +11,8 @@ from helpers.records import HAND_TABLE, PAIRED_JSON_KEYS, hand_records
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.inference import bootstrap_ci
-from smolmamba_cli.analysis.selection import select_records, summarize_selection
+from smolmamba_cli.analysis.selection import Selection, select_records, summarize_selection
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize, task_rates
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
@@ -41,7 +42,7 @@ EXPECTED_OVERALL = {"B0": {1: (81.25, 0), 50: (40.625, 3.125)}, "M1": {1: (78.12
 
 @pytest.fixture(scope="module")
 def summary():
-    return summarize(hand_records(), pair=("B0", "M1"), resamples=10_000, seed=7)
+    return summarize(hand_records(), InferenceSpec(resamples=10_000, seed=7), pair=("B0", "M1"))
 
 
 def test_suite_and_overall_cells_match_hand_values(summary):
@@ -90,7 +91,7 @@ def test_bootstrap_is_reproducible_with_a_seed():
 def test_identical_models_give_zero_ci():
     copy = {("M1", *key[1:]): v for key, v in HAND_TABLE.items() if key[0] == "B0"}
     records = hand_records({k: v for k, v in HAND_TABLE.items() if k[0] == "B0"} | copy)
-    for p in summarize(records, pair=("B0", "M1"), seed=0).paired.values():
+    for p in summarize(records, InferenceSpec(seed=0), pair=("B0", "M1")).paired.values():
         assert (p.diff, p.ci_low, p.ci_high) == (0.0, 0.0, 0.0)
 
 
@@ -137,7 +138,7 @@ def test_bad_inputs_raise_user_errors():
     with pytest.raises(UserError, match="no rollout outcomes"):
         summarize([])
     with pytest.raises(UserError, match="level must be between 0 and 1"):
-        summarize(hand_records(), pair=("B0", "M1"), level=1.5)
+        summarize(hand_records(), InferenceSpec(level=1.5), pair=("B0", "M1"))
 
 
 # --- the command ---------------------------------------------------------------------------------
@@ -215,7 +216,7 @@ def test_a_horizon_without_rollouts_is_named(hand_db):
     assert proc.returncode == 0, proc.stderr
     assert "warning: no rollouts at N=30, N=7 in the selection, left out: the tables show N=1" in proc.stderr
     assert "N=30" not in proc.stdout and "N=1" in proc.stdout
-    assert not any("no rollouts at" in w for w in summarize_selection(hand_db, horizons=[1, 50])[0].warnings)
+    assert not any("no rollouts at" in w for w in summarize_selection(hand_db, Selection(horizons=[1, 50]))[0].warnings)
 
 
 def test_cli_tables(hand_db):
@@ -247,13 +248,13 @@ def test_cli_names_the_flag_of_a_bad_parameter(hand_db):
 
 
 def test_selection_is_checked_against_the_database(hand_db):
-    summary, left_out = summarize_selection(hand_db, ["M1"], ["libero_goal"], [50])
+    summary, left_out = summarize_selection(hand_db, Selection(["M1"], ["libero_goal"], [50]))
     assert summary.models == ["M1"] and list(summary.suites) == ["libero_goal"] and summary.horizons == [50]
     assert select_records(hand_db)[1] == [] and left_out == []  # only the base suites are stored
     with pytest.raises(UserError, match=r"unknown model\(s\) X9"):
-        select_records(hand_db, models=["X9"])
+        select_records(hand_db, Selection(models=["X9"]))
     with pytest.raises(UserError, match="no rollouts match the selection"):
-        select_records(hand_db, horizons=[7])
+        select_records(hand_db, Selection(horizons=[7]))
 
 
 def test_cli_missing_default_candidate_is_named(hand_db):

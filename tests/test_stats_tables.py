@@ -13,6 +13,7 @@ from scipy.stats import binomtest
 from typer.testing import CliRunner
 
 from smolmamba_cli.analysis.selection import summarize_selection
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.report.inference import (
@@ -29,7 +30,9 @@ from smolmamba_cli.report.tables import Count, Drop, Horizon, PValue, Rate, Sign
 
 @pytest.fixture(scope="module")
 def summary():
-    return summarize(hand_records(), pair=("B0", "M1"), resamples=10_000, seed=7, by_suite=True, per_task=True)
+    return summarize(
+        hand_records(), InferenceSpec(resamples=10_000, seed=7), pair=("B0", "M1"), by_suite=True, per_task=True
+    )
 
 
 def test_comparison_table_rows(summary):
@@ -88,7 +91,7 @@ def test_pooled_and_per_task_tables(summary):
 
 def test_exact_intervals_are_wider():
     wilson = summarize(hand_records()).pooled_overall["B0"][50]
-    exact = summarize(hand_records(), interval="exact").pooled_overall["B0"][50]
+    exact = summarize(hand_records(), InferenceSpec(interval="exact")).pooled_overall["B0"][50]
     assert exact.low < wilson.low and exact.high > wilson.high
 
 

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from helpers.records import hand_records
 
+from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.report.paper import horizon_table, suite_table
 from smolmamba_cli.report.tables import Drop, Horizon, Mean, MeanStd, Signed, Text, plain
 
 
 def test_horizon_table_cells_and_bold():
-    table = horizon_table(summarize(hand_records(), pair=("B0", "M1"), resamples=2_000, seed=1))
+    table = horizon_table(summarize(hand_records(), InferenceSpec(resamples=2_000, seed=1), pair=("B0", "M1")))
     assert [plain(c.label) for c in table.columns] == ["Horizon", "B0", "M1", "M1−B0 [95% CI]"]
     rows, (drop,) = table.sections
     assert rows[1][:3] == [Horizon(50), MeanStd(40.625, 3.125, False), MeanStd(62.5, 0.0, True)]
@@ -20,7 +21,7 @@ def test_horizon_table_cells_and_bold():
 
 
 def test_suite_table_groups_and_average_row():
-    table = suite_table(summarize(hand_records(), pair=("B0", "M1"), resamples=100, seed=1))
+    table = suite_table(summarize(hand_records(), InferenceSpec(resamples=100, seed=1), pair=("B0", "M1")))
     assert [(plain(g.label) if g.label else None, g.span, g.rule) for g in table.groups] == [
         (None, 1, False),
         ("N=1", 2, True),

@@ -18,24 +18,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ParamError
-
-BOOTSTRAPS = ("tasks", "tasks+seeds")
 BOOTSTRAP_NAMES = {
     "tasks": "percentile bootstrap over tasks",
     "tasks+seeds": "two-level percentile bootstrap (tasks, then each model's seeds)",
 }
 EXACT_MAX_TASKS = 16  # up to 2^16 = 65,536 sign patterns are enumerated; beyond that, random flips
 FLIPS = 10_000
-
-
-def check_bootstrap(resamples: int, level: float, bootstrap: str) -> None:
-    if resamples < 1:
-        raise ParamError("resamples", f"must be >= 1, got {resamples}")
-    if not 0 < level < 1:
-        raise ParamError("level", f"must be between 0 and 1 (exclusive), got {level}")
-    if bootstrap not in BOOTSTRAPS:
-        raise ParamError("bootstrap", f"must be one of {', '.join(BOOTSTRAPS)} (got {bootstrap!r})")
 
 
 def bootstrap_ci(values: np.ndarray, resamples: int, level: float, rng: np.random.Generator) -> tuple[float, float]:

@@ -14,8 +14,8 @@ from statistics import NormalDist
 import numpy as np
 
 from ..errors import ParamError
+from .spec import INTERVALS
 
-INTERVALS = ("wilson", "exact")
 INTERVAL_NAMES = {"wilson": "Wilson score", "exact": "Clopper-Pearson exact"}
 
 

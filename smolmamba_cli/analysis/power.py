@@ -31,7 +31,8 @@ import numpy as np
 from scipy import stats as sps
 
 from ..errors import ParamError, UserError
-from .inference import BOOTSTRAPS, contrast, weighted
+from .inference import contrast, weighted
+from .spec import BOOTSTRAPS, PLANNING, InferenceSpec
 
 
 @dataclass(frozen=True)
@@ -169,7 +170,7 @@ def _z(level: float) -> float:
     return float(sps.norm.ppf((1 + level) / 2))
 
 
-def variance(c: Components, tasks: int, seeds: int, trials: int, bootstrap: str = "tasks+seeds") -> float:
+def variance(c: Components, tasks: int, seeds: int, trials: int, bootstrap: str = PLANNING.bootstrap) -> float:
     """Variance (points^2) of the paired contrast with this design."""
     if bootstrap not in BOOTSTRAPS:
         raise ParamError("bootstrap", f"must be one of {', '.join(BOOTSTRAPS)} (got {bootstrap!r})")
@@ -180,11 +181,9 @@ def variance(c: Components, tasks: int, seeds: int, trials: int, bootstrap: str 
     return c.between_tasks / tasks + seed_term + cell / (seeds * tasks)
 
 
-def half_width(
-    c: Components, tasks: int, seeds: int, trials: int, level: float = 0.95, bootstrap: str = "tasks+seeds"
-) -> float:
-    """The normal-approximation CI half-width (points) of the paired contrast."""
-    return _z(level) * math.sqrt(variance(c, tasks, seeds, trials, bootstrap))
+def half_width(c: Components, tasks: int, seeds: int, trials: int, spec: InferenceSpec = PLANNING) -> float:
+    """The normal-approximation CI half-width (points) of the paired contrast at spec.level."""
+    return _z(spec.level) * math.sqrt(variance(c, tasks, seeds, trials, spec.bootstrap))
 
 
 def power(
@@ -193,14 +192,13 @@ def power(
     tasks: int,
     seeds: int,
     trials: int,
-    level: float = 0.95,
-    bootstrap: str = "tasks+seeds",
+    spec: InferenceSpec = PLANNING,
 ) -> float:
-    """Chance that a two-sided test at 1 - level rejects when the true contrast is `effect` points."""
-    se = math.sqrt(variance(c, tasks, seeds, trials, bootstrap))
+    """Chance that a two-sided test at 1 - spec.level rejects when the true contrast is `effect` points."""
+    se = math.sqrt(variance(c, tasks, seeds, trials, spec.bootstrap))
     if se == 0:
-        return 1.0 if effect else 1 - level
-    z = _z(level)
+        return 1.0 if effect else 1 - spec.level
+    z = _z(spec.level)
     return float(sps.norm.cdf(abs(effect) / se - z) + sps.norm.cdf(-abs(effect) / se - z))
 
 
@@ -219,14 +217,14 @@ def needed(
     tasks: int,
     seeds: int,
     trials: int,
-    level: float = 0.95,
-    bootstrap: str = "tasks+seeds",
+    spec: InferenceSpec = PLANNING,
 ) -> list[Needed]:
     """For each factor in turn, its smallest value for a half-width <= target, the other two fixed."""
     if target <= 0:
         raise ParamError("target", f"must be > 0 points, got {target}")
-    budget = (target / _z(level)) ** 2
-    seed_var = sum(c.seed.values()) if bootstrap == "tasks+seeds" else 0.0
+    z = _z(spec.level)
+    budget = (target / z) ** 2
+    seed_var = sum(c.seed.values()) if spec.bootstrap == "tasks+seeds" else 0.0
     seed_task, within = sum(c.seed_task.values()), sum(c.within.values())
     # Each factor n enters as  fixed + scaled / n:  solve fixed + scaled / n <= budget.
     forms = {
@@ -236,7 +234,7 @@ def needed(
     }
     out = []
     for factor, (fixed, scaled) in forms.items():
-        floor = _z(level) * math.sqrt(fixed)
+        floor = z * math.sqrt(fixed)
         if scaled == 0:
             out.append(Needed(factor, 1 if fixed <= budget else None, floor))
         elif fixed >= budget:
@@ -265,21 +263,19 @@ def designs(
     tasks: list[int],
     seeds: list[int],
     trials: list[int],
+    spec: InferenceSpec = PLANNING,
     *,
-    level: float = 0.95,
-    bootstrap: str = "tasks+seeds",
     effect: float | None = None,
 ) -> list[Design]:
     """Every combination of the given design factors, with its half-width and power."""
-    if not 0 < level < 1:
-        raise ParamError("level", f"must be between 0 and 1 (exclusive), got {level}")
+    spec.check()
     return [
         Design(
             t,
             s,
             k,
-            half_width(c, t, s, k, level, bootstrap),
-            None if effect is None else power(c, effect, t, s, k, level, bootstrap),
+            half_width(c, t, s, k, spec),
+            None if effect is None else power(c, effect, t, s, k, spec),
         )
         for t in tasks
         for s in seeds
@@ -298,8 +294,7 @@ class Plan:
     needed: list[Needed] | None
     target: float | None
     design: tuple[int, int, int]  # (tasks, seeds, trials) the needed sizes hold the other factors at
-    level: float
-    bootstrap: str
+    spec: InferenceSpec  # its level and bootstrap
     effect: float | None
 
 
@@ -318,8 +313,7 @@ def plan(
     trials: list[int] | None = None,
     target: float | None = None,
     effect: float | None = None,
-    level: float = 0.95,
-    bootstrap: str = "tasks+seeds",
+    spec: InferenceSpec = PLANNING,
 ) -> Plan:
     """From pilot `rates` (stats.TaskRate) or, without them, from `given` rates and assumed spreads (the
     paper's design, 40 tasks x 3 seeds x 10 trials, is then the default): the paired difference at
@@ -359,12 +353,11 @@ def plan(
         c,
         contrast,
         source,
-        designs(c, tasks, seeds, trials, level=level, bootstrap=bootstrap, effect=effect),
-        None if target is None else needed(c, target, *first, level=level, bootstrap=bootstrap),
+        designs(c, tasks, seeds, trials, spec, effect=effect),
+        None if target is None else needed(c, target, *first, spec),
         target,
         first,
-        level,
-        bootstrap,
+        spec,
         effect,
     )
 

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UserError, param
-from .inference import check_bootstrap, cluster_bootstrap_ci
+from .inference import cluster_bootstrap_ci
+from .spec import InferenceSpec
 from .stats import TaskRate, absent_horizons, task_means
 
 
@@ -68,7 +69,7 @@ class Robustness:
     pair: tuple[str, str] | None
     diffs: dict[str, dict[int, DropDiff]]  # suite or "family:<f>" -> horizon (with a pair)
     warnings: list[str]
-    level: float
+    spec: InferenceSpec  # its resamples, level and seed; the bootstrap is always over base tasks
 
 
 Pair = tuple[tuple[str, int], tuple[str, int]]  # ((suite, task), (base suite, base task))
@@ -83,40 +84,39 @@ def _pairs(p: Perturbation, rated: dict) -> list[Pair]:
     ]
 
 
-def _ci(values: np.ndarray, pairs: list[Pair], resamples: int, level: float, seed: int | None) -> tuple[float, float]:
+def _ci(values: np.ndarray, pairs: list[Pair], spec: InferenceSpec) -> tuple[float, float]:
     """The cluster bootstrap over the pairs' base tasks (see the module docstring)."""
-    return cluster_bootstrap_ci(values, [b for _, b in pairs], resamples, level, np.random.default_rng(seed))
+    rng = np.random.default_rng(spec.seed)
+    return cluster_bootstrap_ci(values, [b for _, b in pairs], spec.resamples, spec.level, rng)
 
 
-def _drop(pairs: list[Pair], means: dict, resamples: int, level: float, seed: int | None) -> Drop:
+def _drop(pairs: list[Pair], means: dict, spec: InferenceSpec) -> Drop:
     pert = np.array([means[a] for a, _ in pairs])
     base = np.array([means[b] for _, b in pairs])
-    low, high = _ci(base - pert, pairs, resamples, level, seed)
+    low, high = _ci(base - pert, pairs, spec)
     n_base = len({b for _, b in pairs})
     return Drop(float(pert.mean()), float(base.mean()), float((base - pert).mean()), low, high, len(pairs), n_base)
 
 
-def _diff(pairs: list[Pair], means_b: dict, means_c: dict, resamples: int, level: float, seed: int | None) -> DropDiff:
+def _diff(pairs: list[Pair], means_b: dict, means_c: dict, spec: InferenceSpec) -> DropDiff:
     drop_b = np.array([means_b[b] - means_b[a] for a, b in pairs])
     drop_c = np.array([means_c[b] - means_c[a] for a, b in pairs])
-    low, high = _ci(drop_c - drop_b, pairs, resamples, level, seed)
+    low, high = _ci(drop_c - drop_b, pairs, spec)
     return DropDiff(float((drop_c - drop_b).mean()), low, high, len(pairs), len({b for _, b in pairs}))
 
 
 def robustness(
     rates: list[TaskRate],
     perturbations: Iterable[Perturbation],
+    spec: InferenceSpec = InferenceSpec(),
     *,
     models: list[str] | None = None,
     pair: tuple[str, str] | None = None,
-    resamples: int = 10_000,
-    level: float = 0.95,
-    seed: int | None = None,
     asked_horizons: list[int] | None = None,
 ) -> Robustness:
     """Each perturbed suite against its base suite, per model and horizon (see the module docstring);
     `asked_horizons` (what the rates were selected by) absent from the rates are named in a warning."""
-    check_bootstrap(resamples, level, "tasks")
+    spec.check()
     means = task_means(rates)  # (model, horizon) -> (suite, task) -> rate over seeds
     present_models = {r.model for r in rates}
     order = [m for m in (models or []) if m in present_models] + sorted(present_models - set(models or []))
@@ -155,11 +155,11 @@ def robustness(
                 cell = means.get((m, h), {})
                 pairs = _pairs(p, cell)
                 if pairs:
-                    drops.setdefault(s, {}).setdefault(m, {})[h] = _drop(pairs, cell, resamples, level, seed)
+                    drops.setdefault(s, {}).setdefault(m, {})[h] = _drop(pairs, cell, spec)
                     family_pairs.setdefault((p.family, m, h), []).extend(pairs)
     families: dict = {}
     for (f, m, h), pairs in family_pairs.items():
-        families.setdefault(f, {}).setdefault(m, {})[h] = _drop(pairs, means[(m, h)], resamples, level, seed)
+        families.setdefault(f, {}).setdefault(m, {})[h] = _drop(pairs, means[(m, h)], spec)
 
     diffs: dict = {}
     if pair is not None:
@@ -169,13 +169,11 @@ def robustness(
                 mb, mc = means.get((pair[0], h), {}), means.get((pair[1], h), {})
                 pairs = [x for x in _pairs(p, mb) if x[0] in mc and x[1] in mc]
                 if pairs:
-                    diffs.setdefault(s, {})[h] = _diff(pairs, mb, mc, resamples, level, seed)
+                    diffs.setdefault(s, {})[h] = _diff(pairs, mb, mc, spec)
                     by_family.setdefault((p.family, h), []).extend(pairs)
         for (f, h), pairs in by_family.items():
-            diffs.setdefault(f"family:{f}", {})[h] = _diff(
-                pairs, means[(pair[0], h)], means[(pair[1], h)], resamples, level, seed
-            )
-    return Robustness(order, horizons, suites, drops, families, pair, diffs, warnings, level)
+            diffs.setdefault(f"family:{f}", {})[h] = _diff(pairs, means[(pair[0], h)], means[(pair[1], h)], spec)
+    return Robustness(order, horizons, suites, drops, families, pair, diffs, warnings, spec)
 
 
 def to_json(rob: Robustness) -> dict:
@@ -209,7 +207,7 @@ def to_json(rob: Robustness) -> dict:
     return {
         "models": rob.models,
         "horizons": rob.horizons,
-        "level": rob.level,
+        "level": rob.spec.level,
         "robustness": suites,
         "robustness_families": families,
         "warnings": rob.warnings,

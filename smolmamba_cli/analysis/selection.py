@@ -3,25 +3,34 @@ against the database (an unknown name is an error, not an empty table)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from ..errors import UserError
 from ..results.records import RolloutRecord
-from .stats import Summary, summarize
+from .robustness import Robustness, registry_perturbations, robustness
+from .spec import InferenceSpec
+from .stats import Summary, summarize, task_rates
 
 
-def select_records(
-    db,
-    models: list[str] | None = None,
-    suites: list[str] | None = None,
-    horizons: list[int] | None = None,
-    protocol: int | None = None,
-) -> tuple[list[RolloutRecord], list[str]]:
-    """The rollouts of these models, suites, horizons and protocol in the database `db` (as Store takes
-    it), and the stored suites that the default leaves out. None selects everything, except for suites:
-    the paper's four base suites, as its tables mean. UserError if a model is unknown, nothing matches,
-    or the rollouts come from protocols that differ (Store.poolable_records)."""
+@dataclass(frozen=True)
+class Selection:
+    """Which stored rollouts: these models (also the column order), suites, horizons and protocol. None
+    selects everything, except for suites: the paper's four base suites, as its tables mean."""
+
+    models: list[str] | None = None
+    suites: list[str] | None = None
+    horizons: list[int] | None = None
+    protocol: int | None = None
+
+
+def select_records(db, selection: Selection = Selection()) -> tuple[list[RolloutRecord], list[str]]:
+    """The rollouts of `selection` in the database `db` (as Store takes it), and the stored suites that
+    the default leaves out. UserError if a model is unknown, nothing matches, or the rollouts come from
+    protocols that differ (Store.poolable_records)."""
     from ..libero.suites import BASE_SUITES
     from ..results.store import Store
 
+    models, suites, horizons, protocol = selection.models, selection.suites, selection.horizons, selection.protocol
     with Store(db, read_only=True) as store:
         others = [] if suites is not None else [s for s in store.suites() if s not in BASE_SUITES]
         if models:
@@ -43,13 +52,60 @@ def select_records(
 
 def summarize_selection(
     db,
-    models: list[str] | None = None,
-    suites: list[str] | None = None,
-    horizons: list[int] | None = None,
-    protocol: int | None = None,
-    **kwargs,
+    selection: Selection = Selection(),
+    spec: InferenceSpec = InferenceSpec(),
+    *,
+    pair: tuple[str, str] | None = None,
+    interaction_at: tuple[int, int] | None = None,
+    by_suite: bool = False,
+    per_task: bool = False,
 ) -> tuple[Summary, list[str]]:
-    """stats.summarize of the selection (`models` also fixes the column order), and the suites left out
-    (select_records). kwargs go to summarize."""
-    records, others = select_records(db, models, suites, horizons, protocol)
-    return summarize(records, models=models, asked_horizons=horizons, **kwargs), others
+    """stats.summarize of the selection, and the suites left out (select_records); the keywords are
+    summarize's."""
+    records, others = select_records(db, selection)
+    summary = summarize(
+        records,
+        spec,
+        models=selection.models,
+        pair=pair,
+        interaction_at=interaction_at,
+        by_suite=by_suite,
+        per_task=per_task,
+        asked_horizons=selection.horizons,
+    )
+    return summary, others
+
+
+def robustness_selection(
+    db, selection: Selection, spec: InferenceSpec = InferenceSpec(), pair: tuple[str, str] | None = None
+) -> Robustness:
+    """analysis.robustness of the selection's perturbed suites against their base suites, whose rollouts
+    are loaded whether selected or not; `pair` (baseline, candidate) is compared where both models are in
+    the selection. `selection.suites` None: every stored suite."""
+    from ..results.store import Store
+
+    with Store(db, read_only=True) as store:
+        stored = set(store.suites())
+        wanted = [s for s in (selection.suites or sorted(stored)) if s in stored]
+        # A perturbed suite needs its base suite's rollouts, selected or not.
+        perturbations = registry_perturbations(wanted)
+        wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
+        records = (
+            store.poolable_records(
+                selection.protocol, models=selection.models, suites=wanted, horizons=selection.horizons
+            )
+            if wanted
+            else []
+        )
+    if not records:
+        raise UserError(f"no rollouts of the selected suites in {store.url}")
+    rates = task_rates(records)
+    present = {r.model for r in rates}
+    return robustness(
+        rates,
+        perturbations,
+        spec,
+        models=selection.models,
+        pair=pair if pair is not None and set(pair) <= present else None,
+        asked_horizons=selection.horizons,
+    )

@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.special import betaln
 
 from ..errors import ParamError, UserError
 from .inference import holm_array, matched_trials
@@ -54,6 +53,8 @@ def check(alpha: float, test: str) -> None:
 
 def log_e_value(b: np.ndarray, c: np.ndarray, prior: float = PRIOR) -> np.ndarray:
     """log of the mixture likelihood ratio after b baseline and c candidate discordant wins (elementwise)."""
+    from scipy.special import betaln  # only here: `smva stats` checks for sequential designs at start
+
     b, c = np.asarray(b, dtype=float), np.asarray(c, dtype=float)
     return betaln(prior + c, prior + b) - betaln(prior, prior) + (b + c) * math.log(2)
 

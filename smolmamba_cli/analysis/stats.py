@@ -22,7 +22,6 @@ from .inference import (
     EXACT_MAX_TASKS,
     FLIPS,
     McNemar,
-    check_bootstrap,
     contrast,
     contrast_ci,
     mcnemar_tests,
@@ -30,6 +29,7 @@ from .inference import (
     trial_pairs,
 )
 from .intervals import INTERVAL_NAMES, Proportion, proportions
+from .spec import InferenceSpec
 
 MAX_EXAMPLES = 5
 
@@ -117,11 +117,7 @@ class Summary:
     warnings: list[str]
     pair: tuple[str, str] | None = None  # (baseline, candidate) when a paired comparison was asked
     paired: dict[int, PairedDiff] | None = None
-    level: float = 0.95  # of every interval
-    bootstrap: str = "tasks"
-    resamples: int = 10_000
-    seed: int | None = None
-    interval: str = "wilson"  # of the rates: "wilson" or "exact" (Clopper-Pearson)
+    spec: InferenceSpec = InferenceSpec()  # of every interval and test
     # Trials pooled over tasks and seeds: suite -> model -> horizon, and model -> horizon over every task.
     pooled_suites: dict[str, dict[str, dict[int, Proportion]]] | None = None
     pooled_overall: dict[str, dict[int, Proportion]] | None = None
@@ -138,10 +134,11 @@ class Summary:
 
     def methods(self) -> dict:
         """Every method and parameter behind the numbers, so a table can be cited as it stands."""
+        spec = self.spec
         out = {
-            "level": self.level,
-            "interval": self.interval,
-            "interval_method": INTERVAL_NAMES[self.interval],
+            "level": spec.level,
+            "interval": spec.interval,
+            "interval_method": INTERVAL_NAMES[spec.interval],
             "drop": DROP_METHOD,
             "drop_left_out": self.drop_left_out,
         }
@@ -149,10 +146,10 @@ class Summary:
             out |= {
                 "baseline": self.pair[0],
                 "candidate": self.pair[1],
-                "bootstrap": self.bootstrap,
-                "bootstrap_method": BOOTSTRAP_NAMES[self.bootstrap],
-                "resamples": self.resamples,
-                "seed": self.seed,
+                "bootstrap": spec.bootstrap,
+                "bootstrap_method": BOOTSTRAP_NAMES[spec.bootstrap],
+                "resamples": spec.resamples,
+                "seed": spec.seed,
                 "pairing": "tasks averaged over seeds (bootstrap, permutation); trials "
                 "matched by seed index (i-th seed of each, ascending), suite, task and trial (McNemar)",
                 "permutation": f"sign flips of the per-task contrasts: exact up to {EXACT_MAX_TASKS} tasks, "
@@ -221,27 +218,26 @@ def drops(rates: Iterable[TaskRate], models: list[str], horizons: list[int]) -> 
 
 
 def paired_diffs(
-    rates: list[TaskRate],
-    baseline: str,
-    candidate: str,
-    *,
-    resamples: int = 10_000,
-    level: float = 0.95,
-    seed: int | None = None,
-    bootstrap: str = "tasks",
+    rates: list[TaskRate], baseline: str, candidate: str, spec: InferenceSpec = InferenceSpec()
 ) -> dict[int, PairedDiff]:
     """Per horizon, candidate - baseline over the tasks both ran, with a bootstrap CI over tasks."""
-    check_bootstrap(resamples, level, bootstrap)
+    spec.check()
     out: dict[int, PairedDiff] = {}
     for h in sorted({r.horizon for r in rates}):
         c = contrast(rates, baseline, candidate, {h: 1.0})
         if c is None:
             continue
         # A fresh generator per horizon: a horizon's CI does not depend on which others were selected.
-        low, high = contrast_ci(c, resamples, level, bootstrap, np.random.default_rng(seed))
+        low, high = contrast_ci(c, spec.resamples, spec.level, spec.bootstrap, np.random.default_rng(spec.seed))
         b, d = c.model_values(c.base), c.per_task
         out[h] = PairedDiff(
-            float(b.mean()), float(c.model_values(c.cand).mean()), float(d.mean()), low, high, len(c.tasks), resamples
+            float(b.mean()),
+            float(c.model_values(c.cand).mean()),
+            float(d.mean()),
+            low,
+            high,
+            len(c.tasks),
+            spec.resamples,
         )
     if not out:
         raise UserError(f"{baseline} and {candidate} have no task at a common horizon to compare")
@@ -253,23 +249,19 @@ def interaction(
     baseline: str,
     candidate: str,
     horizons: tuple[int, int],
-    *,
-    resamples: int = 10_000,
-    level: float = 0.95,
-    seed: int | None = None,
-    bootstrap: str = "tasks",
+    spec: InferenceSpec = InferenceSpec(),
 ) -> Interaction:
     """The difference of drops from horizon A to B over the tasks both models ran at both.
 
-    CI: the bootstrap of `bootstrap`; p: the sign-flip permutation test of the per-task contrasts."""
-    check_bootstrap(resamples, level, bootstrap)
+    CI: the bootstrap of `spec`; p: the sign-flip permutation test of the per-task contrasts."""
+    spec.check()
     a, b = horizons
     c = contrast(rates, baseline, candidate, {a: 1.0, b: -1.0})
     if c is None:
         raise UserError(f"{baseline} and {candidate} have no task run at both N={a} and N={b}")
-    low, high = contrast_ci(c, resamples, level, bootstrap, np.random.default_rng(seed))
+    low, high = contrast_ci(c, spec.resamples, spec.level, spec.bootstrap, np.random.default_rng(spec.seed))
     d = c.per_task
-    test = sign_flip_test(d, np.random.default_rng(seed))
+    test = sign_flip_test(d, np.random.default_rng(spec.seed))
     return Interaction(
         float(c.model_values(c.base).mean()),
         float(c.model_values(c.cand).mean()),
@@ -277,8 +269,8 @@ def interaction(
         low,
         high,
         test.p,
-        resamples,
-        bootstrap,
+        spec.resamples,
+        spec.bootstrap,
         len(c.tasks),
         test.permutations,
         test.exact,
@@ -394,23 +386,44 @@ def interaction_horizons(horizons: list[int], asked: tuple[int, int] | None) -> 
 
 def summarize(
     records: list,
+    spec: InferenceSpec = InferenceSpec(),
     *,
     models: list[str] | None = None,
     pair: tuple[str, str] | None = None,
-    resamples: int = 10_000,
-    level: float = 0.95,
-    seed: int | None = None,
-    bootstrap: str = "tasks",
-    interval: str = "wilson",
     interaction_at: tuple[int, int] | None = None,
     by_suite: bool = False,
     per_task: bool = False,
     asked_horizons: list[int] | None = None,
 ) -> Summary:
-    """Tables 1 and 2 from rollout records, the intervals of every rate and, with `pair` = (baseline,
-    candidate), the paired differences, the interaction and McNemar's tests. `models` fixes the column
-    order (default: sorted); `asked_horizons`, the horizons the records were selected by, are named in a
-    warning where none of the records has them."""
+    """Tables 1 and 2 from rollout records, the intervals of every rate and, with `pair`, the paired
+    differences, the interaction and McNemar's tests.
+
+    Args:
+        records: R rollout records (results.records.RolloutRecord or alike: model, seed, suite, task_id,
+            horizon, trial, success, error, init_state); crashed ones (error set) are left out.
+        spec: how every interval and test is computed (resamples, level, seed, bootstrap, interval).
+        models: the column order (default: sorted); models not named follow, sorted.
+        pair: (baseline, candidate) model labels for the paired comparison; None: no comparison.
+        interaction_at: horizons (A, B), A < B, of the interaction (default: the smallest and largest);
+            needs `pair`.
+        by_suite: McNemar per (suite, horizon) too, Holm over all of them; needs `pair`.
+        per_task: every task's rate with its interval, pooled over seeds and per seed.
+        asked_horizons: the horizons the records were selected by; those none of them has are named in a
+            warning.
+
+    Returns:
+        Summary over M models, H horizons (sorted) and S suites (LIBERO's order first): `suites`
+        suite -> model -> horizon -> CellStats and `overall` model -> horizon -> CellStats (mean and
+        population std over seeds of each seed's mean task rate, in %); the pooled rates with their
+        intervals in the same nesting; `rates`, one TaskRate per (model, seed, suite, task, horizon);
+        with `pair`, `paired` horizon -> PairedDiff, `interaction` (A, B) -> Interaction and `mcnemar`
+        horizon -> McNemar (`mcnemar_by_suite` suite -> horizon -> McNemar with by_suite); and
+        `warnings`, everything that makes the grid less than full and balanced.
+
+    Raises:
+        UserError: no outcome, or a model of `pair` not in the records. ParamError: a bad `spec` field,
+            or interaction_at/by_suite without a pair.
+    """
     rates = task_rates(records)
     if not rates:
         raise UserError("no rollout outcomes to summarise" + (" (every row is an error)" if records else ""))
@@ -424,7 +437,8 @@ def summarize(
             )
     elif interaction_at is not None or by_suite:
         raise ParamError("interaction" if interaction_at is not None else "by_suite", "needs a baseline/candidate pair")
-    check_bootstrap(resamples, level, bootstrap)
+    spec.check()
+    level, interval = spec.level, spec.interval
     horizons = sorted({r.horizon for r in rates})
 
     by_suite_cells = _nest(seed_cells(rates, lambda r: (r.suite, r.model, r.horizon)))
@@ -451,12 +465,11 @@ def summarize(
             {(r.model, r.seed, r.suite, r.task_id, r.horizon): (r.successes, r.trials) for r in rates}, level, interval
         )
     if pair is not None:
-        options = {"resamples": resamples, "level": level, "seed": seed, "bootstrap": bootstrap}
-        extra["paired"] = paired_diffs(rates, *pair, **options)
+        extra["paired"] = paired_diffs(rates, *pair, spec)
         at = interaction_horizons(horizons, interaction_at)
         if at is not None:
             try:
-                extra["interaction"] = {at: interaction(rates, *pair, at, **options)}
+                extra["interaction"] = {at: interaction(rates, *pair, at, spec)}
             except UserError as exc:  # the default horizons are a convenience: without them, no interaction
                 if interaction_at is not None:
                     raise
@@ -466,7 +479,7 @@ def summarize(
         span = (horizons[0], horizons[-1])
         if len(horizons) > 1 and span not in computed:
             try:
-                computed[span] = interaction(rates, *pair, span, **options)
+                computed[span] = interaction(rates, *pair, span, spec)
             except UserError:
                 pass  # no task both models ran at both: the table shows no difference
         extra["drop_difference"] = computed.get(span)
@@ -506,11 +519,7 @@ def summarize(
         rates=rates,
         warnings=warnings,
         pair=pair,
-        level=level,
-        bootstrap=bootstrap,
-        resamples=resamples,
-        seed=seed,
-        interval=interval,
+        spec=spec,
         pooled_suites={s: {m: pooled_suite[s][m] for m in order if m in pooled_suite[s]} for s in suites},
         pooled_overall={m: pooled_model[m] for m in order},
         **extra,

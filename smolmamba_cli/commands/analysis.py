@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from ..analysis.spec import InferenceSpec
 from ..specs import csv_list
 from .common import DbOption, JsonOption, console, err_console, flag_errors, note_provenance, open_store, option_group
 
@@ -69,7 +70,7 @@ PerTaskOption = Annotated[
         help="Add every task's rate with its interval (over seeds in the table; per seed too in JSON and CSV).",
     ),
 ]
-DEFAULT_SEED = 0  # a fixed default: the same command prints the same intervals and p-values every time
+INFERENCE = InferenceSpec()  # the defaults of the flags that build it
 SeedOption = Annotated[
     int,
     typer.Option(
@@ -88,52 +89,43 @@ ProtocolOption = Annotated[
     ),
 ]
 OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output file (default: stdout).")]
-SUMMARY_FLAGS = {"level": "--ci"}  # summarize's parameters whose option has another name
+# The library parameters whose option has another name.
+SUMMARY_FLAGS = {"level": "--ci", "fmt": "--format"}
 
 
-def inference_options(
-    paired: bool, bootstrap: str, interval: str, interaction: str | None, by_suite: bool, per_task: bool
-) -> dict:
-    """The summarize() keywords of the options shared by `smva stats` and `smva export stats`."""
-    from ..errors import UserError
-
-    if not paired and (interaction is not None or by_suite):
-        raise UserError(f"{'--interaction' if interaction is not None else '--by-suite'} needs --paired")
-    pair = csv_list(interaction, int)
-    if pair is not None and len(pair) != 2:
-        raise UserError(f"--interaction needs two horizons A,B, got {interaction!r}")
-    return {
-        "bootstrap": bootstrap,
-        "interval": interval,
-        "interaction_at": None if pair is None else tuple(pair),
-        "by_suite": by_suite,
-        "per_task": per_task,
-    }
-
-
-def load_summary(
-    db, models: str | None, suites: str | None, horizons: str | None, protocol: int | None = None, **kwargs
-):
-    """The summary of the selected rollouts (analysis.selection), its notes and warnings printed to stderr.
-
-    `suites`: any registered suite or group (libero.suites.parse_suites); None: the paper's four."""
-    from rich.markup import escape
-
-    from ..analysis.selection import summarize_selection
+def selection(models: str | None, suites: str | None, horizons: str | None, protocol: int | None):
+    """The analysis.selection.Selection of these flags; `suites`: any registered suite or group
+    (libero.suites.parse_suites), None: the paper's four."""
+    from ..analysis.selection import Selection
     from ..libero.suites import parse_suites
 
     suite_list = None if suites is None else parse_suites(suites, usable_only=False)
-    summary, others = summarize_selection(db, csv_list(models), suite_list, csv_list(horizons, int), protocol, **kwargs)
+    return Selection(csv_list(models), suite_list, csv_list(horizons, int), protocol)
+
+
+def load_summary(db, chosen, spec: InferenceSpec = INFERENCE, **analyses):
+    """analysis.selection.summarize_selection of Selection `chosen` (its keywords: `analyses`), its notes
+    and warnings printed to stderr."""
+    from ..analysis.selection import summarize_selection
+
+    summary, others = summarize_selection(db, chosen, spec, **analyses)
+    _print_notes(db, summary.warnings, others)
+    return summary
+
+
+def _print_notes(db, warnings: list[str], others: list[str] = ()) -> None:
+    """The suites the selection left out, the warnings, then the database's provenance, on stderr."""
+    from rich.markup import escape
+
     if others:
         err_console.print(
             f"note: the database also holds {len(others)} other suite(s) ({_few(others)}), "
             "left out: --suites names them (e.g. --suites all,pro:all)",
             highlight=False,
         )
-    for warning in summary.warnings:
+    for warning in warnings:
         err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
     note_provenance(db)
-    return summary
 
 
 @dataclass(frozen=True)
@@ -146,31 +138,39 @@ class SummaryOptions:
     paired: PairedOption = False
     baseline: BaselineOption = "B0"
     candidate: CandidateOption = "M1"
-    resamples: ResamplesOption = 10_000
-    ci: CiOption = 0.95
-    seed: SeedOption = DEFAULT_SEED
+    resamples: ResamplesOption = INFERENCE.resamples
+    ci: CiOption = INFERENCE.level
+    seed: SeedOption = INFERENCE.seed
     protocol: ProtocolOption = None
-    bootstrap: BootstrapOption = "tasks"
+    bootstrap: BootstrapOption = INFERENCE.bootstrap
     interaction: InteractionOption = None
     by_suite: BySuiteOption = False
-    interval: IntervalOption = "wilson"
+    interval: IntervalOption = INFERENCE.interval
     per_task: PerTaskOption = False
+
+    def spec(self) -> InferenceSpec:
+        return InferenceSpec(self.resamples, self.ci, self.seed, self.bootstrap, self.interval)
+
+    def selection(self, default_suites: str | None = None):
+        return selection(self.models, self.suites or default_suites, self.horizons, self.protocol)
 
     def load(self, db):
         """The summary of the rollouts these options select (load_summary)."""
+        from ..errors import UserError
+
+        if not self.paired and (self.interaction is not None or self.by_suite):
+            raise UserError(f"{'--interaction' if self.interaction is not None else '--by-suite'} needs --paired")
+        at = csv_list(self.interaction, int)
+        if at is not None and len(at) != 2:
+            raise UserError(f"--interaction needs two horizons A,B, got {self.interaction!r}")
         return load_summary(
             db,
-            self.models,
-            self.suites,
-            self.horizons,
+            self.selection(),
+            self.spec(),
             pair=(self.baseline, self.candidate) if self.paired else None,
-            resamples=self.resamples,
-            level=self.ci,
-            seed=self.seed,
-            protocol=self.protocol,
-            **inference_options(
-                self.paired, self.bootstrap, self.interval, self.interaction, self.by_suite, self.per_task
-            ),
+            interaction_at=None if at is None else tuple(at),
+            by_suite=self.by_suite,
+            per_task=self.per_task,
         )
 
 
@@ -187,84 +187,13 @@ RobustnessOption = Annotated[
 ]
 
 
-def _robustness(db, models, suites, horizons, baseline, candidate, *, resamples, level, seed, protocol=None):
-    """Load the base and perturbed suites' rollouts and compare them; print the warnings."""
-    from rich.markup import escape
+def _robustness(db, chosen, spec: InferenceSpec, pair: tuple[str, str]):
+    """analysis.selection.robustness_selection, its warnings printed."""
+    from ..analysis.selection import robustness_selection
 
-    from ..analysis.robustness import registry_perturbations, robustness
-    from ..analysis.stats import task_rates
-    from ..errors import UserError
-    from ..libero.suites import parse_suites
-
-    model_list, horizon_list = csv_list(models), csv_list(horizons, int)
-    suite_list = parse_suites(suites or "all,pro:all", usable_only=False)
-    with open_store(db, read_only=True) as store:
-        stored = set(store.suites())
-        wanted = [s for s in suite_list if s in stored]
-        # A perturbed suite needs its base suite's rollouts, selected or not.
-        perturbations = registry_perturbations(wanted)
-        wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
-        records = (
-            store.poolable_records(protocol, models=model_list, suites=wanted, horizons=horizon_list) if wanted else []
-        )
-    if not records:
-        raise UserError(f"no rollouts of the selected suites in {store.url}")
-    rates = task_rates(records)
-    present = {r.model for r in rates}
-    pair = (baseline, candidate) if {baseline, candidate} <= present else None
-    rob = robustness(
-        rates,
-        perturbations,
-        models=model_list,
-        pair=pair,
-        resamples=resamples,
-        level=level,
-        seed=seed,
-        asked_horizons=horizon_list,
-    )
-    for warning in rob.warnings:
-        err_console.print(f"warning: {escape(warning)}", style="yellow", highlight=False)
-    note_provenance(db)
+    rob = robustness_selection(db, chosen, spec, pair)
+    _print_notes(db, rob.warnings)
     return rob
-
-
-def _write_robustness(rob, fmt: str, out: Path | None) -> None:
-    import json
-
-    from ..errors import UserError
-    from ..fileio import atomic_text
-    from ..report.latex import render_table
-    from ..report.robustness import robustness_table
-    from ..report.terminal import print_table
-
-    if fmt == "table" and out is None:
-        print_table(console, robustness_table(rob))
-        return
-    if fmt == "json":
-        from ..analysis.robustness import to_json
-
-        text = json.dumps(to_json(rob), indent=2) + "\n"
-    elif fmt == "latex":
-        text = (
-            "% Generated by `smva stats --robustness --format latex`; needs \\usepackage{booktabs,amsmath}.\n"
-            + render_table(robustness_table(rob))
-        )
-    elif fmt == "table":
-        import io
-
-        from rich.console import Console
-
-        buf = io.StringIO()
-        print_table(Console(file=buf, color_system=None, force_terminal=False), robustness_table(rob))
-        text = buf.getvalue()
-    else:
-        raise UserError(f"--robustness writes table, json or latex, not {fmt}")
-    if out is None:
-        console.file.write(text)
-        return
-    with atomic_text(out) as f:
-        f.write(text)
-    console.print(f"wrote {out}")
 
 
 SequentialOption = Annotated[
@@ -292,21 +221,13 @@ TestOption = Annotated[
 
 def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, out: Path | None) -> None:
     """`smva stats --sequential`: the replay (analysis.sequential) as a table or JSON."""
-    import json
-
     from ..analysis.selection import select_records
     from ..analysis.sequential import check, replay
-    from ..errors import UserError
-    from ..fileio import atomic_text
-    from ..libero.suites import parse_suites
-    from ..report.sequential import sequential_json, sequential_tables
-    from ..report.terminal import print_table
+    from ..report.output import check_sequential_format, show_sequential
 
     check(alpha, test)
-    if fmt not in ("table", "json"):
-        raise UserError(f"--sequential writes table or json, not {fmt}")
-    suites = None if options.suites is None else parse_suites(options.suites, usable_only=False)
-    records, _ = select_records(db, csv_list(options.models), suites, csv_list(options.horizons, int), options.protocol)
+    check_sequential_format(fmt)
+    records, _ = select_records(db, options.selection())
     rep = replay(
         records,
         options.baseline,
@@ -317,19 +238,7 @@ def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, 
         seed=options.seed,
     )
     note_provenance(db)
-    if fmt == "json":
-        text = json.dumps(sequential_json(rep), indent=2) + "\n"
-        if out is None:
-            console.file.write(text)
-            return
-        with atomic_text(out) as f:
-            f.write(text)
-        console.print(f"wrote {out}")
-        return
-    if out is not None:
-        raise UserError("--sequential writes its tables to the terminal; --format json writes a file")
-    for table in sequential_tables(rep):
-        print_table(console, table)
+    show_sequential(console, rep, fmt, out)
 
 
 def _few(items: list[str], shown: int = 3) -> str:
@@ -370,9 +279,7 @@ def stats_cmd(
 ):
     """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
     from ..errors import UserError
-    from ..fileio import atomic_text
-    from ..report.formats import FORMATS, write
-    from ..report.terminal import print_tables, render_plain
+    from ..report.output import check_summary_format, show_robustness, show_summary
 
     if json_out:
         if fmt not in ("table", "json"):
@@ -386,32 +293,11 @@ def stats_cmd(
     if alpha is not None or test is not None:
         raise UserError(f"{'--alpha' if alpha is not None else '--test'} goes with --sequential")
     if robustness:
-        rob = _robustness(
-            db,
-            options.models,
-            options.suites,
-            options.horizons,
-            options.baseline,
-            options.candidate,
-            resamples=options.resamples,
-            level=options.ci,
-            seed=options.seed,
-            protocol=options.protocol,
-        )
-        _write_robustness(rob, fmt, out)
+        rob = _robustness(db, options.selection("all,pro:all"), options.spec(), (options.baseline, options.candidate))
+        show_robustness(console, rob, fmt, out)
         return
-    if fmt != "table" and fmt not in FORMATS:
-        raise UserError(f"unknown format {fmt!r} (known: table, {', '.join(FORMATS)})")
-    summary = options.load(db)
-    if fmt != "table":
-        write(summary, fmt, out)
-    elif out is None:
-        print_tables(console, summary)
-    else:
-        with atomic_text(out) as f:
-            f.write(render_plain(summary))
-    if out is not None:
-        console.print(f"wrote {out}")
+    check_summary_format(fmt)
+    show_summary(console, options.load(db), fmt, out)
 
 
 @flag_errors()
@@ -464,22 +350,12 @@ def plot_cmd(
     if robustness:
         from ..report.robustness import FIGURE_FILE, plot_robustness
 
-        rob = _robustness(
-            db,
-            models,
-            suites,
-            None,
-            baseline or "B0",
-            candidate or "M1",
-            resamples=10_000,
-            level=0.95,
-            seed=0,
-            protocol=protocol,
-        )
+        chosen = selection(models, suites or "all,pro:all", None, protocol)
+        rob = _robustness(db, chosen, INFERENCE, (baseline or "B0", candidate or "M1"))
         _make_dir(out)
         console.print(f"wrote {plot_robustness(rob, out / FIGURE_FILE)}")
         return
-    summary = load_summary(db, models, suites, None, protocol=protocol)
+    summary = load_summary(db, selection(models, suites, None, protocol))
     if baseline is None and candidate is None:
         pair = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
     else:

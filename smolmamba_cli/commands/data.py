@@ -54,15 +54,11 @@ def export_stats_cmd(
     options: SummaryOptions = SummaryOptions(),
 ):
     """Export the aggregated tables of `smva stats` (cells, paired differences and tests, drops, intervals)."""
-    from ..errors import UserError
-    from ..report.formats import FORMATS, write
+    from ..report.formats import FORMATS
+    from ..report.output import check_summary_format, show_summary
 
-    if fmt not in FORMATS:
-        raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-    summary = options.load(db)
-    write(summary, fmt, out)
-    if out is not None:
-        console.print(f"wrote {out}")
+    check_summary_format(fmt, FORMATS)  # `smva stats` draws the tables
+    show_summary(console, options.load(db), fmt, out)
 
 
 def _export(db: str | None, fmt: str, out: Path | None) -> None:

@@ -6,8 +6,9 @@ from typing import Annotated
 
 import typer
 
+from ..analysis.spec import PLANNING
 from ..specs import csv_list
-from .analysis import SuitesOption, load_summary
+from .analysis import SuitesOption, load_summary, selection
 from .common import DbOption, JsonOption, console, flag_errors
 
 
@@ -59,9 +60,11 @@ def power_cmd(
     effect: float | None = typer.Option(
         None, "--effect", help="A true difference in points: add the power to detect it."
     ),
-    ci: float = typer.Option(0.95, "--ci", help="Confidence level of the planned CI (and 1 - the test's level)."),
+    ci: float = typer.Option(
+        PLANNING.level, "--ci", help="Confidence level of the planned CI (and 1 - the test's level)."
+    ),
     bootstrap: str = typer.Option(
-        "tasks+seeds",
+        PLANNING.bootstrap,
         "--bootstrap",
         help="'tasks+seeds': generalise over retraining too (the seed terms count); 'tasks': for these trained seeds.",
     ),
@@ -78,6 +81,7 @@ def power_cmd(
     import json
 
     from ..analysis.power import plan
+    from ..analysis.spec import InferenceSpec
     from ..errors import UserError
     from ..report.formats import plan_json
     from ..report.power import plan_tables
@@ -89,7 +93,9 @@ def power_cmd(
     given = csv_list(rates, float)
     if given is None and (task_sd or seed_sd):
         raise UserError("--task-sd and --seed-sd go with --rates (a pilot gives its own)")
-    pilot = None if given is not None else load_summary(db, f"{baseline},{candidate}", suites, None).rates
+    pilot = (
+        None if given is not None else load_summary(db, selection(f"{baseline},{candidate}", suites, None, None)).rates
+    )
     result = plan(
         pilot,
         baseline=baseline,
@@ -104,8 +110,7 @@ def power_cmd(
         trials=csv_list(trials, int),
         target=target,
         effect=effect,
-        level=ci,
-        bootstrap=bootstrap,
+        spec=InferenceSpec(level=ci, bootstrap=bootstrap),
     )
     simulated = None
     if sequential:

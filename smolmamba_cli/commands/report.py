@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..specs import csv_list
-from .analysis import CiOption, ModelsOption, ProtocolOption, ResamplesOption
+from .analysis import INFERENCE, CiOption, ModelsOption, ProtocolOption, ResamplesOption
 from .common import DbOption, console, flag_errors, note_provenance
 
 
@@ -27,9 +27,11 @@ def report_cmd(
         help="Baseline of the paired comparison (skipped when it or the candidate is not in the data).",
     ),
     candidate: str = typer.Option("M1", "--candidate", help="Candidate of the paired comparison."),
-    resamples: ResamplesOption = 10_000,
-    ci: CiOption = 0.95,
-    seed: int = typer.Option(0, "--seed", help="Seed of the bootstrap (the report shows it in its commands)."),
+    resamples: ResamplesOption = INFERENCE.resamples,
+    ci: CiOption = INFERENCE.level,
+    seed: int = typer.Option(
+        INFERENCE.seed, "--seed", help="Seed of the bootstrap (the report shows it in its commands)."
+    ),
     title: str = typer.Option(
         "SmolVLA action experts on LIBERO: attention vs Mamba-1", "--title", help="Heading of the page."
     ),
@@ -38,6 +40,7 @@ def report_cmd(
     (success vs horizon, per suite, per task, chunk-error probe and training loss when recorded), the
     warnings of `smva stats`, the protocols and software versions behind the rollouts and runs, and the
     command that reproduces each table and figure. No server, no network: the HTML embeds its images."""
+    from ..analysis.spec import InferenceSpec
     from ..report.page import ReportOptions, write
 
     html, md = write(
@@ -47,9 +50,7 @@ def report_cmd(
             protocol=protocol,
             baseline=baseline,
             candidate=candidate,
-            resamples=resamples,
-            level=ci,
-            seed=seed,
+            spec=InferenceSpec(resamples=resamples, level=ci, seed=seed),
             title=title,
         ),
         out,

@@ -1,4 +1,4 @@
-"""The aggregated tables (a stats.Summary) as text files: JSON, CSV, LaTeX or Markdown, to a file or stdout.
+"""The aggregated tables (a stats.Summary) as text: JSON, CSV, LaTeX or Markdown (report.output writes it).
 
 JSON and CSV are the unrounded numbers of the Summary, for other programs; LaTeX and Markdown draw the
 tables of report.inference, as the terminal does (Markdown: exactly as `smva report`'s page holds them)."""
@@ -9,8 +9,6 @@ import csv
 import dataclasses
 import io
 import json
-import sys
-from pathlib import Path
 
 from ..analysis.intervals import Proportion
 from ..analysis.stats import CellStats, Summary
@@ -96,7 +94,8 @@ def _per_task_json(summary: Summary) -> dict:
 
 def plan_json(plan) -> dict:
     """`smva power --json`: an analysis.power.Plan in points (variances in points^2)."""
-    out = {k: getattr(plan, k) for k in ("contrast", "source", "target", "level", "bootstrap", "effect")}
+    out = {k: getattr(plan, k) for k in ("contrast", "source", "target")}
+    out |= {"level": plan.spec.level, "bootstrap": plan.spec.bootstrap, "effect": plan.effect}
     out["components"] = dataclasses.asdict(plan.components)
     out["designs"] = [dataclasses.asdict(d) | {"rollouts": d.rollouts} for d in plan.designs]
     if plan.needed is not None:
@@ -217,15 +216,3 @@ def render(summary: Summary, fmt: str) -> str:
 
         return tables_markdown(summary_tables(summary))
     raise UserError(f"unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-
-
-def write(summary: Summary, fmt: str, out: str | Path | None) -> None:
-    """Render, then write `out` whole (atomically) or print to stdout when no file is given."""
-    from ..fileio import atomic_text
-
-    text = render(summary, fmt)
-    if out is None:
-        sys.stdout.write(text)
-        return
-    with atomic_text(out) as f:
-        f.write(text)

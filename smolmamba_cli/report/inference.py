@@ -12,7 +12,7 @@ from .tables import SUITE_LABELS, Cell, Column, Count, DiffOf, Drop, Horizon, PV
 
 
 def _interval_name(summary: Summary) -> str:
-    return f"{INTERVAL_NAMES[summary.interval]} {summary.level:.0%}"
+    return f"{INTERVAL_NAMES[summary.spec.interval]} {summary.spec.level:.0%}"
 
 
 MCNEMAR_COLUMNS = [Column(Text(label)) for label in ("b", "c", "pairs", "p", "p Holm")]
@@ -27,7 +27,11 @@ def comparison_table(summary: Summary) -> Table:
     """Candidate vs baseline: per horizon the bootstrap difference and McNemar's test on matched trials with
     Holm's adjustment; then the interaction (the difference of drops) with its permutation p."""
     base, cand = summary.pair
-    columns = [Column(Text("Comparison"), numeric=False), Column(DiffOf(cand, base, summary.level)), *MCNEMAR_COLUMNS]
+    columns = [
+        Column(Text("Comparison"), numeric=False),
+        Column(DiffOf(cand, base, summary.spec.level)),
+        *MCNEMAR_COLUMNS,
+    ]
     rows = []
     for h in summary.horizons:
         d, m = summary.paired.get(h), (summary.mcnemar or {}).get(h)
@@ -36,7 +40,7 @@ def comparison_table(summary: Summary) -> Table:
     sections = [rows]
     notes = [
         (
-            f"Differences: mean per-task {cand} minus {base}, {BOOTSTRAP_NAMES[summary.bootstrap]} "
+            f"Differences: mean per-task {cand} minus {base}, {BOOTSTRAP_NAMES[summary.spec.bootstrap]} "
             f"({resampling(summary)})."
         ),
         (
@@ -55,7 +59,7 @@ def comparison_table(summary: Summary) -> Table:
     return Table(
         name="tests",
         title=f"Paired comparison, {cand} vs {base}",
-        description=f"per horizon and for the drop, {summary.level:.0%} confidence intervals",
+        description=f"per horizon and for the drop, {summary.spec.level:.0%} confidence intervals",
         columns=columns,
         sections=sections,
         notes=notes,

@@ -2,10 +2,10 @@
 
 `build` reads the store once, writes the figures as PNG files into the output dir and returns a
 report.document.Report: the tables `smva stats` prints for the same selection (report.inference's
-summary_tables: the paper's two, the paired tests, the pooled rates), the figures, the warnings `smva stats` gives, the protocols and
-software versions the rollouts and runs were made under, and for the tables and each figure the
-command that reproduces it. report.html and report.markdown draw it; `write` writes both (the renderers
-know nothing of this module).
+summary_tables: the paper's two, the paired tests, the pooled rates), the figures, the warnings
+`smva stats` gives, the protocols and software versions the rollouts and runs were made under, and for
+the tables and each figure the command that reproduces it. report.html and report.markdown draw it;
+`write` writes both (the renderers know nothing of this module).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import shlex
 from collections import Counter
 from pathlib import Path
 
+from ..analysis.spec import InferenceSpec
 from ..errors import UserError, param
 from . import html, markdown
 from .document import Figure, Listing, Report
@@ -31,9 +32,7 @@ class ReportOptions:
     protocol: int | None = None  # the rollouts of one protocol (all when None: they must pool)
     baseline: str = "B0"
     candidate: str = "M1"
-    resamples: int = 10_000
-    level: float = 0.95
-    seed: int = 0  # the bootstrap's: a report is reproducible
+    spec: InferenceSpec = InferenceSpec()  # its seed is fixed: a report is reproducible
     title: str = "SmolVLA action experts on LIBERO: attention vs Mamba-1"
 
 
@@ -170,7 +169,7 @@ def _probe_figures(store, runs, models: list[str] | None, out: Path, db: str) ->
 
 def build(opts: ReportOptions, out: Path) -> Report:
     """Read the database, write the figures into `out`, and return what the page shows."""
-    from ..analysis.selection import select_records
+    from ..analysis.selection import Selection, select_records
     from ..analysis.stats import summarize
     from ..results.connection import display_url
     from ..results.store import Store
@@ -183,16 +182,14 @@ def build(opts: ReportOptions, out: Path) -> Report:
         runs = [r for r in store.runs() if not opts.models or r.label in opts.models]
         # The selection of `smva stats` and `smva plot` (the four base suites), so that the commands
         # printed under the tables and figures give them again.
-        records, others = select_records(opts.db, opts.models, protocol=opts.protocol)
+        records, others = select_records(opts.db, Selection(models=opts.models, protocol=opts.protocol))
         try:  # only now: a refused report leaves nothing behind
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise UserError(f"cannot create {out}: {exc.strerror}") from None
         present = {r.model for r in records}
         pair = (opts.baseline, opts.candidate) if {opts.baseline, opts.candidate} <= present else None
-        summary = summarize(
-            records, models=opts.models, pair=pair, resamples=opts.resamples, level=opts.level, seed=opts.seed
-        )
+        summary = summarize(records, opts.spec, models=opts.models, pair=pair)
         sel = _selection(opts, db)
         pair_args = ["--paired", "--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
         stats_args = [
@@ -201,11 +198,11 @@ def build(opts: ReportOptions, out: Path) -> Report:
             *sel,
             *pair_args,
             "--resamples",
-            opts.resamples,
+            opts.spec.resamples,
             "--ci",
-            opts.level,
+            opts.spec.level,
             "--seed",
-            opts.seed,
+            opts.spec.seed,
         ]
         plot_pair = ["--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
         plot_cmd = _cmd("smva", "plot", *sel, *plot_pair, "--per-task", "--out", out)

@@ -52,8 +52,8 @@ def model_grid(label: str, models: list[str], horizons: list[int]) -> tuple[list
 
 def resampling(summary: Summary) -> str:
     """The bootstrap's parameters, e.g. '10,000 resamples, seed 0' (Table 1's note, and the inference tables')."""
-    seed = "unseeded" if summary.seed is None else f"seed {summary.seed}"
-    return f"{summary.resamples:,} resamples, {seed}"
+    seed = "unseeded" if summary.spec.seed is None else f"seed {summary.spec.seed}"
+    return f"{summary.spec.resamples:,} resamples, {seed}"
 
 
 def horizon_table(summary: Summary) -> Table:
@@ -63,11 +63,11 @@ def horizon_table(summary: Summary) -> Table:
     notes = []
     if paired is not None:
         base, cand = summary.pair
-        columns.append(Column(DiffOf(cand, base, summary.level)))
+        columns.append(Column(DiffOf(cand, base, summary.spec.level)))
         n_tasks = max(p.n_tasks for p in paired.values())
-        seeds = " and each model's seeds" if summary.bootstrap == "tasks+seeds" else ""
+        seeds = " and each model's seeds" if summary.spec.bootstrap == "tasks+seeds" else ""
         notes.append(
-            f"The last column gives the mean per-task difference with a {summary.level:.0%} bootstrap "
+            f"The last column gives the mean per-task difference with a {summary.spec.level:.0%} bootstrap "
             f"confidence interval over the {n_tasks} tasks{seeds} ({resampling(summary)})."
         )
     rows = []

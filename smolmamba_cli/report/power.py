@@ -57,7 +57,7 @@ def plan_tables(plan) -> list[Table]:
     """The tables of `smva power` (an analysis.power.Plan)."""
     tables = [
         components_table(plan.components, plan.contrast, plan.source),
-        design_table(plan.designs, plan.contrast, plan.level, plan.bootstrap, plan.effect),
+        design_table(plan.designs, plan.contrast, plan.spec.level, plan.spec.bootstrap, plan.effect),
     ]
     if plan.needed is not None:
         tables.append(needed_table(plan.needed, plan.target, plan.design))

@@ -42,7 +42,7 @@ def robustness_table(rob: Robustness) -> Table:
     columns = [Column(Text("Suite"), numeric=False), Column(Text("Model"), numeric=False)]
     groups = [Group(None, 2)]
     for h in rob.horizons:
-        columns += [Column(Text("rate")), Column(Text("base")), Column(Text(f"drop [{rob.level:.0%} CI]"))]
+        columns += [Column(Text("rate")), Column(Text("base")), Column(Text(f"drop [{rob.spec.level:.0%} CI]"))]
         groups.append(Group(Horizon(h), 3, rule=True))
     sections = [_section(s, rob.drops.get(s, {}), rob.diffs.get(s), rob) for s in rob.suites]
     sections += [
@@ -52,7 +52,7 @@ def robustness_table(rob: Robustness) -> Table:
         "Each perturbed task is paired with the base-suite task it perturbs (same task file name, else the "
         "same BDDL instruction, else the same BDDL goal); rates are over those pairs, each task averaged "
         "over seeds.",
-        f"Drop: base minus perturbed success in points, with a {rob.level:.0%} percentile bootstrap CI that "
+        f"Drop: base minus perturbed success in points, with a {rob.spec.level:.0%} percentile bootstrap CI that "
         "resamples base tasks, each with all its pairs; a family row pools the pairs of its suites.",
     ]
     if rob.pair is not None:
@@ -102,7 +102,7 @@ def robustness_figure(rob: Robustness) -> Figure:
         ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("drop under perturbation (points)")
     figure_legend(fig)
-    fitted_suptitle(fig, f"Success drop (base − perturbed) with {rob.level:.0%} bootstrap CI")
+    fitted_suptitle(fig, f"Success drop (base − perturbed) with {rob.spec.level:.0%} bootstrap CI")
     return fig
 
 

@@ -83,11 +83,7 @@ def param_counts(policy) -> dict:
             rest_tr += p.numel() if p.requires_grad else 0
     if rest_tot:
         comps["other"] = {"trainable": rest_tr, "total": rest_tot}
-    ordered = {
-        k: comps[k]
-        for k in ("vlm", *layer_kinds, "expert_norm", "projections", "other")
-        if k in comps
-    }
+    ordered = {k: comps[k] for k in ("vlm", *layer_kinds, "expert_norm", "projections", "other") if k in comps}
     return {
         "trainable": sum(p.numel() for p in policy.parameters() if p.requires_grad),
         "total": sum(p.numel() for p in policy.parameters()),

@@ -1,5 +1,6 @@
-"""The stages import only downwards: the import-linter layers contract in pyproject.toml holds, and it
-counts an import inside a function (most of the package's imports of heavy stages are lazy)."""
+"""The stages import only downwards and no modules import each other round a circle: the import-linter
+contracts in pyproject.toml hold, and they count an import inside a function (most of the package's
+imports of heavy stages are lazy)."""
 
 import os
 import shutil
@@ -7,12 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
+LAZY = "\n\ndef _lazy():\n    from {module} import {name}\n\n    return {name}\n"
 
 
 def lint_imports(package_parent: Path) -> subprocess.CompletedProcess:
-    """lint-imports on the smolmamba_cli found first under `package_parent`, with the project's contract."""
+    """lint-imports on the smolmamba_cli found first under `package_parent`, with the project's contracts."""
     return subprocess.run(
         [str(LINT_IMPORTS), "--no-cache", "--no-logo", "--config", str(ROOT / "pyproject.toml")],
         cwd=package_parent,
@@ -23,19 +27,27 @@ def lint_imports(package_parent: Path) -> subprocess.CompletedProcess:
     )
 
 
-def test_the_package_keeps_its_layers():
+def test_the_package_keeps_its_contracts():
     r = lint_imports(ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "1 kept, 0 broken" in r.stdout
+    assert "2 kept, 0 broken" in r.stdout
 
 
-def test_a_lazy_import_of_a_higher_stage_breaks_the_contract(tmp_path):
+# (where the import goes, what it imports, the broken chain lint-imports names, kept and broken counts)
+CASES = [
+    # The bottom stage reaching up to the sweep (and so round a circle: the sweep reads the catalog).
+    ("libero/suites.py", ("..evaluation", "sweep"), "libero.suites -> smolmamba_cli.evaluation.sweep", "0 kept, 2"),
+    # A renderer importing the page that imports it: no layer is crossed.
+    ("report/html.py", (".", "page"), ".page -> .html", "1 kept, 1"),
+]
+
+
+@pytest.mark.parametrize("module, imported, broken, summary", CASES)
+def test_a_lazy_import_breaks_a_contract(tmp_path, module, imported, broken, summary):
     shutil.copytree(ROOT / "smolmamba_cli", tmp_path / "smolmamba_cli", ignore=shutil.ignore_patterns("__pycache__"))
-    suites = tmp_path / "smolmamba_cli" / "libero" / "suites.py"
-    # The bottom stage reaching up to the sweep, inside a function as the package's heavy imports are.
-    upwards = "\n\ndef _upwards():\n    from ..evaluation import sweep\n\n    return sweep\n"
-    suites.write_text(suites.read_text() + upwards)
+    path = tmp_path / "smolmamba_cli" / module
+    path.write_text(path.read_text() + LAZY.format(module=imported[0], name=imported[1]))
     r = lint_imports(tmp_path)
     assert r.returncode == 1, r.stdout + r.stderr
-    assert "smolmamba_cli.libero.suites -> smolmamba_cli.evaluation.sweep" in r.stdout
-    assert "0 kept, 1 broken" in r.stdout
+    assert broken in r.stdout
+    assert f"{summary} broken" in r.stdout

@@ -103,12 +103,15 @@ def selection(models: str | None, suites: str | None, horizons: str | None, prot
     return Selection(csv_list(models), suite_list, csv_list(horizons, int), protocol)
 
 
-def load_summary(db, chosen, spec: InferenceSpec = INFERENCE, **analyses):
-    """analysis.selection.summarize_selection of Selection `chosen` (its keywords: `analyses`), its notes
-    and warnings printed to stderr."""
+def load_summary(db, chosen):
+    """The summary of Selection `chosen` at the default spec (analysis.selection.summarize_selection), its
+    notes and warnings printed to stderr."""
     from ..analysis.selection import summarize_selection
 
-    summary, others = summarize_selection(db, chosen, spec, **analyses)
+    return _noted(db, *summarize_selection(db, chosen))
+
+
+def _noted(db, summary, others: list[str]):
     _print_notes(db, summary.warnings, others)
     return summary
 
@@ -155,7 +158,8 @@ class SummaryOptions:
         return selection(self.models, self.suites or default_suites, self.horizons, self.protocol)
 
     def load(self, db):
-        """The summary of the rollouts these options select (load_summary)."""
+        """The summary of the rollouts these options select, its notes and warnings printed to stderr."""
+        from ..analysis.selection import summarize_selection
         from ..errors import UserError
 
         if not self.paired and (self.interaction is not None or self.by_suite):
@@ -163,7 +167,7 @@ class SummaryOptions:
         at = csv_list(self.interaction, int)
         if at is not None and len(at) != 2:
             raise UserError(f"--interaction needs two horizons A,B, got {self.interaction!r}")
-        return load_summary(
+        summarized = summarize_selection(
             db,
             self.selection(),
             self.spec(),
@@ -172,6 +176,7 @@ class SummaryOptions:
             by_suite=self.by_suite,
             per_task=self.per_task,
         )
+        return _noted(db, *summarized)
 
 
 RobustnessOption = Annotated[

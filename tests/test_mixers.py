@@ -24,6 +24,7 @@ from smolmamba_cli.policies.smolmamba.mixers.conv import ConvMixerLayer
 from smolmamba_cli.policies.smolmamba.mixers.gated_deltanet import gated_delta_rule
 from smolmamba_cli.policies.smolmamba.mixers.gru import GRUMixerLayer
 from smolmamba_cli.policies.smolmamba.mixers.mamba2 import Mamba2, ssd_scan
+from smolmamba_cli.policies.smolmamba.mixers.mlstm import mlstm_parallel
 
 MIXERS = mixers.MIXERS
 B, CHUNK = 2, 50
@@ -41,8 +42,8 @@ def test_registry_names_labels_and_the_train_flag():
         assert E.label_of(name) == spec.label
     with pytest.raises(
         UserError,
-        match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, mamba2/M2, gated-deltanet/GDN, gru, conv, "
-        r"mlp, none\)$",
+        match=r"unknown mixer 'lstm' \(choose attention/B0, mamba/M1, mamba2/M2, gated-deltanet/GDN, mlstm, "
+        r"gru, conv, mlp, none\)$",
     ):
         E.mixer_name("lstm")
     # `smva train --mixer`'s help is written out (no torch import for `smva runs`): it must name each mixer.
@@ -79,6 +80,7 @@ def test_paper_counts_of_every_mixer(tmp_path_factory, monkeypatch):
         # q, k (6 heads of 96), v and the output gate (6 x 192), o_proj, a and b (per head), 3 convs (kernel 4),
         # A_log, dt_bias, the output norm (192)
         "gated-deltanet": 2 * d * 576 + 3 * d * 1152 + 2 * d * 6 + (576 + 576 + 1152) * 4 + 12 + 192 + d,
+        "mlstm": 5 * d * 896 + 2 * (d * 4 + 4) + 896 + d,  # q, k, v, o and out (4 heads of 224), 2 gates, norm
         "gru": 3 * (2 * d * d + 2 * d) + d,  # weights ih and hh, two biases, for 3 gates
         "conv": d * 4 * d + 2 * d * 4 + 2 * d + 2 * d * d + d,  # in_proj, depthwise conv (kernel 4), out_proj
         "mlp": d * 4 * d + 2 * d * d + d,  # in_proj (u and z), out_proj
@@ -297,6 +299,43 @@ def test_gated_delta_rule_matches_transformers_chunked_form():
 def test_gated_delta_rule_gradients_against_finite_differences():
     inputs = tuple(t.requires_grad_() for t in _delta_inputs(b=1, L=5, H=2, dk=3, dv=2, dtype=torch.float64))
     assert torch.autograd.gradcheck(gated_delta_rule, inputs)
+
+
+def _mlstm_inputs(b=2, L=CHUNK, H=3, d=4, dtype=torch.float64):
+    g = torch.Generator().manual_seed(0)
+    q, k, v = (torch.randn(b, L, H, d, generator=g, dtype=dtype) for _ in range(3))
+    return (
+        q,
+        k,
+        v,
+        2 * torch.randn(b, L, H, generator=g, dtype=dtype),
+        2 + torch.randn(b, L, H, generator=g, dtype=dtype),
+    )
+
+
+def test_mlstm_parallel_form_is_the_stabilized_recurrence():
+    """xLSTM's recurrent mLSTM, one position at a time with its stabilizer m_t (from m_0 = -inf), float64."""
+    q, k, v, i_pre, f_pre = _mlstm_inputs()
+    b, L, H, d = q.shape
+    C, n = q.new_zeros(b, H, d, d), q.new_zeros(b, H, d)
+    m = q.new_full((b, H), -math.inf)
+    hs = []
+    for t in range(L):
+        log_f = F.logsigmoid(f_pre[:, t])
+        m_new = torch.maximum(log_f + m, i_pre[:, t])
+        f, i = torch.exp(log_f + m - m_new), torch.exp(i_pre[:, t] - m_new)
+        kt = k[:, t] / math.sqrt(d)
+        C = f[..., None, None] * C + i[..., None, None] * v[:, t, ..., :, None] * kt[..., None, :]
+        n = f[..., None] * n + i[..., None] * kt
+        m = m_new
+        qn = (n * q[:, t]).sum(-1, keepdim=True).abs()
+        hs.append((C @ q[:, t, ..., None])[..., 0] / torch.maximum(qn, torch.exp(-m)[..., None]))
+    torch.testing.assert_close(mlstm_parallel(q, k, v, i_pre, f_pre), torch.stack(hs, dim=1), rtol=1e-10, atol=1e-12)
+
+
+def test_mlstm_gradients_against_finite_differences():
+    inputs = tuple(t.requires_grad_() for t in _mlstm_inputs(b=1, L=5, H=2, d=3))
+    assert torch.autograd.gradcheck(mlstm_parallel, inputs)
 
 
 # ------------------------------------------------------------------------ train, save, reload, resume, roll out

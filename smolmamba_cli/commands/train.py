@@ -18,11 +18,13 @@ def train_cmd(
         "--mixer",
         # Written out (not read from the registry) so that `smva runs` imports no torch; test_mixers checks it.
         help="Temporal mixer of the action expert: attention (B0), mamba (M1), mamba2 (M2), gated-deltanet (GDN), "
-        "or a control: gru, conv, mlp, none (the self-attention layers removed).",
+        "mlstm (MLSTM), or a control: gru, conv, mlp, none (the self-attention layers removed).",
     ),
     seed: int = typer.Option(..., "--seed", help="Fixes initialization, data order and noise/time sampling."),
     name: str = typer.Option(
-        None, "--name", help="Model label stored with the run (default B0 / M1 / M2 / GDN; GRU, CONV, MLP, NONE)."
+        None,
+        "--name",
+        help="Model label stored with the run (default B0 / M1 / M2 / GDN / MLSTM; GRU, CONV, MLP, NONE).",
     ),
     dataset: str = typer.Option(
         None,

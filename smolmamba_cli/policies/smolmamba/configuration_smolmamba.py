@@ -40,6 +40,8 @@ class SmolMambaConfig(SmolVLAConfig):
     gdn_head_dim: int = 96
     gdn_expand_v: int = 2
     gdn_d_conv: int = 4
+    mlstm_num_heads: int = 4
+    mlstm_head_dim: int = 224
     gru_expand: int = 1
     conv_kernel: int = 4
     conv_expand: int = 2

@@ -8,12 +8,12 @@ and the sampler are unchanged. `SPECS` lists them in the order tables show them.
 
 from __future__ import annotations
 
-from . import attention, conv, gated_deltanet, gru, mamba, mamba2, mlp, none
+from . import attention, conv, gated_deltanet, gru, mamba, mamba2, mlp, mlstm, none
 from .base import MixerLayer, ResidualMixerLayer
 from .spec import MixerSpec
 
 SPECS: dict[str, MixerSpec] = {
-    m.SPEC.name: m.SPEC for m in (attention, mamba, mamba2, gated_deltanet, gru, conv, mlp, none)
+    m.SPEC.name: m.SPEC for m in (attention, mamba, mamba2, gated_deltanet, mlstm, gru, conv, mlp, none)
 }
 MIXERS = tuple(SPECS)
 

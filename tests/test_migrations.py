@@ -143,3 +143,29 @@ def test_protocols_stored_before_0006_keep_their_fingerprints(tmp_path):
         assert store.protocol_fields()[7] == old | {"device": None}
         assert store.ensure_protocol(fields) == 7
         assert store.ensure_protocol(fields | {"device": "cpu"}) != 7
+
+
+def test_sequential_designs_added_by_0007_and_dropped_by_its_downgrade(tmp_path):
+    """A database from before 0007 holds no design (its rollouts came from fixed sweeps); after it a design is
+    written and read back whole, and downgrading to 0006 drops the table."""
+    from alembic import command
+    from sqlalchemy import inspect
+
+    from smolmamba_cli.results.connection import _alembic_config
+
+    engine = make_engine(resolve_url(tmp_path / "s.db"))
+    upgrade(engine, "0006")
+    assert "sequential_designs" not in inspect(engine).get_table_names()
+    engine.dispose()
+    fields = dict(test="paired", alpha=0.05, baseline="B0", candidate="M1", by_suite=False, trials=10, rounds=3)
+    fields |= dict(runs=[["B0", 0], ["M1", 0]], suites=["libero_goal"], task_ids=None, horizons=[1, 50])
+    with Store(tmp_path / "s.db") as store:
+        assert store.sequential_designs() == []
+        saved = store.save_design(**fields)
+        assert store.save_design(saved.id, rounds=4).rounds == 4
+        (design,) = store.sequential_designs()
+        assert {k: getattr(design, k) for k in fields} == fields | {"rounds": 4}
+        assert design.id == saved.id and design.updated_at is not None
+        with store.engine.begin() as c:
+            command.downgrade(_alembic_config(c), "0006")
+        assert "sequential_designs" not in inspect(store.engine).get_table_names()

@@ -246,6 +246,30 @@ def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, 
     show_sequential(console, rep, fmt, out)
 
 
+def _stopped_early(db, show: bool) -> None:
+    """Rollouts of a sequential sweep (a recorded design, evaluation.rounds): say that fixed-sample statistics of
+    them are biased and, on the terminal (`show`), print the design's sequential analysis first."""
+    from ..evaluation.rounds import stored_replay
+    from ..report.sequential import sequential_tables
+    from ..report.terminal import print_table
+
+    with open_store(db, read_only=True) as store:
+        replays = [(d, stored_replay(store, d)) for d in store.sequential_designs()]
+    for d, rep in replays:
+        runs = ", ".join(f"{label} seed {seed}" for label, seed in d.runs)
+        err_console.print(
+            f"warning: the rollouts of {runs} were stopped early by a sequential sweep ({d.rounds} of {d.trials} "
+            f"rounds; test {d.test}, alpha {d.alpha:g}): fixed-sample intervals and p-values after optional "
+            "stopping are biased; its sequential analysis comes first (smva stats --sequential "
+            f"--baseline {d.baseline} --candidate {d.candidate} --test {d.test} --alpha {d.alpha:g}"
+            f"{' --by-suite' if d.by_suite else ''})",
+            style="yellow",
+            highlight=False,
+        )
+        for table in sequential_tables(rep) if show and rep is not None else ():
+            print_table(console, table)
+
+
 def _few(items: list[str], shown: int = 3) -> str:
     return ", ".join(items[:shown]) + (f" and {len(items) - shown} more" if len(items) > shown else "")
 
@@ -302,6 +326,7 @@ def stats_cmd(
         show_robustness(console, rob, fmt, out)
         return
     check_summary_format(fmt)
+    _stopped_early(db, fmt == "table" and out is None)
     show_summary(console, options.load(db), fmt, out)
 
 

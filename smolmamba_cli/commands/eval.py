@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from ..evaluation.spec import SweepSpec
+from ..evaluation.spec import Sequential, SweepSpec
 from ..specs import csv_list, parse_horizons, parse_ids, parse_shard
 from .common import DbOption, console, err_console, flag_errors, open_store, option_group
 
@@ -138,9 +138,54 @@ def sweep_cmd(
     retry_errors: Annotated[
         bool, typer.Option("--retry-errors", help="Rerun rollouts stored with a simulator error.")
     ] = SweepSpec.retry_errors,
+    sequential: Annotated[
+        bool,
+        typer.Option(
+            "--sequential",
+            help="Run in rounds (round k: trial k of every checkpoint, task and horizon) and stop each horizon "
+            "(suite and horizon with --by-suite) once the anytime-valid test of --candidate against --baseline "
+            "decides it, up to --trials; the design is recorded with the runs.",
+        ),
+    ] = False,
+    alpha: Annotated[
+        float | None,
+        typer.Option("--alpha", help=f"With --sequential: the family-wise error rate (default {Sequential.alpha})."),
+    ] = None,
+    test: Annotated[
+        str | None,
+        typer.Option(
+            "--test", help="With --sequential: 'paired' (default, on the discordant pairs) or 'step' (STEP, unpaired)."
+        ),
+    ] = None,
+    baseline: Annotated[
+        str | None,
+        typer.Option("--baseline", help="With --sequential: the baseline model (default: the first checkpoint's)."),
+    ] = None,
+    candidate: Annotated[
+        str | None,
+        typer.Option("--candidate", help="With --sequential: the candidate model (default: the other model)."),
+    ] = None,
+    by_suite: Annotated[
+        bool, typer.Option("--by-suite", help="With --sequential: decide each suite and horizon apart.")
+    ] = False,
     db: DbOption = None,
 ):
     """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
+    from ..errors import UserError
+
+    given = {"--alpha": alpha, "--test": test, "--baseline": baseline, "--candidate": candidate}
+    given["--by-suite"] = by_suite or None
+    if not sequential and any(v is not None for v in given.values()):
+        raise UserError(f"{next(k for k, v in given.items() if v is not None)} goes with --sequential")
+    design = None
+    if sequential:
+        design = Sequential(
+            baseline=baseline,
+            candidate=candidate,
+            test=Sequential.test if test is None else test,
+            alpha=Sequential.alpha if alpha is None else alpha,
+            by_suite=by_suite,
+        )
     where = _shard_label(shard, shard_index, shards)
     spec = _spec(
         options,
@@ -150,6 +195,7 @@ def sweep_cmd(
         shard=parse_shard(shard, shard_index, shards),
         workers=workers,
         retry_errors=retry_errors,
+        sequential=design,
     )
     _sweep(db, spec, options.allow_sim_drift, where)
 
@@ -193,6 +239,22 @@ def _sweep(db, spec: SweepSpec, allow_sim_drift: bool, where: str = "") -> None:
         f"{summary.ran} rollouts run ({summary.errors} errors), {summary.skipped} already stored, "
         f"{summary.total} in the grid{where}"
     )
+    if summary.design is not None:
+        console.print(_decisions(summary.design, summary.sequential), highlight=False)
+
+
+def _decisions(design, rep) -> str:
+    """What a sequential sweep decided, per cell, in one line."""
+    head = f"sequential ({design.candidate} vs {design.baseline}, test {design.test}, alpha {design.alpha:g}): "
+    head += f"{design.rounds} of {design.trials} rounds run"
+    if rep is None:
+        return head + "; no matched trial yet"
+    cells = []
+    for (suite, horizon), r in rep.cells.items():
+        name = f"{suite} N={horizon}" if suite is not None else f"N={horizon}"
+        when = f"round {r.round}" if r.round is not None else f"{r.rounds} rounds"
+        cells.append(f"{name} {r.decision} ({when}, {r.rollouts_used} rollouts)")
+    return f"{head}; {', '.join(cells)} (smva stats --sequential)"
 
 
 def _shard_label(shard: str | None, index: int | None, count: int | None) -> str:

@@ -14,6 +14,25 @@ NOT_CHECKED = "not-checked"  # the simulator check's verdict when none ran
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Sequential:
+    """Sequential stopping (issue 22, evaluation.rounds): the grid runs in rounds, round k being trial k of
+    every checkpoint, task and horizon, and after each round the cells (horizons; suites x horizons with
+    by_suite) that analysis.sequential decides for baseline against candidate stop.
+
+        baseline, candidate: model labels; None: the checkpoints' first and second label (they must have two).
+        test: "paired" or "step" (analysis.sequential.TESTS).
+        alpha: the family-wise error rate over the cells.
+        by_suite: a cell per suite and horizon, not per horizon.
+    """
+
+    baseline: str | None = None
+    candidate: str | None = None
+    test: str = "paired"
+    alpha: float = 0.05
+    by_suite: bool = False
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class SweepSpec:
     """One sweep: its grid, limits and noise, what it is allowed, and where and how it runs.
 
@@ -25,6 +44,7 @@ class SweepSpec:
         trials: rollouts per task and horizon; trial k starts from init state k.
     Limits:
         max_steps: the step limit of each rollout; None: each suite's own (libero.suites.max_steps).
+        sequential: run in rounds and stop the cells decided (Sequential); None: the whole grid.
     Noise:
         noise_seed: the seed of the common random numbers (evaluation.noise).
     Allowances, each recorded with the rollouts or decided against what is stored:
@@ -37,7 +57,7 @@ class SweepSpec:
         workers: worker processes.
         video_dir: an MP4 per rollout goes here; None: no videos.
         device: the policies' torch device; None: CUDA when available. The protocol records it.
-    Of these, only the grid's axes key a rollout; the limits, noise, sim_check and device are its protocol.
+    Of these, only the grid's axes key a rollout; max_steps, noise, sim_check and device are its protocol.
     """
 
     # The grid. Inference delays and execution modes (issue 21) are axes of it: they key rollouts.
@@ -46,8 +66,10 @@ class SweepSpec:
     task_ids: tuple[int, ...] | None = None
     horizons: tuple[int, ...]
     trials: int = 10
-    # Limits. Sequential stopping (issue 22: test, alpha) goes beside them: it decides which trials run.
+    # Limits. Sequential stopping decides which trials run, not how one runs: not in the protocol, but recorded
+    # with the runs (Store.sequential_designs).
     max_steps: int | None = None
+    sequential: Sequential | None = None
     # Noise.
     noise_seed: int = 0
     # Allowances.
@@ -74,4 +96,4 @@ class SweepSpec:
             object.__setattr__(self, "video_dir", Path(self.video_dir))
 
 
-__all__ = ["NOT_CHECKED", "SweepSpec"]
+__all__ = ["NOT_CHECKED", "Sequential", "SweepSpec"]

@@ -7,7 +7,8 @@ jobs from a queue, each writing its own rows. Every rollout is stored in its own
 ends, and a rerun skips the keys already stored, so an interrupted sweep loses at most the rollouts
 in flight and the table's unique key rules out duplicates. Every rollout points at its protocol
 (evaluation.protocol); a run's rollouts share one unless the spec allows a change. Scenes and
-sampler noise are common random numbers (evaluation.noise).
+sampler noise are common random numbers (evaluation.noise). A sequential spec runs the jobs in rounds
+of one trial each and stops the cells that are decided (evaluation.rounds).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from ..libero.suites import Task
 from ..libero.suites import max_steps as suite_max_steps
 from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord
+from . import rounds
 from .protocol import eval_device, sweep_protocol
 from .spec import SweepSpec
 
@@ -71,6 +73,8 @@ class SweepSummary:
     errors: int = 0
     missing: dict = dataclasses.field(default_factory=dict)  # (label, seed) -> rollouts not stored before the sweep
     outcomes: dict = dataclasses.field(default_factory=dict)  # (label, seed, horizon) -> [successes, rollouts]
+    design: object = None  # a sequential sweep's results.records.DesignRecord, with the rounds run
+    sequential: object = None  # its final analysis.sequential.Replay (None: fixed, or no matched trial)
 
     def add(self, record: RolloutRecord, stored: bool) -> None:
         self.ran += 1
@@ -135,6 +139,10 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
         unknown = [suite for suite in spec.suites if suite_max_steps(suite) is None]
         if unknown:
             raise ParamError("max_steps", f"is needed: no step limit known for {', '.join(unknown)}")
+    if spec.sequential is not None:
+        rounds.resolve(spec.sequential, [ckpt.label for ckpt in ckpts])
+        if tuple(spec.shard) != (1, 1):  # each shard would decide on its part of the rounds alone
+            raise ParamError("shard", "cannot split a sequential sweep: it decides on the whole grid after each round")
     return ckpts, tasks
 
 
@@ -173,6 +181,11 @@ def run_sweep(
     ]
     if not spec.allow_protocol_change:
         check_protocols(store, ckpts, protocols)
+    keys = [(ckpt.label, ckpt.seed) for ckpt in ckpts]
+    fields = None
+    if spec.sequential is not None:
+        fields = rounds.design_fields(rounds.resolve(spec.sequential, [k[0] for k in keys]), spec, keys)
+    found = rounds.recorded(store, keys, fields)  # a resume with another design stops here, nothing written
     runs = _Runs(
         store.url,
         tuple(ckpts),
@@ -181,7 +194,7 @@ def run_sweep(
     )
     jobs = shard(plan(len(ckpts), tasks, spec.horizons, spec.trials), *spec.shard)
     done = [store.done_keys(run_id, include_errors=not spec.retry_errors) for run_id in runs.run_ids]
-    summary = SweepSummary(total=sum(job.size for job in jobs))
+    summary = SweepSummary(total=sum(job.size for job in jobs))  # for a sequential sweep, at most
     todo = [left for job in jobs if (left := pending(job, done[job.checkpoint])) is not None]
     summary.skipped = summary.total - sum(job.size for job in todo)
     for job in todo:
@@ -198,17 +211,26 @@ def run_sweep(
             on_rollout(record, stored)
 
     workers = min(spec.workers, len(todo))
-    if workers <= 1:
-        pool = env_pool or EnvPool()
-        runner = _Runner(spec, runs, store, report, pool)
-        try:
-            for job in todo:
+    pool = (env_pool or EnvPool()) if workers <= 1 else None
+    runner = None if pool is None else _Runner(spec, runs, store, report, pool)
+
+    def execute(batch: list[Job]) -> None:
+        if runner is None:
+            _run_in_processes(spec, runs, batch, min(workers, len(batch)), report)
+        else:
+            for job in batch:
                 runner.run(job)
-        finally:
-            if env_pool is None:
-                pool.close()
-    else:
-        _run_in_processes(spec, runs, todo, workers, report)
+
+    try:
+        if fields is None:
+            execute(todo)
+        else:
+            summary.design = rounds.save(store, found, fields)
+            summary.sequential = rounds.run_rounds(store, summary.design, tasks, todo, execute)
+            summary.design = rounds.recorded(store, keys, fields)  # with the rounds run
+    finally:
+        if pool is not None and env_pool is None:
+            pool.close()
     return summary
 
 

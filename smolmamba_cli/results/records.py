@@ -106,6 +106,27 @@ class ProtocolRecord:
     created_at: object
 
 
+@dataclasses.dataclass(frozen=True)
+class DesignRecord:
+    """A row of sequential_designs (results.schema.SequentialDesign): how a sequential sweep stopped its runs'
+    rollouts early (evaluation.rounds), so that a resume keeps it and the statistics know of it."""
+
+    id: int
+    test: str
+    alpha: float
+    baseline: str
+    candidate: str
+    by_suite: bool
+    trials: int  # planned per task and horizon (STEP sizes its policy by them)
+    rounds: int  # run so far
+    runs: list  # [[label, seed], ...], sorted
+    suites: list
+    task_ids: list | None  # None: every task of the suites
+    horizons: list
+    created_at: object
+    updated_at: object | None
+
+
 def field_names(record_type) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(record_type))
 

@@ -138,6 +138,27 @@ class ProbeError(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
+class SequentialDesign(Base):
+    """A sequential sweep's design (evaluation.rounds): its test, alpha, pair, cells, grid and the rounds run."""
+
+    __tablename__ = "sequential_designs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    test: Mapped[str] = mapped_column(String(16))
+    alpha: Mapped[float] = mapped_column(Float)
+    baseline: Mapped[str] = mapped_column(String(64))
+    candidate: Mapped[str] = mapped_column(String(64))
+    by_suite: Mapped[bool] = mapped_column(Boolean)
+    trials: Mapped[int] = mapped_column(Integer)
+    rounds: Mapped[int] = mapped_column(Integer)
+    runs: Mapped[list] = mapped_column(JSON)  # [[label, seed], ...]: runs.id would not survive an export
+    suites: Mapped[list] = mapped_column(JSON)
+    task_ids: Mapped[list | None] = mapped_column(JSON)
+    horizons: Mapped[list] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    updated_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, onupdate=utcnow)
+
+
 class Info(Base):
     """Key/value facts about the database itself, e.g. where its rows came from."""
 

@@ -27,6 +27,7 @@ from .records import (
     RECORD_FIELDS,
     ROLLOUT_COLUMNS,
     TRIAL_KEY,
+    DesignRecord,
     ProbeRecord,
     ProtocolRecord,
     RolloutRecord,
@@ -66,12 +67,18 @@ _DECODERS: dict[str, Callable] = {
     "versions": _json,
     "param_dtypes": _json,
     "max_steps": _json,
+    "runs": _json,
+    "suites": _json,
+    "task_ids": _json,
+    "horizons": _json,
     "success": _bool,
+    "by_suite": _bool,
     "created_at": _utc,
     "updated_at": _utc,
 }
 RUN_COLUMNS = field_names(RunRecord)
 PROTOCOL_COLUMNS = field_names(ProtocolRecord)
+DESIGN_COLUMNS = field_names(DesignRecord)
 
 
 def _decoded(record_type, fields: tuple[str, ...], rows: Iterable[tuple]) -> list:
@@ -527,6 +534,37 @@ class Store:
         )
         return [ProbeRecord(*row) for row in self._rows(sql, params)]
 
+    # --- sequential sweeps' designs -----------------------------------------------------------
+
+    def sequential_designs(self) -> list[DesignRecord]:
+        """Every recorded design of a sequential sweep (evaluation.rounds), oldest first."""
+        rows = self._rows(f"SELECT {', '.join(DESIGN_COLUMNS)} FROM sequential_designs ORDER BY id")
+        return _decoded(DesignRecord, DESIGN_COLUMNS, rows)
+
+    def save_design(self, design_id: int | None = None, **fields) -> DesignRecord:
+        """Add a sequential sweep's design (design_id None) or update one's fields, in one transaction.
+
+        Args:
+            design_id: the design to update; None adds one.
+            **fields: results.schema.SequentialDesign columns (all of them for a new design).
+
+        Returns:
+            The design as stored after the write.
+        """
+        from .schema import SequentialDesign
+
+        with self.transaction() as s:
+            row = SequentialDesign(**fields) if design_id is None else s.get(SequentialDesign, design_id)
+            if row is None:
+                raise StoreError(f"no sequential design with id {design_id}")
+            if design_id is None:
+                s.add(row)
+            else:
+                for k, v in fields.items():
+                    setattr(row, k, v)
+            s.flush()
+            return DesignRecord(*(getattr(row, c) for c in DESIGN_COLUMNS))
+
     # --- provenance -------------------------------------------------------------------------
 
     def set_info(self, **values: str) -> None:
@@ -575,6 +613,7 @@ def all_or_nothing(db: str | os.PathLike | None = None) -> Iterator[Store]:
 __all__ = [
     "PROBE_COLUMNS",
     "RECORD_FIELDS",
+    "DesignRecord",
     "ROLLOUT_COLUMNS",
     "ProbeRecord",
     "ProtocolRecord",

@@ -2,8 +2,7 @@
 
 B0 = lerobot's SmolVLA unchanged (temporal_mixer "attention"); M1 = its 8 expert self-attention decoder
 layers replaced by pre-norm residual Mamba-1 blocks (temporal_mixer "mamba"); every other mixer of the
-registry (policies/smolmamba/mixers: mamba2, gated-deltanet, gru, conv, mlp, none) replaces them the same
-way. Presets:
+registry (policies/smolmamba/mixers) replaces them the same way. Presets:
 
 - "paper": SmolVLA's defaults on SmolVLM2-500M-Video-Instruct with its pretrained weights (hub id or a
   local copy passed as `vlm`);

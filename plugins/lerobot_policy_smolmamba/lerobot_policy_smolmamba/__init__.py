@@ -1,7 +1,7 @@
 """lerobot plugin: registers the `smolmamba` policy type, so that lerobot's scripts (lerobot-eval,
-lerobot-train, lerobot-record, the async robot client) load a checkpoint of any registered mixer (B0, M1,
-mamba2, gated-deltanet, gru, conv, mlp, none) by path: its config.json names the mixer and holds its block's
-width options.
+lerobot-train, lerobot-record, the async robot client) load a checkpoint of any mixer of smva's registry
+(B0, M1, or another of policies/smolmamba/mixers) by path: its config.json names the mixer and holds its
+block's width options.
 
 lerobot's `register_third_party_plugins` imports this module; importing the policy package registers
 `SmolMambaConfig` with `PreTrainedConfig`, and lerobot finds `SmolMambaPolicy` and

@@ -143,6 +143,15 @@ def test_every_table_is_what_its_command_prints(db, report_dir, tmp_path, monkey
     assert tex.endswith("\n".join(latex.render_table(t) for t in report.tables))
 
 
+def test_the_tables_command_carries_the_whole_spec(db, tmp_path):
+    spec = InferenceSpec(resamples=200, seed=5, bootstrap="tasks+seeds", interval="exact")
+    report = page.build(page.ReportOptions(db=str(db[0]), spec=spec), tmp_path / "spec")
+    assert "--bootstrap tasks+seeds --interval exact" in report.tables_command
+    result = CliRunner().invoke(app, shlex.split(report.markdown_command)[1:])
+    assert result.exit_code == 0, result.output
+    assert result.stdout == markdown.tables_markdown(report.tables)
+
+
 def test_html_is_self_contained_and_markdown_references_its_pngs(report_dir):
     text = (report_dir / "report.html").read_text()
     assert not re.findall(r"""(?:src|href)\s*=\s*["'](?!data:)""", text)  # nothing outside the file

@@ -45,6 +45,14 @@ def _selection(opts: ReportOptions, db: str) -> list[str]:
     return ["--db", db, *models] + (["--protocol", str(opts.protocol)] if opts.protocol is not None else [])
 
 
+def _inference_args(spec: InferenceSpec) -> list:
+    """The flags of `smva stats` that give this spec: the bootstrap and the interval where not the default."""
+    default = InferenceSpec()
+    args = ["--resamples", spec.resamples, "--ci", spec.level, "--seed", spec.seed]
+    args += ["--bootstrap", spec.bootstrap] if spec.bootstrap != default.bootstrap else []
+    return args + (["--interval", spec.interval] if spec.interval != default.interval else [])
+
+
 def _versions(versions: dict | None) -> str:
     return ", ".join(f"{k} {v}" for k, v in sorted((versions or {}).items())) or "not recorded"
 
@@ -197,12 +205,7 @@ def build(opts: ReportOptions, out: Path) -> Report:
             "stats",
             *sel,
             *pair_args,
-            "--resamples",
-            opts.spec.resamples,
-            "--ci",
-            opts.spec.level,
-            "--seed",
-            opts.spec.seed,
+            *_inference_args(opts.spec),
         ]
         plot_pair = ["--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
         plot_cmd = _cmd("smva", "plot", *sel, *plot_pair, "--per-task", "--out", out)

@@ -97,7 +97,7 @@ def spec(checkpoints, **design) -> SweepSpec:
         max_steps=3,
         device="cpu",
         sim_check=sim_gate.PASS,  # as the CLI's sweeps record it (the check is faked)
-        sequential=Sequential(alpha=ALPHA, **design),
+        sequential=Sequential(**({"alpha": ALPHA} | design)),
     )
 
 
@@ -279,3 +279,27 @@ def test_a_resume_with_another_design_is_refused(checkpoints, calls, tmp_path, m
     with Store(db) as store:
         assert (store.records(), store.sequential_designs(), store.runs(), store.protocols()) == before
     assert calls == []
+
+
+def test_a_step_sweep_stops_where_the_replay_of_its_rollouts_decides(checkpoints, calls, tmp_path, monkeypatch, capsys):
+    """STEP (unpaired, through its package) in the rounds. At --alpha 0.1 one cell's two sides use a shipped
+    policy at 0.05; 21 trials of 10 tasks plan 210 pairs, so the 500-pair policy. `smva stats --sequential`
+    sizes it by the recorded plan too, not by the pairs stored when the sweep stopped (which the 200-pair
+    policy would fit, and with it STEP decides round 5 of these rollouts, not 7)."""
+    pytest.importorskip("sequentialized_barnard_tests")
+    monkeypatch.setitem(SKILL, "B0", 0.5)  # a smaller effect: a few rounds to decide
+    monkeypatch.setitem(SKILL, "M1", 0.8)
+    db, trials = tmp_path / "s.db", 21
+    with Store(db) as store:
+        design = spec(checkpoints, test="step", alpha=0.1)
+        summary = sweep.run_sweep(store, dataclass_replace(design, horizons=(2,), trials=trials))
+        records = store.records()
+    rep = replay(records, "B0", "M1", alpha=0.1, test="step", planned_trials=trials)
+    (result,) = rep.cells.values()
+    assert result.decision == "candidate" and result.round == 7 and summary.sequential == rep
+    assert {r.trial for r in records} == set(range(result.round)) and summary.design.rounds == result.round
+
+    argv = ["stats", "--db", str(db), "--suites", SUITE, "--sequential", "--test", "step", "--alpha", "0.1"]
+    code, out, err = smva([*argv, "--json"], monkeypatch, capsys)
+    assert code == 0, err
+    assert f'"round": {result.round},' in out

@@ -228,11 +228,14 @@ def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, 
     """`smva stats --sequential`: the replay (analysis.sequential) as a table or JSON."""
     from ..analysis.selection import select_records
     from ..analysis.sequential import check, replay
+    from ..evaluation.rounds import planned_trials
     from ..report.output import check_sequential_format, show_sequential
 
     check(alpha, test)
     check_sequential_format(fmt)
     records, _ = select_records(db, options.selection())
+    with open_store(db, read_only=True) as store:  # a sequential sweep's STEP policy was sized by its plan
+        planned = planned_trials(store, options.baseline, options.candidate)
     rep = replay(
         records,
         options.baseline,
@@ -241,6 +244,7 @@ def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, 
         test=test,
         by_suite=options.by_suite,
         seed=options.seed,
+        planned_trials=planned,
     )
     note_provenance(db)
     show_sequential(console, rep, fmt, out)

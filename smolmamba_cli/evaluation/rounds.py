@@ -129,6 +129,13 @@ def stored_replay(store, design: DesignRecord, before: int | None = None):
     )
 
 
+def planned_trials(store, baseline: str, candidate: str) -> int | None:
+    """The trials planned by the recorded sequential sweeps of this pair, if they agree (replay's planned_trials:
+    STEP sized its policy by them); None if no design of the pair is recorded, or two differ."""
+    planned = {d.trials for d in store.sequential_designs() if (d.baseline, d.candidate) == (baseline, candidate)}
+    return planned.pop() if len(planned) == 1 else None
+
+
 def run_rounds(store, design: DesignRecord, tasks: Sequence[Task], todo: Sequence, execute: Callable[[list], None]):
     """Run the jobs still to do (sweep.Job, their stored trials left out) round by round, stopping each cell once
     it is decided, and record the rounds run; return the final replay (None: no matched trial)."""
@@ -152,4 +159,14 @@ def run_rounds(store, design: DesignRecord, tasks: Sequence[Task], todo: Sequenc
     return stored_replay(store, design)
 
 
-__all__ = ["DESIGN_KEYS", "cell", "design_fields", "recorded", "resolve", "run_rounds", "save", "stored_replay"]
+__all__ = [
+    "DESIGN_KEYS",
+    "cell",
+    "design_fields",
+    "planned_trials",
+    "recorded",
+    "resolve",
+    "run_rounds",
+    "save",
+    "stored_replay",
+]

@@ -144,6 +144,22 @@ def test_a_sweep_decided_everywhere_stops_its_rounds(checkpoints, calls, tmp_pat
     assert trials == set(range(result.round))
 
 
+def test_by_suite_stops_each_suite_and_horizon_where_the_replay_decides(checkpoints, calls, tmp_path):
+    suites = (SUITE, "libero_10")
+    with Store(tmp_path / "s.db") as store:
+        summary = sweep.run_sweep(store, dataclass_replace(spec(checkpoints, by_suite=True), suites=suites))
+        records = store.records()
+        (design,) = store.sequential_designs()
+    rep = replay(records, "B0", "M1", alpha=ALPHA, by_suite=True, planned_trials=TRIALS)
+    assert set(rep.cells) == {(s, h) for s in suites for h in HORIZONS} and summary.sequential == rep
+    for (suite, horizon), result in rep.cells.items():
+        ran = {r.trial for r in records if (r.suite, r.horizon) == (suite, horizon)}
+        assert ran == set(range(result.round or TRIALS))
+        assert result.decision == ("candidate" if horizon == 2 else "undecided")
+        assert (result.round is None) == (horizon == 1)
+    assert design.by_suite and design.suites == list(suites)
+
+
 def dataclass_replace(obj, **changes):
     import dataclasses
 

@@ -94,3 +94,33 @@ def test_dataset_without_state_is_refused(tmp_path):
     write_stateless_dataset(tmp_path / "nostate")
     with pytest.raises(UserError, match="has no 'observation.state' feature"):
         check_dataset(resolve_source(str(tmp_path / "nostate")))
+
+
+def test_processes_sharing_the_cache_record_the_tiny_dataset_once(tmp_path, monkeypatch):
+    """Two builders of one cache (xdist workers, two commands on a fresh machine): the second waits for the
+    first and finds its dataset, instead of recording a copy it then fails to move into place."""
+    import threading
+    import time
+
+    from smolmamba_cli.data import tiny_dataset
+
+    writes = []
+
+    def slow_write(root, episodes, layout):
+        writes.append(root)
+        time.sleep(0.5)  # long enough for the other builder to arrive while this one records
+        (root / "meta").mkdir(parents=True)
+        (root / "meta" / "info.json").write_text("{}")
+        return root
+
+    monkeypatch.setattr(tiny_dataset, "write_dataset", slow_write)
+    monkeypatch.setattr(tiny_dataset, "record_episodes", lambda: iter(()))
+    root = tmp_path / "tiny"
+    got = []
+    builders = [threading.Thread(target=lambda: got.append(tiny_dataset.build_tiny_dataset(root))) for _ in range(2)]
+    for b in builders:
+        b.start()
+    for b in builders:
+        b.join()
+    assert got == [root, root]
+    assert writes == [root]

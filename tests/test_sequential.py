@@ -201,7 +201,7 @@ def test_step_without_a_stored_policy_is_one_line():
     pytest.importorskip("sequentialized_barnard_tests")
     with pytest.raises(UserError, match="no stored policy for 160 pairs at alpha 0.0125") as err:
         replay(_grid(_coin, trials=4, horizons=(1, 50)), "B0", "M1", test="step")
-    assert "\n" not in str(err.value) and "synthesize_general_step_policy.py --n_max 160" in str(err.value)
+    assert "\n" not in str(err.value) and "synthesize_general_step_policy.py, for n_max 160" in str(err.value)
 
 
 def test_step_without_the_package_says_how_to_install_it(monkeypatch):

@@ -265,8 +265,8 @@ def step_policy(sbt, pairs: int, policy_alpha: float) -> int:
         raise UserError(
             f"STEP has no stored policy for {pairs} pairs at alpha {policy_alpha:g} (alpha split over the "
             f"cells, halved for two sides; {STEP_PACKAGE} ships 200 and 500 pairs at 0.05): synthesise it "
-            f"once with python {script} --n_max {pairs} --alpha {policy_alpha!r} (a minute of CPU at 200 "
-            "pairs, growing as about n_max^2.3)"
+            f"once with the package's script {script}, for n_max {pairs} and alpha {policy_alpha!r} (a minute "
+            "of CPU at 200 pairs, growing as about n_max^2.3)"
         )
     return min(fits)
 

@@ -13,6 +13,7 @@ other key layouts (`physical-intelligence`) are re-written from it without simul
 
 from __future__ import annotations
 
+import fcntl
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -169,11 +170,13 @@ def build_tiny_dataset(root: str | Path | None = None, layout: str = "lerobot") 
     root = Path(root).expanduser() if root is not None else default_tiny_dataset_dir()
     if (root / "meta" / "info.json").is_file():
         return root
-    if layout == "lerobot":
-        try:
-            return write_dataset(root, record_episodes(), layout)
-        except UserError:
-            if (root / "meta" / "info.json").is_file():  # another process recorded it meanwhile
-                return root
-            raise
-    return write_dataset(root, read_episodes(build_tiny_dataset()), layout)
+    if layout != "lerobot":
+        return write_dataset(root, read_episodes(build_tiny_dataset()), layout)
+    # Processes sharing the cache (pytest-xdist workers, two commands on a fresh machine) take turns: the
+    # first records while the others wait, rather than each recording a copy that all but one fail to move.
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with open(root.parent / f".{root.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if (root / "meta" / "info.json").is_file():
+            return root
+        return write_dataset(root, record_episodes(), layout)

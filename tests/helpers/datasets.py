@@ -1,6 +1,5 @@
 """The tiny dataset: the simulator-recorded one, and a variant without observation.state."""
 
-import fcntl
 from pathlib import Path
 
 import numpy as np
@@ -9,17 +8,11 @@ import pytest
 
 @pytest.fixture(scope="session")
 def tiny_root():
-    """The simulator-recorded tiny dataset (cached across sessions in the smva cache).
+    """The simulator-recorded tiny dataset (cached across sessions in the smva cache; pytest-xdist workers
+    share it, and build_tiny_dataset lets the first record it while the others wait)."""
+    from smolmamba_cli.data.tiny_dataset import build_tiny_dataset
 
-    pytest-xdist workers share the cache: a lock beside it lets the first record it while the others wait,
-    rather than each recording its own copy and all but one failing to move it into place."""
-    from smolmamba_cli.data.tiny_dataset import build_tiny_dataset, default_tiny_dataset_dir
-
-    root = default_tiny_dataset_dir()
-    root.parent.mkdir(parents=True, exist_ok=True)
-    with open(root.parent / f".{root.name}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-        return build_tiny_dataset()
+    return build_tiny_dataset()
 
 
 def write_stateless_dataset(root: Path) -> Path:

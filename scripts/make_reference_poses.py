@@ -31,7 +31,7 @@ def main() -> int:
         if doc.get("stack") == found:
             done = sim_check.from_json(doc["scenes"])
     start = time.monotonic()
-    for n, (task, ks) in enumerate(sim_check.plan(full=True), 1):
+    for n, (task, ks) in enumerate(sim_check.scenes_to_settle(full=True), 1):
         if task.task_id in done.get(task.suite, {}):
             continue
         measured = sim_check.measure([(task, ks)])

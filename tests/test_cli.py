@@ -4,7 +4,6 @@ to the log; a hub that does not answer costs one line at once."""
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 from helpers.cli import smva
@@ -74,10 +73,9 @@ def test_library_chatter_goes_to_the_log(tmp_path):
     ],
     ids=["backbone", "dataset"],
 )
-def test_a_hub_id_without_the_hub_is_one_line_at_once(tmp_path, args, message):
+def test_a_hub_id_without_the_hub_is_one_line(tmp_path, args, message):
     """HF_HUB_OFFLINE unset and a hub that does not answer (a closed local port): no retries, one line."""
     env = _env(tmp_path, HF_ENDPOINT="http://127.0.0.1:9", HF_HOME=str(tmp_path / "hf"))
-    start = time.perf_counter()
     r = subprocess.run(
         [sys.executable, "-m", "smolmamba_cli", "train", "--mixer", "attention", "--seed", "0", *args]
         + ["--db", str(tmp_path / "r.db")],
@@ -90,7 +88,6 @@ def test_a_hub_id_without_the_hub_is_one_line_at_once(tmp_path, args, message):
     assert r.returncode == 2
     assert r.stderr.splitlines() == [message]
     assert not (tmp_path / "r.db").exists()
-    print(f"hub error after {time.perf_counter() - start:.1f} s")
 
 
 def test_runs_fits_80_columns_and_keeps_each_path_on_one_line(tmp_path):

@@ -151,7 +151,7 @@ def test_doctor_and_gate_default_to_the_tolerances(mm, deg, ok, tmp_path, monkey
     rest = _unit(REST)
     ref = tmp_path / "ref.json"
     ref.write_text(json.dumps(sim_check.reference_document(_scenes(bowl=rest), stack.versions())))
-    monkeypatch.setattr(sim_check, "plan", lambda full: [(None, [SCENE[2]])])
+    monkeypatch.setattr(sim_check, "scenes_to_settle", lambda full: [(None, [SCENE[2]])])
     monkeypatch.setattr(sim_check, "measure", lambda scenes, progress=None: _scenes(bowl=_moved(rest, mm, deg)))
     monkeypatch.setenv("SMVA_CACHE", str(tmp_path / "cache"))
     report = doctor.run(full=False, reference=ref, only=("physics",))

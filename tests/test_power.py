@@ -240,18 +240,18 @@ def test_the_notes_of_smva_power_are_sentences(tmp_path):
     import shutil
     from pathlib import Path
 
-    from smolmamba_cli.analysis.power import plan
+    from smolmamba_cli.analysis.power import analyse
     from smolmamba_cli.analysis.selection import select_records
     from smolmamba_cli.analysis.stats import task_rates
-    from smolmamba_cli.report.power import plan_tables
+    from smolmamba_cli.report.power import power_tables
 
     # The example pilot: both models vary less between seeds than their trials would, two notes in a row.
     db = tmp_path / "example.db"
     shutil.copy(Path(__file__).resolve().parent.parent / "results.db.example", db)
-    pilot = plan(task_rates(select_records(db)[0]), baseline="B0", candidate="M1")
-    given = plan(None, baseline="B0", candidate="M1", given=[54.0, 62.0])
+    pilot = analyse(task_rates(select_records(db)[0]), baseline="B0", candidate="M1")
+    given = analyse(None, baseline="B0", candidate="M1", given=[54.0, 62.0])
     for p in (pilot, given):
-        notes = [n for table in plan_tables(p) for n in table.notes]
+        notes = [n for table in power_tables(p) for n in table.notes]
         assert notes and all(n[0].isupper() and n.endswith(".") for n in notes), notes
-    caption = plan_tables(pilot)[0].caption
+    caption = power_tables(pilot)[0].caption
     assert "so the plan errs on the safe side. M1's rates vary less" in caption

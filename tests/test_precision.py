@@ -2,7 +2,7 @@
 with a random backbone (all fp32) and with pretrained VLM weights (lerobot then builds a bf16 expert);
 fp32 and bf16-mixed store fp32 trainable weights, bf16-mixed runs under autocast.
 
-smva's side is the trainer's own code: `options.plan`, `setup.setup` (policy, optimizer, scheduler, data
+smva's side is the trainer's own code: `options.validate`, `setup.setup` (policy, optimizer, scheduler, data
 loader, gradient clip), `update`. lerobot's side is built the way lerobot-train builds it, from
 `SmolVLAConfig()`'s defaults with only the tiny architecture's fields named here, so a default that
 drifts in smva shows. The steps take batches from the trainer's loader with their normalized actions
@@ -66,7 +66,7 @@ def _record_grads(policy) -> dict:
 
 def _smva_steps(tmp_path, tiny_root, mode="lerobot", vlm=None):
     """STEPS steps the way `smva train` sets them up and takes them; returns what the reference needs."""
-    p = options.plan(tiny_train_options(tmp_path, tiny_root, steps=TOTAL_STEPS, precision=mode, vlm=vlm))
+    p = options.validate(tiny_train_options(tmp_path, tiny_root, steps=TOTAL_STEPS, precision=mode, vlm=vlm))
     acc = make_accelerator(mode)
     s = setup(p, acc)
     loader = iter(s.loader)

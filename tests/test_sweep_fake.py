@@ -204,7 +204,8 @@ def test_the_readme_job_array_runs_the_grid_once_and_a_whole_run_reports_what_is
             with sqlite3.connect(db) as source, sqlite3.connect(tmp_path / "before-last.db") as copy:
                 source.backup(copy)  # with what is still in the write-ahead log
     assert total == 80
-    rows = Store(db).records()
+    with Store(db) as store:
+        rows = store.records()
     assert len(rows) == 80 and len({key(r) for r in rows}) == 80
 
     whole = [a for a in argv if a not in ("--shard-index", "$SLURM_ARRAY_TASK_ID", "--shards", "16")]

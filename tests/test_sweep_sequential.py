@@ -204,6 +204,21 @@ def test_a_paired_design_may_go_on_to_more_trials(checkpoints, calls, tmp_path):
     assert (design.trials, design.rounds) == (TRIALS + 2, TRIALS + 2)
 
 
+def test_a_sequential_design_never_goes_back_to_fewer_trials(checkpoints, calls, tmp_path):
+    """Fewer --trials than recorded would hide stored rounds from the replay that decided them: refused, and
+    the design and rollouts stay as they were."""
+    from smolmamba_cli.errors import ParamError
+
+    with Store(tmp_path / "s.db") as store:
+        sweep.run_sweep(store, spec(checkpoints))
+        before = (store.records(), store.sequential_designs())
+        calls.clear()
+        with pytest.raises(ParamError, match=f"trials is {TRIALS - 2}, fewer than the {TRIALS} recorded"):
+            sweep.run_sweep(store, dataclass_replace(spec(checkpoints), trials=TRIALS - 2))
+        assert (store.records(), store.sequential_designs()) == before
+    assert calls == []
+
+
 # ------------------------------------------------------------------------------------------------ the CLI
 
 

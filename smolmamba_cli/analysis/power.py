@@ -284,7 +284,7 @@ def designs(
 
 
 @dataclass(frozen=True)
-class Plan:
+class PowerAnalysis:
     """What `smva power` reports: the components of a contrast, the designs tried, and what a target needs."""
 
     components: Components
@@ -298,7 +298,7 @@ class Plan:
     effect: float | None
 
 
-def plan(
+def analyse(
     rates: list | None,
     *,
     baseline: str,
@@ -314,7 +314,7 @@ def plan(
     target: float | None = None,
     effect: float | None = None,
     spec: InferenceSpec = PLANNING,
-) -> Plan:
+) -> PowerAnalysis:
     """From pilot `rates` (stats.TaskRate) or, without them, from `given` rates and assumed spreads (the
     paper's design, 40 tasks x 3 seeds x 10 trials, is then the default): the paired difference at
     `horizon` (default: the pilot's largest) or the `interaction` A -> B."""
@@ -349,7 +349,7 @@ def plan(
     tasks, seeds = tasks or [c.tasks], seeds or [c.seeds]
     trials = trials or [c.trials, 2 * c.trials, 5 * c.trials]
     first = (tasks[0], seeds[0], trials[0])
-    return Plan(
+    return PowerAnalysis(
         c,
         contrast,
         source,
@@ -363,24 +363,24 @@ def plan(
 
 
 def sequential_design(
-    plan: Plan,
+    analysis: PowerAnalysis,
     baseline_rates: tuple[float, float],
     *,
     alpha: float = 0.05,
     sweeps: int = 2000,
     seed: int = 0,
 ):
-    """`smva power --sequential`: the paired sequential test (analysis.sequential.simulate) at the plan's
-    effect (the pilot's estimate unless one was given), the plan's first design as the budget (its trials
-    are the rounds), and the difference's spread over tasks of the plan; `baseline_rates` is the
+    """`smva power --sequential`: the paired sequential test (analysis.sequential.simulate) at the analysis'
+    effect (the pilot's estimate unless one was given), the analysis' first design as the budget (its trials
+    are the rounds), and the difference's spread over tasks of the analysis; `baseline_rates` is the
     baseline's rate and its sd over tasks (points, see baseline_spread)."""
     from .sequential import simulate
 
-    c = plan.components
-    tasks, seeds, trials = plan.design
+    c = analysis.components
+    tasks, seeds, trials = analysis.design
     return simulate(
         baseline_rates[0],
-        c.estimate if plan.effect is None else plan.effect,
+        c.estimate if analysis.effect is None else analysis.effect,
         task_sd=math.sqrt(c.between_tasks),
         base_sd=baseline_rates[1],
         tasks=tasks,
@@ -394,7 +394,7 @@ def sequential_design(
 
 def baseline_spread(rates: list, baseline: str, horizon: int | None = None) -> tuple[float, float]:
     """The mean over tasks of the baseline's rate (each task over its seeds) at `horizon` (default: the
-    pilot's largest, as `plan` takes it) and its sd over tasks, in points."""
+    pilot's largest, as `analyse` takes it) and its sd over tasks, in points."""
     h = max(r.horizon for r in rates) if horizon is None else horizon
     by_task: dict = {}
     for r in rates:

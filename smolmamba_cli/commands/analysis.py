@@ -253,12 +253,15 @@ def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, 
 def _stopped_early(db, show: bool) -> None:
     """Rollouts of a sequential sweep (a recorded design, evaluation.rounds): say that fixed-sample statistics of
     them are biased and, on the terminal (`show`), print the design's sequential analysis first."""
-    from ..evaluation.rounds import stored_replay
-    from ..report.sequential import sequential_tables
-    from ..report.terminal import print_table
-
     with open_store(db, read_only=True) as store:
-        replays = [(d, stored_replay(store, d)) for d in store.sequential_designs()]
+        designs = store.sequential_designs()
+        if not designs:  # the usual case: stats' start-up pays for no replay machinery
+            return
+        from ..evaluation.rounds import stored_replay
+        from ..report.sequential import sequential_tables
+        from ..report.terminal import print_table
+
+        replays = [(d, stored_replay(store, d)) for d in designs]
     for d, rep in replays:
         runs = ", ".join(f"{label} seed {seed}" for label, seed in d.runs)
         err_console.print(

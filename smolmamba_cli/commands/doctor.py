@@ -61,7 +61,7 @@ def doctor_cmd(
 
     from ..evaluation import doctor, sim_check
 
-    scenes = sum(len(ks) for _, ks in sim_check.plan(not quick))
+    scenes = sum(len(ks) for _, ks in sim_check.scenes_to_settle(not quick))
     with Progress(
         TextColumn("settling scenes"),
         BarColumn(),

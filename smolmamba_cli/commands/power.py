@@ -80,11 +80,11 @@ def power_cmd(
     """Trials per task, seeds and tasks needed for a CI half-width, or the power to detect an effect."""
     import json
 
-    from ..analysis.power import plan
+    from ..analysis.power import analyse
     from ..analysis.spec import InferenceSpec
     from ..errors import UserError
-    from ..report.formats import plan_json
-    from ..report.power import plan_tables
+    from ..report.formats import power_json
+    from ..report.power import power_tables
     from ..report.terminal import print_table
 
     pair = csv_list(interaction, int)
@@ -96,7 +96,7 @@ def power_cmd(
     pilot = (
         None if given is not None else load_summary(db, selection(f"{baseline},{candidate}", suites, None, None)).rates
     )
-    result = plan(
+    result = analyse(
         pilot,
         baseline=baseline,
         candidate=candidate,
@@ -124,9 +124,9 @@ def power_cmd(
         from ..report.sequential import simulated_json
 
         extra = {} if simulated is None else {"sequential": simulated_json(simulated)}
-        console.out(json.dumps(plan_json(result) | extra, indent=2), highlight=False)
+        console.out(json.dumps(power_json(result) | extra, indent=2), highlight=False)
         return
-    for table in plan_tables(result):
+    for table in power_tables(result):
         print_table(console, table)
     if simulated is not None:
         from ..report.sequential import simulated_table

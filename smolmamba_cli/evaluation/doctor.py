@@ -163,7 +163,7 @@ def check_physics(
     full: bool, reference=None, tol_mm: float = sim_check.TOL_MM, tol_deg: float = sim_check.TOL_DEG, progress=None
 ) -> Check:
     ref = reference if reference is not None else sim_check.load_reference()[0]
-    scenes = sim_check.plan(full)
+    scenes = sim_check.scenes_to_settle(full)
     measured = sim_check.measure(scenes, progress)
     drifts = sim_check.compare(ref, measured, tol_mm, tol_deg)
     n = sum(len(ks) for _, ks in scenes)

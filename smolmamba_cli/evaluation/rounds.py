@@ -91,6 +91,12 @@ def recorded(store, runs: Sequence[tuple[str, int]], fields: dict | None) -> Des
         if differ:
             shown = ", ".join(f"{k} {fields[k]} (recorded: {getattr(d, k)})" for k in differ)
             raise UserError(f"{where} and this sweep differs in {shown}: resume it with the recorded design")
+        if fields["trials"] < d.trials:  # fewer would hide stored rounds from the replay that decided them
+            raise ParamError(
+                "trials",
+                f"is {fields['trials']}, fewer than the {d.trials} recorded for {label} seed {seed} (design {d.id}): "
+                "a sequential sweep can go on to more trials, never back",
+            )
         return d
     return None
 

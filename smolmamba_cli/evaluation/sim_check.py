@@ -65,7 +65,7 @@ def measure(
     return out
 
 
-def plan(full: bool) -> list[tuple[Task, list[int]]]:
+def scenes_to_settle(full: bool) -> list[tuple[Task, list[int]]]:
     """What the check settles: every task x init states 0-9, or the quick scenes."""
     from ..libero.suites import BASE_SUITES
 

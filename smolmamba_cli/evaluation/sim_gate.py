@@ -66,7 +66,7 @@ def quick_verdict(
     if notify:
         notify(f"checking the simulator: settling {len(sim_check.QUICK_SCENES)} LIBERO scenes (once per stack)")
     ref, _ = sim_check.load_reference(reference)
-    drifts = sim_check.compare(ref, sim_check.measure(sim_check.plan(full=False)), tol_mm, tol_deg)
+    drifts = sim_check.compare(ref, sim_check.measure(sim_check.scenes_to_settle(full=False)), tol_mm, tol_deg)
     verdict = Verdict(not drifts, summarize(drifts), fp, cached=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_text(path) as f:

@@ -92,15 +92,15 @@ def _per_task_json(summary: Summary) -> dict:
     return out
 
 
-def plan_json(plan) -> dict:
+def power_json(analysis) -> dict:
     """`smva power --json`: an analysis.power.Plan in points (variances in points^2)."""
-    out = {k: getattr(plan, k) for k in ("contrast", "source", "target")}
-    out |= {"level": plan.spec.level, "bootstrap": plan.spec.bootstrap, "effect": plan.effect}
-    out["components"] = dataclasses.asdict(plan.components)
-    out["designs"] = [dataclasses.asdict(d) | {"rollouts": d.rollouts} for d in plan.designs]
-    if plan.needed is not None:
-        out["needed"] = {n.factor: {"value": n.value, "floor": n.floor} for n in plan.needed}
-        out["needed_with"] = dict(zip(("tasks", "seeds", "trials"), plan.design))
+    out = {k: getattr(analysis, k) for k in ("contrast", "source", "target")}
+    out |= {"level": analysis.spec.level, "bootstrap": analysis.spec.bootstrap, "effect": analysis.effect}
+    out["components"] = dataclasses.asdict(analysis.components)
+    out["designs"] = [dataclasses.asdict(d) | {"rollouts": d.rollouts} for d in analysis.designs]
+    if analysis.needed is not None:
+        out["needed"] = {n.factor: {"value": n.value, "floor": n.floor} for n in analysis.needed}
+        out["needed_with"] = dict(zip(("tasks", "seeds", "trials"), analysis.design))
     return out
 
 

@@ -53,14 +53,16 @@ def design_table(rows: list, contrast: str, level: float, bootstrap: str, effect
     )
 
 
-def plan_tables(plan) -> list[Table]:
+def power_tables(analysis) -> list[Table]:
     """The tables of `smva power` (an analysis.power.Plan)."""
     tables = [
-        components_table(plan.components, plan.contrast, plan.source),
-        design_table(plan.designs, plan.contrast, plan.spec.level, plan.spec.bootstrap, plan.effect),
+        components_table(analysis.components, analysis.contrast, analysis.source),
+        design_table(
+            analysis.designs, analysis.contrast, analysis.spec.level, analysis.spec.bootstrap, analysis.effect
+        ),
     ]
-    if plan.needed is not None:
-        tables.append(needed_table(plan.needed, plan.target, plan.design))
+    if analysis.needed is not None:
+        tables.append(needed_table(analysis.needed, analysis.target, analysis.design))
     return tables
 
 

@@ -1,4 +1,4 @@
-"""The options of a training run and their validation (`plan`): everything is checked, and the run's
+"""The options of a training run and their validation (`validate`): everything is checked, and the run's
 output, dataset and resume point are resolved, before anything is built or written."""
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ class TrainOptions:
 
 
 @dataclasses.dataclass(frozen=True)
-class Plan:
+class TrainSettings:
     """Options after validation: everything needed, nothing written yet."""
 
     opts: TrainOptions
@@ -71,7 +71,7 @@ def last_checkpoint(output: Path) -> Path | None:
     return last.resolve() if last.exists() else None
 
 
-def plan(opts: TrainOptions) -> Plan:
+def validate(opts: TrainOptions) -> TrainSettings:
     """Check every option (and the dataset's features) before anything is written; UserError if bad."""
     from ..data.datasets import check_dataset, resolve_source
 
@@ -126,7 +126,7 @@ def plan(opts: TrainOptions) -> Plan:
         workers = 0
     else:  # the cores of this machine shared by its processes, one left to each main loop, at most 8
         workers = min(8, max(1, (os.cpu_count() or 2) // _world_size() - 1))
-    return Plan(opts, mixer, label, output, source, resume_from if opts.resume else None, save_every, workers)
+    return TrainSettings(opts, mixer, label, output, source, resume_from if opts.resume else None, save_every, workers)
 
 
 def _check_resumable(ckpt: Path, mixer: str, label: str, opts: TrainOptions) -> None:

@@ -1,4 +1,4 @@
-"""A training run built from its plan (policy, processors, optimizer, scheduler, data loader, restored from
+"""A training run built from its validated settings (policy, processors, optimizer, scheduler, data loader,
 a checkpoint on resume), and saved in lerobot's checkpoint layout.
 
 lerobot's pieces are used as they are: SmolVLA's optimizer and scheduler presets, its processors,
@@ -18,7 +18,7 @@ import torch
 
 from .. import experts
 from . import precision as precisions
-from .options import PRESET_OVERRIDES, Plan
+from .options import PRESET_OVERRIDES, TrainSettings
 
 
 def versions() -> dict[str, str]:
@@ -83,8 +83,8 @@ class Session:
     accelerator: object
 
 
-def setup(p: Plan, accelerator) -> Session:
-    """The run of a plan, built once: a new policy and processors, or the checkpoint's on resume (with
+def setup(settings: TrainSettings, accelerator) -> Session:
+    """The run of validated settings, built once: a new policy and processors, or the checkpoint's on resume (with
     its optimizer, scheduler and RNG states), and a loader positioned at the resumed step's sample."""
     from lerobot.common.train_utils import load_training_state
     from lerobot.datasets import EpisodeAwareSampler, compute_sampler_state
@@ -93,16 +93,16 @@ def setup(p: Plan, accelerator) -> Session:
 
     from ..data.datasets import open_training_data
 
-    opts, world, rank = p.opts, accelerator.num_processes, accelerator.process_index
+    opts, world, rank = settings.opts, accelerator.num_processes, accelerator.process_index
     # "cuda:1" keeps each rank on its own GPU; lerobot's configs know only a bare "cpu".
     device = str(accelerator.device) if accelerator.device.type == "cuda" else accelerator.device.type
     set_seed(opts.seed)  # initialization: the same on every rank
     config = experts.make_config(
-        p.mixer, opts.preset, vlm=opts.vlm, device=device, **PRESET_OVERRIDES.get(opts.preset, {})
+        settings.mixer, opts.preset, vlm=opts.vlm, device=device, **PRESET_OVERRIDES.get(opts.preset, {})
     )
-    data = open_training_data(p.source, config)
-    if p.resume_from is not None:
-        policy, pre, post, _ = experts.load_pretrained(p.resume_from / PRETRAINED_MODEL_DIR, device)
+    data = open_training_data(settings.source, config)
+    if settings.resume_from is not None:
+        policy, pre, post, _ = experts.load_pretrained(settings.resume_from / PRETRAINED_MODEL_DIR, device)
         config = policy.config
     else:
         policy = experts.make_policy(config, device)
@@ -112,8 +112,8 @@ def setup(p: Plan, accelerator) -> Session:
     optimizer = config.get_optimizer_preset().build([q for q in policy.parameters() if q.requires_grad])
     scheduler = config.get_scheduler_preset().build(optimizer, opts.steps)
     step = 0
-    if p.resume_from is not None:  # also restores the RNG states saved with the checkpoint
-        step, optimizer, scheduler = load_training_state(p.resume_from, optimizer, scheduler)
+    if settings.resume_from is not None:  # also restores the RNG states saved with the checkpoint
+        step, optimizer, scheduler = load_training_state(settings.resume_from, optimizer, scheduler)
     if rank:
         torch.manual_seed(_rank_seed(opts.seed, rank, step))
 
@@ -125,22 +125,22 @@ def setup(p: Plan, accelerator) -> Session:
         data.dataset,
         batch_size=per_device_batch,
         sampler=sampler,
-        num_workers=p.num_workers,
+        num_workers=settings.num_workers,
         pin_memory=accelerator.device.type == "cuda",
         drop_last=False,
-        persistent_workers=p.num_workers > 0,
-        worker_init_fn=_worker_init if p.num_workers else None,
+        persistent_workers=settings.num_workers > 0,
+        worker_init_fn=_worker_init if settings.num_workers else None,
         generator=torch.Generator(),  # worker seeds must not draw from the global RNG (noise/time sampling)
     )
     policy, optimizer, loader, scheduler = accelerator.prepare(policy, optimizer, loader, scheduler)
     loader.set_epoch(sampler_state["epoch"])  # accelerate drives the sampler's epoch from its own counter
 
     run_info = {
-        "label": p.label,
-        "mixer": p.mixer,
+        "label": settings.label,
+        "mixer": settings.mixer,
         "seed": opts.seed,
         "preset": opts.preset,
-        "dataset": p.source.name,
+        "dataset": settings.source.name,
         "dataset_revision": data.revision,
         "batch_size": opts.batch_size,
         "steps": opts.steps,
@@ -148,7 +148,7 @@ def setup(p: Plan, accelerator) -> Session:
         "precision": opts.precision,
         "param_dtypes": precisions.param_dtypes(policy),
     }
-    if p.mixer == "mamba":  # which selective scan implementation trained it (mamba_ssm, triton or torch)
+    if settings.mixer == "mamba":  # which selective scan implementation trained it (mamba_ssm, triton or torch)
         from ..policies.smolmamba.selective_scan import scan_path
 
         run_info["scan_path"] = scan_path(device)
@@ -169,28 +169,37 @@ def setup(p: Plan, accelerator) -> Session:
     )
 
 
-def save(p: Plan, step: int, s: Session) -> Path:
+def save(settings: TrainSettings, step: int, session: Session) -> Path:
     """lerobot's layout: pretrained_model (experts.save_pretrained) + training_state, then `last` -> it."""
     from lerobot.common.train_utils import get_step_checkpoint_dir, save_training_state, update_last_checkpoint
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR
 
-    ckpt = get_step_checkpoint_dir(p.output, p.opts.steps, step)
-    accelerator = s.accelerator
+    ckpt = get_step_checkpoint_dir(settings.output, settings.opts.steps, step)
+    accelerator = session.accelerator
     world = accelerator.num_processes
     accelerator.wait_for_everyone()
     if accelerator.is_main_process:
         experts.save_pretrained(
-            ckpt / PRETRAINED_MODEL_DIR, accelerator.unwrap_model(s.policy), s.pre, s.post, {**s.run_info, "step": step}
+            ckpt / PRETRAINED_MODEL_DIR,
+            accelerator.unwrap_model(session.policy),
+            session.pre,
+            session.post,
+            {**session.run_info, "step": step},
         )
         save_training_state(
-            ckpt, step, s.optimizer, s.scheduler, num_processes=world, batch_size=p.opts.batch_size // world
+            ckpt,
+            step,
+            session.optimizer,
+            session.scheduler,
+            num_processes=world,
+            batch_size=settings.opts.batch_size // world,
         )
         update_last_checkpoint(ckpt)  # only once both halves are complete
     accelerator.wait_for_everyone()
     return ckpt / PRETRAINED_MODEL_DIR
 
 
-def config_record(config, p: Plan, world: int) -> dict:
+def config_record(config, settings: TrainSettings, world: int) -> dict:
     """What the run row keeps: the policy config as lerobot writes it, and the training options."""
     import draccus
 
@@ -198,36 +207,36 @@ def config_record(config, p: Plan, world: int) -> dict:
     return {
         "policy": draccus.encode(config),
         "train": {
-            "steps": p.opts.steps,
-            "batch_size": p.opts.batch_size,
-            "seed": p.opts.seed,
-            "preset": p.opts.preset,
-            "precision": p.opts.precision,
-            "save_every": p.save_every,
+            "steps": settings.opts.steps,
+            "batch_size": settings.opts.batch_size,
+            "seed": settings.opts.seed,
+            "preset": settings.opts.preset,
+            "precision": settings.opts.precision,
+            "save_every": settings.save_every,
             "num_processes": world,
-            "num_workers": p.num_workers,
-            "output": str(p.output.resolve()),
+            "num_workers": settings.num_workers,
+            "output": str(settings.output.resolve()),
             "optimizer": {"type": opt.type, **draccus.encode(opt)},
             "scheduler": {"type": sched.type, **draccus.encode(sched)},
         },
     }
 
 
-def run_row(p: Plan, s: Session) -> tuple[dict, dict]:
+def run_row(settings: TrainSettings, session: Session) -> tuple[dict, dict]:
     """The run row's fields, and the config tracking receives (the row's config, run info, parameter
     counts, versions)."""
-    record, found = config_record(s.config, p, s.accelerator.num_processes), versions()
+    record, found = config_record(session.config, settings, session.accelerator.num_processes), versions()
     row = {
-        "label": p.label,
-        "seed": p.opts.seed,
-        "mixer": p.mixer,
-        "dataset": p.source.name,
-        "dataset_revision": s.revision,
-        "trainable_params": s.counts["trainable"],
-        "total_params": s.counts["total"],
+        "label": settings.label,
+        "seed": settings.opts.seed,
+        "mixer": settings.mixer,
+        "dataset": settings.source.name,
+        "dataset_revision": session.revision,
+        "trainable_params": session.counts["trainable"],
+        "total_params": session.counts["total"],
         "versions": found,
         "config": record,
-        "precision": p.opts.precision,
-        "param_dtypes": s.run_info["param_dtypes"],
+        "precision": settings.opts.precision,
+        "param_dtypes": session.run_info["param_dtypes"],
     }
-    return row, {**record, "run": s.run_info, "params": s.counts, "versions": found}
+    return row, {**record, "run": session.run_info, "params": session.counts, "versions": found}

@@ -1,6 +1,6 @@
 """Training of the action experts (B0: attention, M1: Mamba-1) on LIBERO, the way the paper did it.
 
-`train` is the whole run: its options are checked (`options.plan`), the run is built or restored
+`train` is the whole run: its options are checked (`options.validate`), the run is built or restored
 (`setup`), then the loop below takes optimizer steps, checkpoints and hands each step's record to the
 `recorder` (database row, JSONL log, tracking) and to the caller's `on_step` (the command's display).
 accelerate provides data parallelism (`accelerate launch`) and, under `--precision bf16-mixed`, bf16
@@ -27,7 +27,7 @@ import torch
 
 from ..data.batch import to_policy_batch
 from ..errors import UserError, param
-from .options import Plan, TrainOptions, plan
+from .options import TrainOptions, TrainSettings, validate
 from .recorder import Recorder, Silent
 from .setup import Session, make_accelerator, run_row, save, setup
 
@@ -42,12 +42,12 @@ class TrainResult:
     output_dir: Path
 
 
-def _check_run_slot(store, p: Plan) -> None:
+def _check_run_slot(store, settings: TrainSettings) -> None:
     """(label, seed) names one run: a second training elsewhere would orphan the first one's rollouts."""
-    run = store.find_run(p.label, p.opts.seed)
-    if run is not None and run.checkpoint and not Path(run.checkpoint).is_relative_to(p.output):
+    run = store.find_run(settings.label, settings.opts.seed)
+    if run is not None and run.checkpoint and not Path(run.checkpoint).is_relative_to(settings.output):
         raise UserError(
-            f"{p.label} seed {p.opts.seed} is already recorded with checkpoint {run.checkpoint}: "
+            f"{settings.label} seed {settings.opts.seed} is already recorded with checkpoint {run.checkpoint}: "
             f"choose another {param('name')} or {param('seed')}"
         )
 
@@ -62,7 +62,7 @@ def train(
     On the main process, `on_start(run_info, start_step)` is called once the run is built, and
     `on_step(record)` after each optimizer step with the record the log gets (step, loss, lr,
     grad_norm, samples_per_s, data_s, update_s, elapsed_s)."""
-    p = plan(opts)
+    settings = validate(opts)
     accelerator = make_accelerator(opts.precision)
     main = accelerator.is_main_process
     store, threads = None, torch.get_num_threads()
@@ -75,31 +75,31 @@ def train(
             from ..results.store import Store
 
             store = Store(opts.db)
-            _check_run_slot(store, p)
-        if p.source is None:  # the tiny preset's default dataset, recorded once into the cache
+            _check_run_slot(store, settings)
+        if settings.source is None:  # the tiny preset's default dataset, recorded once into the cache
             from ..data.datasets import resolve_source
             from ..data.tiny_dataset import build_tiny_dataset
 
             with accelerator.main_process_first():
-                p = dataclasses.replace(p, source=resolve_source(str(build_tiny_dataset())))
+                settings = dataclasses.replace(settings, source=resolve_source(str(build_tiny_dataset())))
         if main:
-            p.output.mkdir(parents=True, exist_ok=True)
-        s = setup(p, accelerator)
+            settings.output.mkdir(parents=True, exist_ok=True)
+        session = setup(settings, accelerator)
         if main:
-            row, tracking_config = run_row(p, s)
+            row, tracking_config = run_row(settings, session)
             recorder = Recorder.open(
                 store,
-                output=p.output,
-                start_step=s.step,
+                output=settings.output,
+                start_step=session.step,
                 row=row,
                 tracking_opts=opts.tracking,
                 tracking_config=tracking_config,
             )
             if on_start is not None:
-                on_start(s.run_info, s.step)
+                on_start(session.run_info, session.step)
         else:
             recorder, on_step = Silent(), None
-        return _loop(p, s, recorder, on_step)
+        return _loop(settings, session, recorder, on_step)
     finally:
         if store is not None:
             store.close()
@@ -107,24 +107,26 @@ def train(
         torch.set_num_threads(threads)
 
 
-def _loop(p: Plan, s: Session, recorder, on_step) -> TrainResult:
+def _loop(settings: TrainSettings, session: Session, recorder, on_step) -> TrainResult:
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR
     from lerobot.utils.utils import cycle
 
-    accelerator, steps, batch_size = s.accelerator, p.opts.steps, p.opts.batch_size
-    step = s.step
-    checkpoint = p.resume_from / PRETRAINED_MODEL_DIR if p.resume_from is not None else None
+    accelerator, steps, batch_size = session.accelerator, settings.opts.steps, settings.opts.batch_size
+    step = session.step
+    checkpoint = settings.resume_from / PRETRAINED_MODEL_DIR if settings.resume_from is not None else None
     loss = recorder.last["loss"] if recorder.last else None
     elapsed = (recorder.last["elapsed_s"] if recorder.last else 0.0) - time.perf_counter()
-    status, batches = "done", cycle(s.loader)
+    status, batches = "done", cycle(session.loader)
     try:
         with _StopRequest() as stop:
             while step < steps:
                 t0 = time.perf_counter()
-                lr = s.optimizer.param_groups[0]["lr"]  # the rate this step applies
-                batch = to_policy_batch(next(batches), s.pre)
+                lr = session.optimizer.param_groups[0]["lr"]  # the rate this step applies
+                batch = to_policy_batch(next(batches), session.pre)
                 t1 = time.perf_counter()
-                loss_t, grad_norm = update(s.policy, batch, s.optimizer, s.scheduler, accelerator, s.grad_clip)
+                loss_t, grad_norm = update(
+                    session.policy, batch, session.optimizer, session.scheduler, accelerator, session.grad_clip
+                )
                 if accelerator.num_processes > 1:
                     loss_t = accelerator.reduce(loss_t, reduction="mean")
                 loss, step, t2 = loss_t.item(), step + 1, time.perf_counter()  # item() syncs: the step is done
@@ -144,8 +146,8 @@ def _loop(p: Plan, s: Session, recorder, on_step) -> TrainResult:
                 if not math.isfinite(loss):
                     raise UserError(f"loss is {loss} at step {step}: training diverged")
                 stop_now = _agree(stop.requested, accelerator)
-                if step % p.save_every == 0 or step == steps or stop_now:
-                    checkpoint = save(p, step, s)
+                if step % settings.save_every == 0 or step == steps or stop_now:
+                    checkpoint = save(settings, step, session)
                     recorder.saved(step, checkpoint)
                 if stop_now:
                     status = "interrupted"
@@ -154,7 +156,7 @@ def _loop(p: Plan, s: Session, recorder, on_step) -> TrainResult:
         recorder.finished("interrupted" if isinstance(exc, KeyboardInterrupt) else "failed")
         raise
     recorder.finished(status, step, checkpoint)
-    return TrainResult(recorder.run_id, checkpoint, loss, step, status, p.output)
+    return TrainResult(recorder.run_id, checkpoint, loss, step, status, settings.output)
 
 
 def update(

@@ -24,6 +24,12 @@ from . import cpu_fused
 from .selective_scan import selective_scan
 
 
+def inverse_softplus(x: torch.Tensor) -> torch.Tensor:
+    """The bias whose softplus is `x`: how Mamba-style blocks (Mamba, Mamba-2, gated delta rule) set their
+    initial step sizes."""
+    return x + torch.log(-torch.expm1(-x))
+
+
 class Mamba(nn.Module):
     def __init__(
         self,
@@ -68,7 +74,7 @@ class Mamba(nn.Module):
             dt = torch.exp(
                 torch.rand(self.d_inner, **factory) * (math.log(dt_max) - math.log(dt_min)) + math.log(dt_min)
             ).clamp(min=dt_init_floor)
-            self.dt_proj.bias.copy_(dt + torch.log(-torch.expm1(-dt)))  # inverse of softplus
+            self.dt_proj.bias.copy_(inverse_softplus(dt))
         self.dt_proj.bias._no_reinit = True
 
         # S4D-real initialization: A[:, n] = -(n + 1) in every channel. A_log and D stay

@@ -2,10 +2,21 @@
 
 from __future__ import annotations
 
+import logging
 from typing import ClassVar
 
 import torch
 from torch import nn
+
+log = logging.getLogger("smolmamba_cli.mixers")
+_logged: set[str] = set()
+
+
+def log_once(message: str) -> None:
+    """One log line per message and process: which implementation of a mixer's scan runs."""
+    if message not in _logged:
+        _logged.add(message)
+        log.info("%s", message)
 
 
 def rms_norm(d_model: int, eps: float) -> nn.Module:

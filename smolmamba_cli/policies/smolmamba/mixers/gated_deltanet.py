@@ -14,23 +14,20 @@ flash-linear-attention's `chunk_gated_delta_rule` takes over on CUDA when `fla` 
 
 from __future__ import annotations
 
-import logging
 import math
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .base import ResidualMixerLayer
+from ..mamba import inverse_softplus
+from .base import ResidualMixerLayer, log_once
 from .spec import MixerSpec
 
 try:
     from fla.ops.gated_delta_rule import chunk_gated_delta_rule
 except ImportError:
     chunk_gated_delta_rule = None
-
-log = logging.getLogger(__name__)
-_logged: set[str] = set()
 
 
 def gated_delta_rule(q, k, v, g, beta):
@@ -86,7 +83,7 @@ class GatedDeltaNet(nn.Module):
         # both float32.
         self.A_log = nn.Parameter(torch.log(torch.empty(num_heads, device=device).uniform_(0, 16)))
         dt = torch.exp(torch.rand(num_heads, device=device) * (math.log(dt_max) - math.log(dt_min)) + math.log(dt_min))
-        self.dt_bias = nn.Parameter(dt + torch.log(-torch.expm1(-dt)))
+        self.dt_bias = nn.Parameter(inverse_softplus(dt))
         for p in (self.A_log, self.dt_bias):
             p._no_weight_decay = True
         self.o_norm_weight = nn.Parameter(torch.ones(self.head_v_dim, **factory))  # RMSNorm shared by the heads
@@ -106,22 +103,15 @@ class GatedDeltaNet(nn.Module):
         beta = torch.sigmoid(self.b_proj(u).float())
         g = -torch.exp(self.A_log.float()) * F.softplus(self.a_proj(u).float() + self.dt_bias)
         if chunk_gated_delta_rule is not None and u.is_cuda:
-            _note("cuda: flash-linear-attention's chunk_gated_delta_rule")
+            log_once("gated delta rule on cuda: flash-linear-attention's chunk_gated_delta_rule")
             o, _ = chunk_gated_delta_rule(q, k, v.float(), g, beta)
         else:
             missing = "" if chunk_gated_delta_rule is not None else " (flash-linear-attention not installed)"
-            _note(f"{u.device.type}: pure PyTorch loop{missing}")
+            log_once(f"gated delta rule on {u.device.type}: pure PyTorch loop{missing}")
             o = gated_delta_rule(q, k, v, g, beta)
         o = o * torch.rsqrt(o.pow(2).mean(-1, keepdim=True) + self.eps) * self.o_norm_weight.float()
         o = o * F.silu(self.g_proj(u).reshape(heads).float())
         return self.o_proj(o.reshape(b, L, -1).to(u.dtype))
-
-
-def _note(path: str) -> None:
-    """One log line per path and process: which gated delta rule implementation runs."""
-    if path not in _logged:
-        _logged.add(path)
-        log.info("gated delta rule on %s", path)
 
 
 class GatedDeltaNetMixerLayer(ResidualMixerLayer):

@@ -16,23 +16,20 @@ of mamba_ssm's `Mamba2` and transformers' `Mamba2Mixer` (n_groups 1), so state d
 
 from __future__ import annotations
 
-import logging
 import math
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .base import ResidualMixerLayer
+from ..mamba import inverse_softplus
+from .base import ResidualMixerLayer, log_once
 from .spec import MixerSpec
 
 try:
     from mamba_ssm.ops.triton.ssd_combined import mamba_chunk_scan_combined
 except ImportError:
     mamba_chunk_scan_combined = None
-
-log = logging.getLogger(__name__)
-_logged: set[str] = set()
 
 
 def ssd_scan(x, dt, A, B, C):
@@ -78,7 +75,7 @@ class Mamba2(nn.Module):
         dt = torch.exp(
             torch.rand(self.n_heads, device=device) * (math.log(dt_max) - math.log(dt_min)) + math.log(dt_min)
         ).clamp(min=dt_init_floor)
-        self.dt_bias = nn.Parameter(dt + torch.log(-torch.expm1(-dt)))
+        self.dt_bias = nn.Parameter(inverse_softplus(dt))
         self.A_log = nn.Parameter(torch.log(torch.arange(1, self.n_heads + 1, dtype=torch.float32, device=device)))
         self.D = nn.Parameter(torch.ones(self.n_heads, device=device))
         for p in (self.dt_bias, self.A_log, self.D):
@@ -94,13 +91,13 @@ class Mamba2(nn.Module):
         x = x.reshape(b, L, self.n_heads, self.head_dim)
         A = -torch.exp(self.A_log.float())
         if mamba_chunk_scan_combined is not None and u.is_cuda:
-            _note("cuda: mamba_ssm's mamba_chunk_scan_combined")
+            log_once("mamba2 scan on cuda: mamba_ssm's mamba_chunk_scan_combined")
             y = mamba_chunk_scan_combined(
                 x, dt, A, B[:, :, None], C[:, :, None], chunk_size=64, D=self.D, dt_bias=self.dt_bias, dt_softplus=True
             )
         else:
-            _note(
-                f"{u.device.type}: pure PyTorch SSD"
+            log_once(
+                f"mamba2 scan on {u.device.type}: pure PyTorch SSD"
                 + ("" if mamba_chunk_scan_combined else " (mamba_ssm not installed)")
             )
             dt = F.softplus(dt.to(self.dt_bias.dtype) + self.dt_bias)
@@ -119,13 +116,6 @@ class _GatedRMSNorm(nn.Module):
     def forward(self, y, z):
         y = y.float() * F.silu(z.float())
         return self.weight * (y * torch.rsqrt(y.pow(2).mean(-1, keepdim=True) + self.eps)).to(self.weight.dtype)
-
-
-def _note(path: str) -> None:
-    """One log line per path and process: which SSD implementation runs."""
-    if path not in _logged:
-        _logged.add(path)
-        log.info("mamba2 scan on %s", path)
 
 
 class Mamba2MixerLayer(ResidualMixerLayer):

@@ -269,7 +269,9 @@ def _stopped_early(db, show: bool) -> None:
             f"rounds; test {d.test}, alpha {d.alpha:g}): fixed-sample intervals and p-values after optional "
             "stopping are biased; its sequential analysis comes first (smva stats --sequential "
             f"--baseline {d.baseline} --candidate {d.candidate} --test {d.test} --alpha {d.alpha:g}"
-            f"{' --by-suite' if d.by_suite else ''})",
+            f"{' --by-suite' if d.by_suite else ''} --suites {','.join(d.suites)} "
+            f"--horizons {','.join(map(str, d.horizons))} replays it while the database holds no other rollouts of "
+            "the pair)",
             style="yellow",
             highlight=False,
         )

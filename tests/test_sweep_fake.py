@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.checkpoints import build_tiny_checkpoint
-from helpers.fake_env import FakeEnv
+from helpers.fake_env import FakeEnv, fake_sweep
 
-from smolmamba_cli.evaluation import rollout, sim_gate, sweep
+from smolmamba_cli.evaluation import sim_gate, sweep
 from smolmamba_cli.evaluation.noise import scene_seed
 from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.results.store import Store
@@ -73,9 +73,7 @@ def checkpoints(tmp_path_factory):
 def calls(monkeypatch):
     """The policy calls of every sweep in the test."""
     log = []
-    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
-    monkeypatch.setattr(sweep._Runner, "policy", lambda self, i: FakePolicy(self.runs.checkpoints[i].label, log))
-    monkeypatch.setattr(sweep, "EnvPool", FakePool)  # what the CLI's sweeps build
+    fake_sweep(monkeypatch, lambda label: FakePolicy(label, log), FakePool)
     return log
 
 

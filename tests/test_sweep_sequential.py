@@ -11,9 +11,10 @@ import sys
 import numpy as np
 import pytest
 from helpers.checkpoints import build_tiny_checkpoint
+from helpers.fake_env import fake_sweep
 
 from smolmamba_cli.analysis.sequential import replay
-from smolmamba_cli.evaluation import rollout, sim_gate, sweep
+from smolmamba_cli.evaluation import sim_gate, sweep
 from smolmamba_cli.evaluation.spec import Sequential, SweepSpec
 from smolmamba_cli.results.store import Store
 
@@ -80,9 +81,7 @@ def checkpoints(tmp_path_factory):
 @pytest.fixture
 def calls(monkeypatch):
     log = []
-    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
-    monkeypatch.setattr(sweep._Runner, "policy", lambda self, i: SkillPolicy(self.runs.checkpoints[i].label, log))
-    monkeypatch.setattr(sweep, "EnvPool", SkillPool)
+    fake_sweep(monkeypatch, lambda label: SkillPolicy(label, log), SkillPool)
     monkeypatch.setattr(sim_gate, "gate", lambda *args, **kwargs: sim_gate.PASS)
     return log
 

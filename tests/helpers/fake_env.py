@@ -1,4 +1,4 @@
-"""A stand-in for the simulator's environment."""
+"""Stand-ins for the simulator's environment, and a sweep run on them."""
 
 
 class FakeEnv:
@@ -23,3 +23,13 @@ class FakeEnv:
 
     def close(self):
         self.closed = True
+
+
+def fake_sweep(monkeypatch, make_policy, pool) -> None:
+    """Make `sweep.run_sweep` (and the CLI's sweeps) step `pool`'s fake envs and ask `make_policy(label)` for
+    chunks: the grid, store, noise and rounds stay real, only the simulator and the loaded policy are faked."""
+    from smolmamba_cli.evaluation import rollout, sweep
+
+    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
+    monkeypatch.setattr(sweep._Runner, "policy", lambda self, i: make_policy(self.runs.checkpoints[i].label))
+    monkeypatch.setattr(sweep, "EnvPool", pool)

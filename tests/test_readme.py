@@ -47,3 +47,29 @@ def test_command_and_its_options_are_in_the_readme(path):
 
 def test_the_common_options_are_introduced():
     assert "`--db`" in README and "--help" in README
+
+
+def test_the_layout_names_every_module_where_it_lives():
+    """Each folder's entry of the README's Layout names every module in it (commands/ and migrations/ are
+    named as groups), so the layout follows the tree when modules are added or moved."""
+    block = README.split("## Layout", 1)[1].split("```")[1]
+    entries, current = {}, None
+    for line in block.splitlines():
+        if re.match(r"  \S", line):  # an entry: a folder or modules of the package's root
+            current = line.split()[0].rstrip(",")
+            entries[current] = line
+        elif current is not None and line.startswith("   "):
+            entries[current] += "\n" + line
+    package = Path(__file__).parents[1] / "smolmamba_cli"
+    unnamed = []
+    for path in sorted(package.rglob("*.py")):
+        rel = path.relative_to(package)
+        if path.name in ("__init__.py", "__main__.py") or rel.parts[0] in ("commands", "migrations"):
+            continue
+        folder = rel.parts[0] + "/" if len(rel.parts) > 1 else None
+        if rel.parts[:2] == ("policies", "smolmamba"):
+            folder = "policies/smolmamba/"
+        text = entries.get(folder, "") if folder else "\n".join(t for k, t in entries.items() if "/" not in k)
+        if not re.search(rf"\b{re.escape(path.stem)}\b", text):
+            unnamed.append(str(rel))
+    assert unnamed == []

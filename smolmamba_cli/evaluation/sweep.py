@@ -391,19 +391,19 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q) -> None:
     _die_with_parent()
     # Share the cores: W workers each running torch on all of them thrash (seconds per call on 2 busy cores).
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
-    store, pool = Store(runs.url, migrate=False), EnvPool()
-    runner = _Runner(spec, runs, store, lambda record, stored: event_q.put(("rollout", (record, stored))), pool)
-    try:
-        for job in iter(job_q.get, None):
-            runner.run(job)
-        event_q.put(("exit", None))
-    except UserError as exc:
-        event_q.put(("user_error", str(exc)))
-    except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it
-        event_q.put(("failed", traceback.format_exc()))
-    finally:
-        pool.close()
-        store.close()
+    pool = EnvPool()
+    with Store(runs.url, migrate=False) as store:
+        runner = _Runner(spec, runs, store, lambda record, stored: event_q.put(("rollout", (record, stored))), pool)
+        try:
+            for job in iter(job_q.get, None):
+                runner.run(job)
+            event_q.put(("exit", None))
+        except UserError as exc:
+            event_q.put(("user_error", str(exc)))
+        except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it
+            event_q.put(("failed", traceback.format_exc()))
+        finally:
+            pool.close()
 
 
 __all__ = ["Job", "SweepSpec", "SweepSummary", "check_protocols", "pending", "plan", "prepare", "run_sweep", "shard"]

@@ -15,6 +15,7 @@ Layout of an output directory (lerobot's):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import signal
@@ -65,16 +66,19 @@ def train(
     settings = validate(opts)
     accelerator = make_accelerator(opts.precision)
     main = accelerator.is_main_process
-    store, threads = None, torch.get_num_threads()
-    if opts.preset == "tiny" and accelerator.device.type == "cpu":
-        # The tiny model's matrices are too small to split: one thread is several times faster
-        # than OpenMP's, which also stalls badly on a shared machine.
-        torch.set_num_threads(1)
-    try:
+    threads = torch.get_num_threads()
+    with contextlib.ExitStack() as resources:  # unwound last to first: the store, then accelerate, then threads
+        resources.callback(torch.set_num_threads, threads)
+        resources.callback(accelerator.end_training)
+        if opts.preset == "tiny" and accelerator.device.type == "cpu":
+            # The tiny model's matrices are too small to split: one thread is several times faster
+            # than OpenMP's, which also stalls badly on a shared machine.
+            torch.set_num_threads(1)
+        store = None
         if main:
             from ..results.store import Store
 
-            store = Store(opts.db)
+            store = resources.enter_context(Store(opts.db))
             _check_run_slot(store, settings)
         if settings.source is None:  # the tiny preset's default dataset, recorded once into the cache
             from ..data.datasets import resolve_source
@@ -100,11 +104,6 @@ def train(
         else:
             recorder, on_step = Silent(), None
         return _loop(settings, session, recorder, on_step)
-    finally:
-        if store is not None:
-            store.close()
-        accelerator.end_training()
-        torch.set_num_threads(threads)
 
 
 def _loop(settings: TrainSettings, session: Session, recorder, on_step) -> TrainResult:

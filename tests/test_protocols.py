@@ -299,3 +299,18 @@ def test_the_device_is_recorded_as_the_protocol_names_it():
     assert eval_device(None) == ("cuda" if torch.cuda.is_available() else "cpu")
     if torch.cuda.is_available():
         assert device_label("cuda").startswith(f"cuda ({torch.cuda.get_device_name(0)}), scan ")
+
+
+@pytest.mark.parametrize("path", ["mamba_ssm", "triton", "torch"])
+def test_a_gpu_is_recorded_by_its_model_and_scan(monkeypatch, path):
+    """The CUDA branch on any machine: the GPU's model and the scan that runs there name the device (on a
+    GPU box the test above checks the real card)."""
+    import torch
+
+    from smolmamba_cli.evaluation import protocol
+    from smolmamba_cli.policies.smolmamba import selective_scan
+
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda device=None: "NVIDIA H200")
+    monkeypatch.setattr(selective_scan, "scan_path", lambda device: path)
+    assert protocol.device_label("cuda") == f"cuda (NVIDIA H200), scan {path}"
+    assert protocol.device_label("cuda:0") == f"cuda (NVIDIA H200), scan {path}"

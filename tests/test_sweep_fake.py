@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers.checkpoints import build_tiny_checkpoint
 from helpers.fake_env import FakeEnv, fake_sweep
 
 from smolmamba_cli.evaluation import sim_gate, sweep
@@ -63,10 +62,9 @@ class FakePolicy:
         return np.zeros((len(batch), self.chunk_size, 7), np.float32)
 
 
-@pytest.fixture(scope="module")
-def checkpoints(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ckpts")
-    return [build_tiny_checkpoint(root / "b0", "attention", seed=1), build_tiny_checkpoint(root / "m1", "mamba", 1)]
+@pytest.fixture
+def checkpoints(tiny_b0_m1):
+    return tiny_b0_m1
 
 
 @pytest.fixture

@@ -10,7 +10,6 @@ import sys
 
 import numpy as np
 import pytest
-from helpers.checkpoints import build_tiny_checkpoint
 from helpers.fake_env import fake_sweep
 
 from smolmamba_cli.analysis.sequential import replay
@@ -72,10 +71,9 @@ class SkillPolicy:
         return chunk
 
 
-@pytest.fixture(scope="module")
-def checkpoints(tmp_path_factory):
-    root = tmp_path_factory.mktemp("ckpts")
-    return [build_tiny_checkpoint(root / "b0", "attention", seed=1), build_tiny_checkpoint(root / "m1", "mamba", 1)]
+@pytest.fixture
+def checkpoints(tiny_b0_m1):
+    return tiny_b0_m1
 
 
 @pytest.fixture

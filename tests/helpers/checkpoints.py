@@ -26,3 +26,10 @@ def tiny_config():
     from smolmamba_cli import experts
 
     return experts.make_config("attention", "tiny", device="cpu")
+
+
+@pytest.fixture(scope="session")
+def tiny_b0_m1(tmp_path_factory) -> list[Path]:
+    """A tiny B0 and a tiny M1 checkpoint (seed 1), built once per test process for the sweeps that run them."""
+    root = tmp_path_factory.mktemp("ckpts")
+    return [build_tiny_checkpoint(root / "b0", "attention", seed=1), build_tiny_checkpoint(root / "m1", "mamba", 1)]

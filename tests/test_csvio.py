@@ -81,7 +81,8 @@ def test_optional_columns_may_be_absent_or_in_any_order(tmp_path):
         ("B0,0,libero_goal,0,1,,1", "line 3: missing trial"),
         (
             "B0,0,libero_goal,0,1,0,1",
-            "line 3: duplicate key model=B0 seed=0 suite=libero_goal task_id=0 horizon=1 trial=0 (first on line 2)",
+            "line 3: duplicate key model=B0 seed=0 suite=libero_goal task_id=0 horizon=1 delay=0 execution=sync "
+            "trial=0 (first on line 2)",
         ),
     ],
 )

@@ -15,6 +15,7 @@ from smolmamba_cli.results.protocols import (
     canonical_json,
     describe_differences,
     fingerprint,
+    with_later_fields,
 )
 from smolmamba_cli.results.store import Store, StoreError
 
@@ -39,7 +40,8 @@ def test_fingerprint_is_canonical_and_fields_are_checked():
     a = protocol()
     b = dict(reversed(list(a.items()))) | {"versions": {"torch": "2.7.1", "mujoco": "3.3.2"}}
     assert fingerprint(a) == fingerprint(b) != fingerprint(protocol(noise_seed=1))
-    assert len(fingerprint(a)) == 64 and set(json.loads(canonical_json(a))) == set(PROTOCOL_FIELDS)
+    unset = {"batching", "rtc"}  # later fields this protocol leaves out (LATER_FIELDS)
+    assert len(fingerprint(a)) == 64 and set(json.loads(canonical_json(a))) == set(PROTOCOL_FIELDS) - unset
     with pytest.raises(ValueError, match="missing"):
         fingerprint({"versions": {}})
 
@@ -129,7 +131,7 @@ def test_ensure_protocol_is_get_or_create(tmp_path):
     pid = store.ensure_protocol(protocol())
     assert store.ensure_protocol(protocol()) == pid
     assert store.ensure_protocol(protocol(max_steps={"libero_goal": 20})) not in (pid, store.unknown_protocol_id())
-    assert store.protocol_fields()[pid] == protocol()
+    assert store.protocol_fields()[pid] == with_later_fields(protocol())
     assert store.protocol_fields()[store.unknown_protocol_id()] is None
 
 
@@ -155,7 +157,7 @@ def test_an_export_carries_its_protocol_into_a_new_database(tmp_path):
         (0, 1): dst.unknown_protocol_id(),
         (1, 1): dst.unknown_protocol_id(),
     }
-    assert dst.protocol_fields()[new_pid] == protocol()
+    assert dst.protocol_fields()[new_pid] == with_later_fields(protocol())
 
 
 def test_pooling_conflict_names_the_first_conflicting_pair():
@@ -284,7 +286,7 @@ def test_protocols_command_lists_them(tmp_path):
     rows = json.loads(r.stdout)
     assert [(row["id"], row["rollouts"]) for row in rows] == [(1, 4), (2, 4)]
     assert rows[0]["fingerprint"] == "unknown" and rows[0]["fields"] is None
-    assert rows[1]["fields"] == protocol() and rows[1]["fingerprint"] == fingerprint(protocol())
+    assert rows[1]["fields"] == with_later_fields(protocol()) and rows[1]["fingerprint"] == fingerprint(protocol())
     r = smva("protocols", "--db", db)
     assert r.returncode == 0 and fingerprint(protocol())[:12] in r.stdout and "3.3.2" in r.stdout
 

@@ -24,6 +24,6 @@ def test_a_task_is_its_key():
 
 def test_record_keys_and_columns():
     r = RolloutRecord("M1", 2, "libero_10", 4, 25, 7, True, task_name="put the pot on the stove")
-    assert r.key == ("M1", 2, "libero_10", 4, 25, 7) and r.key[2:] == tuple(getattr(r, k) for k in TRIAL_KEY)
+    assert r.key == ("M1", 2, "libero_10", 4, 25, 0, "sync", 7) and r.key[2:] == tuple(getattr(r, k) for k in TRIAL_KEY)
     assert r.task == ("libero_10", 4) and r.task.name == "put the pot on the stove"
     assert "model" not in ROLLOUT_COLUMNS and set(TRIAL_KEY) <= set(ROLLOUT_COLUMNS)

@@ -103,7 +103,7 @@ def test_a_duplicate_rollout_is_never_stored(store):
     assert not store.add_rollout(run.id, **key, success=False)
     (rec,) = store.records()
     assert rec.success and rec.steps == 120 and rec.policy_calls == 5
-    assert store.done_keys(run.id) == {("libero_10", 3, 25, 7)}
+    assert store.done_keys(run.id) == {("libero_10", 3, 25, 0, "sync", 7)}
 
 
 def test_error_rows_are_kept_apart_and_can_be_retried(store):
@@ -111,7 +111,7 @@ def test_error_rows_are_kept_apart_and_can_be_retried(store):
     key = dict(suite="libero_goal", task_id=0, horizon=1, trial=0)
     assert store.add_rollout(run.id, **key, success=False, error="MujocoException: unstable")
     assert store.done_keys(run.id, include_errors=False) == set()
-    assert store.done_keys(run.id) == {("libero_goal", 0, 1, 0)}
+    assert store.done_keys(run.id) == {("libero_goal", 0, 1, 0, "sync", 0)}
     assert not store.add_rollout(run.id, **key, success=True)  # a plain rerun does not overwrite
     assert store.add_rollout(run.id, **key, success=True, replace_error=True)
     (rec,) = store.records()
@@ -136,9 +136,8 @@ def test_records_filter_and_order(store):
     assert {r.model for r in store.records(models=["M1"])} == {"M1"}
     assert {r.horizon for r in store.records(horizons=[50])} == {50}
     assert {r.suite for r in store.records(suites=["libero_10"])} == {"libero_10"}
-    assert store.existing_keys([("M1", 0, "libero_10", 0, 1, 0), ("M1", 9, "libero_10", 0, 1, 0)]) == {
-        ("M1", 0, "libero_10", 0, 1, 0)
-    }
+    stored, absent = ("M1", 0, "libero_10", 0, 1, 0, "sync", 0), ("M1", 9, "libero_10", 0, 1, 0, "sync", 0)
+    assert store.existing_keys([stored, absent]) == {stored}
 
 
 def test_deleting_a_run_cascades_to_its_rollouts(store):

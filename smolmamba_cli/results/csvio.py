@@ -11,12 +11,24 @@ from pathlib import Path
 
 from ..errors import UserError
 from ..libero import suites
-from .protocols import LATER_FIELDS, canonical_json
-from .records import RECORD_FIELDS, RolloutRecord
+from .protocols import canonical_json, with_later_fields
+from .records import EXECUTIONS, RECORD_FIELDS, RUN_KEY, TRIAL_KEY, RolloutRecord
 from .store import Store, StoreError
 
 REQUIRED = ("model", "seed", "suite", "task_id", "horizon", "trial", "success")
-INT_FIELDS = {"seed", "task_id", "horizon", "trial", "init_state", "steps", "policy_calls", "protocol_id"}
+INT_FIELDS = {
+    "seed",
+    "task_id",
+    "horizon",
+    "delay",
+    "trial",
+    "init_state",
+    "steps",
+    "policy_calls",
+    "flops_per_call",
+    "protocol_id",
+}
+FLOAT_FIELDS = {"wall_seconds", "policy_seconds", "latency_ms_p50", "latency_ms_p90", "chunk_jump"}
 MAX_REPORTED = 20
 # Exports carry each rollout's protocol twice: its id in the source database, and its fields (canonical
 # JSON; empty for the unknown protocol), so an import into another database recreates it.
@@ -56,14 +68,14 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
                 if raw not in ("0", "1"):
                     raise ValueError
                 values[name] = raw == "1"
-            elif name == "wall_seconds":
+            elif name in FLOAT_FIELDS:
                 values[name] = float(raw)
             elif name == "created_at":
                 values[name] = dt.datetime.fromisoformat(raw)
             else:
                 values[name] = raw
         except ValueError:
-            expected = {"success": "0 or 1", "wall_seconds": "a number", "created_at": "an ISO time"}
+            expected = {"success": "0 or 1", "created_at": "an ISO time"} | dict.fromkeys(FLOAT_FIELDS, "a number")
             problems.append(f"{name} must be {expected.get(name, 'an integer')}, got {raw!r}")
     if "suite" in values:
         if not suites.known_suite(values["suite"]):
@@ -72,9 +84,15 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
             problems.append(f"{values['suite']} has tasks 0-{n - 1}; no task {values['task_id']}")
     if values.get("horizon", 1) < 1:
         problems.append(f"horizon must be >= 1, got {values['horizon']}")
-    for name in ("task_id", "trial"):
+    for name in ("task_id", "delay", "trial"):
         if values.get(name, 0) < 0:
             problems.append(f"{name} must be >= 0, got {values[name]}")
+    # A file written before delays were recorded has no delay or execution: its rollouts ran sync at d = 0.
+    execution = values.get("execution", "sync")
+    if execution not in EXECUTIONS:
+        problems.append(f"execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}")
+    elif execution == "sync" and values.get("delay", 0) != 0:
+        problems.append(f"a sync rollout waits for its chunks, so its delay is 0, got {values['delay']}")
     return (None if problems else RolloutRecord(**values)), problems
 
 
@@ -89,7 +107,7 @@ def _parse_protocol(row: dict[str, str], rec: RolloutRecord, protocols: Protocol
             raise TypeError(f"a JSON object expected, got {type(fields).__name__}")
         # canonical_json leaves out a field added later while it is None (protocols.LATER_FIELDS): the
         # export of a protocol stored before it has no such key, which reads as None.
-        fields = dict.fromkeys(LATER_FIELDS) | fields
+        fields = with_later_fields(fields)
         canonical_json(fields)  # checks the field names
     except (ValueError, TypeError) as exc:
         return [f"protocol is not an smva protocol record: {exc}"]
@@ -132,7 +150,7 @@ def read_records(path: str | Path, protocols: Protocols | None = None) -> dict[t
 
 
 def _fmt_key(key: tuple) -> str:
-    return "model={} seed={} suite={} task_id={} horizon={} trial={}".format(*key)
+    return " ".join(f"{name}={value}" for name, value in zip(RUN_KEY + TRIAL_KEY, key, strict=True))
 
 
 def import_csv(store: Store, path: str | Path) -> int:
@@ -195,16 +213,22 @@ def write_parquet(records: list[RolloutRecord], path: str | Path, protocols: Pro
     import pyarrow.parquet as pq
 
     int_type = pa.int64()
-    types = {name: int_type for name in INT_FIELDS} | {
-        "model": pa.string(),
-        "suite": pa.string(),
-        "task_name": pa.string(),
-        "error": pa.string(),
-        "success": pa.bool_(),
-        "wall_seconds": pa.float64(),
-        "created_at": pa.timestamp("us", tz="UTC"),
-        "protocol": pa.string(),
-    }
+    types = (
+        {name: int_type for name in INT_FIELDS}
+        | dict.fromkeys(FLOAT_FIELDS, pa.float64())
+        | {
+            "model": pa.string(),
+            "suite": pa.string(),
+            "task_name": pa.string(),
+            "error": pa.string(),
+            "execution": pa.string(),
+            "instruction": pa.string(),
+            "obs_hash": pa.string(),
+            "success": pa.bool_(),
+            "created_at": pa.timestamp("us", tz="UTC"),
+            "protocol": pa.string(),
+        }
+    )
     schema = pa.schema([(name, types[name]) for name in EXPORT_FIELDS])
     columns = {name: [getattr(r, name) for r in records] for name in RECORD_FIELDS}
     columns["protocol"] = [_protocol_text(r, protocols or {}) for r in records]

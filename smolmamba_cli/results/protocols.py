@@ -22,10 +22,13 @@ PROTOCOL_FIELDS = (
     "noise_scheme",
     "noise_seed",
     "sim_check",
+    "batching",
+    "rtc",
 )
-# Fields added after protocols were first recorded (migration 0006): they enter the canonical JSON only when
-# set, so the fingerprints of protocols stored before them stay what they were.
-LATER_FIELDS = ("device",)
+# Fields added after protocols were first recorded (device: migration 0006; batching, rtc: 0008): they enter the
+# canonical JSON only when set, so the fingerprints of protocols stored before them stay what they were. A
+# caller may leave them out: absent is unset.
+LATER_FIELDS = ("device", "batching", "rtc")
 # Dict fields of which each protocol holds only some keys (the suites it evaluated).
 PARTIAL_FIELDS = ("max_steps",)
 # Package versions recorded since migration 0006, with `device`; absent and null both say "not installed".
@@ -43,12 +46,18 @@ UNKNOWN_FINGERPRINT = "unknown"
 
 def canonical_json(fields: dict) -> str:
     """The protocol fields as one JSON text: sorted keys, no spaces, so equal protocols give equal text."""
+    fields = with_later_fields(fields)
     missing = [f for f in PROTOCOL_FIELDS if f not in fields]
     extra = [f for f in fields if f not in PROTOCOL_FIELDS]
     if missing or extra:
         raise ValueError(f"protocol fields: missing {missing}, unexpected {extra}")
     kept = {f: fields[f] for f in PROTOCOL_FIELDS if f not in LATER_FIELDS or fields[f] is not None}
     return json.dumps(kept, sort_keys=True, separators=(",", ":"))
+
+
+def with_later_fields(fields: dict) -> dict:
+    """The fields with each LATER_FIELDS name they leave out set to None (unset)."""
+    return dict.fromkeys(LATER_FIELDS) | fields
 
 
 def fingerprint(fields: dict) -> str:
@@ -125,4 +134,5 @@ __all__ = [
     "differences",
     "fingerprint",
     "pooling_conflict",
+    "with_later_fields",
 ]

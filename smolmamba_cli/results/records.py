@@ -11,9 +11,13 @@ import dataclasses
 
 from ..libero.suites import Task
 
-# A rollout's key: which run (model, seed), then which trial of the run (Store.done_keys).
+# A rollout's key: which run (model, seed), then which trial of the run (Store.done_keys), at which
+# execution horizon, inference delay and execution mode.
 RUN_KEY = ("model", "seed")
-TRIAL_KEY = ("suite", "task_id", "horizon", "trial")
+TRIAL_KEY = ("suite", "task_id", "horizon", "delay", "execution", "trial")
+# How a rollout executes its chunks (issue 21): sync waits for every chunk (a delay changes nothing, so sync
+# runs at d = 0 only); naive swaps the late chunk in; rtc generates it with real-time chunking.
+EXECUTIONS = ("sync", "naive", "rtc")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,12 +37,22 @@ class RolloutRecord:
     policy_calls: int | None = None
     wall_seconds: float | None = None
     error: str | None = None
+    # Since migration 0008 (issue 21); a record made before has the defaults (sync, d = 0, nothing measured).
+    delay: int = 0  # control steps between a call's observation and its first executed action
+    execution: str = "sync"  # EXECUTIONS
+    policy_seconds: float | None = None  # the rollout's own policy time
+    latency_ms_p50: float | None = None  # over its policy calls
+    latency_ms_p90: float | None = None
+    flops_per_call: int | None = None  # one policy call's FLOPs
+    chunk_jump: float | None = None  # mean L2 jump between consecutive executed chunks; None with < 2 chunks
+    instruction: str | None = None  # the language string given to the policy
+    obs_hash: str | None = None  # short sha256 of the first observation after the settle steps
     created_at: object | None = None
     protocol_id: int | None = None  # None when storing: the unknown protocol
 
     @property
     def key(self) -> tuple:
-        """(model, seed, suite, task_id, horizon, trial): unique in the database."""
+        """(model, seed, suite, task_id, horizon, delay, execution, trial): unique in the database."""
         return tuple(getattr(self, f) for f in RUN_KEY + TRIAL_KEY)
 
     @property
@@ -103,6 +117,8 @@ class ProtocolRecord:
     noise_scheme: str | None
     noise_seed: int | None
     sim_check: str | None
+    batching: str | None
+    rtc: dict | None
     created_at: object
 
 

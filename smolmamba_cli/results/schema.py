@@ -89,14 +89,20 @@ class Protocol(Base):
     noise_scheme: Mapped[str | None] = mapped_column(String(64))
     noise_seed: Mapped[int | None] = mapped_column(BigInteger)
     sim_check: Mapped[str | None] = mapped_column(Text)  # the simulator check's verdict
+    batching: Mapped[str | None] = mapped_column(String(16))  # the engine's batching ("exact", "fast")
+    rtc: Mapped[dict | None] = mapped_column(JSON)  # real-time chunking's settings, when an rtc cell ran
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 class Rollout(Base):
-    """One LIBERO episode of a run at execution horizon N."""
+    """One LIBERO episode of a run at execution horizon N, inference delay d and execution mode."""
 
     __tablename__ = "rollouts"
-    __table_args__ = (UniqueConstraint("run_id", "suite", "task_id", "horizon", "trial", name="uq_rollouts_key"),)
+    __table_args__ = (
+        UniqueConstraint(
+            "run_id", "suite", "task_id", "horizon", "delay", "execution", "trial", name="uq_rollouts_key"
+        ),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
@@ -104,6 +110,8 @@ class Rollout(Base):
     task_id: Mapped[int] = mapped_column(Integer)
     task_name: Mapped[str | None] = mapped_column(Text)
     horizon: Mapped[int] = mapped_column(Integer)
+    delay: Mapped[int] = mapped_column(Integer, default=0, server_default="0")  # control steps
+    execution: Mapped[str] = mapped_column(String(8), default="sync", server_default="sync")  # sync, naive, rtc
     trial: Mapped[int] = mapped_column(Integer)
     init_state: Mapped[int | None] = mapped_column(Integer)
     success: Mapped[bool] = mapped_column(Boolean)
@@ -111,6 +119,13 @@ class Rollout(Base):
     policy_calls: Mapped[int | None] = mapped_column(Integer)
     wall_seconds: Mapped[float | None] = mapped_column(Float)
     error: Mapped[str | None] = mapped_column(Text)
+    policy_seconds: Mapped[float | None] = mapped_column(Float)  # the rollout's own policy time
+    latency_ms_p50: Mapped[float | None] = mapped_column(Float)  # over its policy calls
+    latency_ms_p90: Mapped[float | None] = mapped_column(Float)
+    flops_per_call: Mapped[int | None] = mapped_column(BigInteger)  # one policy call's (experts.flops)
+    chunk_jump: Mapped[float | None] = mapped_column(Float)  # mean L2 jump between executed chunks; None: < 2
+    instruction: Mapped[str | None] = mapped_column(Text)  # the language string given to the policy
+    obs_hash: Mapped[str | None] = mapped_column(String(16))  # of the first observation after settling
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     protocol_id: Mapped[int] = mapped_column(ForeignKey("protocols.id"), index=True)
 

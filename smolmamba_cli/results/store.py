@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, TypeVar
 from ..errors import param
 from ..libero.suites import Task
 from .connection import StoreError, connect, display_url, resolve_url, sqlite_path
-from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict
+from .protocols import PROTOCOL_FIELDS, UNKNOWN_FINGERPRINT, fingerprint, pooling_conflict, with_later_fields
 from .records import (
     PROBE_COLUMNS,
     RECORD_FIELDS,
@@ -67,6 +67,7 @@ _DECODERS: dict[str, Callable] = {
     "versions": _json,
     "param_dtypes": _json,
     "max_steps": _json,
+    "rtc": _json,
     "runs": _json,
     "suites": _json,
     "task_ids": _json,
@@ -76,6 +77,8 @@ _DECODERS: dict[str, Callable] = {
     "created_at": _utc,
     "updated_at": _utc,
 }
+# A rollout's fields that an add_rollout may leave out, with the value its row then gets.
+ROLLOUT_DEFAULTS = {f.name: f.default for f in dataclasses.fields(RolloutRecord) if f.name in ("delay", "execution")}
 RUN_COLUMNS = field_names(RunRecord)
 PROTOCOL_COLUMNS = field_names(ProtocolRecord)
 DESIGN_COLUMNS = field_names(DesignRecord)
@@ -121,6 +124,7 @@ def _get_or_add_protocol(s: Session, fields: dict) -> int:
 
     from .schema import Protocol
 
+    fields = with_later_fields(fields)
     fp = fingerprint(fields)
     found = s.scalar(select(Protocol.id).where(Protocol.fingerprint == fp))
     if found is not None:
@@ -271,7 +275,8 @@ class Store:
         """The id of the protocol with exactly these fields, created if new.
 
         Args:
-            fields: every results.protocols.PROTOCOL_FIELDS name -> its value.
+            fields: every results.protocols.PROTOCOL_FIELDS name -> its value (a LATER_FIELDS one left out is
+                unset).
 
         Returns:
             The protocol's id; equal fields give the same id (their fingerprint is unique).
@@ -310,8 +315,9 @@ class Store:
         Args:
             run_id: the run it belongs to (ensure_run's id).
             replace_error: replace a stored error row with the same trial key (a retry).
-            **fields: results.schema.Rollout columns: the trial key (suite, task_id, horizon, trial),
-                success and the rest; without a `protocol_id` the rollout gets the unknown protocol.
+            **fields: results.schema.Rollout columns: the trial key (suite, task_id, horizon, trial; delay
+                and execution default to 0 and sync), success and the rest; without a `protocol_id` the
+                rollout gets the unknown protocol.
 
         Returns:
             True if stored; False if a rollout with its key is already stored (nothing changes).
@@ -326,7 +332,7 @@ class Store:
         try:
             with self.transaction() as s:
                 if replace_error:
-                    key = (getattr(Rollout, k) == fields[k] for k in TRIAL_KEY)
+                    key = (getattr(Rollout, k) == fields.get(k, ROLLOUT_DEFAULTS.get(k)) for k in TRIAL_KEY)
                     s.execute(delete(Rollout).where(Rollout.run_id == run_id, *key, Rollout.error.is_not(None)))
                 s.add(Rollout(run_id=run_id, **fields))
             return True
@@ -338,14 +344,15 @@ class Store:
         fields = {k: getattr(record, k) for k in ROLLOUT_COLUMNS if k != "created_at" or record.created_at}
         return self.add_rollout(run_id, replace_error=replace_error, **fields)
 
-    def done_keys(self, run_id: int, *, include_errors: bool = True) -> set[tuple[str, int, int, int]]:
-        """The trial key (records.TRIAL_KEY: suite, task_id, horizon, trial) of every rollout stored for the run."""
+    def done_keys(self, run_id: int, *, include_errors: bool = True) -> set[tuple[str, int, int, int, str, int]]:
+        """The trial key (records.TRIAL_KEY: suite, task_id, horizon, delay, execution, trial) of every rollout
+        stored for the run."""
         errors = "" if include_errors else " AND error IS NULL"
         rows = self._rows(f"SELECT {', '.join(TRIAL_KEY)} FROM rollouts WHERE run_id = :run{errors}", {"run": run_id})
         return set(rows)
 
     def existing_keys(self, keys: Iterable[tuple]) -> set[tuple]:
-        """Which of these (model, seed, suite, task_id, horizon, trial) keys are already stored."""
+        """Which of these (model, seed, *TRIAL_KEY) keys are already stored."""
         wanted = set(keys)
         pairs = {k[:2] for k in wanted}
         found: set[tuple] = set()
@@ -411,11 +418,14 @@ class Store:
         suites: Iterable[str] | None = None,
         horizons: Iterable[int] | None = None,
         protocol: int | None = None,
+        delays: Iterable[int] | None = None,
+        executions: Iterable[str] | None = None,
     ) -> list[RolloutRecord]:
-        """Stored rollouts as records, ordered by their key (model, seed, suite, task_id, horizon, trial).
+        """Stored rollouts as records, ordered by their key (model, seed, *TRIAL_KEY).
 
         Args:
-            models, suites, horizons: keep only these (None: all; an empty list selects nothing).
+            models, suites, horizons, delays, executions: keep only these (None: all; an empty list selects
+                nothing).
             protocol: keep only the rollouts made under this protocol id (None: all).
 
         Returns:
@@ -430,13 +440,15 @@ class Store:
             ("runs.label", "model", models),
             ("rollouts.suite", "suite", suites),
             ("rollouts.horizon", "horizon", horizons),
+            ("rollouts.delay", "delay", delays),
+            ("rollouts.execution", "execution", executions),
         )
         where += [_in(column, name, values, params) for column, name, values in filters if values is not None]
         sql = (
             f"SELECT runs.label, runs.seed, {_columns('rollouts', ROLLOUT_COLUMNS)} "
             "FROM rollouts JOIN runs ON runs.id = rollouts.run_id"
             + (f" WHERE {' AND '.join(where)}" if where else "")
-            + " ORDER BY runs.label, runs.seed, rollouts.suite, rollouts.task_id, rollouts.horizon, rollouts.trial"
+            + f" ORDER BY runs.label, runs.seed, {_columns('rollouts', TRIAL_KEY)}"
         )
         return _decoded(RolloutRecord, RECORD_FIELDS, self._rows(sql, params))
 
@@ -449,7 +461,7 @@ class Store:
 
         Args:
             protocol: the protocol id to select (None: every stored one, which must then not differ).
-            **filters: models, suites, horizons, as records takes them.
+            **filters: models, suites, horizons, delays, executions, as records takes them.
 
         Returns:
             records(**filters, protocol=protocol).

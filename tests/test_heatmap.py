@@ -42,7 +42,7 @@ def test_labels_fall_back_to_suite_and_index():
 
 
 def test_png_grows_with_the_tasks(tmp_path):
-    small = plot_per_task(summarize(hand_records()), {}, tmp_path / "a.png", pair=("B0", "M1"))
+    small = plot_per_task(summarize(hand_records()), {}, tmp_path / "a.png", ("B0", "M1"))
     table = HAND_TABLE | {(m, s, "libero_10", t): {1: 2, 50: 1} for m in ("B0", "M1") for s in (0, 1) for t in range(8)}
     big = plot_per_task(summarize(hand_records(table)), {}, tmp_path / "b.png")
     (w1, h1), (w2, h2) = png_size(small), png_size(big)

@@ -4,7 +4,8 @@ Rates are percentages (0-100). A seed's value over a set of tasks is the mean of
 (each the mean over trials); a cell reports the mean and the population std (ddof=0, as the paper
 does) of those values over seeds. Crashed rollouts (error set) are not outcomes and are left out.
 summarize() also gives every rate its interval (analysis.intervals) and, for a (baseline, candidate)
-pair, the paired differences, the interaction and McNemar's tests (analysis.inference).
+pair or a baseline and several candidates (compare), the paired differences, the interaction and
+McNemar's tests (analysis.inference).
 """
 
 from __future__ import annotations
@@ -107,6 +108,20 @@ class Interaction:
 
 
 @dataclass(frozen=True)
+class Comparison:
+    """One candidate against the baseline (compare): per horizon the paired difference and McNemar's test
+    (per suite too with by_suite), whose Holm adjustment is over every candidate's tests as one family; the
+    interaction; and the drop difference of Table 1 (the interaction from the smallest to the largest
+    horizon; None without a task both ran at both)."""
+
+    paired: dict[int, PairedDiff]
+    mcnemar: dict[int, McNemar]
+    interaction: dict[tuple[int, int], Interaction] | None = None
+    mcnemar_by_suite: dict[str, dict[int, McNemar]] | None = None
+    drop_difference: Interaction | None = None
+
+
+@dataclass(frozen=True)
 class Summary:
     models: list[str]
     horizons: list[int]
@@ -115,8 +130,8 @@ class Summary:
     drop: dict[str, float]  # model -> the drop from the smallest horizon to the largest (see drops)
     rates: list[TaskRate]
     warnings: list[str]
-    pair: tuple[str, str] | None = None  # (baseline, candidate) when a paired comparison was asked
-    paired: dict[int, PairedDiff] | None = None
+    baseline: str | None = None  # of the paired comparison, when one was asked
+    comparisons: dict[str, Comparison] | None = None  # candidate -> its comparison with the baseline, as asked
     spec: InferenceSpec = InferenceSpec()  # of every interval and test
     # Trials pooled over tasks and seeds: suite -> model -> horizon, and model -> horizon over every task.
     pooled_suites: dict[str, dict[str, dict[int, Proportion]]] | None = None
@@ -124,13 +139,31 @@ class Summary:
     # (model, suite, task_id, horizon) -> trials pooled over seeds; (model, seed, suite, task_id, horizon) -> one seed.
     per_task: dict[tuple, Proportion] | None = None
     per_task_seed: dict[tuple, Proportion] | None = None
-    interaction: dict[tuple[int, int], Interaction] | None = None
-    mcnemar: dict[int, McNemar] | None = None  # Holm over the horizons
-    mcnemar_by_suite: dict[str, dict[int, McNemar]] | None = None  # Holm over every suite and horizon
     drop_left_out: dict[str, int] = field(default_factory=dict)  # model -> cells without both horizons
-    # The candidate's drop minus the baseline's from the smallest to the largest horizon, computed once for
-    # every table that prints it: the interaction at those horizons (None without a pair or a common task).
-    drop_difference: Interaction | None = None
+
+    @property
+    def candidates(self) -> list[str]:
+        return list(self.comparisons or ())
+
+    @property
+    def pair(self) -> tuple[str, str] | None:
+        """(baseline, candidate) of a comparison with one candidate; None without a comparison."""
+        return None if self.comparisons is None else (self.baseline, self._single("pair"))
+
+    # A comparison with one candidate reads as before there were several: summary.paired, .mcnemar, ...
+    paired = property(lambda self: self._one("paired"))
+    interaction = property(lambda self: self._one("interaction"))
+    mcnemar = property(lambda self: self._one("mcnemar"))
+    mcnemar_by_suite = property(lambda self: self._one("mcnemar_by_suite"))
+    drop_difference = property(lambda self: self._one("drop_difference"))
+
+    def _single(self, name: str) -> str:
+        if len(self.comparisons) != 1:
+            raise AttributeError(f"Summary.{name}: {len(self.comparisons)} candidates, see Summary.comparisons")
+        return next(iter(self.comparisons))
+
+    def _one(self, name: str):
+        return None if self.comparisons is None else getattr(self.comparisons[self._single(name)], name)
 
     def methods(self) -> dict:
         """Every method and parameter behind the numbers, so a table can be cited as it stands."""
@@ -142,10 +175,13 @@ class Summary:
             "drop": DROP_METHOD,
             "drop_left_out": self.drop_left_out,
         }
-        if self.pair is not None:
+        if self.comparisons is not None:
+            several = len(self.comparisons) > 1
+            by_suite = any(c.mcnemar_by_suite is not None for c in self.comparisons.values())
             out |= {
-                "baseline": self.pair[0],
-                "candidate": self.pair[1],
+                "baseline": self.baseline,
+                # One candidate keeps the key it always had; several are listed in the order asked.
+                **({"candidates": self.candidates} if several else {"candidate": self.candidates[0]}),
                 "bootstrap": spec.bootstrap,
                 "bootstrap_method": BOOTSTRAP_NAMES[spec.bootstrap],
                 "resamples": spec.resamples,
@@ -155,8 +191,8 @@ class Summary:
                 "permutation": f"sign flips of the per-task contrasts: exact up to {EXACT_MAX_TASKS} tasks, "
                 f"else {FLIPS} random flips",
                 "mcnemar": "exact two-sided (binomial on the discordant pairs)",
-                "holm": "across horizons"
-                + (", and across suites x horizons (by suite)" if self.mcnemar_by_suite is not None else ""),
+                "holm": f"across {'candidates x ' * several}horizons"
+                + (f", and across {'candidates x ' * several}suites x horizons (by suite)" if by_suite else ""),
             }
         return out
 
@@ -384,6 +420,90 @@ def interaction_horizons(horizons: list[int], asked: tuple[int, int] | None) -> 
     return asked
 
 
+def compare(
+    records: list,
+    rates: list[TaskRate],
+    baseline: str,
+    candidates: list[str],
+    spec: InferenceSpec = InferenceSpec(),
+    *,
+    interaction_at: tuple[int, int] | None = None,
+    by_suite: bool = False,
+) -> tuple[dict[str, Comparison], list[str]]:
+    """Each candidate against the baseline (summarize's `pair`), and the warnings the comparisons give.
+
+    McNemar's tests are Holm-adjusted as one family over every candidate and horizon (k candidates at H
+    horizons: k*H tests), and with by_suite over every candidate, suite and horizon: adding a candidate
+    makes each test's adjustment stricter, as many comparisons should. With one candidate this is the
+    comparison summarize has always made. The bootstrap and the permutation test draw afresh for each
+    candidate, so a candidate's intervals do not depend on which others are compared."""
+    horizons = sorted({r.horizon for r in rates})
+    at = interaction_horizons(horizons, interaction_at)
+    span = (horizons[0], horizons[-1])
+    warnings: list[str] = []
+    parts: dict[str, tuple] = {}
+    per_horizon: dict[tuple[str, int], list[int]] = {}  # (candidate, horizon) -> (b, c, pairs)
+    per_suite: dict[tuple[str, str, int], tuple[int, int, int]] = {}  # (candidate, suite, horizon) -> (b, c, pairs)
+    for cand in candidates:
+        paired = paired_diffs(rates, baseline, cand, spec)
+        asked = None
+        if at is not None:
+            try:
+                asked = {at: interaction(rates, baseline, cand, at, spec)}
+            except UserError as exc:  # the default horizons are a convenience: without them, no interaction
+                if interaction_at is not None:
+                    raise
+                warnings.append(f"no interaction: {exc}")
+        # Table 1's drop row differences the smallest and largest horizons: that interaction, computed once.
+        computed = dict(asked or {})
+        if len(horizons) > 1 and span not in computed:
+            try:
+                computed[span] = interaction(rates, baseline, cand, span, spec)
+            except UserError:
+                pass  # no task both models ran at both: the table shows no difference
+        of = "" if len(candidates) == 1 else f" of {cand} vs {baseline}"
+        for (a, b), it in computed.items():
+            if it.left_out:
+                warnings.append(
+                    f"the N={a}→{b} interaction{of} leaves out {it.left_out} (model, task, seed) cell(s) that lack "
+                    f"one of the horizons, or whose task the other model lacks: it is over {it.n_tasks} task(s)"
+                )
+        pairs = trial_pairs(records, baseline, cand)
+        for (suite, h), counts in pairs.counts.items():
+            total = per_horizon.setdefault((cand, h), [0, 0, 0])
+            total[:] = [x + y for x, y in zip(total, counts)]
+            per_suite[(cand, suite, h)] = counts
+        if pairs.init_mismatch:
+            warnings.append(
+                f"{pairs.init_mismatch} matched trial pair(s) of {baseline} and {cand} have different "
+                "recorded init states: McNemar's pairing assumes they share one"
+            )
+        if not pairs.counts:
+            warnings.append(
+                f"no trial of {baseline} matches one of {cand} (seed index, suite, task, horizon, "
+                "trial): no McNemar test"
+            )
+        parts[cand] = (paired, asked, computed.get(span))
+    tests = mcnemar_tests(per_horizon, sorted(per_horizon, key=lambda k: (candidates.index(k[0]), k[1])))
+    suite_tests = mcnemar_tests(per_suite, per_suite) if by_suite else {}
+    out = {}
+    for cand, (paired, asked, drop_difference) in parts.items():
+        mine = {k[1:]: t for k, t in suite_tests.items() if k[0] == cand}
+        by_suite_tests = (
+            {s: {h: t for (s2, h), t in mine.items() if s2 == s} for s in suite_order({s for s, _ in mine})}
+            if by_suite
+            else None
+        )
+        out[cand] = Comparison(
+            paired,
+            {h: t for (c, h), t in tests.items() if c == cand},
+            asked,
+            by_suite_tests,
+            drop_difference,
+        )
+    return out, warnings
+
+
 def summarize(
     records: list,
     spec: InferenceSpec = InferenceSpec(),
@@ -403,7 +523,8 @@ def summarize(
             horizon, trial, success, error, init_state); crashed ones (error set) are left out.
         spec: how every interval and test is computed (resamples, level, seed, bootstrap, interval).
         models: the column order (default: sorted); models not named follow, sorted.
-        pair: (baseline, candidate) model labels for the paired comparison; None: no comparison.
+        pair: (baseline, candidate) model labels for the paired comparison, or (baseline, candidate,
+            candidate, ...) to compare several candidates with one baseline (compare); None: none.
         interaction_at: horizons (A, B), A < B, of the interaction (default: the smallest and largest);
             needs `pair`.
         by_suite: McNemar per (suite, horizon) too, Holm over all of them; needs `pair`.
@@ -416,8 +537,10 @@ def summarize(
         suite -> model -> horizon -> CellStats and `overall` model -> horizon -> CellStats (mean and
         population std over seeds of each seed's mean task rate, in %); the pooled rates with their
         intervals in the same nesting; `rates`, one TaskRate per (model, seed, suite, task, horizon);
-        with `pair`, `paired` horizon -> PairedDiff, `interaction` (A, B) -> Interaction and `mcnemar`
-        horizon -> McNemar (`mcnemar_by_suite` suite -> horizon -> McNemar with by_suite); and
+        with `pair`, `baseline` and `comparisons` candidate -> Comparison: `paired` horizon -> PairedDiff,
+        `interaction` (A, B) -> Interaction and `mcnemar` horizon -> McNemar (`mcnemar_by_suite` suite ->
+        horizon -> McNemar with by_suite), Holm over every candidate's tests (with one candidate,
+        summary.paired etc. read them directly); and
         `warnings`, everything that makes the grid less than full and balanced.
 
     Raises:
@@ -430,6 +553,9 @@ def summarize(
     present = {r.model for r in rates}
     order = [m for m in (models or []) if m in present] + sorted(present - set(models or []))
     if pair is not None:
+        repeated = [m for m in dict.fromkeys(pair) if pair.count(m) > 1]
+        if len(pair) > 2 and repeated:  # one candidate may be its own baseline, as it always could
+            raise UserError(f"the baseline and the candidates must differ: {', '.join(repeated)} named more than once")
         absent = [m for m in pair if m not in present]
         if absent:
             raise UserError(
@@ -465,50 +591,12 @@ def summarize(
             {(r.model, r.seed, r.suite, r.task_id, r.horizon): (r.successes, r.trials) for r in rates}, level, interval
         )
     if pair is not None:
-        extra["paired"] = paired_diffs(rates, *pair, spec)
-        at = interaction_horizons(horizons, interaction_at)
-        if at is not None:
-            try:
-                extra["interaction"] = {at: interaction(rates, *pair, at, spec)}
-            except UserError as exc:  # the default horizons are a convenience: without them, no interaction
-                if interaction_at is not None:
-                    raise
-                warnings.append(f"no interaction: {exc}")
-        # Table 1's drop row differences the smallest and largest horizons: that interaction, computed once.
-        computed = dict(extra.get("interaction", {}))
-        span = (horizons[0], horizons[-1])
-        if len(horizons) > 1 and span not in computed:
-            try:
-                computed[span] = interaction(rates, *pair, span, spec)
-            except UserError:
-                pass  # no task both models ran at both: the table shows no difference
-        extra["drop_difference"] = computed.get(span)
-        for (a, b), it in computed.items():
-            if it.left_out:
-                warnings.append(
-                    f"the N={a}→{b} interaction leaves out {it.left_out} (model, task, seed) cell(s) that lack "
-                    f"one of the horizons, or whose task the other model lacks: it is over {it.n_tasks} task(s)"
-                )
-        pairs = trial_pairs(records, *pair)
-        per_horizon: dict[int, list[int]] = defaultdict(lambda: [0, 0, 0])
-        for (_, h), counts in pairs.counts.items():
-            per_horizon[h] = [a + b for a, b in zip(per_horizon[h], counts)]
-        extra["mcnemar"] = mcnemar_tests(per_horizon, sorted(per_horizon))
-        if by_suite:
-            tests = mcnemar_tests(pairs.counts, pairs.counts)
-            extra["mcnemar_by_suite"] = {
-                s: {h: t for (s2, h), t in tests.items() if s2 == s} for s in suite_order({s for s, _ in tests})
-            }
-        if pairs.init_mismatch:
-            warnings.append(
-                f"{pairs.init_mismatch} matched trial pair(s) of {pair[0]} and {pair[1]} have different "
-                "recorded init states: McNemar's pairing assumes they share one"
-            )
-        if not pairs.counts:
-            warnings.append(
-                f"no trial of {pair[0]} matches one of {pair[1]} (seed index, suite, task, horizon, "
-                "trial): no McNemar test"
-            )
+        baseline, *candidates = pair
+        extra["baseline"] = baseline
+        extra["comparisons"], notes = compare(
+            records, rates, baseline, candidates, spec, interaction_at=interaction_at, by_suite=by_suite
+        )
+        warnings += notes
     return Summary(
         models=order,
         horizons=horizons,
@@ -518,7 +606,6 @@ def summarize(
         drop_left_out=drop_left_out,
         rates=rates,
         warnings=warnings,
-        pair=pair,
         spec=spec,
         pooled_suites={s: {m: pooled_suite[s][m] for m in order if m in pooled_suite[s]} for s in suites},
         pooled_overall={m: pooled_model[m] for m in order},

@@ -34,6 +34,16 @@ PairedOption = Annotated[
 ]
 BaselineOption = Annotated[str, typer.Option("--baseline", help="Baseline model of --paired.")]
 CandidateOption = Annotated[str, typer.Option("--candidate", help="Candidate model of --paired.")]
+CANDIDATE = "M1"  # --candidate's default
+CandidatesOption = Annotated[
+    str | None,
+    typer.Option(
+        "--candidates",
+        metavar="A,B,...",
+        help="Instead of --candidate: several candidates of --paired, each against --baseline; Holm adjusts "
+        "McNemar's tests over every candidate and horizon, and JSON nests each candidate's results under its label.",
+    ),
+]
 ResamplesOption = Annotated[int, typer.Option("--resamples", help="Bootstrap resamples of the tasks.")]
 CiOption = Annotated[float, typer.Option("--ci", help="Confidence level of every interval (bootstrap and rates).")]
 BootstrapOption = Annotated[
@@ -103,6 +113,19 @@ def selection(models: str | None, suites: str | None, horizons: str | None, prot
     return Selection(csv_list(models), suite_list, csv_list(horizons, int), protocol)
 
 
+def candidate_list(text: str, baseline: str) -> list[str]:
+    """The labels of --candidates A,B,...: at least one (csv_list), none twice, and not the baseline."""
+    from ..errors import UserError
+
+    names = csv_list(text)
+    twice = [m for m in dict.fromkeys(names) if names.count(m) > 1]
+    if twice:
+        raise UserError(f"--candidates names {', '.join(twice)} twice")
+    if baseline in names:
+        raise UserError(f"--candidates names the baseline {baseline}")
+    return names
+
+
 def load_summary(db, chosen):
     """The summary of Selection `chosen` at the default spec (analysis.selection.summarize_selection), its
     notes and warnings printed to stderr."""
@@ -140,7 +163,8 @@ class SummaryOptions:
     horizons: HorizonsOption = None
     paired: PairedOption = False
     baseline: BaselineOption = "B0"
-    candidate: CandidateOption = "M1"
+    candidate: CandidateOption = CANDIDATE
+    candidates: CandidatesOption = None
     resamples: ResamplesOption = INFERENCE.resamples
     ci: CiOption = INFERENCE.level
     seed: SeedOption = INFERENCE.seed
@@ -157,6 +181,18 @@ class SummaryOptions:
     def selection(self, default_suites: str | None = None):
         return selection(self.models, self.suites or default_suites, self.horizons, self.protocol)
 
+    def compared(self) -> list[str]:
+        """The candidates of --paired: --candidates, else the one --candidate."""
+        from ..errors import UserError
+
+        if self.candidates is None:
+            return [self.candidate]
+        if not self.paired:
+            raise UserError("--candidates needs --paired")
+        if self.candidate != CANDIDATE:
+            raise UserError("give --candidate or --candidates, not both")
+        return candidate_list(self.candidates, self.baseline)
+
     def load(self, db):
         """The summary of the rollouts these options select, its notes and warnings printed to stderr."""
         from ..analysis.selection import summarize_selection
@@ -171,7 +207,7 @@ class SummaryOptions:
             db,
             self.selection(),
             self.spec(),
-            pair=(self.baseline, self.candidate) if self.paired else None,
+            pair=(self.baseline, *self.compared()) if self.paired else None,
             interaction_at=None if at is None else tuple(at),
             by_suite=self.by_suite,
             per_task=self.per_task,
@@ -323,6 +359,9 @@ def stats_cmd(
         if fmt not in ("table", "json"):
             raise UserError(f"--json contradicts --format {fmt}")
         fmt = "json"
+    if options.candidates is not None and (sequential or robustness):
+        analysis = "--sequential" if sequential else "--robustness"
+        raise UserError(f"{analysis} compares one --candidate, not --candidates")
     if sequential:
         if robustness:
             raise UserError("--sequential and --robustness are separate analyses: give one")
@@ -346,6 +385,13 @@ def plot_cmd(
     models: ModelsOption = None,
     baseline: str | None = typer.Option(None, help="Baseline of the annotated gap (default B0 if present)."),
     candidate: str | None = typer.Option(None, help="Candidate of the annotated gap (default M1 if present)."),
+    candidates: str | None = typer.Option(
+        None,
+        "--candidates",
+        metavar="A,B,...",
+        help="Instead of --candidate: several candidates, each a difference panel against --baseline in the "
+        "--per-task heatmap (the success figures draw every model's line, with no gap labels).",
+    ),
     per_task: bool = typer.Option(
         False,
         "--per-task",
@@ -394,21 +440,26 @@ def plot_cmd(
         _make_dir(out)
         console.print(f"wrote {plot_robustness(rob, out / FIGURE_FILE)}")
         return
+    if candidates is not None and candidate is not None:
+        raise UserError("give --candidate or --candidates, not both")
     summary = load_summary(db, selection(models, suites, None, protocol))
-    if baseline is None and candidate is None:
-        pair = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
+    if candidates is not None:  # (baseline, candidate, ...)
+        compared = (baseline or "B0", *candidate_list(candidates, baseline or "B0"))
+    elif baseline is None and candidate is None:
+        compared = ("B0", "M1") if {"B0", "M1"} <= set(summary.models) else None
     else:
-        pair = (baseline or "B0", candidate or "M1")
-        absent = [m for m in pair if m not in summary.models]
-        if absent:
-            raise UserError(
-                f"gap needs {' and '.join(absent)}, not in the selected data (models: {', '.join(summary.models)})"
-            )
+        compared = (baseline or "B0", candidate or "M1")
+    absent = [m for m in compared or () if m not in summary.models]
+    if absent:
+        raise UserError(
+            f"gap needs {' and '.join(absent)}, not in the selected data (models: {', '.join(summary.models)})"
+        )
     _make_dir(out)
-    paths = write_figures(summary, out, pair)
+    # One gap is labelled on the success figures; several candidates' would cover each other.
+    paths = write_figures(summary, out, compared if compared is not None and len(compared) == 2 else None)
     if per_task:
         with open_store(db, read_only=True) as store:
             names = store.task_names()
-        paths.append(plot_per_task(summary, names, out / PER_TASK_FILE, pair))
+        paths.append(plot_per_task(summary, names, out / PER_TASK_FILE, compared))
     for path in paths:
         console.print(f"wrote {path}")

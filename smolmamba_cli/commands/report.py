@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..specs import csv_list
-from .analysis import INFERENCE, CiOption, ModelsOption, ProtocolOption, ResamplesOption
+from .analysis import CANDIDATE, INFERENCE, CiOption, ModelsOption, ProtocolOption, ResamplesOption, candidate_list
 from .common import DbOption, console, flag_errors, note_provenance
 
 
@@ -26,7 +26,14 @@ def report_cmd(
         "--baseline",
         help="Baseline of the paired comparison (skipped when it or the candidate is not in the data).",
     ),
-    candidate: str = typer.Option("M1", "--candidate", help="Candidate of the paired comparison."),
+    candidate: str = typer.Option(CANDIDATE, "--candidate", help="Candidate of the paired comparison."),
+    candidates: str | None = typer.Option(
+        None,
+        "--candidates",
+        metavar="A,B,...",
+        help="Instead of --candidate: several candidates, each compared with --baseline (as smva stats "
+        "--candidates); the per-task heatmap gets a difference panel for each.",
+    ),
     resamples: ResamplesOption = INFERENCE.resamples,
     ci: CiOption = INFERENCE.level,
     seed: int = typer.Option(
@@ -41,8 +48,11 @@ def report_cmd(
     warnings of `smva stats`, the protocols and software versions behind the rollouts and runs, and the
     command that reproduces each table and figure. No server, no network: the HTML embeds its images."""
     from ..analysis.spec import InferenceSpec
+    from ..errors import UserError
     from ..report.page import ReportOptions, write
 
+    if candidates is not None and candidate != CANDIDATE:
+        raise UserError("give --candidate or --candidates, not both")
     html, md = write(
         ReportOptions(
             db=db,
@@ -50,6 +60,7 @@ def report_cmd(
             protocol=protocol,
             baseline=baseline,
             candidate=candidate,
+            candidates=None if candidates is None else candidate_list(candidates, baseline),
             spec=InferenceSpec(resamples=resamples, level=ci, seed=seed),
             title=title,
         ),

@@ -17,6 +17,8 @@ from .tables import SUITE_LABELS
 OVERALL_FILE = "success_vs_horizon.png"
 SUITES_FILE = "success_vs_horizon_per_suite.png"
 DPI = 150
+LINESTYLES = ("-", "--", ":", "-.")
+LEGEND_COLUMNS = 5  # the legend wraps into rows beyond, so that many models fit under a narrow figure
 
 
 def _draw(ax, cells: dict[str, dict[int, CellStats]], models: list[str], pair: tuple[str, str] | None) -> None:
@@ -29,7 +31,9 @@ def _draw(ax, cells: dict[str, dict[int, CellStats]], models: list[str], pair: t
         mean = np.array([cells[m][h].mean for h in hs])
         std = np.array([cells[m][h].std for h in hs])
         color = colors[i % len(colors)]
-        ax.plot(hs, mean, marker="o", color=color, label=m)
+        # Past the colour cycle (a registry of mixers has more models than colours), the dashes tell them apart.
+        dashes = LINESTYLES[i // len(colors) % len(LINESTYLES)]
+        ax.plot(hs, mean, marker="o", color=color, linestyle=dashes, label=m)
         ax.fill_between(hs, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
     if pair is not None:
         base, cand = (cells.get(m, {}) for m in pair)
@@ -83,7 +87,8 @@ def figure_legend(fig: Figure) -> None:
     """The models' legend below the panels: inside one it would sit on the gap labels of low rates."""
     entries = {label: handle for ax in fig.axes for handle, label in zip(*ax.get_legend_handles_labels())}
     if entries:
-        fig.legend(entries.values(), entries.keys(), loc="outside lower center", ncols=len(entries), frameon=False)
+        columns = min(len(entries), LEGEND_COLUMNS)
+        fig.legend(entries.values(), entries.keys(), loc="outside lower center", ncols=columns, frameon=False)
 
 
 def _gap_note(pair: tuple[str, str] | None) -> str:

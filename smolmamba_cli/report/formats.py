@@ -11,7 +11,7 @@ import io
 import json
 
 from ..analysis.intervals import Proportion
-from ..analysis.stats import CellStats, Summary
+from ..analysis.stats import CellStats, Comparison, Summary
 from ..errors import UserError
 
 FORMATS = ("json", "csv", "latex", "markdown")
@@ -51,16 +51,7 @@ def to_json(summary: Summary) -> dict:
         "overall": {m: _cell_json(cells) for m, cells in summary.overall.items()},
         "drop": summary.drop,
     }
-    if summary.paired is not None:
-        out["paired"] = {str(h): dataclasses.asdict(p) for h, p in summary.paired.items()}
-    if summary.interaction is not None:
-        out["interaction"] = {f"{a}-{b}": dataclasses.asdict(it) for (a, b), it in summary.interaction.items()}
-    if summary.mcnemar is not None:
-        out["mcnemar"] = {str(h): dataclasses.asdict(m) for h, m in summary.mcnemar.items()}
-    if summary.mcnemar_by_suite is not None:
-        out["mcnemar_by_suite"] = {
-            s: {str(h): dataclasses.asdict(m) for h, m in by_h.items()} for s, by_h in summary.mcnemar_by_suite.items()
-        }
+    out |= _comparisons_json(summary.comparisons or {})
     out["pooled"] = {
         "suites": {
             s: {m: _rates_json(cells) for m, cells in models.items()} for s, models in summary.pooled_suites.items()
@@ -70,6 +61,33 @@ def to_json(summary: Summary) -> dict:
     if summary.per_task is not None:
         out["per_task"] = _per_task_json(summary)
     out["methods"] = summary.methods()
+    return out
+
+
+def _comparison_json(c: Comparison) -> dict:
+    """A candidate's paired differences, interaction and McNemar tests, each keyed as the JSON form keys it."""
+    out = {"paired": {str(h): dataclasses.asdict(p) for h, p in c.paired.items()}}
+    if c.interaction is not None:
+        out["interaction"] = {f"{a}-{b}": dataclasses.asdict(it) for (a, b), it in c.interaction.items()}
+    out["mcnemar"] = {str(h): dataclasses.asdict(m) for h, m in c.mcnemar.items()}
+    if c.mcnemar_by_suite is not None:
+        out["mcnemar_by_suite"] = {
+            s: {str(h): dataclasses.asdict(m) for h, m in by_h.items()} for s, by_h in c.mcnemar_by_suite.items()
+        }
+    return out
+
+
+def _comparisons_json(comparisons: dict[str, Comparison]) -> dict:
+    """The keys "paired", "interaction", "mcnemar" and "mcnemar_by_suite" at the top level, as one candidate has
+    always had them; with several, each nests under the candidate's label: "paired": {"M1": {...}, ...}."""
+    per = {cand: _comparison_json(c) for cand, c in comparisons.items()}
+    if len(per) == 1:
+        return next(iter(per.values()))
+    out: dict = {}
+    for key in ("paired", "interaction", "mcnemar", "mcnemar_by_suite"):
+        nested = {cand: part[key] for cand, part in per.items() if key in part}
+        if nested:
+            out[key] = nested
     return out
 
 
@@ -110,7 +128,8 @@ def csv_rows(summary: Summary) -> list[dict]:
     table "suite": a suite's cell; "overall": over every selected task; "paired": candidate - baseline
     (model "M1-B0") with its CI; "drop": mean at the smallest minus at the largest horizon (no horizon);
     "interaction": the candidate's drop minus the baseline's (horizon "1-50") with its CI and p;
-    "mcnemar" (per horizon, and per suite with --by-suite): b, c, n_pairs, p, p_holm; "pooled_suite",
+    "mcnemar" (per horizon, and per suite with --by-suite): b, c, n_pairs, p, p_holm; with several
+    candidates each has its rows of paired, interaction and mcnemar (model "MLP-B0"); "pooled_suite",
     "pooled_overall", "per_task", "per_task_seed": successes, trials, the rate (mean) and its interval."""
     rows = []
     for suite, models in summary.suites.items():
@@ -132,8 +151,8 @@ def csv_rows(summary: Summary) -> list[dict]:
             {"table": "overall", "model": model, "horizon": h, "mean": c.mean, "std": c.std, "seeds": c.seeds}
             for h, c in cells.items()
         ]
-    if summary.paired is not None:
-        name = f"{summary.pair[1]}-{summary.pair[0]}"
+    comparisons = {f"{cand}-{summary.baseline}": c for cand, c in (summary.comparisons or {}).items()}
+    for name, c in comparisons.items():
         rows += [
             {
                 "table": "paired",
@@ -144,11 +163,10 @@ def csv_rows(summary: Summary) -> list[dict]:
                 "ci_high": p.ci_high,
                 "n_tasks": p.n_tasks,
             }
-            for h, p in summary.paired.items()
+            for h, p in c.paired.items()
         ]
     rows += [{"table": "drop", "model": m, "mean": d} for m, d in summary.drop.items()]
-    if summary.pair is not None:
-        name = f"{summary.pair[1]}-{summary.pair[0]}"
+    for name, c in comparisons.items():
         rows += [
             {
                 "table": "interaction",
@@ -160,10 +178,10 @@ def csv_rows(summary: Summary) -> list[dict]:
                 "n_tasks": it.n_tasks,
                 "p": it.p,
             }
-            for (a, b), it in (summary.interaction or {}).items()
+            for (a, b), it in (c.interaction or {}).items()
         ]
-        tests = [("", h, m) for h, m in summary.mcnemar.items()]
-        tests += [(s, h, m) for s, by_h in (summary.mcnemar_by_suite or {}).items() for h, m in by_h.items()]
+        tests = [("", h, m) for h, m in c.mcnemar.items()]
+        tests += [(s, h, m) for s, by_h in (c.mcnemar_by_suite or {}).items() for h, m in by_h.items()]
         rows += [
             {"table": "mcnemar", "suite": s, "model": name, "horizon": h, **dataclasses.asdict(m)} for s, h, m in tests
         ]

@@ -2,8 +2,8 @@
 
 Rows are the tasks, grouped by suite in LIBERO's order and labelled with their instructions; columns
 are model x horizon (models side by side within a horizon). Each cell is the task's success rate
-averaged over seeds (stats.task_means). With a pair, a second panel shows candidate - baseline per
-horizon on a diverging scale.
+averaged over seeds (stats.task_means). With a baseline and candidates, a panel per candidate shows
+candidate - baseline per horizon on a diverging scale, the same for every panel.
 """
 
 from __future__ import annotations
@@ -75,18 +75,20 @@ def _frame(ax, tasks: list[Task], xlabels: list[str], blocks) -> None:
 
 
 def plot_per_task(
-    summary: Summary, names: dict[Task, str], path: str | Path, pair: tuple[str, str] | None = None
+    summary: Summary, names: dict[Task, str], path: str | Path, compared: tuple[str, ...] | None = None
 ) -> Path:
+    """The heatmap of every model; `compared` (baseline, candidate, ...): a difference panel per candidate."""
     tasks = task_order(summary)
     grid, columns = success_matrix(summary, tasks)
     blocks = _suite_bounds(tasks)
-    diff = None
-    if pair is not None:
-        base, cand = ([columns.index((m, h)) for h in summary.horizons] for m in pair)
-        diff = grid[:, cand] - grid[:, base]
+    diffs = []
+    if compared is not None:
+        base, *candidates = compared
+        at = {m: [columns.index((m, h)) for h in summary.horizons] for m in compared}
+        diffs = [(cand, grid[:, at[cand]] - grid[:, at[base]]) for cand in candidates]
 
-    widths = [len(columns)] + ([len(summary.horizons)] if diff is not None else [])
-    width = 5.2 + COL_INCHES * sum(widths) + 1.4 * (diff is not None)
+    widths = [len(columns)] + [len(summary.horizons)] * len(diffs)
+    width = 5.2 + COL_INCHES * sum(widths) + 1.4 * len(diffs)
     fig = Figure(figsize=(width, 1.6 + ROW_INCHES * len(tasks)), layout="constrained")
     axes = fig.subplots(1, len(widths), sharey=True, squeeze=False, width_ratios=widths)[0]
 
@@ -100,16 +102,16 @@ def plot_per_task(
         ax.axvline(k - 0.5, color="white", linewidth=3)  # separates the horizons
     fig.colorbar(im, ax=ax, location="bottom", shrink=0.6, aspect=30, pad=0.01)
 
+    # Symmetric about 0 and fitted to the data (in steps of 10), so that typical gaps are not washed out; one
+    # scale for every candidate, so that equal colours are equal gaps.
+    vlim = max(10.0, 10 * np.ceil(max((np.nanmax(np.abs(d), initial=0) for _, d in diffs), default=0) / 10))
     last = ax
-    if diff is not None:
-        last = axes[1]
-        # Symmetric about 0 and fitted to the data (in steps of 10), so that typical gaps are not washed out.
-        vlim = max(10.0, 10 * np.ceil(np.nanmax(np.abs(diff), initial=0) / 10))
+    for last, (cand, diff) in zip(axes[1:], diffs):
         im = last.imshow(diff, cmap="RdBu", vmin=-vlim, vmax=vlim, aspect="auto", interpolation="nearest")
         _annotate(last, diff, lambda v: abs(v) > 0.6 * vlim, _signed)
         last.tick_params(axis="y", length=0)
         _frame(last, tasks, [f"N={h}" for h in summary.horizons], blocks)
-        last.set_title(f"{pair[1]} − {pair[0]} (points)", fontsize=9)
+        last.set_title(f"{cand} − {compared[0]} (points)", fontsize=9)
         fig.colorbar(im, ax=last, location="bottom", shrink=0.9, aspect=15, pad=0.01)
     # Suite names on the right, centred on their block of rows.
     for suite, first, end in blocks:

@@ -23,42 +23,73 @@ def _mcnemar(m) -> list[Cell]:
     return [Count(m.b), Count(m.c), Count(m.n_pairs), PValue(m.p), PValue(m.p_holm)]
 
 
+def _flips(it) -> str:
+    return f"all {it.permutations:,} sign patterns" if it.exact else f"{it.permutations:,} random sign flips"
+
+
 def comparison_table(summary: Summary) -> Table:
-    """Candidate vs baseline: per horizon the bootstrap difference and McNemar's test on matched trials with
-    Holm's adjustment; then the interaction (the difference of drops) with its permutation p."""
-    base, cand = summary.pair
+    """Each candidate vs the baseline: per horizon the bootstrap difference and McNemar's test on matched
+    trials with Holm's adjustment (over every candidate and horizon); then the interaction (the difference of
+    drops) with its permutation p. Several candidates: a Candidate column, a block of rows for each."""
+    base, comparisons = summary.baseline, summary.comparisons
+    several = len(comparisons) > 1
+    cand = "candidate" if several else next(iter(comparisons))
     columns = [
+        *([Column(Text("Candidate"), numeric=False)] if several else []),
         Column(Text("Comparison"), numeric=False),
         Column(DiffOf(cand, base, summary.spec.level)),
         *MCNEMAR_COLUMNS,
     ]
-    rows = []
-    for h in summary.horizons:
-        d, m = summary.paired.get(h), (summary.mcnemar or {}).get(h)
-        tests = [None] * len(MCNEMAR_COLUMNS) if m is None else _mcnemar(m)
-        rows.append([Horizon(h), None if d is None else Signed(d.diff, (d.ci_low, d.ci_high)), *tests])
-    sections = [rows]
+    sections = []
+    flips = {}
+    for name, c in comparisons.items():
+        label = [Text(name)] if several else []
+        rows = []
+        for h in summary.horizons:
+            d, m = c.paired.get(h), c.mcnemar.get(h)
+            tests = [None] * len(MCNEMAR_COLUMNS) if m is None else _mcnemar(m)
+            rows.append([*label, Horizon(h), None if d is None else Signed(d.diff, (d.ci_low, d.ci_high)), *tests])
+        sections.append(rows)
+        for (a, b), it in (c.interaction or {}).items():
+            drop = [Drop(a, b), Signed(it.diff, (it.ci_low, it.ci_high)), None, None, None, PValue(it.p), None]
+            sections.append([[*label, *drop]])
+            flips.setdefault((a, b), {})[name] = it
+    tests = sum(len(c.mcnemar) for c in comparisons.values())
+    the_candidate = f"the {cand}" if several else cand
     notes = [
         (
             f"Differences: mean per-task {cand} minus {base}, {BOOTSTRAP_NAMES[summary.spec.bootstrap]} "
             f"({resampling(summary)})."
         ),
         (
-            f"b: trials {base} succeeded and {cand} failed, c: the reverse, over trial pairs matched by seed index "
-            f"(the i-th seed of each), suite, task and trial; p: exact McNemar test, Holm-adjusted over the "
-            f"{len(summary.mcnemar or {})} horizons."
+            f"b: trials {base} succeeded and {the_candidate} failed, c: the reverse, over trial pairs matched by "
+            f"seed index (the i-th seed of each), suite, task and trial; p: exact McNemar test, "
+            + (
+                f"Holm-adjusted over all {tests} candidate and horizon tests."
+                if several
+                else f"Holm-adjusted over the {tests} horizons."
+            )
         ),
     ]
-    for (a, b), it in (summary.interaction or {}).items():
-        sections.append([[Drop(a, b), Signed(it.diff, (it.ci_low, it.ci_high)), None, None, None, PValue(it.p), None]])
-        flips = f"all {it.permutations:,} sign patterns" if it.exact else f"{it.permutations:,} random sign flips"
+    for (a, b), by_cand in flips.items():
+        if not several:
+            it = by_cand[cand]
+            notes.append(
+                f"Drop row: the mean over {it.n_tasks} tasks of each task's {cand} drop from N={a} to N={b} minus "
+                f"its {base} drop (negative: {cand} drops less); p: sign-flip permutation test over tasks, "
+                f"{_flips(it)}."
+            )
+            continue
+        how = "; ".join(dict.fromkeys(_flips(it) for it in by_cand.values()))
         notes.append(
-            f"Drop row: the mean over {it.n_tasks} tasks of each task's {cand} drop from N={a} to N={b} minus "
-            f"its {base} drop (negative: {cand} drops less); p: sign-flip permutation test over tasks, {flips}."
+            f"Drop rows: the mean over the tasks both ran of each task's candidate drop from N={a} to N={b} minus "
+            f"its {base} drop (negative: the candidate drops less); p: sign-flip permutation test over tasks, "
+            f"{how}, not adjusted."
         )
+    who = ", ".join(comparisons)
     return Table(
         name="tests",
-        title=f"Paired comparison, {cand} vs {base}",
+        title=f"Paired comparison, {who} vs {base}" if not several else f"Paired comparisons with {base}: {who}",
         description=f"per horizon and for the drop, {summary.spec.level:.0%} confidence intervals",
         columns=columns,
         sections=sections,
@@ -67,21 +98,39 @@ def comparison_table(summary: Summary) -> Table:
 
 
 def suite_comparison_table(summary: Summary) -> Table:
-    """McNemar per suite and horizon, Holm-adjusted over all of them (--by-suite)."""
-    base, cand = summary.pair
-    columns = [Column(Text("Suite"), numeric=False), Column(Text("Horizon"), numeric=False), *MCNEMAR_COLUMNS]
-    sections = [
-        [[Text(SUITE_LABELS.get(suite, suite)), Horizon(h), *_mcnemar(m)] for h, m in by_h.items()]
-        for suite, by_h in summary.mcnemar_by_suite.items()
+    """McNemar per suite and horizon, Holm-adjusted over all of them and every candidate (--by-suite)."""
+    base, comparisons = summary.baseline, summary.comparisons
+    several = len(comparisons) > 1
+    columns = [
+        *([Column(Text("Candidate"), numeric=False)] if several else []),
+        Column(Text("Suite"), numeric=False),
+        Column(Text("Horizon"), numeric=False),
+        *MCNEMAR_COLUMNS,
     ]
-    n = sum(map(len, summary.mcnemar_by_suite.values()))
+    sections = [
+        [
+            [*([Text(name)] if several else []), Text(SUITE_LABELS.get(suite, suite)), Horizon(h), *_mcnemar(m)]
+            for h, m in by_h.items()
+        ]
+        for name, c in comparisons.items()
+        for suite, by_h in c.mcnemar_by_suite.items()
+    ]
+    n = sum(len(by_h) for c in comparisons.values() for by_h in c.mcnemar_by_suite.values())
+    cand = "each candidate" if several else next(iter(comparisons))
+    failed = "the candidate" if several else cand
+    family = (
+        f"Holm-adjusted over all {n} candidate, suite and horizon tests"
+        if several
+        else f"Holm-adjusted over the {n} suite and horizon tests"
+    )
     note = (
         f"Exact McNemar test of {cand} vs {base} on matched trial pairs per suite; b: {base} succeeded and "
-        f"{cand} failed, c: the reverse; Holm-adjusted over the {n} suite and horizon tests."
+        f"{failed} failed, c: the reverse; {family}."
     )
+    who = ", ".join(comparisons)
     return Table(
         name="suitetests",
-        title=f"Paired trials per suite, {cand} vs {base}",
+        title=f"Paired trials per suite, {who} vs {base}",
         description="McNemar's exact test per suite and horizon",
         columns=columns,
         sections=sections,
@@ -158,9 +207,9 @@ def per_task_table(summary: Summary) -> Table:
 def summary_tables(summary: Summary) -> list[Table]:
     """What `smva stats` shows: Tables 1 and 2, the paired tests, and the rates with their intervals."""
     tables = paper_tables(summary)
-    if summary.pair is not None:
+    if summary.comparisons is not None:
         tables.append(comparison_table(summary))
-        if summary.mcnemar_by_suite is not None:
+        if any(c.mcnemar_by_suite is not None for c in summary.comparisons.values()):
             tables.append(suite_comparison_table(summary))
     tables.append(pooled_table(summary))
     if summary.per_task is not None:

@@ -32,6 +32,7 @@ class ReportOptions:
     protocol: int | None = None  # the rollouts of one protocol (all when None: they must pool)
     baseline: str = "B0"
     candidate: str = "M1"
+    candidates: list[str] | None = None  # instead of candidate: several, each against the baseline
     spec: InferenceSpec = InferenceSpec()  # its seed is fixed: a report is reproducible
     title: str = "SmolVLA action experts on LIBERO: attention vs Mamba-1"
 
@@ -196,10 +197,13 @@ def build(opts: ReportOptions, out: Path) -> Report:
         except OSError as exc:
             raise UserError(f"cannot create {out}: {exc.strerror}") from None
         present = {r.model for r in records}
-        pair = (opts.baseline, opts.candidate) if {opts.baseline, opts.candidate} <= present else None
-        summary = summarize(records, opts.spec, models=opts.models, pair=pair)
+        candidates = opts.candidates or [opts.candidate]
+        compared = (opts.baseline, *candidates) if {opts.baseline, *candidates} <= present else None
+        summary = summarize(records, opts.spec, models=opts.models, pair=compared)
         sel = _selection(opts, db)
-        pair_args = ["--paired", "--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
+        versus = ["--baseline", opts.baseline]
+        versus += ["--candidates", ",".join(candidates)] if opts.candidates else ["--candidate", opts.candidate]
+        pair_args = ["--paired", *versus] if compared else []
         stats_args = [
             "smva",
             "stats",
@@ -207,10 +211,10 @@ def build(opts: ReportOptions, out: Path) -> Report:
             *pair_args,
             *_inference_args(opts.spec),
         ]
-        plot_pair = ["--baseline", opts.baseline, "--candidate", opts.candidate] if pair else []
-        plot_cmd = _cmd("smva", "plot", *sel, *plot_pair, "--per-task", "--out", out)
-        success_figures.write_figures(summary, out, pair)
-        plot_per_task(summary, store.task_names(), out / PER_TASK_FILE, pair)
+        plot_cmd = _cmd("smva", "plot", *sel, *(versus if compared else []), "--per-task", "--out", out)
+        # `smva plot`'s figures: one gap labelled, several candidates' lines alone.
+        success_figures.write_figures(summary, out, compared if compared and len(compared) == 2 else None)
+        plot_per_task(summary, store.task_names(), out / PER_TASK_FILE, compared)
         figs = [
             Figure(success_figures.OVERALL_FILE, "Success rate vs execution horizon", plot_cmd),
             Figure(success_figures.SUITES_FILE, "Success rate vs execution horizon, per suite", plot_cmd),
@@ -227,11 +231,16 @@ def build(opts: ReportOptions, out: Path) -> Report:
                 f"`{_cmd('smva', 'stats', '--robustness', '--db', db)}` compares the LIBERO-PRO ones with "
                 "their base suites."
             )
-        if pair is None:
+        if compared is None:
+            named, both, which = (
+                (f"{opts.baseline} and {opts.candidate}", "both", "two of them")
+                if not opts.candidates
+                else (f"{opts.baseline}, {', '.join(candidates)}", "all", "them")
+            )
             notes.append(
-                f"No paired comparison: {opts.baseline} and {opts.candidate} are not both in the data "
-                f"(models: {', '.join(summary.models)}); choose two of them with {param('baseline')} and "
-                f"{param('candidate')}."
+                f"No paired comparison: {named} are not {both} in the data "
+                f"(models: {', '.join(summary.models)}); choose {which} with {param('baseline')} and "
+                f"{param('candidates' if opts.candidates else 'candidate')}."
             )
         return Report(
             title=opts.title,

@@ -58,23 +58,30 @@ def resampling(summary: Summary) -> str:
 
 def horizon_table(summary: Summary) -> Table:
     """Table 1: a row per horizon (mean ± std per model, the paired difference), then the drop row."""
-    models, paired = summary.models, summary.paired
+    models, comparisons, base = summary.models, summary.comparisons or {}, summary.baseline
     columns = [Column(Text("Horizon"), numeric=False), *(Column(Text(m)) for m in models)]
+    columns += [Column(DiffOf(cand, base, summary.spec.level)) for cand in comparisons]
     notes = []
-    if paired is not None:
-        base, cand = summary.pair
-        columns.append(Column(DiffOf(cand, base, summary.spec.level)))
-        n_tasks = max(p.n_tasks for p in paired.values())
+    if comparisons:
+        n_tasks = max(p.n_tasks for c in comparisons.values() for p in c.paired.values())
         seeds = " and each model's seeds" if summary.spec.bootstrap == "tasks+seeds" else ""
+        gives, over = (
+            ("The last column gives the mean per-task difference", f"the {n_tasks} tasks")
+            if len(comparisons) == 1
+            else (
+                f"The last {len(comparisons)} columns give each candidate's mean per-task difference from {base}",
+                f"the tasks both ran (at most {n_tasks})",
+            )
+        )
         notes.append(
-            f"The last column gives the mean per-task difference with a {summary.spec.level:.0%} bootstrap "
-            f"confidence interval over the {n_tasks} tasks{seeds} ({resampling(summary)})."
+            f"{gives} with a {summary.spec.level:.0%} bootstrap "
+            f"confidence interval over {over}{seeds} ({resampling(summary)})."
         )
     rows = []
     for h in summary.horizons:
         row = [Horizon(h), *_compared([summary.overall[m].get(h) for m in models])]
-        if paired is not None:
-            p = paired.get(h)
+        for c in comparisons.values():
+            p = c.paired.get(h)
             row.append(None if p is None else Signed(p.diff, (p.ci_low, p.ci_high)))
         rows.append(row)
     sections = [rows]
@@ -85,16 +92,21 @@ def horizon_table(summary: Summary) -> Table:
             Drop(summary.horizons[0], summary.horizons[-1]),
             *(None if d is None else Mean(d, d == least) for d in drops),
         ]
-        if paired is not None:
-            # The paired table's interaction, the same number: not the difference of the two drops beside it.
-            it = summary.drop_difference
-            row.append(None if it is None else Signed(it.diff))
-            if it is not None:
-                notes.append(
-                    f"In the drop row it is the mean over the {it.n_tasks} tasks of each task's {cand} drop minus "
-                    f"its {base} drop (each averaged over seeds), as in the paired comparison; it can differ in "
-                    "the last digit from the difference of the two rounded drops."
-                )
+        # The paired table's interaction, the same number: not the difference of the two drops beside it.
+        differences = [c.drop_difference for c in comparisons.values()]
+        row += [None if it is None else Signed(it.diff) for it in differences]
+        if any(it is not None for it in differences):
+            it, cand = differences[0], next(iter(comparisons))
+            what = (
+                f"it is the mean over the {it.n_tasks} tasks of each task's {cand} drop"
+                if len(comparisons) == 1
+                else "each is the mean over the tasks both ran of each task's candidate drop"
+            )
+            notes.append(
+                f"In the drop row {what} minus "
+                f"its {base} drop (each averaged over seeds), as in the paired comparison; it can differ in "
+                "the last digit from the difference of the two rounded drops."
+            )
         sections.append([row])
     return Table(
         name="horizon",
@@ -109,33 +121,35 @@ def horizon_table(summary: Summary) -> Table:
 
 def suite_table(summary: Summary) -> Table:
     """Table 2: a row per suite and an Average row; a column per horizon and model, the gap at the largest N."""
-    models, horizons, pair = summary.models, summary.horizons, summary.pair
+    models, horizons, base, candidates = summary.models, summary.horizons, summary.baseline, summary.candidates
     last = horizons[-1]
     columns, groups = model_grid("Suite", models, horizons)
     notes = []
-    if pair is not None:
+    if len(candidates) == 1:
         columns.append(Column(Horizon(last, at=True)))
         groups.append(Group(Text("gap"), 1))
-        notes.append(f"Gap: {pair[1]} minus {pair[0]} at N={last}.")
+        notes.append(f"Gap: {candidates[0]} minus {base} at N={last}.")
+    elif candidates:  # a gap column per candidate, under one header
+        columns += [Column(Text(cand)) for cand in candidates]
+        groups.append(Group(Text("gap"), len(candidates)))
+        notes.append(f"Gap: each candidate minus {base} at N={last}.")
 
-    def gap(cells: dict[str, dict[int, CellStats]]) -> Cell:
-        base, cand = (cells.get(m, {}).get(last) for m in pair)
-        return None if base is None or cand is None else Signed(cand.mean - base.mean)
+    def gaps(cells: dict[str, dict[int, CellStats]]) -> list[Cell]:
+        b = cells.get(base, {}).get(last)
+        at = [cells.get(cand, {}).get(last) for cand in candidates]
+        return [None if b is None or c is None else Signed(c.mean - b.mean) for c in at]
 
     rows = []
     for suite, cells in summary.suites.items():
         row = [Text(SUITE_LABELS.get(suite, suite))]
         for h in horizons:
             row += _compared([cells.get(m, {}).get(h) for m in models])
-        if pair is not None:
-            row.append(gap(cells))
-        rows.append(row)
+        rows.append(row + gaps(cells))
     # Like the paper, the Average row gives means only: its spread is in Table 1.
     average = [Text("Average")]
     for h in horizons:
         average += _means([summary.overall[m].get(h) for m in models])
-    if pair is not None:
-        average.append(gap(summary.overall))
+    average += gaps(summary.overall)
     return Table(
         name="grid",
         title="Per-suite success rate (%)",

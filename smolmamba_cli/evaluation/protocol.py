@@ -12,7 +12,11 @@ from pathlib import Path
 from ..libero.env import SETTLE_STEPS
 from ..libero.suites import max_steps as suite_max_steps
 from .noise import NOISE_SCHEME
-from .spec import NOT_CHECKED  # the simulator check's verdict when none ran
+from .rtc import rtc_protocol
+from .spec import (
+    NOT_CHECKED,  # the simulator check's verdict when none ran
+    Rtc,
+)
 
 # Key in the protocol -> distribution name: the simulator stack and what computes the policy (triton and
 # mamba-ssm decide M1's selective scan on CUDA).
@@ -124,9 +128,11 @@ def sweep_protocol(
     noise_seed: int,
     sim_check: str = NOT_CHECKED,
     device: str = "cpu",
+    rtc: Rtc | None = None,
 ) -> dict:
     """The protocol fields of one checkpoint's rollouts in a sweep (an experts.Checkpoint; max_steps None:
-    each suite's own limit; device: a torch device)."""
+    each suite's own limit; device: a torch device; rtc: RTC's settings when an rtc cell runs, else None,
+    which leaves the field unset)."""
     height, width = checkpoint.camera_size
     return {
         "versions": package_versions(),
@@ -139,6 +145,7 @@ def sweep_protocol(
         "noise_scheme": NOISE_SCHEME,
         "noise_seed": noise_seed,
         "sim_check": sim_check,
+        **({} if rtc is None else {"rtc": rtc_protocol(rtc)}),
     }
 
 

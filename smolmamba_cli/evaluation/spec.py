@@ -32,6 +32,36 @@ class Sequential:
     by_suite: bool = False
 
 
+# RTC's prefix-attention schedules (lerobot's RTCAttentionSchedule, lower case): how the guidance's weight falls
+# from the frozen prefix to the end of the overlap.
+RTC_SCHEDULES = ("zeros", "ones", "linear", "exp")
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Rtc:
+    """The settings of lerobot's real-time chunking (evaluation.rtc) for the sweep's rtc cells; the defaults are
+    lerobot 0.6.1's RTCConfig's.
+
+        guidance: RTC's max_guidance_weight, the cap on the guidance's weight (> 0).
+        schedule: RTC's prefix_attention_schedule (RTC_SCHEDULES): the weights of the previous chunk's actions,
+            1 over the first d (the inference delay), then falling to 0 at the end of the overlap.
+        rtc_overlap: RTC's execution_horizon, how many of the previous chunk's left-over actions the new chunk
+            is blended with. Not our execution horizon N: hence the name.
+    """
+
+    guidance: float = 10.0
+    schedule: str = "linear"
+    rtc_overlap: int = 10
+
+    def __post_init__(self) -> None:
+        if not self.guidance > 0:
+            raise ValueError(f"RTC's guidance weight must be positive, got {self.guidance}")
+        if self.schedule not in RTC_SCHEDULES:
+            raise ValueError(f"RTC's schedule must be one of {', '.join(RTC_SCHEDULES)}, got {self.schedule!r}")
+        if self.rtc_overlap < 1:
+            raise ValueError(f"RTC's overlap must be at least 1 step, got {self.rtc_overlap}")
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SweepSpec:
     """One sweep: its grid, limits and noise, what it is allowed, and where and how it runs.
@@ -47,6 +77,8 @@ class SweepSpec:
         sequential: run in rounds and stop the cells decided (Sequential); None: the whole grid.
     Noise:
         noise_seed: the seed of the common random numbers (evaluation.noise).
+    RTC:
+        rtc: lerobot's real-time chunking settings of the rtc cells (Rtc); in the protocol when one runs.
     Allowances, each recorded with the rollouts or decided against what is stored:
         allow_protocol_change: add rollouts to a run that has rollouts under another protocol.
         sim_check: the simulator check's verdict (evaluation.sim_gate) as the protocol records it: "pass ...",
@@ -72,6 +104,8 @@ class SweepSpec:
     sequential: Sequential | None = None
     # Noise.
     noise_seed: int = 0
+    # RTC's settings decide how an rtc cell's chunks are computed: in the protocol (evaluation.rtc.rtc_protocol).
+    rtc: Rtc = Rtc()
     # Allowances.
     allow_protocol_change: bool = False
     sim_check: str = NOT_CHECKED
@@ -96,4 +130,4 @@ class SweepSpec:
             object.__setattr__(self, "video_dir", Path(self.video_dir))
 
 
-__all__ = ["NOT_CHECKED", "Sequential", "SweepSpec"]
+__all__ = ["NOT_CHECKED", "RTC_SCHEDULES", "Rtc", "Sequential", "SweepSpec"]

@@ -203,11 +203,12 @@ class SummaryOptions:
         at = csv_list(self.interaction, int)
         if at is not None and len(at) != 2:
             raise UserError(f"--interaction needs two horizons A,B, got {self.interaction!r}")
+        candidates = self.compared()  # checked with or without --paired
         summarized = summarize_selection(
             db,
             self.selection(),
             self.spec(),
-            pair=(self.baseline, *self.compared()) if self.paired else None,
+            pair=(self.baseline, *candidates) if self.paired else None,
             interaction_at=None if at is None else tuple(at),
             by_suite=self.by_suite,
             per_task=self.per_task,

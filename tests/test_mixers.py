@@ -402,3 +402,30 @@ def test_trains_saves_reloads_resumes_bit_exactly_and_rolls_out(mixer, tiny_root
     assert [(r.trial, r.steps, r.policy_calls, r.error) for r in results] == [(0, 5, 3, None), (1, 5, 3, None)]
     acts = np.stack([a for env in envs for a in env.actions])
     assert acts.shape == (10, 7) and np.isfinite(acts).all() and acts.std() > 0
+
+
+@pytest.mark.parametrize("form", ["parallel", "recurrent"])
+def test_mlstm_matches_the_xlstm_package(form):
+    """Our mLSTM core against the xlstm package's native PyTorch mLSTM (xlstm.blocks.mlstm.backends: no
+    triton, no CUDA), float64, random inputs. The mapping: our q, k, v (b, L, H, d) are its queries, keys and
+    values (B, NH, S, DH), heads first; our input and forget gate pre-activations (b, L, H) its igate_preact
+    and fgate_preact (B, NH, S, 1), per head, with the same activations (exp input gate, log-sigmoid forget
+    gate), key scaling 1/sqrt(d) and normalizer max(|n^T q|, exp(-m)). It adds eps (default 1e-6) to the
+    normalizer, which we do not: eps=0 here. Its recurrence starts from m = 0, ours from -inf; the stabilizer
+    cancels in h, so both equal C q / max(|n^T q|, 1) of the unstabilized state."""
+    backends = pytest.importorskip("xlstm.blocks.mlstm.backends")
+    q, k, v, i_pre, f_pre = _mlstm_inputs()
+    b, L, H, d = q.shape
+    heads = [t.transpose(1, 2).contiguous() for t in (q, k, v)]
+    gates = [t.transpose(1, 2)[..., None].contiguous() for t in (i_pre, f_pre)]
+    if form == "parallel":
+        theirs = backends.parallel_stabilized_simple(*heads, *gates, eps=0.0)
+    else:
+        c, n, m = q.new_zeros(b, H, d, d), q.new_zeros(b, H, d, 1), q.new_zeros(b, H, 1, 1)
+        steps = []
+        for t in range(L):
+            step = [x[:, :, t : t + 1].clone() for x in (*heads, *gates)]  # it squeezes q, k, v in place
+            h, (c, n, m) = backends.recurrent_step_stabilized_simple(c, n, m, *step, eps=0.0)
+            steps.append(h)
+        theirs = torch.cat(steps, dim=2)
+    torch.testing.assert_close(mlstm_parallel(q, k, v, i_pre, f_pre), theirs.transpose(1, 2), rtol=1e-10, atol=1e-12)

@@ -10,6 +10,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from helpers.latex import assert_latex_compiles
 from helpers.png import png_size
 from helpers.records import PAIRED_JSON_KEYS, make_records
 from typer.testing import CliRunner
@@ -18,7 +19,7 @@ from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.analysis.stats import summarize
 from smolmamba_cli.cli import app
 from smolmamba_cli.errors import UserError
-from smolmamba_cli.report import page
+from smolmamba_cli.report import latex, page
 from smolmamba_cli.report.figures import overall_figure, suites_figure
 from smolmamba_cli.report.formats import csv_rows, to_json
 from smolmamba_cli.report.heatmap import plot_per_task
@@ -173,6 +174,13 @@ def test_the_tables_gain_a_column_or_block_per_candidate():
     assert one.columns[0].label.text == "Comparison" and "over the 2 horizons" in " ".join(one.notes)
 
 
+def test_several_candidates_latex_compiles(tmp_path):
+    tex = latex.render(summarize(THREE, SMALL, pair=("B0", "M1", "MLP"), by_suite=True))
+    assert "Candidate & Comparison & candidate$-$B0 [95\\% CI]" in tex and "Candidate & Suite & Horizon" in tex
+    (tmp_path / "tables.tex").write_text(tex)
+    assert_latex_compiles(tmp_path, "tables.tex")
+
+
 def test_cli_candidates(three_db):
     base = ["stats", "--db", three_db, "--paired", "--resamples", "200", "--seed", "3"]
     result = CliRunner().invoke(app, [*base, "--candidates", "M1,MLP", "--json"])
@@ -228,3 +236,17 @@ def test_report_compares_every_candidate_and_draws_every_model(three_db, tmp_pat
     wide = png_size(tmp_path / "success_per_task.png")[0]
     one = plot_per_task(summarize(THREE, SMALL), {}, tmp_path / "one.png", ("B0", "M1"))
     assert wide > png_size(one)[0] + 100
+
+
+def test_plot_candidates(three_db, tmp_path):
+    out = tmp_path / "figures"
+    args = ["plot", "--db", three_db, "--candidates", "M1,MLP", "--per-task", "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.glob("*.png")) == [
+        "success_per_task.png",
+        "success_vs_horizon.png",
+        "success_vs_horizon_per_suite.png",
+    ]
+    both = CliRunner().invoke(app, [*args, "--candidate", "M1"])
+    assert "give --candidate or --candidates, not both" in str(both.exception)

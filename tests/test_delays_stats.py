@@ -1,0 +1,86 @@
+"""Success against the inference delay (analysis.delays): cells, the paired difference per cell, the drop over
+delays and its interaction, worked out by hand on a small grid."""
+
+import dataclasses
+
+import pytest
+
+from smolmamba_cli.analysis.delays import analyse_delays, delay_json, mode_slices
+from smolmamba_cli.analysis.spec import InferenceSpec
+from smolmamba_cli.errors import UserError
+from helpers.records import make_records
+
+SPEC = InferenceSpec(resamples=200, seed=0)
+TRIALS = (0, 1, 2, 3)
+# Successes out of 4 per (model, task, delay) at N=10, naive; sync d=0 is the d=0 of naive.
+SUCCESSES = {
+    ("B0", 0): {0: 4, 2: 2, 4: 1},
+    ("B0", 1): {0: 3, 2: 3, 4: 1},
+    ("M1", 0): {0: 4, 2: 4, 4: 3},
+    ("M1", 1): {0: 2, 2: 2, 4: 2},
+}
+
+
+def _grid():
+    def ok(delay):
+        return lambda m, s, su, t, h, k: k < SUCCESSES[(m, t)][delay]
+
+    sync = make_records(models=("B0", "M1"), tasks=(0, 1), horizons=(10,), trials=TRIALS)
+    sync = [dataclasses.replace(r, success=ok(0)(r.model, r.seed, r.suite, r.task_id, 10, r.trial)) for r in sync]
+    naive = []
+    for d in (2, 4):
+        rows = make_records(models=("B0", "M1"), tasks=(0, 1), horizons=(10,), trials=TRIALS)
+        naive += [
+            dataclasses.replace(
+                r, delay=d, execution="naive", success=ok(d)(r.model, r.seed, r.suite, r.task_id, 10, r.trial)
+            )
+            for r in rows
+        ]
+    return sync + naive
+
+
+def test_cells_rates_and_counts():
+    a = analyse_delays(_grid(), SPEC)
+    assert sorted(a.cells) == ["naive", "sync"]
+    assert sorted(a.cells["naive"]) == [0, 2, 4]  # d=0 taken from sync
+    # B0 at d=2: tasks 2/4 and 3/4 -> (50 + 75) / 2
+    assert a.cells["naive"][2]["B0"][10].rate == pytest.approx(62.5)
+    assert a.cells["naive"][2]["B0"][10].n == 8
+    assert a.cells["sync"][0]["M1"][10].rate == pytest.approx(75.0)
+
+
+def test_drop_and_interaction_over_delays():
+    a = analyse_delays(_grid(), SPEC, pair=("B0", "M1"))
+    dd = a.drops["naive"][10]
+    assert dd.last == 4
+    # B0: (100 - 25 + 75 - 25) / 2 = 62.5; M1: (100 - 75 + 50 - 50) / 2 = 12.5
+    assert dd.drop == pytest.approx({"B0": 62.5, "M1": 12.5})
+    assert dd.interaction.diff == pytest.approx(12.5 - 62.5)
+    assert dd.interaction.ci_low <= dd.interaction.diff <= dd.interaction.ci_high
+    assert "sync" not in a.drops  # a delay changes nothing in sync: no drop over delays there
+    # paired difference per cell: M1 - B0 at d=4 = (75 + 50)/2 - (25 + 25)/2
+    assert a.paired["naive"][4][10].diff == pytest.approx(37.5)
+
+
+def test_naive_keeps_its_own_d0():
+    rows = _grid()
+    own = [dataclasses.replace(r, execution="naive", success=False) for r in rows if r.execution == "sync"]
+    by_mode = mode_slices(rows + own)
+    zero = [r for r in by_mode["naive"] if r.delay == 0]
+    assert len(zero) == len(own) and not any(r.success for r in zero)
+
+
+def test_json_shape():
+    js = delay_json(analyse_delays(_grid(), SPEC, pair=("B0", "M1")))
+    assert js["delay"]["naive"]["2"]["B0"]["10"] == {"rate": 62.5, "n": 8}
+    assert js["delay_paired"]["naive"]["4"]["10"]["diff"] == pytest.approx(37.5)
+    assert js["delay_drop"]["naive"]["10"]["drop"]["M1"] == pytest.approx(12.5)
+    assert js["delay_pair"] == {"baseline": "B0", "candidate": "M1"}
+
+
+def test_errors_are_not_outcomes_and_absent_models_refused():
+    rows = [dataclasses.replace(r, error="boom") for r in _grid()]
+    with pytest.raises(UserError, match="no rollout outcomes"):
+        analyse_delays(rows)
+    with pytest.raises(UserError, match="no rollouts of X"):
+        analyse_delays(_grid(), pair=("B0", "X"))

@@ -4,11 +4,11 @@ delays and its interaction, worked out by hand on a small grid."""
 import dataclasses
 
 import pytest
+from helpers.records import make_records
 
 from smolmamba_cli.analysis.delays import analyse_delays, delay_json, mode_slices
 from smolmamba_cli.analysis.spec import InferenceSpec
 from smolmamba_cli.errors import UserError
-from helpers.records import make_records
 
 SPEC = InferenceSpec(resamples=200, seed=0)
 TRIALS = (0, 1, 2, 3)
@@ -84,3 +84,15 @@ def test_errors_are_not_outcomes_and_absent_models_refused():
         analyse_delays(rows)
     with pytest.raises(UserError, match="no rollouts of X"):
         analyse_delays(_grid(), pair=("B0", "X"))
+
+
+def test_tables_hold_every_cell_and_the_drop():
+    from smolmamba_cli.report.delays import delay_tables
+    from smolmamba_cli.report.tables import plain
+
+    cells, drops = delay_tables(analyse_delays(_grid(), SPEC, pair=("B0", "M1")), SPEC.level)
+    text = [[plain(c) for c in row] for section in cells.sections for row in section]
+    assert text[1][:5] == ["naive", "2", "N=10", "62.5", "75.0"] and text[1][5].startswith("+12.5 [")
+    assert len(text) == 4  # naive d=0, 2, 4 and sync d=0
+    drop = [plain(c) for c in drops.sections[0][0]]
+    assert drop[:5] == ["naive", "N=10", "0→4", "62.5", "12.5"] and drop[5].startswith("-50.0")

@@ -1,0 +1,85 @@
+"""Success against the inference delay (analysis.delays) as tables (report.tables)."""
+
+from __future__ import annotations
+
+from ..analysis.delays import DelayAnalysis
+from .tables import Column, Count, DiffOf, Horizon, Mean, PValue, Signed, Table, Text
+
+
+def delay_tables(a: DelayAnalysis, level: float) -> list[Table]:
+    """One row per (mode, d, N): each model's rate and, with a pair, the paired difference; then, with a
+    pair, the drop from d = 0 to the largest delay per mode and N with its interaction."""
+    pair = a.pair
+    rows = []
+    for mode, ds in a.cells.items():
+        section = []
+        for d, by_model in ds.items():
+            horizons = sorted({h for hs in by_model.values() for h in hs})
+            for h in horizons:
+                diff = a.paired.get(mode, {}).get(d, {}).get(h)
+                section.append(
+                    [
+                        Text(mode),
+                        Count(d),
+                        Horizon(h),
+                        *(None if h not in by_model.get(m, {}) else Mean(by_model[m][h].rate) for m in a.models),
+                        *(
+                            ()
+                            if pair is None
+                            else (None if diff is None else Signed(diff.diff, (diff.ci_low, diff.ci_high)),)
+                        ),
+                    ]
+                )
+        rows.append(section)
+    columns = [Column(Text("execution"), numeric=False), Column(Text("d")), Column(Text("N"), numeric=False)]
+    columns += [Column(Text(m)) for m in a.models]
+    if pair is not None:
+        columns.append(Column(DiffOf(pair[1], pair[0], level)))
+    cells = Table(
+        name="delays",
+        title="Success rate (%) by inference delay",
+        columns=columns,
+        sections=rows,
+        notes=[
+            "d: the control steps between a call's observation and the first action of its chunk that runs.",
+            "sync waits for every chunk, so it runs at d = 0 only; naive at d = 0 is sync.",
+        ],
+    )
+    if pair is None or not a.drops:
+        return [cells]
+    drop_rows = [
+        [
+            Text(mode),
+            Horizon(h),
+            Text(f"0→{dd.last}"),
+            *(None if m not in dd.drop else Mean(dd.drop[m]) for m in pair),
+            None
+            if dd.interaction is None
+            else Signed(dd.interaction.diff, (dd.interaction.ci_low, dd.interaction.ci_high)),
+            None if dd.interaction is None else PValue(dd.interaction.p),
+        ]
+        for mode, hs in a.drops.items()
+        for h, dd in hs.items()
+    ]
+    drops = Table(
+        name="delay_drops",
+        title="Drop over delays (points)",
+        columns=[
+            Column(Text("execution"), numeric=False),
+            Column(Text("N"), numeric=False),
+            Column(Text("d"), numeric=False),
+            Column(Text(f"{pair[0]} drop")),
+            Column(Text(f"{pair[1]} drop")),
+            Column(DiffOf(pair[1], pair[0], level)),
+            Column(Text("p")),
+        ],
+        sections=[drop_rows],
+        notes=[
+            f"{pair[1]}'s drop minus {pair[0]}'s over the tasks both ran at both delays (negative: {pair[1]} drops "
+            "less); p: the sign-flip permutation test over tasks, as for the horizon interaction."
+        ],
+    )
+    return [cells, drops]
+
+
+__all__ = ["delay_tables"]

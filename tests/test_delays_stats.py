@@ -96,3 +96,27 @@ def test_tables_hold_every_cell_and_the_drop():
     assert len(text) == 4  # naive d=0, 2, 4 and sync d=0
     drop = [plain(c) for c in drops.sections[0][0]]
     assert drop[:5] == ["naive", "N=10", "0→4", "62.5", "12.5"] and drop[5].startswith("-50.0")
+
+
+def test_cli_by_delay_and_the_default_slice(db_of):
+    import json
+
+    from helpers.cli import smva
+
+    rows = _grid()
+    both = db_of(rows)
+    sync_only = db_of([r for r in rows if r.execution == "sync"])
+    js = smva("stats", "--db", both, "--by-delay", "--paired", "--json", "--resamples", "200")
+    assert js.returncode == 0, js.stderr
+    out = json.loads(js.stdout)
+    assert out["delay_drop"]["naive"]["10"]["drop"] == pytest.approx({"B0": 62.5, "M1": 12.5})
+    # Plain stats read sync at d=0 only: the naive rows change nothing.
+    plain = [smva("stats", "--db", db, "--paired", "--json", "--resamples", "200") for db in (both, sync_only)]
+    assert plain[0].returncode == 0, plain[0].stderr
+    assert plain[0].stdout == plain[1].stdout
+    naive = smva("stats", "--db", both, "--json", "--execution", "naive", "--delays", "4")
+    assert json.loads(naive.stdout)["overall"]["B0"]["10"]["mean"] == pytest.approx(25.0)
+    bad = smva("stats", "--db", both, "--execution", "later")
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith("error: --execution: unknown mode")
+    csv = smva("stats", "--db", both, "--by-delay", "--format", "csv")
+    assert csv.returncode == 2 and "--by-delay writes table, json, latex, not csv" in csv.stderr

@@ -80,6 +80,31 @@ PerTaskOption = Annotated[
         help="Add every task's rate with its interval (over seeds in the table; per seed too in JSON and CSV).",
     ),
 ]
+DelaysOption = Annotated[
+    str | None,
+    typer.Option(
+        "--delays",
+        metavar="D,...",
+        help="Only rollouts at these inference delays, in control steps (default 0; with --by-delay: all).",
+    ),
+]
+ExecutionOption = Annotated[
+    str | None,
+    typer.Option(
+        "--execution",
+        metavar="MODE,...",
+        help="Only rollouts of these execution modes: sync, naive, rtc (default sync; with --by-delay: all).",
+    ),
+]
+ByDelayOption = Annotated[
+    bool,
+    typer.Option(
+        "--by-delay",
+        help="Instead: success per execution mode, inference delay d, model and N; with --paired the "
+        "difference of --candidate and --baseline per cell with its CI, and per mode and N the drop from d=0 "
+        "to the largest delay with its interaction (CI and sign-flip p, as for horizons).",
+    ),
+]
 INFERENCE = InferenceSpec()  # the defaults of the flags that build it
 SeedOption = Annotated[
     int,
@@ -103,14 +128,37 @@ OutFileOption = Annotated[Path | None, typer.Option("--out", "-o", help="Output 
 SUMMARY_FLAGS = {"level": "--ci", "fmt": "--format"}
 
 
-def selection(models: str | None, suites: str | None, horizons: str | None, protocol: int | None):
+def selection(
+    models: str | None,
+    suites: str | None,
+    horizons: str | None,
+    protocol: int | None,
+    delays: str | None = None,
+    executions: str | None = None,
+    *,
+    every_slice: bool = False,
+):
     """The analysis.selection.Selection of these flags; `suites`: any registered suite or group
-    (libero.suites.parse_suites), None: the paper's four."""
-    from ..analysis.selection import Selection
+    (libero.suites.parse_suites), None: the paper's four; `delays`/`executions` None: sync at d = 0, or with
+    `every_slice` every delay and mode (--by-delay)."""
+    from ..analysis.selection import DEFAULT_DELAYS, DEFAULT_EXECUTIONS, Selection
+    from ..errors import UserError
     from ..libero.suites import parse_suites
+    from ..results.records import EXECUTIONS
 
     suite_list = None if suites is None else parse_suites(suites, usable_only=False)
-    return Selection(csv_list(models), suite_list, csv_list(horizons, int), protocol)
+    modes = csv_list(executions)
+    unknown = [m for m in modes or () if m not in EXECUTIONS]
+    if unknown:
+        raise UserError(f"--execution: unknown mode {unknown[0]!r} (known: {', '.join(EXECUTIONS)})")
+    return Selection(
+        csv_list(models),
+        suite_list,
+        csv_list(horizons, int),
+        protocol,
+        delays=csv_list(delays, int) or (None if every_slice else DEFAULT_DELAYS),
+        executions=modes or (None if every_slice else DEFAULT_EXECUTIONS),
+    )
 
 
 def candidate_list(text: str, baseline: str) -> list[str]:
@@ -174,12 +222,23 @@ class SummaryOptions:
     by_suite: BySuiteOption = False
     interval: IntervalOption = INFERENCE.interval
     per_task: PerTaskOption = False
+    delays: DelaysOption = None
+    execution: ExecutionOption = None
+    by_delay: ByDelayOption = False
 
     def spec(self) -> InferenceSpec:
         return InferenceSpec(self.resamples, self.ci, self.seed, self.bootstrap, self.interval)
 
     def selection(self, default_suites: str | None = None):
-        return selection(self.models, self.suites or default_suites, self.horizons, self.protocol)
+        return selection(
+            self.models,
+            self.suites or default_suites,
+            self.horizons,
+            self.protocol,
+            self.delays,
+            self.execution,
+            every_slice=self.by_delay,
+        )
 
     def compared(self) -> list[str]:
         """The candidates of --paired: --candidates, else the one --candidate."""
@@ -227,6 +286,23 @@ RobustnessOption = Annotated[
         "--suites all,pro:all).",
     ),
 ]
+
+
+def stats_by_delay(db, options: SummaryOptions, fmt: str, out: Path | None) -> None:
+    """`smva stats --by-delay`: analysis.delays over the selection (every delay and mode unless narrowed)."""
+    from ..analysis.delays import analyse_delays
+    from ..analysis.selection import select_records
+    from ..errors import UserError
+    from ..report.output import check_delay_format, show_delays
+
+    if options.candidates is not None:
+        raise UserError("--by-delay compares one --candidate, not --candidates")
+    check_delay_format(fmt)
+    records, others = select_records(db, options.selection())
+    spec = options.spec()
+    analysis = analyse_delays(records, spec, pair=(options.baseline, options.candidate) if options.paired else None)
+    _print_notes(db, analysis.warnings, others)
+    show_delays(console, analysis, spec.level, fmt, out)
 
 
 def _robustness(db, chosen, spec: InferenceSpec, pair: tuple[str, str]):
@@ -363,6 +439,13 @@ def stats_cmd(
     if options.candidates is not None and (sequential or robustness):
         analysis = "--sequential" if sequential else "--robustness"
         raise UserError(f"{analysis} compares one --candidate, not --candidates")
+    if options.by_delay:
+        if sequential or robustness:
+            raise UserError(
+                f"--by-delay and {'--sequential' if sequential else '--robustness'} are separate analyses: give one"
+            )
+        stats_by_delay(db, options, fmt, out)
+        return
     if sequential:
         if robustness:
             raise UserError("--sequential and --robustness are separate analyses: give one")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from .analysis import SUMMARY_FLAGS, OutFileOption, SummaryOptions
+from .analysis import SUMMARY_FLAGS, OutFileOption, SummaryOptions, stats_by_delay
 from .common import DbOption, console, flag_errors, note_provenance, open_store, option_group
 
 IMPORT_HELP = "Bring rollouts from any LIBERO harness into the database."
@@ -57,6 +57,9 @@ def export_stats_cmd(
     from ..report.formats import FORMATS
     from ..report.output import check_summary_format, show_summary
 
+    if options.by_delay:
+        stats_by_delay(db, options, fmt, out)
+        return
     check_summary_format(fmt, FORMATS)  # `smva stats` draws the tables
     show_summary(console, options.load(db), fmt, out)
 

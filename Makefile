@@ -13,7 +13,7 @@ export HF_HUB_OFFLINE ?= 1
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup demo test bench gpu-wheels lint system-packages example-db clean
+.PHONY: setup demo test bench gpu-wheels lint system-packages example-db clean mutate
 
 setup: system-packages $(VENV)/.installed
 
@@ -61,6 +61,14 @@ lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/lint-imports --no-cache --no-logo
+
+# Mutation testing of the modules that decide numbers, before a stop (not in CI, not in `make test`: it takes
+# half an hour or more). [tool.mutmut] in pyproject.toml names the modules and the fast tests that guard them;
+# verdicts are cached in mutants/, so a second run tests only what changed. README: Mutation testing.
+mutate: setup
+	@test -x $(VENV)/bin/mutmut || $(PY) -m pip install -q -c constraints.txt -e '.[mutate]'
+	$(VENV)/bin/mutmut run --max-children $(TEST_WORKERS)
+	$(VENV)/bin/mutmut results
 
 example-db: setup
 	$(PY) scripts/build_example_db.py results.db.example

@@ -121,3 +121,87 @@ def test_labels_title_and_warnings_are_escaped(pages):
 
 def test_the_page_is_well_formed(pages):
     assert html_errors(pages[0]) == []
+
+
+# The page's markup exactly, on a hand-made Report (no database, no figures drawn): fast enough for mutation
+# testing (`make mutate`), and each escape, tag and attribute is pinned, not only the tags' balance.
+def _report(tmp_path):
+    from smolmamba_cli.report.document import Figure, Listing, Report
+    from smolmamba_cli.report.tables import Column, Group, Mean, Table, Text
+
+    (tmp_path / "f.png").write_bytes(b"\x89PNG<&>")
+    table = Table(
+        name="t<1>",
+        title="Rates & <drops>",
+        columns=[Column(Text("suite"), numeric=False), Column(Text(NASTY)), Column(Text("B0"))],
+        sections=[[[Text("a<b"), Mean(50.0, bold=True), Mean(25.0)]], [[Text("c&d"), Mean(1.0), None]]],
+        caption="own <caption>",
+        groups=[Group(None, 1), Group(Text("N=1 & <2>"), 2)],
+        notes=["note 'one'"],
+    )
+    listings = [Listing("Runs <all>", ["model", "seed"], [[NASTY, "0"]]), Listing("Probes", ["x"], [])]
+    return Report(
+        title=TITLE,
+        source="sqlite:///r&.db",
+        generated="2026-01-01 00:00 UTC",
+        tables=[table],
+        tables_command="smva stats --candidate 'M<1&>'",
+        markdown_command="smva stats --format markdown",
+        latex_command="smva stats --format latex",
+        figures=[Figure("f.png", 'fig "<1>"', "smva plot --out 'a&b'")],
+        warnings=[f"{NASTY} lacks a rollout"],
+        provenance=listings,
+        notes=["see <here>"],
+    )
+
+
+def test_the_html_of_each_block_is_escaped_exactly(tmp_path):
+    import base64
+
+    from smolmamba_cli.report import html
+    from smolmamba_cli.report.tables import MISSING
+
+    page = html.render(_report(tmp_path), tmp_path)
+    label = escape(NASTY)
+    png = base64.b64encode(b"\x89PNG<&>").decode()
+    table = (
+        '<table id="table-t&lt;1&gt;"><caption>Rates &amp; &lt;drops&gt;</caption><thead>'
+        '<tr><th class="group" colspan="1"></th><th class="group" colspan="2">N=1 &amp; &lt;2&gt;</th></tr>'
+        f'<tr><th class="label">suite</th><th class="num">{label}</th><th class="num">B0</th></tr></thead>'
+        '<tbody><tr><td class="label">a&lt;b</td><td class="num"><strong>50.0</strong></td>'
+        '<td class="num">25.0</td></tr></tbody>'
+        f'<tbody><tr><td class="label">c&amp;d</td><td class="num">1.0</td><td class="num">{MISSING}</td></tr></tbody>'
+        '</table><p class="note">own &lt;caption&gt;</p><p class="note">note &#x27;one&#x27;</p>'
+    )
+    body = [
+        f"<h1>{escape(TITLE)}</h1>",
+        '<p class="meta">From sqlite:///r&amp;.db, 2026-01-01 00:00 UTC.</p>',
+        '<p class="note">see &lt;here&gt;</p>',
+        "<h2>Warnings</h2>",
+        f'<p class="warning">{label} lacks a rollout</p>',
+        "<h2>Tables</h2>",
+        table,
+        '<p class="note">Reproduce (on the terminal; as Markdown, as this page&#x27;s Markdown twin holds them; '
+        "as LaTeX):</p>",
+        "<pre><code>smva stats --candidate &#x27;M&lt;1&amp;&gt;&#x27;</code></pre>",
+        "<pre><code>smva stats --format markdown</code></pre>",
+        "<pre><code>smva stats --format latex</code></pre>",
+        "<h2>Figures</h2>",
+        "<figure><figcaption>fig &quot;&lt;1&gt;&quot;</figcaption>"
+        f'<img alt="fig &quot;&lt;1&gt;&quot;" src="data:image/png;base64,{png}">'
+        "<pre><code>smva plot --out &#x27;a&amp;b&#x27;</code></pre></figure>",
+        "<h2>Provenance</h2>",
+        '<table class="listing"><caption>Runs &lt;all&gt;</caption><thead><tr><th>model</th><th>seed</th></tr>'
+        f"</thead><tbody><tr><td>{label}</td><td>0</td></tr></tbody></table>",
+        '<table class="listing"><caption>Probes</caption><thead><tr><th>x</th></tr></thead><tbody></tbody>'
+        '</table><p class="note">none recorded</p>',
+    ]
+    head = (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        '<meta name="viewport" content="width=device-width, initial-scale=1">'
+        f"<title>{escape(TITLE)}</title><style>{html.STYLE}</style></head>\n<body>\n"
+    )
+    assert page == head + "\n".join(body) + "\n</body></html>\n"
+    assert html_errors(page) == []
+    with pytest.raises(ValueError, match="unknown block 'chart'"):
+        html._block("chart", None, tmp_path)

@@ -97,6 +97,14 @@ def eval_device(device: str | None) -> str:
     return device or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def eval_batching(batching: str | None, device: str) -> str:
+    """How a sweep's policies batch (spec.BATCHINGS): as given, else "fast" on CUDA, where one forward per
+    episode leaves the card mostly idle, and "exact" elsewhere, where batching gains little."""
+    import torch
+
+    return batching or ("fast" if torch.device(device).type == "cuda" else "exact")
+
+
 def device_label(device: str) -> str:
     """The device as a protocol records it, with the selective scan a Mamba expert's forwards run there:
     the CPU's capability, 'cpu (avx2), scan cpp', or the GPU's model, 'cuda (NVIDIA H100 80GB HBM3), scan
@@ -155,6 +163,7 @@ __all__ = [
     "NOT_CHECKED",
     "PACKAGES",
     "device_label",
+    "eval_batching",
     "eval_device",
     "package_versions",
     "policy_dtype",

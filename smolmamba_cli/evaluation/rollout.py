@@ -21,6 +21,7 @@ from ..libero.env import policy_inputs, view_frame
 from ..libero.suites import Task
 from ..results.records import RolloutRecord
 from .noise import chunk_noise, scene_seed
+from .spec import BATCHINGS
 
 MAX_ERROR_CHARS = 500
 
@@ -29,12 +30,17 @@ class ChunkPolicy:
     """A loaded policy as a function: policy inputs for B envs and their sampler noise, a
     (B, *noise_shape) tensor -> (B, chunk_size, action_dim) env actions.
 
-    Each episode is computed on its own: a batched forward is not batch invariant (on the CPU a row's
-    actions differ by ~1e-7 between batches of 1 and 3: matrix-vector vs matrix-matrix kernels), and
-    such bits can flip an outcome, so a rollout would depend on who it ran with."""
+    batching "exact" (evaluation.spec.BATCHINGS) computes each episode on its own: a batched forward is
+    not batch invariant (on the CPU a row's actions differ by ~1e-7 between batches of 1 and 3:
+    matrix-vector vs matrix-matrix kernels), and such bits can flip an outcome, so a rollout would depend
+    on who it ran with. "fast" runs the whole batch as one forward, which is what keeps a GPU busy; the
+    protocol records which one ran."""
 
-    def __init__(self, policy, preprocessor, postprocessor):
+    def __init__(self, policy, preprocessor, postprocessor, batching: str = "exact"):
+        if batching not in BATCHINGS:
+            raise ValueError(f"batching must be one of {', '.join(BATCHINGS)}, got {batching!r}")
         self.policy, self.preprocessor, self.postprocessor = policy, preprocessor, postprocessor
+        self.batching = batching
         self.chunk_size = policy.config.chunk_size
         # lerobot's flow-matching sampler draws (chunk_size, max_action_dim) noise per sample.
         self.noise_shape = (policy.config.chunk_size, policy.config.max_action_dim)
@@ -42,15 +48,23 @@ class ChunkPolicy:
     def __call__(self, batch: dict, noise) -> np.ndarray:
         import torch
 
-        device = next(self.policy.parameters()).device
-        rows = []
         with torch.inference_mode():
-            for i in range(len(noise)):
-                # Per-env entries (tensors, the task strings) are sliced; scalars such as next.reward are shared.
-                one = {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
-                chunk = self.policy.predict_action_chunk(self.preprocessor(one), noise=noise[i : i + 1].to(device))
-                rows.append(self.postprocessor(chunk).float().cpu().numpy())
+            if self.batching == "fast":
+                return self._forward(batch, noise)
+            # Per-env entries (tensors, the task strings) are sliced; scalars such as next.reward are shared.
+            rows = [
+                self._forward(
+                    {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()},
+                    noise[i : i + 1],
+                )
+                for i in range(len(noise))
+            ]
         return np.concatenate(rows)
+
+    def _forward(self, batch: dict, noise) -> np.ndarray:
+        device = next(self.policy.parameters()).device
+        chunk = self.policy.predict_action_chunk(self.preprocessor(batch), noise=noise.to(device))
+        return self.postprocessor(chunk).float().cpu().numpy()
 
 
 @dataclasses.dataclass(eq=False)

@@ -11,6 +11,12 @@ import dataclasses
 from pathlib import Path
 
 NOT_CHECKED = "not-checked"  # the simulator check's verdict when none ran
+# How the policy batches its episodes' forwards (evaluation.rollout.ChunkPolicy): "exact", each alone, or
+# "fast", one forward for the batch. Part of the protocol: it can flip an outcome's last bits.
+BATCHINGS = ("exact", "fast")
+# Who runs the jobs: "local", this process or its --workers processes (evaluation.sweep), or "ray", actors
+# of a Ray cluster (evaluation.engine_ray).
+ENGINES = ("local", "ray")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -89,7 +95,13 @@ class SweepSpec:
         workers: worker processes.
         video_dir: an MP4 per rollout goes here; None: no videos.
         device: the policies' torch device; None: CUDA when available. The protocol records it.
-    Of these, only the grid's axes key a rollout; max_steps, noise, sim_check and device are its protocol.
+        engine: who runs the jobs (ENGINES): "local" processes, or "ray" actors.
+        batching: how the policy batches (BATCHINGS); None: "exact" on the CPU, "fast" on CUDA. The protocol
+            records it.
+        ray_address: with engine "ray", the cluster to join (ray.init's address); None: RAY_ADDRESS, else a
+            local cluster.
+    Of these, only the grid's axes key a rollout; max_steps, noise, sim_check, device and
+    batching are its protocol.
     """
 
     # The grid. Inference delays and execution modes (issue 21) are axes of it: they key rollouts.
@@ -116,6 +128,9 @@ class SweepSpec:
     workers: int = 1
     video_dir: Path | None = None
     device: str | None = None
+    engine: str = "local"
+    batching: str | None = None
+    ray_address: str | None = None
 
     def __post_init__(self) -> None:
         # Lists are accepted and kept as tuples: a spec is immutable, hashable, and pickled to each worker.
@@ -130,4 +145,4 @@ class SweepSpec:
             object.__setattr__(self, "video_dir", Path(self.video_dir))
 
 
-__all__ = ["NOT_CHECKED", "RTC_SCHEDULES", "Rtc", "Sequential", "SweepSpec"]
+__all__ = ["BATCHINGS", "ENGINES", "NOT_CHECKED", "RTC_SCHEDULES", "Rtc", "Sequential", "SweepSpec"]

@@ -27,8 +27,8 @@ from ..libero.suites import max_steps as suite_max_steps
 from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord
 from . import rounds
-from .protocol import eval_device, sweep_protocol
-from .spec import SweepSpec
+from .protocol import eval_batching, eval_device, sweep_protocol
+from .spec import BATCHINGS, ENGINES, SweepSpec
 
 if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to check a spec or list its jobs
     from ..experts.checkpoints import Checkpoint
@@ -103,6 +103,9 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
 
     if spec.workers < 1:
         raise ParamError("workers", f"must be at least 1, got {spec.workers}")
+    for name, allowed in (("batching", BATCHINGS), ("engine", ENGINES)):
+        if getattr(spec, name) not in (None, *allowed):
+            raise ParamError(name, f"must be one of {', '.join(allowed)}, got {getattr(spec, name)!r}")
     ckpts = [inspect_checkpoint(path) for path in spec.checkpoints]
     if not ckpts:
         raise UserError("no checkpoint given")
@@ -175,6 +178,7 @@ def run_sweep(
     """
     ckpts, tasks = prepare(spec)
     spec = dataclasses.replace(spec, device=eval_device(spec.device))  # None: what every worker would pick
+    spec = dataclasses.replace(spec, batching=eval_batching(spec.batching, spec.device))
     protocols = [
         sweep_protocol(ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device)
         for ckpt in ckpts
@@ -276,7 +280,7 @@ class _Runner:
 
             self._policy = None  # free the previous one first: paper-size policies are large
             policy, pre, post, _info = load_pretrained(self.runs.checkpoints[index].path, self.spec.device)
-            self._policy, self._policy_key = ChunkPolicy(policy, pre, post), index
+            self._policy, self._policy_key = ChunkPolicy(policy, pre, post, self.spec.batching), index
         return self._policy
 
     def run(self, job: Job) -> None:

@@ -1,9 +1,10 @@
 """`smva quickstart`: the whole pipeline at toy scale, offline on the CPU, in a few minutes.
 
-Records a tiny LIBERO-shaped dataset in the real simulator (cached), trains tiny random B0 and M1
-policies briefly, sweeps a small grid of real LIBERO rollouts into the database, probes both policies'
-chunk error on the dataset's frames, summarises it all and writes the report page.
-Labels carry a `-tiny` suffix so a demo never mixes with the real experiment's B0/M1 runs.
+Records a tiny LIBERO-shaped dataset in the real simulator (cached), trains tiny random policies briefly
+(B0 and M1 by default; any set of registered mixers), sweeps a small grid of real LIBERO rollouts into the
+database, probes each policy's chunk error on the dataset's frames, summarises it all and writes the
+report page. Labels are the mixers' run labels with a `-tiny` suffix (B0-tiny, M1-tiny, MLP-tiny, ...) so a
+demo never mixes with the real experiment's runs.
 """
 
 from __future__ import annotations
@@ -11,10 +12,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from .errors import UserError
+from .experts import LABELS, mixer_name
 from .training.options import TrainOptions, last_checkpoint
 from .training.train import train
 
-MIXERS = {"B0-tiny": "attention", "M1-tiny": "mamba"}
+DEFAULT_MIXERS = ("attention", "mamba")  # B0 and M1, the study's pair
+SUFFIX = "-tiny"
 LOG_FILE = "quickstart.log"  # in the output dir: what the libraries write (encoder, simulator, warnings)
 RESAMPLES = 1000  # bootstrap resamples: plenty for toy numbers
 REAL_EXPERIMENT = """\
@@ -39,12 +43,37 @@ class QuickstartOptions:
     trials: int = 2
     max_steps: int = 30
     probe_frames: int = 2  # per episode of the tiny dataset (2 episodes), one noise sample each
+    mixers: tuple[str, ...] = DEFAULT_MIXERS  # registered names or labels, as `smva train --mixer` takes
+
+
+def models(mixers) -> dict[str, str]:
+    """Label -> mixer name for the named mixers, in their order ('mlp' -> 'MLP-tiny': 'mlp'); an unknown
+    or repeated mixer, or fewer than two (the run compares a pair), is a UserError."""
+    out: dict[str, str] = {}
+    for mixer in mixers:
+        name = mixer_name(mixer)  # its one-line error lists the registered names
+        label = LABELS[name] + SUFFIX
+        if label in out:
+            raise UserError(f"--mixers names {name} twice")
+        out[label] = name
+    if len(out) < 2:
+        raise UserError(f"--mixers needs at least two mixers (a baseline and a candidate), got {len(out)}")
+    return out
+
+
+def pair(labels: list[str]) -> tuple[str, str]:
+    """The paired comparison of two or more labels: B0 against M1 when both run; else B0 (or the first
+    named) against the first other."""
+    base, cand = LABELS["attention"] + SUFFIX, LABELS["mamba"] + SUFFIX
+    baseline = base if base in labels else labels[0]
+    others = [label for label in labels if label != baseline]
+    return baseline, cand if cand in others else others[0]
 
 
 def train_models(opts: QuickstartOptions, log=print) -> dict[str, Path]:
-    """Tiny B0 and M1 checkpoints; a finished one from an earlier quickstart is reused."""
+    """A tiny checkpoint per mixer; a finished one from an earlier quickstart is reused."""
     checkpoints = {}
-    for label, mixer in MIXERS.items():
+    for label, mixer in models(opts.mixers).items():
         out = (opts.output / label).absolute()
         done = last_checkpoint(out)
         if done is None:
@@ -90,6 +119,8 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     from .results.store import Store
 
     suite_tasks(opts.suite, list(opts.tasks))
+    labels = list(models(opts.mixers))
+    compared = pair(labels)
     log("recording the tiny LIBERO dataset (once; cached)")
     dataset = build_tiny_dataset()
     checkpoints = train_models(opts, log)
@@ -109,7 +140,7 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
     )
     with Store(opts.db) as store:
         run_sweep(store, spec, on_start=on_start, on_rollout=on_rollout)
-    log(f"probing the chunk error of both policies on {opts.probe_frames} frames per episode of the tiny dataset")
+    log(f"probing the chunk error of each policy on {opts.probe_frames} frames per episode of the tiny dataset")
     probes = list(
         probe_checkpoints(
             opts.db,
@@ -122,16 +153,16 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
         )
     )
     with Store(opts.db, read_only=True) as store:
-        records = store.records(models=list(MIXERS))
+        records = store.records(models=labels)
     inference = InferenceSpec(resamples=RESAMPLES)
-    summary = summarize(records, inference, models=list(MIXERS), pair=tuple(MIXERS))
+    summary = summarize(records, inference, models=labels, pair=compared)
     log("writing the report")
     html, _ = write(
         ReportOptions(
             db=opts.db,
-            models=list(MIXERS),
-            baseline="B0-tiny",
-            candidate="M1-tiny",
+            models=labels,
+            baseline=compared[0],
+            candidate=compared[1],
             spec=inference,
             title="smva quickstart (toy scale: the numbers mean nothing)",
         ),

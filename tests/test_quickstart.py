@@ -67,3 +67,64 @@ def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("reusing") == 2 and "training B0-tiny" not in r.stdout
     assert len(Store(db).records()) == 4
+
+
+def test_mixers_are_labelled_as_runs_and_paired_b0_first():
+    from smolmamba_cli.quickstart import models, pair
+
+    assert models(["attention", "mamba"]) == {"B0-tiny": "attention", "M1-tiny": "mamba"}  # the default
+    assert models(["mlp", "B0", "gru"]) == {"MLP-tiny": "mlp", "B0-tiny": "attention", "GRU-tiny": "gru"}
+    assert pair(["MLP-tiny", "B0-tiny", "M1-tiny"]) == ("B0-tiny", "M1-tiny")
+    assert pair(["MLP-tiny", "B0-tiny", "GRU-tiny"]) == ("B0-tiny", "MLP-tiny")
+    assert pair(["GRU-tiny", "MLP-tiny"]) == ("GRU-tiny", "MLP-tiny")
+
+
+@pytest.mark.parametrize(
+    "mixers, message",
+    [
+        (["attention", "foo"], "unknown mixer 'foo' (choose attention/B0, mamba/M1, mamba2/M2, gated-deltanet/GDN, "),
+        (["mlp", "MLP"], "--mixers names mlp twice"),
+        (["mlp"], "--mixers needs at least two mixers (a baseline and a candidate), got 1"),
+    ],
+)
+def test_bad_mixers_are_one_line(mixers, message):
+    from smolmamba_cli.errors import UserError
+    from smolmamba_cli.policies.smolmamba.mixers import MIXERS
+    from smolmamba_cli.quickstart import models
+
+    with pytest.raises(UserError) as refused:
+        models(mixers)
+    assert str(refused.value).startswith(message) and "\n" not in str(refused.value)
+    if "unknown" in message:
+        assert all(name in str(refused.value) for name in MIXERS)
+
+
+def test_an_unknown_mixer_stops_the_command_before_it_writes(tmp_path):
+    from helpers.cli import smva
+
+    r = smva(
+        "quickstart", "--mixers", "attention,foo", "--output", str(tmp_path / "qs"), "--db", str(tmp_path / "r.db")
+    )
+    assert r.returncode == 2 and r.stderr.startswith("error: unknown mixer 'foo' (choose attention/B0, ")
+    assert r.stderr.count("\n") == 1 and not (tmp_path / "qs").exists() and not (tmp_path / "r.db").exists()
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_quickstart_runs_any_set_of_mixers(tmp_path, tiny_root):
+    db, out = tmp_path / "r.db", tmp_path / "qs"
+    args = ["--db", str(db), "--output", str(out), "--steps", "2", "--tasks", "0", "--horizons", "1,3"]
+    args += ["--trials", "1", "--max-steps", "3", "--mixers", "attention,mlp"]
+    r = subprocess.run([sys.executable, "-m", "smolmamba_cli", "quickstart", *args], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "training MLP-tiny (mlp mixer)" in r.stdout and "M1-tiny" not in r.stdout
+    store = Store(db)
+    assert {(run.label, run.mixer, run.status) for run in store.runs()} == {
+        ("B0-tiny", "attention", "done"),
+        ("MLP-tiny", "mlp", "done"),
+    }
+    assert sorted((r.model, r.horizon) for r in store.records()) == [
+        (m, n) for m in ("B0-tiny", "MLP-tiny") for n in (1, 3)
+    ]
+    assert {p.model for p in store.probe_rows()} == {"B0-tiny", "MLP-tiny"}
+    assert "MLP-tiny−B0-tiny" in (out / "report" / "report.html").read_text()  # the pair: B0 and the other

@@ -22,6 +22,13 @@ def quickstart_cmd(
     horizons: str = typer.Option("1,50", "--horizons", help="Execution horizons of the sweep."),
     trials: int = typer.Option(2, "--trials", help="Rollouts per task and horizon."),
     max_steps: int = typer.Option(30, "--max-steps", help="Step cap of each rollout (toy scale)."),
+    mixers: str = typer.Option(
+        "attention,mamba",
+        "--mixers",
+        help="Mixers to train, sweep and report, two or more (names or labels, as smva train --mixer takes), "
+        "e.g. attention,mamba,mlp; labelled B0-tiny, M1-tiny, MLP-tiny, ... The pair compared: B0 and M1 "
+        "when both run, else B0 (or the first named) and the first other.",
+    ),
     verbose: bool = typer.Option(
         False,
         "--verbose",
@@ -31,13 +38,13 @@ def quickstart_cmd(
 ):
     """The whole pipeline at toy scale, offline on the CPU (what `make demo` runs).
 
-    Records a tiny dataset in LIBERO, trains tiny B0 and M1, sweeps real LIBERO rollouts into the
-    database, probes the chunk error of both on the dataset, prints the tables and writes the report
-    page (OUTPUT/report/report.html). Toy-scale success rates mean nothing."""
+    Records a tiny dataset in LIBERO, trains tiny B0 and M1 (or the --mixers named), sweeps real LIBERO
+    rollouts into the database, probes the chunk error of each on the dataset, prints the tables and
+    writes the report page (OUTPUT/report/report.html). Toy-scale success rates mean nothing."""
     from contextlib import nullcontext
 
     from ..output import divert_to_log
-    from ..quickstart import LOG_FILE, REAL_EXPERIMENT, QuickstartOptions, run
+    from ..quickstart import LOG_FILE, REAL_EXPERIMENT, QuickstartOptions, models, run
     from ..report.terminal import print_tables
     from .eval import SweepDisplay
     from .probe import compare_table
@@ -51,7 +58,9 @@ def quickstart_cmd(
         horizons=tuple(csv_list(horizons, int)),
         trials=trials,
         max_steps=max_steps,
+        mixers=tuple(csv_list(mixers)),
     )
+    models(opts.mixers)  # a bad --mixers fails here, before the log file is opened
     log = lambda msg: console.print(f"[bold]quickstart:[/] {msg}")  # noqa: E731
     log_file = output / LOG_FILE
     if not verbose:

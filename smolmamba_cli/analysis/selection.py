@@ -1,8 +1,10 @@
-"""Which stored rollouts a table or figure covers: a selection by model, suite and horizon, checked
-against the database (an unknown name is an error, not an empty table)."""
+"""Which stored rollouts a table or figure covers: a selection by model, suite, horizon, and the slice of
+inference delay and execution mode, checked against the database (an unknown name is an error, not an empty
+table)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..errors import UserError
@@ -11,16 +13,36 @@ from .robustness import Robustness, registry_perturbations, robustness
 from .spec import InferenceSpec
 from .stats import Summary, summarize, task_rates
 
+# The slice a table covers unless asked for another: synchronous execution, no delay (issue 21).
+DEFAULT_DELAYS: tuple[int, ...] = (0,)
+DEFAULT_EXECUTIONS: tuple[str, ...] = ("sync",)
+
 
 @dataclass(frozen=True)
 class Selection:
-    """Which stored rollouts: these models (also the column order), suites, horizons and protocol. None
-    selects everything, except for suites: the paper's four base suites, as its tables mean."""
+    """Which stored rollouts: these models (also the column order), suites, horizons, protocol, inference
+    delays and execution modes. None selects everything, except for suites: the paper's four base suites, as
+    its tables mean. The slice is sync at d = 0 unless asked (DEFAULT_DELAYS, DEFAULT_EXECUTIONS): the
+    robot waits for every chunk, as every table before delays were measured meant."""
 
     models: list[str] | None = None
     suites: list[str] | None = None
     horizons: list[int] | None = None
     protocol: int | None = None
+    delays: Sequence[int] | None = DEFAULT_DELAYS
+    executions: Sequence[str] | None = DEFAULT_EXECUTIONS
+
+    def default_slice(self) -> bool:
+        """Sync at d = 0 only, as unasked."""
+        pairs = ((self.delays, DEFAULT_DELAYS), (self.executions, DEFAULT_EXECUTIONS))
+        return all(given is not None and tuple(given) == default for given, default in pairs)
+
+    def slice(self) -> dict:
+        """The Store.records filters of the delay and execution slice."""
+        return {
+            "delays": None if self.delays is None else list(self.delays),
+            "executions": None if self.executions is None else list(self.executions),
+        }
 
 
 def select_records(db, selection: Selection = Selection()) -> tuple[list[RolloutRecord], list[str]]:
@@ -39,12 +61,16 @@ def select_records(db, selection: Selection = Selection()) -> tuple[list[Rollout
             if bad:
                 raise UserError(f"unknown model(s) {', '.join(bad)} (known: {', '.join(sorted(known)) or 'none'})")
         records = store.poolable_records(
-            protocol, models=models, suites=list(BASE_SUITES) if suites is None else suites, horizons=horizons
+            protocol,
+            models=models,
+            suites=list(BASE_SUITES) if suites is None else suites,
+            horizons=horizons,
+            **selection.slice(),
         )
     if not records:
         raise UserError(
             "no rollouts match the selection"
-            if models or suites or horizons or protocol is not None
+            if models or suites or horizons or protocol is not None or not selection.default_slice()
             else f"no rollouts of the four base suites in {store.url}"
         )
     return records, others
@@ -92,7 +118,11 @@ def robustness_selection(
         wanted = list(dict.fromkeys(wanted + [p.base for p in perturbations if p.base in stored]))
         records = (
             store.poolable_records(
-                selection.protocol, models=selection.models, suites=wanted, horizons=selection.horizons
+                selection.protocol,
+                models=selection.models,
+                suites=wanted,
+                horizons=selection.horizons,
+                **selection.slice(),
             )
             if wanted
             else []

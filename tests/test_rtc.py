@@ -69,12 +69,14 @@ def test_the_defaults_are_lerobots_and_the_protocol_records_them():
     ("field", "value", "message"),
     [
         ("guidance", 0.0, "must be positive"),
-        ("schedule", "cosine", "one of zeros, ones"),
-        ("rtc_overlap", 0, "at least"),
+        ("schedule", "cosine", "must be one of zeros, ones"),
+        ("rtc_overlap", 0, "must be at least 1"),
     ],
 )
 def test_bad_settings_are_refused(field, value, message):
-    with pytest.raises(ValueError, match=message):
+    from smolmamba_cli.errors import ParamError
+
+    with pytest.raises(ParamError, match=f"^{field} {message}"):
         Rtc(**{field: value})
 
 
@@ -161,12 +163,19 @@ def test_m1_is_pulled_towards_the_left_over(policies, monkeypatch):
         assert guided_gap < 0.1 * (raw[beyond] - prev[beyond]).norm()
 
 
-def test_delay_0_still_blends_the_overlap(policies):
+def test_delay_0_still_blends_the_overlap(policies, monkeypatch):
     """At d = 0 no action is frozen, but the overlap's falling weights still draw the chunk's start to the
-    left-over (lerobot's schedule, not a switch-off)."""
+    left-over (lerobot's schedule, not a switch-off). M1's guided forwards take the fused CPU scan, as
+    its sync forwards do and as the protocol's device says: its weights are frozen for RTC's grad mode."""
+    from smolmamba_cli.policies.smolmamba import cpu_fused
+
     policy = policies["mamba"]
     batch, noise, previous = _inputs(seed=2)
+    real, fused = cpu_fused.selective_scan_cpu, []
+    monkeypatch.setattr(cpu_fused, "selective_scan_cpu", lambda *a: fused.append(1) or real(*a))
     (raw,) = rtc_chunks(policy, batch, noise, [previous[0][OFFSET:]], 0, SETTINGS)[1]
+    monkeypatch.undo()
+    assert bool(fused) == cpu_fused.available()
     (free,) = rtc_chunks(policy, batch, noise, [None], 0, SETTINGS)[1]
     prev = previous[0][OFFSET:]
     assert (raw[:2] - prev[:2]).norm() < (free[:2] - prev[:2]).norm()
@@ -176,3 +185,30 @@ def test_a_delay_beyond_the_chunk_is_refused(policies):
     batch, noise, previous = _inputs()
     with pytest.raises(ValueError, match="inference delay must be within 0..50"):
         rtc_chunks(policies["attention"], batch, noise, previous, 51, SETTINGS)
+
+
+def test_the_commands_rtc_flags_make_the_specs_settings(monkeypatch, capsys, tmp_path):
+    import sys
+
+    from smolmamba_cli.cli import main
+    from smolmamba_cli.commands import eval as eval_command
+
+    specs = []
+    monkeypatch.setattr(eval_command, "_sweep", lambda db, spec, *args: specs.append(spec))
+    base = ["smva", "eval", "--checkpoint", str(tmp_path), "--suite", "libero_goal", "--horizon", "10"]
+    rtc = ["--rtc-guidance", "5", "--rtc-schedule", "exp", "--rtc-overlap", "12"]
+    for argv in (base, [*base, *rtc]):
+        monkeypatch.setattr(sys, "argv", argv)
+        with pytest.raises(SystemExit) as exc:
+            main()
+        assert exc.value.code == 0
+    assert [spec.rtc for spec in specs] == [Rtc(), SETTINGS]
+    for flag, value, message in (
+        ("--rtc-guidance", "0", "must be positive"),
+        ("--rtc-schedule", "cos", "must be one of"),
+    ):
+        monkeypatch.setattr(sys, "argv", [*base, flag, value])
+        with pytest.raises(SystemExit) as exc:
+            main()
+        err = capsys.readouterr().err.strip()
+        assert exc.value.code == 2 and f"{flag} {message}" in err and len(err.splitlines()) == 1

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from ..errors import ParamError
+
 NOT_CHECKED = "not-checked"  # the simulator check's verdict when none ran
 # How the policy batches its episodes' forwards (evaluation.rollout.ChunkPolicy): "exact", each alone, or
 # "fast", one forward for the batch. Part of the protocol: it can flip an outcome's last bits.
@@ -60,12 +62,13 @@ class Rtc:
     rtc_overlap: int = 10
 
     def __post_init__(self) -> None:
+        # Refused before anything runs; inside a command the message names the flag (errors.param).
         if not self.guidance > 0:
-            raise ValueError(f"RTC's guidance weight must be positive, got {self.guidance}")
+            raise ParamError("guidance", f"must be positive (RTC's max_guidance_weight), got {self.guidance}")
         if self.schedule not in RTC_SCHEDULES:
-            raise ValueError(f"RTC's schedule must be one of {', '.join(RTC_SCHEDULES)}, got {self.schedule!r}")
+            raise ParamError("schedule", f"must be one of {', '.join(RTC_SCHEDULES)} (RTC's), got {self.schedule!r}")
         if self.rtc_overlap < 1:
-            raise ValueError(f"RTC's overlap must be at least 1 step, got {self.rtc_overlap}")
+            raise ParamError("rtc_overlap", f"must be at least 1 step, got {self.rtc_overlap}")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)

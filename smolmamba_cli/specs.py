@@ -1,4 +1,4 @@
-"""Parsers of the strings given on the command line (lists, id ranges, horizons, shards, episodes).
+"""Parsers of the strings given on the command line (lists, id ranges, horizons, delays, shards, episodes).
 
 Suite specs need the benchmark registry: libero.suites.parse_suites reads them.
 
@@ -51,6 +51,17 @@ def parse_horizons(spec: str) -> list[int]:
     if len(set(horizons)) != len(horizons):
         raise UserError(f"repeated horizon in {spec!r}")
     return horizons
+
+
+def parse_delays(spec: str) -> list[int]:
+    """'0,2,4,8' -> [0, 2, 4, 8]: inference delays in control steps, each >= 0, none given twice."""
+    try:
+        delays = [int(d) for d in spec.split(",")]
+    except ValueError:
+        raise UserError(f"malformed delays {spec!r} (expected control steps, e.g. 0,2,4,8)") from None
+    if min(delays) < 0 or len(set(delays)) != len(delays):
+        raise UserError(f"delays {spec!r} must be steps >= 0, each once (e.g. 0,2,4,8)")
+    return delays
 
 
 def parse_shard(spec: str | None, index: int | None = None, count: int | None = None) -> tuple[int, int]:

@@ -51,15 +51,15 @@ def test_pending_drops_stored_keys():
     left = pending(
         job,
         {
-            ("libero_10", 4, 1, 0),
-            ("libero_10", 4, 1, 1),
-            ("libero_10", 4, 1, 2),
-            ("libero_10", 4, 50, 1),
-            ("libero_10", 5, 50, 0),
+            ("libero_10", 4, 1, 0, "sync", 0),
+            ("libero_10", 4, 1, 0, "sync", 1),
+            ("libero_10", 4, 1, 0, "sync", 2),
+            ("libero_10", 4, 50, 0, "sync", 1),
+            ("libero_10", 5, 50, 0, "sync", 0),
         },
     )
     assert left.trials == ((50, (0, 2)),) and left.size == 2
-    assert pending(left, {("libero_10", 4, 50, 0), ("libero_10", 4, 50, 2)}) is None
+    assert pending(left, {("libero_10", 4, 50, 0, "sync", 0), ("libero_10", 4, 50, 0, "sync", 2)}) is None
 
 
 def test_a_spec_keeps_lists_as_tuples_and_reaches_a_worker_whole(tmp_path):
@@ -271,7 +271,7 @@ def test_sweep_on_postgres(checkpoints, postgres_url):
         )
         summary = run_sweep(store, spec, env_pool=pool)
         assert (summary.total, summary.ran, summary.stored, summary.errors) == (2, 2, 2, 0)
-        assert summary.outcomes == {("B0", 1, 2): [0, 1], ("B0", 1, 50): [0, 1]}
+        assert summary.outcomes == {("B0", 1, 2, 0, "sync"): [0, 1], ("B0", 1, 50, 0, "sync"): [0, 1]}
         rows = store.records(models=["B0"])
         assert [(r.suite, r.task_id, r.horizon, r.trial, r.steps, r.policy_calls) for r in rows] == [
             ("libero_object", 1, 2, 0, 3, 2),

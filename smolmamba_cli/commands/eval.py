@@ -11,8 +11,8 @@ from typing import Annotated
 
 import typer
 
-from ..evaluation.spec import RTC_SCHEDULES, Rtc, Sequential, SweepSpec
-from ..specs import csv_list, parse_horizons, parse_ids, parse_shard
+from ..evaluation.spec import EXECUTIONS, Sequential, SweepSpec
+from ..specs import csv_list, parse_delays, parse_horizons, parse_ids, parse_shard
 from .common import DbOption, console, err_console, flag_errors, open_store, option_group
 
 TasksOption = Annotated[
@@ -54,6 +54,23 @@ AllowDriftOption = Annotated[
         "(see smva doctor); the verdict is recorded in the protocol.",
     ),
 ]
+DelaysOption = Annotated[
+    str,
+    typer.Option(
+        "--delays",
+        help="Inference delays d in control steps, e.g. 0,2,4,8: call k >= 1 observes d steps before its chunk "
+        "is due and executes its actions d..d+N-1 (needs d <= N and d + N <= chunk size); a sync cell runs "
+        "once, at d = 0.",
+    ),
+]
+ExecutionOption = Annotated[
+    str,
+    typer.Option(
+        "--execution",
+        help=f"Execution modes, comma-separated ({'|'.join(EXECUTIONS)}): sync waits for every chunk; naive "
+        "swaps each late chunk in; rtc generates it with lerobot's real-time chunking.",
+    ),
+]
 AllowProtocolOption = Annotated[
     bool,
     typer.Option(
@@ -61,33 +78,6 @@ AllowProtocolOption = Annotated[
         help="Add rollouts to a run that "
         "already has rollouts under another protocol (versions, step "
         "limits, noise seed, ...); stats then needs --protocol.",
-    ),
-]
-
-
-# spec.Rtc's parameters whose flag is not -- + their name (errors.param)
-RTC_FLAGS = {"guidance": "--rtc-guidance", "schedule": "--rtc-schedule"}
-RtcGuidanceOption = Annotated[
-    float,
-    typer.Option(
-        "--rtc-guidance",
-        help="RTC's guidance weight cap (lerobot's max_guidance_weight) for the rtc cells; part of the protocol.",
-    ),
-]
-RtcScheduleOption = Annotated[
-    str,
-    typer.Option(
-        "--rtc-schedule",
-        help=f"RTC's prefix-attention schedule ({'|'.join(RTC_SCHEDULES)}): how the weight of the previous "
-        "chunk's actions falls from 1 over the first d to 0 at the end of the overlap; part of the protocol.",
-    ),
-]
-RtcOverlapOption = Annotated[
-    int,
-    typer.Option(
-        "--rtc-overlap",
-        help="How many of the previous chunk's left-over actions an rtc chunk is blended with (RTC's "
-        "execution_horizon, not the execution horizon N of --horizon(s)); part of the protocol.",
     ),
 ]
 
@@ -101,14 +91,13 @@ class SweepFlags:
     trials: TrialsOption = SweepSpec.trials
     max_steps: MaxStepsOption = SweepSpec.max_steps
     noise_seed: NoiseSeedOption = SweepSpec.noise_seed
+    delays: DelaysOption = ",".join(map(str, SweepSpec.delays))  # specs.parse_delays
+    execution: ExecutionOption = ",".join(SweepSpec.executions)  # checked with the spec (sweep.check_cells)
     allow_protocol_change: AllowProtocolOption = SweepSpec.allow_protocol_change
     allow_sim_drift: AllowDriftOption = False  # the spec records the simulator check's verdict it leads to
-    rtc_guidance: RtcGuidanceOption = Rtc.guidance  # spec.Rtc's, for the rtc cells
-    rtc_schedule: RtcScheduleOption = Rtc.schedule
-    rtc_overlap: RtcOverlapOption = Rtc.rtc_overlap
 
 
-@flag_errors(**RTC_FLAGS)
+@flag_errors(executions="--execution")
 @option_group(SweepFlags)
 def eval_cmd(
     checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
@@ -133,7 +122,7 @@ def eval_cmd(
     _sweep(db, spec, options.allow_sim_drift)
 
 
-@flag_errors(**RTC_FLAGS)
+@flag_errors(executions="--execution")
 @option_group(SweepFlags)
 def sweep_cmd(
     checkpoints: Annotated[
@@ -240,10 +229,11 @@ def _spec(flags: SweepFlags, checkpoints: list, suites: str, horizons: str, **ho
         suites=parse_suites(suites),
         task_ids=parse_ids(flags.tasks, "task"),
         horizons=parse_horizons(horizons),
+        delays=parse_delays(flags.delays),
+        executions=csv_list(flags.execution),
         trials=flags.trials,
         max_steps=flags.max_steps,
         noise_seed=flags.noise_seed,
-        rtc=Rtc(guidance=flags.rtc_guidance, schedule=flags.rtc_schedule, rtc_overlap=flags.rtc_overlap),
         allow_protocol_change=flags.allow_protocol_change,
         **how,
     )
@@ -319,7 +309,8 @@ class SweepDisplay:
             console=console,
         )
         self.task = None
-        self.counts: dict[tuple[str, int], list[int]] = {}  # (label, horizon) -> [successes, rollouts, errors]
+        # (label, (horizon, execution, delay)) -> [successes, rollouts, errors]
+        self.counts: dict[tuple[str, tuple], list[int]] = {}
         self.live, self.where = None, where  # where: the shard, as _shard_label names it
 
     def start(self, summary, _checkpoints) -> None:
@@ -338,7 +329,8 @@ class SweepDisplay:
         self.live.start()
 
     def rollout(self, record, _stored: bool) -> None:
-        counts = self.counts.setdefault((record.model, record.horizon), [0, 0, 0])
+        cell = record.horizon, record.execution, record.delay
+        counts = self.counts.setdefault((record.model, cell), [0, 0, 0])
         counts[0] += record.success
         counts[1] += 1
         counts[2] += record.error is not None
@@ -349,11 +341,13 @@ class SweepDisplay:
         from rich.console import Group
         from rich.table import Table
 
-        table = Table("model", *(f"N={h}" for h in sorted({h for _, h in self.counts})), title="success so far")
+        columns = sorted({cell for _, cell in self.counts})
+        names = [f"N={h}" if mode == "sync" else f"N={h} {mode} d={d}" for h, mode, d in columns]
+        table = Table("model", *names, title="success so far")
         for label in sorted({m for m, _ in self.counts}):
             cells = []
-            for h in sorted({h for _, h in self.counts}):
-                wins, n, errors = self.counts.get((label, h), (0, 0, 0))
+            for cell in columns:
+                wins, n, errors = self.counts.get((label, cell), (0, 0, 0))
                 cells.append(f"{100 * wins / n:.1f}% ({wins}/{n})" + (f", {errors} err" if errors else "") if n else "")
             table.add_row(label, *cells)
         return Group(self.progress, table) if self.counts else self.progress

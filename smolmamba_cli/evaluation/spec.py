@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from ..errors import ParamError
+from ..results.records import EXECUTIONS  # sync, naive, rtc: how a rollout executes its chunks (issue 21)
 
 NOT_CHECKED = "not-checked"  # the simulator check's verdict when none ran
 # How the policy batches its episodes' forwards (evaluation.rollout.ChunkPolicy): "exact", each alone, or
@@ -62,25 +62,42 @@ class Rtc:
     rtc_overlap: int = 10
 
     def __post_init__(self) -> None:
-        # Refused before anything runs; inside a command the message names the flag (errors.param).
         if not self.guidance > 0:
-            raise ParamError("guidance", f"must be positive (RTC's max_guidance_weight), got {self.guidance}")
+            raise ValueError(f"RTC's guidance weight must be positive, got {self.guidance}")
         if self.schedule not in RTC_SCHEDULES:
-            raise ParamError("schedule", f"must be one of {', '.join(RTC_SCHEDULES)} (RTC's), got {self.schedule!r}")
+            raise ValueError(f"RTC's schedule must be one of {', '.join(RTC_SCHEDULES)}, got {self.schedule!r}")
         if self.rtc_overlap < 1:
-            raise ParamError("rtc_overlap", f"must be at least 1 step, got {self.rtc_overlap}")
+            raise ValueError(f"RTC's overlap must be at least 1 step, got {self.rtc_overlap}")
+
+
+def timing_problem(execution: str, delay: int, horizon: int, chunk_size: int) -> str | None:
+    """Why a cell (execution mode, delay d, horizon N) cannot run on chunks of `chunk_size`; None if it can.
+
+    Call k >= 1 observes d steps before its chunk is due and executes its actions d..d+N-1: so d <= N (it
+    observes while the previous chunk runs) and d + N <= chunk size (those actions exist)."""
+    if execution not in EXECUTIONS:
+        return f"execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}"
+    if execution == "sync" and delay:
+        return f"sync execution waits for every chunk: its delay is 0, not {delay}"
+    if not 0 <= delay <= horizon:
+        return f"delay {delay} is outside 0..N={horizon}: a call observes while the chunk before it runs"
+    if delay + horizon > chunk_size:
+        return f"delay {delay} + N={horizon} exceeds the chunk size {chunk_size}: actions d..d+N-1 must exist"
+    return None
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class SweepSpec:
     """One sweep: its grid, limits and noise, what it is allowed, and where and how it runs.
 
-    The grid, whose keys are its rollouts' (checkpoint x suite x task x horizon x trial):
+    The grid, whose keys are its rollouts' (checkpoint x suite x task x horizon x delay x execution x trial):
         checkpoints: checkpoint directories, one run (label + seed) each.
         suites: suite names, groups already expanded (libero.suites.parse_suites).
         task_ids: the tasks of each suite; None: all of them.
         horizons: execution horizons N, each within 1..the checkpoints' chunk size.
-        trials: rollouts per task and horizon; trial k starts from init state k.
+        delays: inference delays d in control steps; each cell needs 0 <= d <= N and d + N <= chunk size.
+        executions: execution modes (EXECUTIONS); a sync cell runs once, at d = 0, whatever the delays.
+        trials: rollouts per task, horizon, delay and execution; trial k starts from init state k.
     Limits:
         max_steps: the step limit of each rollout; None: each suite's own (libero.suites.max_steps).
         sequential: run in rounds and stop the cells decided (Sequential); None: the whole grid.
@@ -112,6 +129,8 @@ class SweepSpec:
     suites: tuple[str, ...]
     task_ids: tuple[int, ...] | None = None
     horizons: tuple[int, ...]
+    delays: tuple[int, ...] = (0,)  # inference delays d, in control steps (sync cells run at d = 0 only)
+    executions: tuple[str, ...] = ("sync",)  # EXECUTIONS
     trials: int = 10
     # Limits. Sequential stopping decides which trials run, not how one runs: not in the protocol, but recorded
     # with the runs (Store.sequential_designs).
@@ -137,7 +156,7 @@ class SweepSpec:
 
     def __post_init__(self) -> None:
         # Lists are accepted and kept as tuples: a spec is immutable, hashable, and pickled to each worker.
-        for name in ("checkpoints", "suites", "task_ids", "horizons", "shard"):
+        for name in ("checkpoints", "suites", "task_ids", "horizons", "delays", "executions", "shard"):
             values = getattr(self, name)
             if isinstance(values, str):  # one suite name is not a sequence of one-letter suites
                 raise TypeError(f"{name}: expected a sequence, got the string {values!r}")
@@ -148,4 +167,14 @@ class SweepSpec:
             object.__setattr__(self, "video_dir", Path(self.video_dir))
 
 
-__all__ = ["BATCHINGS", "ENGINES", "NOT_CHECKED", "RTC_SCHEDULES", "Rtc", "Sequential", "SweepSpec"]
+__all__ = [
+    "BATCHINGS",
+    "ENGINES",
+    "EXECUTIONS",
+    "NOT_CHECKED",
+    "RTC_SCHEDULES",
+    "Rtc",
+    "Sequential",
+    "SweepSpec",
+    "timing_problem",
+]

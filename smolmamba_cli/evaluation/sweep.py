@@ -1,12 +1,12 @@
-"""The evaluation grid: checkpoints x suites x tasks x horizons x trials, run resumably.
+"""The evaluation grid: checkpoints x suites x tasks x horizons x delays x executions x trials, run resumably.
 
-What to run comes as one SweepSpec (evaluation.spec). A job is one checkpoint on one task: all its
-horizons and trials, run with the same policy and the same environments. The plan is the grid's jobs
-in a fixed order; a shard (I, N) takes every N-th job from the I-th, and `workers` processes take
-jobs from a queue, each writing its own rows. Every rollout is stored in its own transaction as it
-ends, and a rerun skips the keys already stored, so an interrupted sweep loses at most the rollouts
-in flight and the table's unique key rules out duplicates. Every rollout points at its protocol
-(evaluation.protocol); a run's rollouts share one unless the spec allows a change. Scenes and
+What to run comes as one SweepSpec (evaluation.spec). A job is one checkpoint on one task in one cell of
+execution mode and inference delay (`cells`): all its horizons and trials, run with the same policy and the
+same environments. The plan is the grid's jobs in a fixed order; a shard (I, N) takes every N-th job from
+the I-th, and `workers` processes take jobs from a queue, each writing its own rows. Every rollout is stored
+in its own transaction as it ends, and a rerun skips the keys already stored, so an interrupted sweep loses
+at most the rollouts in flight and the table's unique key rules out duplicates. Every rollout points at its
+protocol (evaluation.protocol); a run's rollouts share one unless the spec allows a change. Scenes and
 sampler noise are common random numbers (evaluation.noise). A sequential spec runs the jobs in rounds
 of one trial each and stops the cells that are decided (evaluation.rounds).
 """
@@ -28,7 +28,7 @@ from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord
 from . import rounds
 from .protocol import eval_batching, eval_device, sweep_protocol
-from .spec import BATCHINGS, ENGINES, SweepSpec
+from .spec import BATCHINGS, ENGINES, EXECUTIONS, SweepSpec, timing_problem
 
 if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to check a spec or list its jobs
     from ..experts.checkpoints import Checkpoint
@@ -39,16 +39,39 @@ class Job:
     checkpoint: int  # index into the sweep's checkpoints
     task: Task
     trials: tuple[tuple[int, tuple[int, ...]], ...]  # (horizon, trials to run) pairs
+    delay: int = 0  # the inference delay d of every horizon's trials, in control steps
+    execution: str = "sync"  # spec.EXECUTIONS
 
     @property
     def size(self) -> int:
         return sum(len(trials) for _, trials in self.trials)
 
 
-def plan(n_checkpoints: int, tasks: Sequence[Task], horizons: Sequence[int], trials: int) -> list[Job]:
-    """The plan: every job of the grid, in the sweep's order."""
+Cell = tuple[str, int]  # (execution, delay)
+SYNC: Cell = ("sync", 0)
+
+
+def cells(executions: Sequence[str], delays: Sequence[int]) -> list[Cell]:
+    """The (execution, delay) cells of the grid, in its order: sync once at d = 0 (it waits for every chunk, so
+    a delay changes nothing), every other mode at every delay."""
+    return [SYNC if mode == "sync" else (mode, d) for mode in executions for d in ([0] if mode == "sync" else delays)]
+
+
+def plan(
+    n_checkpoints: int,
+    tasks: Sequence[Task],
+    horizons: Sequence[int],
+    trials: int,
+    grid_cells: Sequence[Cell] = (SYNC,),
+) -> list[Job]:
+    """The plan: every job of the grid, in the sweep's order (a checkpoint's tasks, each task's cells)."""
     grid = tuple((h, tuple(range(trials))) for h in horizons)
-    return [Job(checkpoint, task, grid) for checkpoint in range(n_checkpoints) for task in tasks]
+    return [
+        Job(checkpoint, task, grid, delay, execution)
+        for checkpoint in range(n_checkpoints)
+        for task in tasks
+        for execution, delay in grid_cells
+    ]
 
 
 def shard(jobs: Sequence[Job], index: int, count: int) -> list[Job]:
@@ -58,8 +81,10 @@ def shard(jobs: Sequence[Job], index: int, count: int) -> list[Job]:
 
 def pending(job: Job, done: set[tuple]) -> Job | None:
     """The job without what is stored already (`done`: the run's Store.done_keys); None if nothing is left."""
-    task = job.task
-    left = tuple((h, tuple(k for k in ks if (task.suite, task.task_id, h, k) not in done)) for h, ks in job.trials)
+    task, cell = job.task, (job.delay, job.execution)
+    left = tuple(
+        (h, tuple(k for k in ks if (task.suite, task.task_id, h, *cell, k) not in done)) for h, ks in job.trials
+    )
     left = tuple((h, ks) for h, ks in left if ks)
     return dataclasses.replace(job, trials=left) if left else None
 
@@ -72,7 +97,8 @@ class SweepSummary:
     stored: int = 0
     errors: int = 0
     missing: dict = dataclasses.field(default_factory=dict)  # (label, seed) -> rollouts not stored before the sweep
-    outcomes: dict = dataclasses.field(default_factory=dict)  # (label, seed, horizon) -> [successes, rollouts]
+    # (label, seed, horizon, delay, execution) -> [successes, rollouts]
+    outcomes: dict = dataclasses.field(default_factory=dict)
     design: object = None  # a sequential sweep's results.records.DesignRecord, with the rounds run
     sequential: object = None  # its final analysis.sequential.Replay (None: fixed, or no matched trial)
 
@@ -80,7 +106,8 @@ class SweepSummary:
         self.ran += 1
         self.stored += stored
         self.errors += record.error is not None
-        counts = self.outcomes.setdefault((record.model, record.seed, record.horizon), [0, 0])
+        key = record.model, record.seed, record.horizon, record.delay, record.execution
+        counts = self.outcomes.setdefault(key, [0, 0])
         counts[0] += record.success
         counts[1] += 1
 
@@ -106,6 +133,12 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
     for name, allowed in (("batching", BATCHINGS), ("engine", ENGINES)):
         if getattr(spec, name) not in (None, *allowed):
             raise ParamError(name, f"must be one of {', '.join(allowed)}, got {getattr(spec, name)!r}")
+    if spec.ray_address is not None and spec.engine != "ray":
+        raise UserError(f"{param('ray_address')} goes with {param('engine', 'ray')}")
+    if spec.engine == "ray":  # Ray installed and its cluster answering, before the simulator check
+        from .engine_ray import check
+
+        check(spec.ray_address)
     ckpts = [inspect_checkpoint(path) for path in spec.checkpoints]
     if not ckpts:
         raise UserError("no checkpoint given")
@@ -126,6 +159,7 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
         for n in spec.horizons:
             if not 1 <= n <= ckpt.chunk_size:
                 raise UserError(f"horizon N={n} is outside 1..{ckpt.chunk_size} (chunk size of {ckpt.path})")
+    check_cells(spec, ckpts[0].chunk_size)  # one chunk size: the noise shapes agree
     task_ids = None if spec.task_ids is None else list(spec.task_ids)
     tasks = [task for suite in spec.suites for task in suite_tasks(suite, task_ids)]
     if spec.trials < 1:
@@ -144,6 +178,8 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
             raise ParamError("max_steps", f"is needed: no step limit known for {', '.join(unknown)}")
     if spec.sequential is not None:
         rounds.resolve(spec.sequential, [ckpt.label for ckpt in ckpts])
+        if cells(spec.executions, spec.delays) != [SYNC]:  # its replay reads the sync, d = 0 rollouts
+            raise ParamError("executions", "must be sync alone in a sequential sweep (its rounds replay sync, d = 0)")
         if tuple(spec.shard) != (1, 1):  # each shard would decide on its part of the rounds alone
             raise ParamError("shard", "cannot split a sequential sweep: it decides on the whole grid after each round")
     return ckpts, tasks
@@ -179,8 +215,9 @@ def run_sweep(
     ckpts, tasks = prepare(spec)
     spec = dataclasses.replace(spec, device=eval_device(spec.device))  # None: what every worker would pick
     spec = dataclasses.replace(spec, batching=eval_batching(spec.batching, spec.device))
+    rtc = spec.rtc if "rtc" in spec.executions else None  # RTC's settings are in the protocol when an rtc cell runs
     protocols = [
-        sweep_protocol(ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device)
+        sweep_protocol(ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device, rtc)
         for ckpt in ckpts
     ]
     if not spec.allow_protocol_change:
@@ -196,7 +233,7 @@ def run_sweep(
         tuple(_ensure_run(store, ckpt) for ckpt in ckpts),
         tuple(store.ensure_protocol(fields) for fields in protocols),
     )
-    jobs = shard(plan(len(ckpts), tasks, spec.horizons, spec.trials), *spec.shard)
+    jobs = shard(plan(len(ckpts), tasks, spec.horizons, spec.trials, cells(spec.executions, spec.delays)), *spec.shard)
     done = [store.done_keys(run_id, include_errors=not spec.retry_errors) for run_id in runs.run_ids]
     summary = SweepSummary(total=sum(job.size for job in jobs))  # for a sequential sweep, at most
     todo = [left for job in jobs if (left := pending(job, done[job.checkpoint])) is not None]
@@ -215,11 +252,18 @@ def run_sweep(
             on_rollout(record, stored)
 
     workers = min(spec.workers, len(todo))
-    pool = (env_pool or EnvPool()) if workers <= 1 else None
-    runner = None if pool is None else _Runner(spec, runs, store, report, pool)
+    pool = (env_pool or EnvPool()) if workers <= 1 and spec.engine == "local" else None
+    runner = _Runner(spec, runs, store, report, pool)  # also the Ray engine's writer (store_record)
+    engine = None  # the Ray engine's actors, started by the first batch and kept for the next rounds
 
     def execute(batch: list[Job]) -> None:
-        if runner is None:
+        nonlocal engine
+        if spec.engine == "ray":
+            from .engine_ray import RayEngine
+
+            engine = engine or RayEngine(spec, runs, spec.workers)
+            engine.run(batch, runner.store_record)
+        elif pool is None:
             _run_in_processes(spec, runs, batch, min(workers, len(batch)), report)
         else:
             for job in batch:
@@ -233,9 +277,31 @@ def run_sweep(
             summary.sequential = rounds.run_rounds(store, summary.design, tasks, todo, execute)
             summary.design = rounds.recorded(store, keys, fields)  # with the rounds run
     finally:
+        if engine is not None:
+            engine.close()
         if pool is not None and env_pool is None:
             pool.close()
     return summary
+
+
+def check_cells(spec: SweepSpec, chunk_size: int) -> None:
+    """UserError naming the first cell of the spec's grid (N, d, execution) that cannot run on chunks of
+    `chunk_size` (spec.timing_problem), or a delay or execution given wrong."""
+    if not spec.executions:
+        raise ParamError("executions", "is empty: give at least one execution mode")
+    for name, values in (("executions", spec.executions), ("delays", spec.delays)):
+        if len(set(values)) != len(values):
+            raise ParamError(name, f"repeats a value: {', '.join(map(str, values))}")
+    unknown = [mode for mode in spec.executions if mode not in EXECUTIONS]
+    if unknown:
+        raise ParamError("executions", f"must be among {', '.join(EXECUTIONS)}, got {', '.join(map(repr, unknown))}")
+    if not spec.delays or min(spec.delays) < 0:
+        raise ParamError("delays", f"must be one or more steps >= 0, got {', '.join(map(str, spec.delays)) or 'none'}")
+    for execution, delay in cells(spec.executions, spec.delays):
+        for n in spec.horizons:
+            problem = timing_problem(execution, delay, n, chunk_size)
+            if problem:
+                raise UserError(f"cannot run the cell N={n}, d={delay}, {execution}: {problem}")
 
 
 def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequence[dict]) -> None:
@@ -288,6 +354,7 @@ class _Runner:
         from .video import VideoWriter, video_name
 
         ckpt, task, video_dir = self.runs.checkpoints[job.checkpoint], job.task, self.spec.video_dir
+        cell = {"delay": job.delay, "execution": job.execution}
         policy = self.policy(job.checkpoint)
         max_steps = self.spec.max_steps or suite_max_steps(task.suite)
         for horizon, trials in job.trials:
@@ -296,7 +363,9 @@ class _Runner:
                 None
                 if video_dir is None
                 else {
-                    k: VideoWriter(video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k, horizon))
+                    k: VideoWriter(
+                        video_dir / video_name(ckpt.label, ckpt.seed, task.suite, task.task_id, k, horizon, **cell)
+                    )
                     for k in trials
                 }
             )
@@ -313,6 +382,8 @@ class _Runner:
                     seed=ckpt.seed,
                     videos=videos,
                     on_done=lambda record: self.store_record(job, record),
+                    rtc=self.spec.rtc,
+                    **cell,
                 )
             finally:  # interrupted: drop the unfinished videos (finished ones are already in place)
                 for video in (videos or {}).values():
@@ -410,4 +481,17 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q) -> None:
             pool.close()
 
 
-__all__ = ["Job", "SweepSpec", "SweepSummary", "check_protocols", "pending", "plan", "prepare", "run_sweep", "shard"]
+__all__ = [
+    "Cell",
+    "Job",
+    "SweepSpec",
+    "SweepSummary",
+    "cells",
+    "check_cells",
+    "check_protocols",
+    "pending",
+    "plan",
+    "prepare",
+    "run_sweep",
+    "shard",
+]

@@ -11,8 +11,11 @@ import numpy as np
 FPS = 20  # LIBERO's control frequency: the video plays in real time
 
 
-def video_name(label: str, seed: int, suite: str, task_id: int, trial: int, horizon: int) -> str:
-    return f"{label}_seed{seed}_{suite}_task{task_id}_trial{trial}_N{horizon}.mp4"
+def video_name(
+    label: str, seed: int, suite: str, task_id: int, trial: int, horizon: int, delay: int = 0, execution: str = "sync"
+) -> str:
+    cell = "" if execution == "sync" else f"_{execution}_d{delay}"  # sync names stay as they were
+    return f"{label}_seed{seed}_{suite}_task{task_id}_trial{trial}_N{horizon}{cell}.mp4"
 
 
 class VideoWriter:

@@ -217,7 +217,7 @@ def run_sweep(
     spec = dataclasses.replace(spec, batching=eval_batching(spec.batching, spec.device))
     rtc = spec.rtc if "rtc" in spec.executions else None  # RTC's settings are in the protocol when an rtc cell runs
     protocols = [
-        sweep_protocol(ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device, rtc)
+        sweep_protocol(ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device, rtc=rtc)
         for ckpt in ckpts
     ]
     if not spec.allow_protocol_change:

@@ -212,3 +212,40 @@ def test_the_commands_rtc_flags_make_the_specs_settings(monkeypatch, capsys, tmp
             main()
         err = capsys.readouterr().err.strip()
         assert exc.value.code == 2 and f"{flag} {message}" in err and len(err.splitlines()) == 1
+
+
+def test_an_rtc_sweep_records_its_settings_and_guides_with_them(checkpoints, policies, monkeypatch, tmp_path):
+    """A sweep's rtc cell (simulator faked, tiny M1 real) gives run_trials the spec's settings and stores
+    them in its protocol; each later call is guided by the previous chunk from its observation's step on."""
+    from helpers.fake_env import FakeEnv, fake_sweep
+
+    from smolmamba_cli.evaluation import rollout, rtc
+    from smolmamba_cli.evaluation.spec import SweepSpec
+    from smolmamba_cli.evaluation.sweep import run_sweep
+    from smolmamba_cli.results.store import Store
+
+    class Pool:
+        def get(self, task, camera_size, n):
+            return [FakeEnv() for _ in range(n)]
+
+        def close(self):
+            pass
+
+    fake_sweep(monkeypatch, lambda label: policies["mamba"], Pool)
+    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: _inputs(len(obs))[0])
+    real, calls = rtc.rtc_chunks, []
+
+    def spy(policy, batch, noise, left_over, delay, settings):
+        calls.append(([None if x is None else len(x) for x in left_over], delay, settings))
+        return real(policy, batch, noise, left_over, delay, settings)
+
+    monkeypatch.setattr(rtc, "rtc_chunks", spy)
+    grid = dict(suites=["libero_goal"], task_ids=[0], horizons=[3], delays=[2], trials=1, max_steps=5, device="cpu")
+    with Store(tmp_path / "r.db") as store:
+        run_sweep(store, SweepSpec(checkpoints=[checkpoints["mamba"]], executions=["rtc"], rtc=SETTINGS, **grid))
+        (record,) = store.records(executions=["rtc"], delays=[2])
+        fields = store.protocol_fields()[record.protocol_id]
+    assert fields["rtc"] == rtc_protocol(SETTINGS)
+    # N = 3, d = 2: calls observe steps 0, 1 and 4; call k's left-over is the previous chunk from s_k - s_{k-1} on.
+    assert calls == [([None], 2, SETTINGS), ([50 - 1], 2, SETTINGS), ([50 - 3], 2, SETTINGS)]
+    assert (record.steps, record.policy_calls, record.error) == (5, 3, None)

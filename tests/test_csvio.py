@@ -253,3 +253,73 @@ def test_a_database_failure_after_validation_imports_nothing(tmp_path):
     assert r.stderr.strip() == f"error: {path}: the database refused a row, nothing imported: injected failure"
     with Store(db, read_only=True) as store:
         assert (store.records(), store.runs()) == before
+
+
+def _delayed_records():
+    """Rollouts of one trial in three cells, every column of migration 0008 set (or left unmeasured)."""
+    import dataclasses
+
+    (base,) = make_records(models=("M1",), tasks=(2,), horizons=(8,), trials=(0,))
+    measured = dict(policy_seconds=1.25, latency_ms_p50=41.5, latency_ms_p90=47.0, flops_per_call=3 * 10**12)
+    measured |= dict(chunk_jump=0.0625, instruction="open the top drawer, please", obs_hash="0123456789abcdef")
+    return [
+        dataclasses.replace(base, **measured),
+        dataclasses.replace(base, delay=2, execution="naive", success=False, **measured),
+        dataclasses.replace(base, delay=2, execution="rtc", chunk_jump=None, instruction='put it, "there"'),
+    ]
+
+
+def test_exports_carry_the_delay_execution_and_what_was_measured_and_given(tmp_path):
+    import io
+    import json
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from smolmamba_cli.results.csvio import write_jsonl, write_parquet
+
+    with Store(tmp_path / "a.db") as src:
+        src.add_records(_delayed_records())
+        stored = src.records()
+    with open(tmp_path / "r.csv", "w") as f:
+        write_csv(stored, f)
+    with Store(tmp_path / "b.db") as dst:
+        assert import_csv(dst, tmp_path / "r.csv") == 3
+        assert dst.records() == stored
+    text = io.StringIO()
+    write_jsonl(stored, text)
+    rows = [json.loads(line) for line in text.getvalue().splitlines()]
+    assert [(r["delay"], r["execution"], r["flops_per_call"], r["obs_hash"]) for r in rows] == [
+        (rec.delay, rec.execution, rec.flops_per_call, rec.obs_hash) for rec in stored
+    ]
+    write_parquet(stored, tmp_path / "r.parquet")
+    table = pq.read_table(tmp_path / "r.parquet")
+    assert table.schema.field("flops_per_call").type == pa.int64()
+    assert table.schema.field("chunk_jump").type == pa.float64()
+    assert table.column("instruction").to_pylist() == [r.instruction for r in stored]
+
+
+def test_a_file_without_delay_and_execution_imports_as_sync_at_d0(tmp_path):
+    path = write(tmp_path / "old.csv", "B0,0,libero_goal,0,8,0,1\nB0,0,libero_goal,0,8,1,0\n")
+    with Store(tmp_path / "r.db") as store:
+        assert import_csv(store, path) == 2
+        assert {(r.delay, r.execution) for r in store.records()} == {(0, "sync")}
+
+
+@pytest.mark.parametrize(
+    "cell, problem",
+    [
+        ("2,late,", "line 2: execution must be one of sync, naive, rtc, got 'late'"),
+        ("3,sync,", "line 2: a sync rollout waits for its chunks, so its delay is 0, got 3"),
+        ("-1,naive,", "line 2: delay must be >= 0, got -1"),
+        ("1.5,naive,", "line 2: delay must be an integer, got '1.5'"),
+        ("2,naive,wide", "line 2: chunk_jump must be a number, got 'wide'"),
+    ],
+)
+def test_a_bad_delay_or_execution_is_reported_by_line(tmp_path, cell, problem):
+    path = write(
+        tmp_path / "bad.csv", f"B0,0,libero_goal,0,8,0,1,{cell}\n", HEADER.strip() + ",delay,execution,chunk_jump\n"
+    )
+    with pytest.raises(ImportErrors) as exc:
+        read_records(path)
+    assert exc.value.problems == [problem]

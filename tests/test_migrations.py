@@ -169,3 +169,82 @@ def test_sequential_designs_added_by_0007_and_dropped_by_its_downgrade(tmp_path)
         with store.engine.begin() as c:
             command.downgrade(_alembic_config(c), "0006")
         assert "sequential_designs" not in inspect(store.engine).get_table_names()
+
+
+def test_0008_keys_rollouts_by_delay_and_execution_and_keeps_every_stored_row_sync_at_d0(tmp_path):
+    """A database from before 0008: its rollouts read back sync at d = 0 with nothing measured, its protocols
+    keep their fingerprints (batching and rtc unset); after it, the same trial at another delay or mode is
+    another rollout, the same key twice is still refused, and a downgrade restores the old key."""
+    from alembic import command
+    from sqlalchemy import inspect
+
+    from smolmamba_cli.results.connection import _alembic_config
+    from smolmamba_cli.results.protocols import PROTOCOL_FIELDS, fingerprint
+
+    fields = {f: None for f in PROTOCOL_FIELDS if f not in ("batching", "rtc")} | {"versions": {"mujoco": "3.3.2"}}
+    db = tmp_path / "k.db"
+    _old_database(
+        db,
+        "0007",
+        "INSERT INTO runs (id, label, seed, created_at) VALUES (1, 'B0', 0, '2026-01-01 00:00:00')",
+        "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at, protocol_id) "
+        "VALUES (1, 'libero_goal', 0, 8, :t, 1, '2026-01-01 00:00:00', 1)",
+        [{"t": trial} for trial in range(2)],
+    )
+    engine = make_engine(resolve_url(db))
+    with engine.begin() as c:
+        c.execute(
+            text(
+                "INSERT INTO protocols (id, fingerprint, versions, created_at) "
+                "VALUES (5, :fp, '{\"mujoco\": \"3.3.2\"}', '2026-01-01 00:00:00')"
+            ),
+            {"fp": fingerprint(fields)},
+        )
+    engine.dispose()
+    with Store(db) as store:
+        assert [(r.delay, r.execution, r.policy_seconds, r.instruction, r.obs_hash) for r in store.records()] == [
+            (0, "sync", None, None, None)
+        ] * 2
+        assert store.protocol_fields()[5] == fields | {"batching": None, "rtc": None}
+        assert store.ensure_protocol(fields) == 5  # the same fields, absent later ones: the same row
+        assert store.ensure_protocol(fields | {"batching": "exact"}) != 5
+        key = dict(suite="libero_goal", task_id=0, horizon=8, trial=0)
+        assert store.add_rollout(1, **key, delay=2, execution="naive", success=False, chunk_jump=0.5)
+        assert store.add_rollout(1, **key, delay=2, execution="rtc", success=True)
+        assert not store.add_rollout(1, **key, delay=2, execution="naive", success=True)
+        assert not store.add_rollout(1, **key, success=True)  # the stored sync row
+        assert store.done_keys(1) == {
+            ("libero_goal", 0, 8, 0, "sync", 0),
+            ("libero_goal", 0, 8, 0, "sync", 1),
+            ("libero_goal", 0, 8, 2, "naive", 0),
+            ("libero_goal", 0, 8, 2, "rtc", 0),
+        }
+        with store.engine.begin() as c, pytest.raises(RuntimeError, match="2 rollouts are not sync at d = 0"):
+            command.downgrade(_alembic_config(c), "0007")
+        with store.engine.begin() as c:
+            c.execute(text("DELETE FROM rollouts WHERE execution != 'sync'"))
+            command.downgrade(_alembic_config(c), "0007")
+        assert "delay" not in {col["name"] for col in inspect(store.engine).get_columns("rollouts")}
+        assert "rtc" not in {col["name"] for col in inspect(store.engine).get_columns("protocols")}
+        (unique,) = inspect(store.engine).get_unique_constraints("rollouts")
+        assert (unique["name"], unique["column_names"]) == (
+            "uq_rollouts_key",
+            ["run_id", "suite", "task_id", "horizon", "trial"],
+        )
+        upgrade(store.engine)
+        assert len(store.records()) == 2
+
+
+def test_the_example_database_is_at_0008_with_every_rollout_sync_at_d0():
+    from pathlib import Path
+
+    from smolmamba_cli.results.protocols import fingerprint
+
+    with Store(Path(__file__).resolve().parents[1] / "results.db.example", read_only=True) as store:
+        assert store.revision == head_revision()
+        records = store.records()
+        assert len(records) == 7200 and {(r.delay, r.execution) for r in records} == {(0, "sync")}
+        fields = {p.id: f for p, f in zip(store.protocols(), store.protocol_fields().values()) if f is not None}
+        assert {pid: fingerprint(f) for pid, f in fields.items()} == {
+            2: "c8b7381d65aff6a3102d58904db4a70deff43941ca2233f67e4723cd1df34ff0"
+        }

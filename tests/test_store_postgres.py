@@ -25,7 +25,7 @@ def test_postgres_upgrades_and_stores(pg):
     run = pg.ensure_run("M1", 0, mixer="mamba", config={"chunk": 50})
     assert pg.add_rollout(run.id, suite="libero_object", task_id=1, horizon=50, trial=0, success=True)
     assert not pg.add_rollout(run.id, suite="libero_object", task_id=1, horizon=50, trial=0, success=False)
-    assert pg.done_keys(run.id) == {("libero_object", 1, 50, 0)}
+    assert pg.done_keys(run.id) == {("libero_object", 1, 50, 0, "sync", 0)}
     assert pg.find_run("M1", 0).config == {"chunk": 50}
 
 
@@ -148,3 +148,46 @@ def test_postgres_reads_decode_like_the_sqlite3_reader(pg, tmp_path):
         assert pg.records(models=["M1"], horizons=[50]) == r.records(models=["M1"], horizons=[50])
         assert pg.find_run("M1", 0).config == r.find_run("M1", 0).config == {"chunk": 50}
     assert pg.records()[0].success is True and pg.records()[0].created_at == when
+
+
+def test_postgres_0008_keys_by_delay_and_execution_and_downgrades(postgres_url):
+    """0008 on PostgreSQL: stored rows become sync at d = 0, the key takes the delay and the mode, and the
+    downgrade refuses while a delayed row would collide, then restores the old key."""
+    from alembic import command
+    from sqlalchemy import create_engine, inspect
+
+    from smolmamba_cli.results.connection import _alembic_config, upgrade
+
+    base, _, _ = postgres_url.rpartition("/")
+    admin = create_engine(f"{base}/postgres", isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(text("DROP DATABASE IF EXISTS smva_v7"))
+        c.execute(text("CREATE DATABASE smva_v7"))
+    admin.dispose()
+    engine = create_engine(f"{base}/smva_v7")
+    upgrade(engine, "0007")
+    with engine.begin() as c:
+        c.execute(text("INSERT INTO runs (label, seed, status, created_at) VALUES ('B0', 0, 'done', now())"))
+        c.execute(
+            text(
+                "INSERT INTO rollouts (run_id, suite, task_id, horizon, trial, success, created_at, protocol_id) "
+                "VALUES (1, 'libero_goal', 0, 8, 0, true, now(), 1)"
+            )
+        )
+    engine.dispose()
+    with Store(f"{base}/smva_v7") as store:
+        (rec,) = store.records()
+        assert (rec.delay, rec.execution, rec.flops_per_call) == (0, "sync", None)
+        key = dict(suite="libero_goal", task_id=0, horizon=8, trial=0)
+        assert store.add_rollout(1, **key, delay=4, execution="naive", success=False, flops_per_call=3 * 10**12)
+        assert not store.add_rollout(1, **key, success=False)
+        assert store.records(delays=[4])[0].flops_per_call == 3 * 10**12  # BIGINT
+        with store.engine.begin() as c, pytest.raises(RuntimeError, match="1 rollouts are not sync at d = 0"):
+            command.downgrade(_alembic_config(c), "0007")
+        with store.engine.begin() as c:
+            c.execute(text("DELETE FROM rollouts WHERE delay != 0"))
+            command.downgrade(_alembic_config(c), "0007")
+        (unique,) = inspect(store.engine).get_unique_constraints("rollouts")
+        assert unique["column_names"] == ["run_id", "suite", "task_id", "horizon", "trial"]
+        upgrade(store.engine)
+        assert current_revision(store.engine) == head_revision()

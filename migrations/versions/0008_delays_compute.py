@@ -49,7 +49,8 @@ def downgrade() -> None:
     others = op.get_bind().scalar(sa.text("SELECT COUNT(*) FROM rollouts WHERE delay != 0 OR execution != 'sync'"))
     if others:
         raise RuntimeError(f"cannot downgrade below 0008: {others} rollouts are not sync at d = 0 (delete them first)")
-    with op.batch_alter_table("protocols") as batch:
+    # Dropped in place (SQLite >= 3.35 can): rebuilding protocols would drop a table the rollouts point at.
+    with op.batch_alter_table("protocols", recreate="never") as batch:
         batch.drop_column("rtc")
         batch.drop_column("batching")
     with op.batch_alter_table("rollouts") as batch:

@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from ..evaluation.spec import EXECUTIONS, Sequential, SweepSpec
+from ..evaluation.spec import EXECUTIONS, RTC_SCHEDULES, Rtc, Sequential, SweepSpec
 from ..specs import csv_list, parse_delays, parse_horizons, parse_ids, parse_shard
 from .common import DbOption, console, err_console, flag_errors, open_store, option_group
 
@@ -82,6 +82,33 @@ AllowProtocolOption = Annotated[
 ]
 
 
+# spec.Rtc's parameters whose flag is not -- + their name (errors.param)
+RTC_FLAGS = {"guidance": "--rtc-guidance", "schedule": "--rtc-schedule"}
+RtcGuidanceOption = Annotated[
+    float,
+    typer.Option(
+        "--rtc-guidance",
+        help="RTC's guidance weight cap (lerobot's max_guidance_weight) for the rtc cells; part of the protocol.",
+    ),
+]
+RtcScheduleOption = Annotated[
+    str,
+    typer.Option(
+        "--rtc-schedule",
+        help=f"RTC's prefix-attention schedule ({'|'.join(RTC_SCHEDULES)}): how the weight of the previous "
+        "chunk's actions falls from 1 over the first d to 0 at the end of the overlap; part of the protocol.",
+    ),
+]
+RtcOverlapOption = Annotated[
+    int,
+    typer.Option(
+        "--rtc-overlap",
+        help="How many of the previous chunk's left-over actions an rtc chunk is blended with (RTC's "
+        "execution_horizon, not the execution horizon N of --horizon(s)); part of the protocol.",
+    ),
+]
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepFlags:
     """The flags `smva eval` and `smva sweep` share (common.option_group), as typed; each command turns them,
@@ -95,9 +122,12 @@ class SweepFlags:
     execution: ExecutionOption = ",".join(SweepSpec.executions)  # checked with the spec (sweep.check_cells)
     allow_protocol_change: AllowProtocolOption = SweepSpec.allow_protocol_change
     allow_sim_drift: AllowDriftOption = False  # the spec records the simulator check's verdict it leads to
+    rtc_guidance: RtcGuidanceOption = Rtc.guidance  # spec.Rtc's, for the rtc cells
+    rtc_schedule: RtcScheduleOption = Rtc.schedule
+    rtc_overlap: RtcOverlapOption = Rtc.rtc_overlap
 
 
-@flag_errors(executions="--execution")
+@flag_errors(executions="--execution", **RTC_FLAGS)
 @option_group(SweepFlags)
 def eval_cmd(
     checkpoint: Annotated[Path, typer.Option("--checkpoint", help="Checkpoint directory.")],
@@ -122,7 +152,7 @@ def eval_cmd(
     _sweep(db, spec, options.allow_sim_drift)
 
 
-@flag_errors(executions="--execution")
+@flag_errors(executions="--execution", **RTC_FLAGS)
 @option_group(SweepFlags)
 def sweep_cmd(
     checkpoints: Annotated[
@@ -234,6 +264,7 @@ def _spec(flags: SweepFlags, checkpoints: list, suites: str, horizons: str, **ho
         trials=flags.trials,
         max_steps=flags.max_steps,
         noise_seed=flags.noise_seed,
+        rtc=Rtc(guidance=flags.rtc_guidance, schedule=flags.rtc_schedule, rtc_overlap=flags.rtc_overlap),
         allow_protocol_change=flags.allow_protocol_change,
         **how,
     )

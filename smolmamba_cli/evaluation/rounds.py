@@ -125,7 +125,10 @@ def stored_replay(store, design: DesignRecord, before: int | None = None):
     pair = design.baseline, design.candidate
     records = [
         r
-        for r in store.records(models=pair, suites=design.suites, horizons=design.horizons)
+        # A sequential sweep runs sync at d = 0 (sweep.prepare): delayed rollouts of the runs are not its.
+        for r in store.records(
+            models=pair, suites=design.suites, horizons=design.horizons, delays=[0], executions=["sync"]
+        )
         if (r.model, r.seed) in runs and (tasks is None or r.task_id in tasks) and r.trial < limit
     ]
     if not matched_trials(records, *pair):

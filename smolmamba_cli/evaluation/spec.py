@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from ..errors import ParamError
 from ..results.records import EXECUTIONS  # sync, naive, rtc: how a rollout executes its chunks (issue 21)
 
 NOT_CHECKED = "not-checked"  # the simulator check's verdict when none ran
@@ -62,12 +63,13 @@ class Rtc:
     rtc_overlap: int = 10
 
     def __post_init__(self) -> None:
+        # Refused before anything runs; inside a command the message names the flag (errors.param).
         if not self.guidance > 0:
-            raise ValueError(f"RTC's guidance weight must be positive, got {self.guidance}")
+            raise ParamError("guidance", f"must be positive (RTC's max_guidance_weight), got {self.guidance}")
         if self.schedule not in RTC_SCHEDULES:
-            raise ValueError(f"RTC's schedule must be one of {', '.join(RTC_SCHEDULES)}, got {self.schedule!r}")
+            raise ParamError("schedule", f"must be one of {', '.join(RTC_SCHEDULES)} (RTC's), got {self.schedule!r}")
         if self.rtc_overlap < 1:
-            raise ValueError(f"RTC's overlap must be at least 1 step, got {self.rtc_overlap}")
+            raise ParamError("rtc_overlap", f"must be at least 1 step, got {self.rtc_overlap}")
 
 
 def timing_problem(execution: str, delay: int, horizon: int, chunk_size: int) -> str | None:

@@ -156,12 +156,12 @@ def test_the_cli_sweeps_the_delays_and_executions_and_says_what_is_stored(tiny_b
     assert code == 2 and "cannot run the cell N=2, d=3, naive" in err and "Traceback" not in err
 
 
-def test_the_cli_names_its_flags_in_the_errors(tiny_b0_m1, tmp_path):
+def test_the_cli_names_its_flags_in_the_errors(tiny_b0_m1, monkeypatch, capsys, tmp_path):
     base = ["eval", "--checkpoint", str(tiny_b0_m1[0]), "--suite", SUITE, "--horizon", "2", "--db", str(tmp_path / "r")]
-    r = smva_process(*base, "--delays", "0,x")
-    assert r.returncode == 2 and "malformed delays '0,x'" in r.stderr, r.stderr
-    r = smva_process(*base, "--execution", "sync,later")
-    assert r.returncode == 2 and "--execution must be among sync, naive, rtc, got 'later'" in r.stderr, r.stderr
+    code, _, err = _cli([*base, "--delays", "0,x"], monkeypatch, capsys)
+    assert code == 2 and "malformed delays '0,x'" in err, err
+    code, _, err = _cli([*base, "--execution", "sync,later"], monkeypatch, capsys)
+    assert code == 2 and "--execution must be among sync, naive, rtc, got 'later'" in err, err
     assert not (tmp_path / "r").exists()
 
 

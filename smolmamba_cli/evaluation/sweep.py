@@ -197,9 +197,10 @@ def run_sweep(
 
     Args:
         store: the results.Store the rollouts go to; worker processes open their own on its URL.
-        spec: the grid (C checkpoints x T tasks over its suites x H horizons x K trials: C*T*H*K rollouts)
-            and how to run it. It is checked (`prepare`) before anything is written. A run that has
-            rollouts under another protocol is refused unless spec.allow_protocol_change.
+        spec: the grid (C checkpoints x T tasks over its suites x E cells of execution and delay (`cells`) x
+            H horizons x K trials: C*T*E*H*K rollouts) and how to run it. It is checked (`prepare`) before
+            anything is written. A run that has rollouts under another protocol is refused unless
+            spec.allow_protocol_change.
         env_pool: environments to use and leave open, so that consecutive sweeps share them (one process
             only: with spec.workers > 1 each worker builds its own).
         on_start: `on_start(summary, checkpoints)`, once the jobs to run are known: the summary with total,
@@ -208,9 +209,9 @@ def run_sweep(
             another process stored the same key first.
 
     Returns:
-        SweepSummary: total (the shard's rollouts, C*T*H*K for the whole grid), skipped (stored before),
+        SweepSummary: total (the shard's rollouts, C*T*E*H*K for the whole grid), skipped (stored before),
         ran, stored, errors; missing {(label, seed): rollouts not stored before}; outcomes
-        {(label, seed, horizon): [successes, rollouts]} of those that ran.
+        {(label, seed, horizon, delay, execution): [successes, rollouts]} of those that ran.
     """
     ckpts, tasks = prepare(spec)
     spec = dataclasses.replace(spec, device=eval_device(spec.device))  # None: what every worker would pick

@@ -71,6 +71,15 @@ ExecutionOption = Annotated[
         "swaps each late chunk in; rtc generates it with lerobot's real-time chunking.",
     ),
 ]
+BatchingOption = Annotated[
+    str | None,
+    typer.Option(
+        "--batching",
+        help="exact: each episode's policy forward runs alone, so a rollout never depends on its batch "
+        "(default on the CPU); fast: one batched forward per call, whose last bits can differ (default on "
+        "CUDA). Part of the protocol.",
+    ),
+]
 AllowProtocolOption = Annotated[
     bool,
     typer.Option(
@@ -122,6 +131,7 @@ class SweepFlags:
     execution: ExecutionOption = ",".join(SweepSpec.executions)  # checked with the spec (sweep.check_cells)
     allow_protocol_change: AllowProtocolOption = SweepSpec.allow_protocol_change
     allow_sim_drift: AllowDriftOption = False  # the spec records the simulator check's verdict it leads to
+    batching: BatchingOption = SweepSpec.batching  # None: by device, resolved with it (protocol.eval_batching)
     rtc_guidance: RtcGuidanceOption = Rtc.guidance  # spec.Rtc's, for the rtc cells
     rtc_schedule: RtcScheduleOption = Rtc.schedule
     rtc_overlap: RtcOverlapOption = Rtc.rtc_overlap
@@ -183,7 +193,25 @@ def sweep_cmd(
         ),
     ] = None,
     shards: Annotated[int | None, typer.Option("--shards", help="The number of parts, with --shard-index.")] = None,
-    workers: Annotated[int, typer.Option("--workers", help="Worker processes.")] = SweepSpec.workers,
+    workers: Annotated[
+        int, typer.Option("--workers", help="Env workers: worker processes, or Ray's env actors with --engine ray.")
+    ] = SweepSpec.workers,
+    engine: Annotated[
+        str,
+        typer.Option(
+            "--engine",
+            help="local: this process, or --workers processes on this machine; ray: env actors on a Ray "
+            "cluster (the ray extra), which this process plans, hands jobs to and stores the rollouts of.",
+        ),
+    ] = SweepSpec.engine,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(
+            "--ray-address",
+            help="With --engine ray: the cluster's HOST:PORT (ray start --head's), or auto "
+            "(default: RAY_ADDRESS, else a new local cluster).",
+        ),
+    ] = SweepSpec.ray_address,
     retry_errors: Annotated[
         bool, typer.Option("--retry-errors", help="Rerun rollouts stored with a simulator error.")
     ] = SweepSpec.retry_errors,
@@ -243,6 +271,8 @@ def sweep_cmd(
         horizons,
         shard=parse_shard(shard, shard_index, shards),
         workers=workers,
+        engine=engine,
+        ray_address=ray_address,
         retry_errors=retry_errors,
         sequential=design,
     )
@@ -264,6 +294,7 @@ def _spec(flags: SweepFlags, checkpoints: list, suites: str, horizons: str, **ho
         trials=flags.trials,
         max_steps=flags.max_steps,
         noise_seed=flags.noise_seed,
+        batching=flags.batching,
         rtc=Rtc(guidance=flags.rtc_guidance, schedule=flags.rtc_schedule, rtc_overlap=flags.rtc_overlap),
         allow_protocol_change=flags.allow_protocol_change,
         **how,

@@ -1,8 +1,11 @@
 """The trials of one task at one execution horizon N, run as a batch.
 
 All live episodes are observed together and the policy is called once per replanning step for the
-whole batch (it computes each episode on its own, see ChunkPolicy); each episode then executes the
-first N actions of its chunk (fewer if it ends). So every rollout has ceil(steps / N) policy calls.
+whole batch (see ChunkPolicy for how it computes the rows); each episode then executes N actions of
+its chunk (fewer if it ends). Under sync execution those are its first N, and every rollout has
+ceil(steps / N) policy calls. Under an inference delay d (naive, rtc) call k >= 1 observes d steps before
+its chunk is due and executes actions d..d+N-1 (see run_trials), so a rollout can end with a call whose
+chunk never ran; all episodes of a batch share N and d, so they stay in lockstep.
 Each episode's scene and sampler noise come from its own key (see evaluation.noise), so its outcome
 does not depend on the rest of the batch. An exception from the simulator ends only its own rollout,
 as an error result; exceptions from the policy are bugs and propagate.
@@ -17,11 +20,11 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..libero.env import policy_inputs, view_frame
+from ..libero.env import observation_hash, policy_inputs, view_frame
 from ..libero.suites import Task
 from ..results.records import RolloutRecord
 from .noise import chunk_noise, scene_seed
-from .spec import BATCHINGS
+from .spec import BATCHINGS, Rtc, timing_problem
 
 MAX_ERROR_CHARS = 500
 
@@ -73,9 +76,20 @@ class _Episode:
     trial: int
     video: object | None
     obs: dict | None = None
+    obs_hash: str | None = None  # of the first observation, after the settle steps
     steps: int = 0
     calls: int = 0
     wall: float = 0.0
+    policy_seconds: float = 0.0  # its share of its batched calls' time
+    latencies: list[float] = dataclasses.field(default_factory=list)  # seconds, one per policy call
+    instruction: str | None = None  # the language its policy calls were given
+    chunk: np.ndarray | None = None  # env actions of the chunk now executing
+    offset: int = 0  # the chunk's position executed at the first step of its block: its delay
+    next: np.ndarray | None = None  # the latest call's chunk, executed from the next block on
+    raw: object | None = None  # rtc: the latest call's model-space chunk (a tensor), for the next call's guidance
+    observed_at: int = 0  # the step whose observation the latest call saw
+    last_action: np.ndarray | None = None
+    jumps: list[float] = dataclasses.field(default_factory=list)
     done: bool = False
 
 
@@ -98,6 +112,9 @@ def run_trials(
     on_done: Callable[[RolloutRecord], None] | None = None,
     videos: dict | None = None,
     timings: Counter | None = None,
+    delay: int = 0,
+    execution: str = "sync",
+    rtc: Rtc | None = None,
 ) -> list[RolloutRecord]:
     """Run trial k from init state k in envs[i] for each (i, k); return the records in trial order.
 
@@ -106,15 +123,30 @@ def run_trials(
 
     `policy(batch, noise)` is a ChunkPolicy (or acts like one, with its `noise_shape`); `noise_seed`
     is the seed of the common random numbers.
+    `execution` ("sync", "naive" or "rtc") and `delay` d set the timing (see README, "Inference delay"):
+    call 0 observes at step 0 and its actions 0..N-1 run at steps 0..N-1; call k >= 1 observes at
+    s_k = kN - d and its actions d..d+N-1 run at steps kN..kN+N-1. sync is d = 0; naive takes the new chunk
+    as it is; rtc asks evaluation.rtc for chunks guided by the previous chunk's actions from s_k on, with
+    RTC's settings `rtc` (spec.Rtc; None: its defaults).
     `on_done` gets each record as its rollout ends (to store it at once); `videos` maps a trial to a
-    `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs" and "policy".
+    `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs", "policy" and "flops"
+    (counting one call's FLOPs, once per run_trials, outside the rollouts' times).
     """
     import torch
 
     if len(envs) < len(trials):
         raise ValueError(f"{len(trials)} trials need as many envs, got {len(envs)}")
+    # The sampler draws (chunk size, action dim) noise, so the noise shape says the chunk size.
+    problem = timing_problem(execution, delay, horizon, policy.noise_shape[0])
+    if problem:
+        raise ValueError(problem)
+    if execution == "rtc":
+        from .rtc import rtc_chunks  # lerobot's RTC machinery, which only RTC cells need
+
+        rtc = rtc if rtc is not None else Rtc()
     clock = timings if timings is not None else Counter()
     results: dict[int, RolloutRecord] = {}
+    flops: list[int | None] = []  # one call's FLOPs, counted on the run's first call
 
     def finish(ep: _Episode, success: bool, error: BaseException | None = None) -> None:
         ep.done = True
@@ -139,10 +171,44 @@ def run_trials(
             policy_calls=ep.calls,
             wall_seconds=round(ep.wall, 3),
             error=None if error is None else error_message(error),
+            delay=delay,
+            execution=execution,
+            **_call_facts(ep, flops),
         )
         results[ep.trial] = res
         if on_done is not None:
             on_done(res)
+
+    def call(eps: list[_Episode], step: int) -> None:
+        """One batched policy call for `eps`, observing at `step`: each gets its chunk in `next`."""
+        t0 = time.perf_counter()
+        batch = policy_inputs([ep.obs for ep in eps], task.language)
+        noise = torch.stack(
+            [
+                chunk_noise(noise_seed, task.suite, task.task_id, ep.trial, horizon, ep.calls, policy.noise_shape)
+                for ep in eps
+            ]
+        )
+        t1 = time.perf_counter()
+        if execution == "rtc":
+            # The previous chunk's actions from this observation's step on: prev_raw[s_k - s_{k-1}:].
+            left_over = [None if ep.raw is None else ep.raw[step - ep.observed_at :] for ep in eps]
+            chunk, raws = rtc_chunks(policy, batch, noise, left_over, delay, rtc)
+        else:
+            chunk, raws = policy(batch, noise), [None] * len(eps)
+        t2 = time.perf_counter()
+        clock["inputs"] += t1 - t0
+        clock["policy"] += t2 - t1
+        if chunk.shape[0] != len(eps) or chunk.shape[1] < delay + horizon:
+            raise ValueError(f"policy returned chunk {chunk.shape} for {len(eps)} envs at N={horizon}, d={delay}")
+        latency = _call_latency(policy, t2 - t1, len(eps))
+        for row, ep in enumerate(eps):
+            ep.calls += 1
+            ep.wall += (t2 - t0) / len(eps)
+            ep.policy_seconds += (t2 - t1) / len(eps)
+            ep.latencies.append(latency)
+            ep.instruction = task.language
+            ep.next, ep.raw, ep.observed_at = chunk[row], raws[row], step
 
     live: list[_Episode] = []
     for env, trial in zip(envs, trials):
@@ -156,38 +222,33 @@ def run_trials(
             continue
         ep.wall += time.perf_counter() - t0
         clock["reset"] += time.perf_counter() - t0
+        ep.obs_hash = observation_hash(ep.obs)
         if ep.video is not None:
             ep.video.add(view_frame(ep.obs))
         live.append(ep)
 
+    # Blocks of N steps in lockstep: every live episode is at the same step, so one batched call serves them.
+    # Within block k (steps kN..kN+N-1), call k+1 observes at position N-d (after the block when d = 0).
+    start = 0
+    if live:
+        call(live, 0)
     while live:
-        t0 = time.perf_counter()
-        batch = policy_inputs([ep.obs for ep in live], task.language)
-        noise = torch.stack(
-            [
-                chunk_noise(noise_seed, task.suite, task.task_id, ep.trial, horizon, ep.calls, policy.noise_shape)
-                for ep in live
-            ]
-        )
-        t1 = time.perf_counter()
-        chunk = policy(batch, noise)
-        t2 = time.perf_counter()
-        clock["inputs"] += t1 - t0
-        clock["policy"] += t2 - t1
-        if chunk.shape[0] != len(live) or chunk.shape[1] < horizon:
-            raise ValueError(f"policy returned chunk {chunk.shape} for {len(live)} envs at N={horizon}")
         for ep in live:
-            ep.calls += 1
-            ep.wall += (t2 - t0) / len(live)
-        for j in range(horizon):
-            for row, ep in enumerate(live):
-                if not ep.done:
-                    _step(ep, chunk[row, j], max_steps, finish, clock)
+            ep.chunk, ep.offset = ep.next, start - ep.observed_at
+        for j in range(horizon + 1):
+            if j == horizon - delay and (callers := [ep for ep in live if not ep.done]):
+                call(callers, start + j)
+            if j < horizon:
+                for ep in live:
+                    if not ep.done:
+                        _step(ep, ep.chunk[ep.offset + j], j == 0, max_steps, finish, clock)
         live = [ep for ep in live if not ep.done]
+        start += horizon
     return [results[k] for k in sorted(results)]
 
 
-def _step(ep: _Episode, action: np.ndarray, max_steps: int, finish, clock: Counter) -> None:
+def _step(ep: _Episode, action: np.ndarray, first: bool, max_steps: int, finish, clock: Counter) -> None:
+    """Execute one action; `first`: the first of its chunk, so the jump from the last chunk's last counts."""
     t0 = time.perf_counter()
     try:
         obs, _reward, terminated, _truncated, info = ep.env.step(action)
@@ -198,6 +259,9 @@ def _step(ep: _Episode, action: np.ndarray, max_steps: int, finish, clock: Count
     dt = time.perf_counter() - t0
     ep.wall += dt
     clock["step"] += dt
+    if first and ep.last_action is not None:
+        ep.jumps.append(float(np.linalg.norm(action.astype(np.float64) - ep.last_action)))
+    ep.last_action = action.astype(np.float64)
     ep.obs = obs
     ep.steps += 1
     if ep.video is not None:
@@ -206,3 +270,41 @@ def _step(ep: _Episode, action: np.ndarray, max_steps: int, finish, clock: Count
         finish(ep, True)
     elif terminated or ep.steps >= max_steps:
         finish(ep, False)
+
+
+def _call_latency(policy, seconds: float, rows: int) -> float:
+    """One row's latency in a batched call of `rows` rows. Exact batching computes the rows one after another,
+    so a row's own forward takes the call's time / rows; "fast" batching computes them in one forward, so
+    every row waits for the whole call."""
+    return seconds if getattr(policy, "batching", "exact") == "fast" else seconds / rows
+
+
+def _flops_per_call(policy, batch: dict, noise) -> int | None:
+    """FLOPs of one policy call on the batch's first row (experts.flops); None for a stand-in policy."""
+    if not isinstance(policy, ChunkPolicy):
+        return None
+    from ..experts.flops import call_flops
+
+    return call_flops(policy, batch_row(batch, 0), noise[:1]).total
+
+
+def batch_row(batch: dict, i: int) -> dict:
+    """Row i of a policy batch as a batch of one: per-env entries (tensors, the task strings) are sliced,
+    scalars such as next.reward are shared."""
+    import torch
+
+    return {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
+
+
+def _call_facts(ep: _Episode, flops: list[int | None]) -> dict:
+    """A record's measurements of its policy calls and what they were given (None where it made none)."""
+    lat = np.asarray(ep.latencies)
+    return {
+        "policy_seconds": round(ep.policy_seconds, 6) if ep.calls else None,
+        "latency_ms_p50": round(1000 * float(np.percentile(lat, 50)), 3) if ep.calls else None,
+        "latency_ms_p90": round(1000 * float(np.percentile(lat, 90)), 3) if ep.calls else None,
+        "flops_per_call": flops[0] if flops else None,
+        "chunk_jump": float(np.mean(ep.jumps)) if ep.jumps else None,
+        "instruction": ep.instruction,
+        "obs_hash": ep.obs_hash,
+    }

@@ -12,6 +12,7 @@ instruction of a LIBERO-PRO instruction perturbation comes from its BDDL file (s
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
 
 import numpy as np
@@ -125,6 +126,26 @@ def policy_inputs(observations: list[dict], language: str) -> dict:
     batch = preprocess_observation(stack(observations))
     batch["task"] = [language] * len(observations)
     return _env_processor()(batch)
+
+
+def observation_hash(observation: dict) -> str:
+    """A short sha256 (16 hex digits) of a raw env observation: every array (the images, the robot state) with
+    its key path, dtype and shape, in sorted key order, so that the same scene hashes the same on any machine."""
+    digest = hashlib.sha256()
+
+    def add(path: str, value) -> None:
+        if isinstance(value, dict):
+            for key in sorted(value):
+                add(f"{path}/{key}", value[key])
+        elif value is None:  # a state field the env does not have
+            digest.update(f"{path}:none;".encode())
+        else:
+            array = np.ascontiguousarray(value)
+            digest.update(f"{path}:{array.dtype.str}:{array.shape};".encode())
+            digest.update(array.tobytes())
+
+    add("", observation)
+    return digest.hexdigest()[:16]
 
 
 def view_frame(observation: dict) -> np.ndarray:

@@ -71,11 +71,34 @@ def test_naive_keeps_its_own_d0():
 
 
 def test_json_shape():
-    js = delay_json(analyse_delays(_grid(), SPEC, pair=("B0", "M1")))
+    js = delay_json(analyse_delays(_grid(), SPEC, pair=("B0", "M1")), SPEC)
     assert js["delay"]["naive"]["2"]["B0"]["10"] == {"rate": 62.5, "n": 8}
     assert js["delay_paired"]["naive"]["4"]["10"]["diff"] == pytest.approx(37.5)
     assert js["delay_drop"]["naive"]["10"]["drop"]["M1"] == pytest.approx(12.5)
     assert js["delay_pair"] == {"baseline": "B0", "candidate": "M1"}
+    # The interaction in the horizon interaction's form, and the methods that made it.
+    assert {"ci_low", "ci_high", "p", "resamples", "bootstrap", "permutations", "exact", "left_out"} <= set(
+        js["delay_drop"]["naive"]["10"]["interaction"]
+    )
+    assert js["methods"]["resamples"] == 200 and js["methods"]["seed"] == 0
+
+
+def test_naive_d0_taken_per_cell():
+    """A model with its own naive d=0 does not deprive the other of sync's."""
+    rows = _grid()
+    own = [dataclasses.replace(r, execution="naive") for r in rows if r.execution == "sync" and r.model == "B0"]
+    a = analyse_delays(rows + own, SPEC, pair=("B0", "M1"))
+    assert a.drops["naive"][10].drop == pytest.approx({"B0": 62.5, "M1": 12.5})
+    assert a.drops["naive"][10].interaction is not None
+
+
+def test_drop_runs_to_the_largest_delay_both_ran():
+    extra = [
+        dataclasses.replace(r, delay=8) for r in _grid() if r.execution == "naive" and r.delay == 4 and r.model == "B0"
+    ]
+    a = analyse_delays(_grid() + extra, SPEC, pair=("B0", "M1"))
+    assert a.drops["naive"][10].last == 4 and a.drops["naive"][10].interaction is not None
+    assert analyse_delays(_grid() + extra, SPEC).drops["naive"][10].last == 8  # without a pair: the largest
 
 
 def test_errors_are_not_outcomes_and_absent_models_refused():
@@ -118,5 +141,13 @@ def test_cli_by_delay_and_the_default_slice(db_of):
     assert json.loads(naive.stdout)["overall"]["B0"]["10"]["mean"] == pytest.approx(25.0)
     bad = smva("stats", "--db", both, "--execution", "later")
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith("error: --execution: unknown mode")
+    mixed = smva("stats", "--db", both, "--json", "--execution", "naive", "--delays", "2,4")
+    assert mixed.returncode == 2 and "--delays: the tables read one slice, got 2, 4" in mixed.stderr
+    only_naive = smva("stats", "--db", both, "--by-delay", "--execution", "naive", "--json", "--paired")
+    out = json.loads(only_naive.stdout)
+    assert list(out["delay"]) == ["naive"] and out["delay_drop"]["naive"]["10"]["last"] == 4
+    for flag in ("--by-suite", "--per-task"):
+        refused = smva("stats", "--db", both, "--by-delay", "--paired", flag)
+        assert refused.returncode == 2 and f"--by-delay has no {flag}" in refused.stderr
     csv = smva("stats", "--db", both, "--by-delay", "--format", "csv")
     assert csv.returncode == 2 and "--by-delay writes table, json, latex, not csv" in csv.stderr

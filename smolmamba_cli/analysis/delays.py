@@ -17,7 +17,7 @@ from collections.abc import Iterable
 
 from ..errors import UserError
 from .spec import InferenceSpec
-from .stats import Interaction, PairedDiff, drops, interaction, paired_diffs, seed_cells, task_rates
+from .stats import DROP_METHOD, Interaction, PairedDiff, drops, interaction, paired_diffs, seed_cells, task_rates
 
 DELAYED_MODES = ("naive", "rtc")  # the modes a delay changes
 
@@ -54,16 +54,23 @@ class DelayAnalysis:
     warnings: list[str]
 
 
-def mode_slices(records: Iterable) -> dict[str, list]:
-    """Each execution mode's rollouts (outcomes only), naive's d = 0 completed from sync's when it has none."""
+def _cell(r) -> tuple:
+    return (r.model, r.seed, r.suite, r.task_id, r.horizon)
+
+
+def mode_slices(records: Iterable, modes: Iterable[str] | None = None) -> dict[str, list]:
+    """Each execution mode's rollouts (outcomes only; `modes`: only these), naive's d = 0 taken from sync's in
+    every (model, seed, task, N) cell that has no naive d = 0 of its own."""
     by_mode: dict[str, list] = {}
     for r in records:
         if r.error is None:
             by_mode.setdefault(r.execution, []).append(r)
-    naive, sync = by_mode.get("naive"), by_mode.get("sync")
-    if naive is not None and sync is not None and not any(r.delay == 0 for r in naive):
-        by_mode["naive"] = [dataclasses.replace(r, execution="naive") for r in sync if r.delay == 0] + naive
-    return by_mode
+    naive, sync = by_mode.get("naive"), by_mode.get("sync", [])
+    if naive is not None:
+        own = {_cell(r) for r in naive if r.delay == 0}
+        taken = [dataclasses.replace(r, execution="naive") for r in sync if r.delay == 0 and _cell(r) not in own]
+        by_mode["naive"] = taken + naive
+    return {m: rows for m, rows in by_mode.items() if modes is None or m in modes}
 
 
 def _as_horizon(records: list, horizon: int) -> list:
@@ -72,14 +79,22 @@ def _as_horizon(records: list, horizon: int) -> list:
 
 
 def analyse_delays(
-    records: Iterable, spec: InferenceSpec = InferenceSpec(), *, pair: tuple[str, str] | None = None
+    records: Iterable,
+    spec: InferenceSpec = InferenceSpec(),
+    *,
+    pair: tuple[str, str] | None = None,
+    modes: Iterable[str] | None = None,
 ) -> DelayAnalysis:
     """Rates per (mode, d, model, N); with `pair` (baseline, candidate), the paired difference per cell and,
     per mode and N, the interaction of the drop from d = 0 to the largest delay (the bootstrap and sign-flip
     test of `spec`, as for horizons).
 
+    `modes`: only these execution modes (None: all); naive's d = 0 comes from sync rollouts among `records`
+    even when sync is not one of them. The drop's last delay is the largest both models of `pair` ran (without
+    a pair, the largest any model ran).
+
     Raises UserError when no rollout has an outcome, or a model of `pair` is absent."""
-    by_mode = mode_slices(records)
+    by_mode = mode_slices(records, modes)
     if not by_mode:
         raise UserError("no rollout outcomes to summarise by delay")
     models = sorted({r.model for rows in by_mode.values() for r in rows})
@@ -110,68 +125,64 @@ def analyse_delays(
         if mode not in DELAYED_MODES:
             continue
         for h in sorted({r.horizon for r in rows}):
-            delays = sorted({r.delay for r in rows if r.horizon == h})
+            ran = {m: {r.delay for r in rows if r.horizon == h and r.model == m} for m in models}
+            delays = sorted(set.intersection(*(ran[m] for m in pair)) if pair else set.union(*ran.values()))
             if len(delays) < 2 or delays[0] != 0:
-                if len(delays) > 1:
-                    warnings.append(f"{mode} N={h}: no d=0 rollouts, so no drop over delays")
+                if len(set.union(*ran.values())) > 1:
+                    of = f" both {pair[0]} and {pair[1]} ran" if pair else ""
+                    warnings.append(f"{mode} N={h}: no two delays{of} starting at d=0, so no drop over delays")
                 continue
+            last = delays[-1]
             rates = task_rates(_as_horizon(rows, h))
-            drop, left_out = drops(rates, models, [0, delays[-1]])
+            drop, left_out = drops(rates, models, [0, last])
             for m, k in left_out.items():
                 warnings.append(
-                    f"{mode} N={h}: the drop d=0→{delays[-1]} of {m} leaves out {k} (task, seed) cell(s) "
+                    f"{mode} N={h}: the drop d=0→{last} of {m} leaves out {k} (task, seed) cell(s) "
                     "that lack one of the two delays"
                 )
             inter = None
             if pair is not None:
                 try:
-                    inter = interaction(rates, *pair, (0, delays[-1]), spec)
-                except UserError as exc:
-                    warnings.append(f"{mode} N={h}: {exc}")
-            out_drops.setdefault(mode, {})[h] = DelayDrop(delays[-1], drop, inter)
+                    inter = interaction(rates, *pair, (0, last), spec)
+                except UserError:  # its message names the delays as horizons: say it in delays
+                    warnings.append(f"{mode} N={h}: {pair[0]} and {pair[1]} have no task run at both d=0 and d={last}")
+            out_drops.setdefault(mode, {})[h] = DelayDrop(last, drop, inter)
     return DelayAnalysis(models, cells, paired, out_drops, pair, warnings)
 
 
-def delay_json(analysis: DelayAnalysis) -> dict:
-    """`delay{mode:{"d":{model:{"N":{rate, n}}}}}`, with a pair `delay_paired{mode:{"d":{"N":{...}}}}`, and
-    `delay_drop{mode:{"N":{last, drop{model}, interaction}}}`."""
-
-    def paired_json(p: PairedDiff) -> dict:
-        return {"diff": p.diff, "ci": [p.ci_low, p.ci_high], "n_tasks": p.n_tasks}
-
-    def interaction_json(it: Interaction | None) -> dict | None:
-        if it is None:
-            return None
-        return {
-            "baseline_drop": it.baseline_drop,
-            "candidate_drop": it.candidate_drop,
-            "diff": it.diff,
-            "ci": [it.ci_low, it.ci_high],
-            "p": it.p,
-            "n_tasks": it.n_tasks,
-            "left_out": it.left_out,
-        }
-
+def delay_json(analysis: DelayAnalysis, spec: InferenceSpec) -> dict:
+    """`delay{mode:{"d":{model:{"N":{rate, n}}}}}`; with a pair `delay_paired{mode:{"d":{"N":{...}}}}` (stats'
+    paired difference); `delay_drop{mode:{"N":{last, drop{model}, interaction}}}`, the interaction in the form
+    of the horizon interaction's; and `methods`."""
     out: dict = {
         "delay": {
             mode: {
-                str(d): {m: {str(h): {"rate": c.rate, "n": c.n} for h, c in hs.items()} for m, hs in ms.items()}
+                str(d): {m: {str(h): dataclasses.asdict(c) for h, c in hs.items()} for m, hs in ms.items()}
                 for d, ms in ds.items()
             }
             for mode, ds in analysis.cells.items()
         },
         "delay_drop": {
             mode: {
-                str(h): {"last": dd.last, "drop": dd.drop, "interaction": interaction_json(dd.interaction)}
+                str(h): {
+                    "last": dd.last,
+                    "drop": dd.drop,
+                    "interaction": None if dd.interaction is None else dataclasses.asdict(dd.interaction),
+                }
                 for h, dd in hs.items()
             }
             for mode, hs in analysis.drops.items()
+        },
+        "methods": {
+            "rate": "per cell: the mean over seeds of each seed's mean task rate (%); n: the outcomes",
+            "drop": "per mode and N: " + DROP_METHOD.replace("horizon", "delay"),
+            **dataclasses.asdict(spec),
         },
     }
     if analysis.pair is not None:
         out["delay_pair"] = {"baseline": analysis.pair[0], "candidate": analysis.pair[1]}
         out["delay_paired"] = {
-            mode: {str(d): {str(h): paired_json(p) for h, p in hs.items()} for d, hs in ds.items()}
+            mode: {str(d): {str(h): dataclasses.asdict(p) for h, p in hs.items()} for d, hs in ds.items()}
             for mode, ds in analysis.paired.items()
         }
     return out

@@ -151,12 +151,24 @@ def selection(
     unknown = [m for m in modes or () if m not in EXECUTIONS]
     if unknown:
         raise UserError(f"--execution: unknown mode {unknown[0]!r} (known: {', '.join(EXECUTIONS)})")
+    delay_list = csv_list(delays, int)
+    if every_slice:
+        # naive's d = 0 is sync's (analysis.delays.mode_slices): read sync's too when naive is asked alone.
+        if modes and "naive" in modes and "sync" not in modes:
+            modes = [*modes, "sync"]
+    else:
+        # The tables key a cell by model, seed, task and N only: two delays or modes in one would pool.
+        for flag, given in (("--delays", delay_list), ("--execution", modes)):
+            if given is not None and len(set(given)) > 1:
+                raise UserError(
+                    f"{flag}: the tables read one slice, got {', '.join(map(str, given))}; --by-delay compares them"
+                )
     return Selection(
         csv_list(models),
         suite_list,
         csv_list(horizons, int),
         protocol,
-        delays=csv_list(delays, int) or (None if every_slice else DEFAULT_DELAYS),
+        delays=delay_list or (None if every_slice else DEFAULT_DELAYS),
         executions=modes or (None if every_slice else DEFAULT_EXECUTIONS),
     )
 
@@ -297,12 +309,20 @@ def stats_by_delay(db, options: SummaryOptions, fmt: str, out: Path | None) -> N
 
     if options.candidates is not None:
         raise UserError("--by-delay compares one --candidate, not --candidates")
+    for flag, given in (
+        ("--by-suite", options.by_suite),
+        ("--interaction", options.interaction),
+        ("--per-task", options.per_task),
+    ):
+        if given:
+            raise UserError(f"--by-delay has no {flag}: it compares delays per mode and N over all selected tasks")
     check_delay_format(fmt)
     records, others = select_records(db, options.selection())
     spec = options.spec()
-    analysis = analyse_delays(records, spec, pair=(options.baseline, options.candidate) if options.paired else None)
+    pair = (options.baseline, options.candidate) if options.paired else None
+    analysis = analyse_delays(records, spec, pair=pair, modes=csv_list(options.execution))
     _print_notes(db, analysis.warnings, others)
-    show_delays(console, analysis, spec.level, fmt, out)
+    show_delays(console, analysis, spec, fmt, out)
 
 
 def _robustness(db, chosen, spec: InferenceSpec, pair: tuple[str, str]):

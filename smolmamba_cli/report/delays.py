@@ -45,41 +45,43 @@ def delay_tables(a: DelayAnalysis, level: float) -> list[Table]:
             "sync waits for every chunk, so it runs at d = 0 only; naive at d = 0 is sync.",
         ],
     )
-    if pair is None or not a.drops:
+    if not a.drops:
         return [cells]
     drop_rows = [
         [
             Text(mode),
             Horizon(h),
             Text(f"0→{dd.last}"),
-            *(None if m not in dd.drop else Mean(dd.drop[m]) for m in pair),
-            None
-            if dd.interaction is None
-            else Signed(dd.interaction.diff, (dd.interaction.ci_low, dd.interaction.ci_high)),
-            None if dd.interaction is None else PValue(dd.interaction.p),
+            *(None if m not in dd.drop else Mean(dd.drop[m]) for m in a.models),
+            *(() if pair is None else _interaction_cells(dd)),
         ]
         for mode, hs in a.drops.items()
         for h, dd in hs.items()
     ]
-    drops = Table(
-        name="delay_drops",
-        title="Drop over delays (points)",
-        columns=[
-            Column(Text("execution"), numeric=False),
-            Column(Text("N"), numeric=False),
-            Column(Text("d"), numeric=False),
-            Column(Text(f"{pair[0]} drop")),
-            Column(Text(f"{pair[1]} drop")),
-            Column(DiffOf(pair[1], pair[0], level)),
-            Column(Text("p")),
-        ],
-        sections=[drop_rows],
-        notes=[
-            f"{pair[1]}'s drop minus {pair[0]}'s over the tasks both ran at both delays (negative: {pair[1]} drops "
-            "less); p: the sign-flip permutation test over tasks, as for the horizon interaction."
-        ],
-    )
-    return [cells, drops]
+    columns = [
+        Column(Text("execution"), numeric=False),
+        Column(Text("N"), numeric=False),
+        Column(Text("d"), numeric=False),
+        *(Column(Text(f"{m} drop")) for m in a.models),
+    ]
+    notes = ["Each model's rate at d = 0 minus at the last delay, per seed over the tasks it ran at both."]
+    if pair is not None:
+        columns += [Column(DiffOf(pair[1], pair[0], level)), Column(Text("p"))]
+        notes.append(
+            f"{pair[1]}'s drop minus {pair[0]}'s over the tasks both ran at both delays (negative: {pair[1]} "
+            "drops less); p: the sign-flip permutation test over tasks, as for the horizon interaction."
+        )
+    return [
+        cells,
+        Table(
+            name="delay_drops", title="Drop over delays (points)", columns=columns, sections=[drop_rows], notes=notes
+        ),
+    ]
+
+
+def _interaction_cells(dd) -> tuple:
+    it = dd.interaction
+    return (None, None) if it is None else (Signed(it.diff, (it.ci_low, it.ci_high)), PValue(it.p))
 
 
 __all__ = ["delay_tables"]

@@ -46,7 +46,9 @@ def _inputs(rows: int = 1, seed: int = 0):
 
 
 def _state(policy) -> tuple:
-    return policy.config.rtc_config, policy.rtc_processor, [p.requires_grad for p in policy.parameters()]
+    """What rtc_chunks changes for a call and must set back."""
+    rtc = policy.config.rtc_config, policy.rtc_processor, policy.model.rtc_processor
+    return *rtc, [p.requires_grad for p in policy.parameters()]
 
 
 def test_the_defaults_are_lerobots_and_the_protocol_records_them():

@@ -49,7 +49,7 @@ def rtc_enabled(policy, settings: Rtc) -> Iterator[None]:
     """Within the block, `policy` (a SmolVLAPolicy) generates with RTC under `settings`, its weights frozen
     (see the module's docstring); after it, its config, RTC processor and weights' requires_grad are as
     they were."""
-    saved_config = policy.config.rtc_config
+    saved = policy.config.rtc_config, policy.rtc_processor, policy.model.rtc_processor
     trainable = [p for p in policy.parameters() if p.requires_grad]
     policy.config.rtc_config = rtc_config(settings)
     policy.init_rtc_processor()  # builds the processor and hands it to the flow-matching model
@@ -60,8 +60,8 @@ def rtc_enabled(policy, settings: Rtc) -> Iterator[None]:
     finally:
         for p in trainable:
             p.requires_grad_(True)
-        policy.config.rtc_config = saved_config
-        policy.init_rtc_processor()
+        # Set back by hand: init_rtc_processor without a config would leave the model's processor in place.
+        policy.config.rtc_config, policy.rtc_processor, policy.model.rtc_processor = saved
 
 
 def rtc_chunks(chunk_policy, batch: dict, noise, left_over: list, delay: int, settings: Rtc):

@@ -5,7 +5,8 @@
 
 Both experts (B0 attention, M1 Mamba) are built with random weights on the SmolVLM2-500M
 architecture ("paper-arch" preset, offline), one task's trials run as one batch at N=1 and N=50
-(one batched policy call per replanning step), on the same environments. Random policies never
+(one batched policy call per replanning step), on the same environments, under each --batching
+(exact: each row's forward alone; fast: one batched forward), with rollouts an hour. Random policies never
 succeed, so every rollout runs to the step limit (the suite's by default): the worst case.
 """
 
@@ -41,6 +42,7 @@ def main() -> None:
     ap.add_argument("--trials", type=int)
     ap.add_argument("--max-steps", type=int)
     ap.add_argument("--horizons", default="1,50")
+    ap.add_argument("--batching", default="exact,fast", help="ChunkPolicy batchings, comma-separated")
     ap.add_argument("--out", help="also write the results as JSON here")
     args = ap.parse_args()
     preset, device = ("tiny", "cpu") if args.tiny else ("paper-arch", "cuda" if torch.cuda.is_available() else "cpu")
@@ -66,7 +68,8 @@ def main() -> None:
         # Warm-up: CUDA context, kernels, allocator.
         policy(policy_inputs(first, task.language), torch.zeros(len(first), *policy.noise_shape))
         print(f"\n{experts.label_of(mixer)}: built in {time.perf_counter() - t0:.1f} s")
-        for horizon in horizons:
+        for horizon, batching in [(h, b) for h in horizons for b in args.batching.split(",")]:
+            policy.batching = batching
             clock = Counter()
             t0 = time.perf_counter()
             results = run_trials(envs, policy, task, trials, horizon, max_steps, timings=clock)
@@ -75,11 +78,13 @@ def main() -> None:
             row = {
                 "model": experts.label_of(mixer),
                 "horizon": horizon,
+                "batching": batching,
                 "trials": len(trials),
                 "device": gpu,
                 "steps": sum(r.steps for r in results),
                 "wall_s": round(wall, 2),
                 "s_per_rollout": round(wall / len(trials), 2),
+                "rollouts_per_hour": round(3600 * len(trials) / wall),
                 "policy_share": round(clock["policy"] / wall, 3),
                 "ms_per_batched_call": round(1000 * clock["policy"] / calls, 1),
                 "ms_per_env_step": round(1000 * clock["step"] / max(1, sum(r.steps for r in results)), 1),
@@ -87,7 +92,8 @@ def main() -> None:
             }
             rows.append(row)
             print(
-                f"  N={horizon:>2}: {row['s_per_rollout']:.2f} s per rollout, "
+                f"  N={horizon:>2} {batching}: {row['s_per_rollout']:.2f} s per rollout "
+                f"({row['rollouts_per_hour']} an hour), "
                 f"policy {100 * row['policy_share']:.0f}% "
                 f"({calls} batched calls of {row['ms_per_batched_call']:.0f} ms), "
                 f"env step {row['ms_per_env_step']:.0f} ms, reset {clock['reset'] / len(trials):.1f} s/rollout"

@@ -128,6 +128,14 @@ CASES: dict[str, Case] = {
     "--shards 16 --db postgresql+psycopg://user@db/smva": Case(
         "parse", why="a job array on a cluster; every task id of its #SBATCH --array must name a distinct shard"
     ),
+    "smva sweep --engine ray --ray-address HEAD_IP:6379 --workers 64 --checkpoints runs/B0-s0,runs/M1-s0 "
+    "--horizons 1,25,50 --db postgresql+psycopg://user@db/smva": Case(
+        "parse", why="a Ray cluster of several machines and a PostgreSQL server (tests/test_engine_ray.py)"
+    ),
+    'smva sweep --engine ray --ray-address "$head:6379" --workers 60 --checkpoints ... --horizons 1,25,50 '
+    "--suites all --trials 10 --db postgresql+psycopg://user@db/smva": Case(
+        "parse", why="a SLURM job starting a Ray cluster on its nodes"
+    ),
     "smva protocols [...]": Case("synopsis", run=("protocols",)),
     "smva stats --protocol ID ...": Case("synopsis", run=("stats", "--protocol", "{protocol}")),
     "smva suites [...]": Case("synopsis", run=("suites", "--json")),

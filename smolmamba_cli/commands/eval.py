@@ -6,6 +6,7 @@ Each builds its SweepSpec from its flags once, and the library runs it (evaluati
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -349,7 +350,8 @@ def _shard_label(shard: str | None, index: int | None, count: int | None) -> str
 
 
 class SweepDisplay:
-    """Live view of a sweep: rollouts done / total with ETA, and success rates per model and horizon."""
+    """Live view of a sweep: rollouts done / total with ETA and rollouts an hour, and success rates per model
+    and horizon."""
 
     def __init__(self, where: str = ""):
         from rich.progress import (
@@ -368,6 +370,7 @@ class SweepDisplay:
             TimeElapsedColumn(),
             TextColumn("ETA"),
             TimeRemainingColumn(),
+            TextColumn("{task.fields[rate]}"),
             console=console,
         )
         self.task = None
@@ -386,7 +389,8 @@ class SweepDisplay:
             highlight=False,
         )
         skipped = f" ({summary.skipped} already stored)" if summary.skipped else ""
-        self.task = self.progress.add_task(f"rollouts{skipped}", total=summary.total - summary.skipped)
+        self.task = self.progress.add_task(f"rollouts{skipped}", total=summary.total - summary.skipped, rate="")
+        self.started = time.monotonic()
         self.live = Live(self._render(), console=console, refresh_per_second=2)
         self.live.start()
 
@@ -396,7 +400,9 @@ class SweepDisplay:
         counts[0] += record.success
         counts[1] += 1
         counts[2] += record.error is not None
-        self.progress.advance(self.task)
+        elapsed = time.monotonic() - self.started
+        done = sum(n for _, n, _ in self.counts.values())
+        self.progress.update(self.task, advance=1, rate=f"{3600 * done / elapsed:,.0f} rollouts/h" if elapsed else "")
         self.live.update(self._render())
 
     def _render(self):

@@ -137,10 +137,12 @@ def sweep_protocol(
     sim_check: str = NOT_CHECKED,
     device: str = "cpu",
     rtc: Rtc | None = None,
+    batching: str = "exact",
 ) -> dict:
     """The protocol fields of one checkpoint's rollouts in a sweep (an experts.Checkpoint; max_steps None:
     each suite's own limit; device: a torch device; rtc: RTC's settings when an rtc cell runs, else None,
-    which leaves the field unset)."""
+    which leaves the field unset; batching: spec.BATCHINGS, "exact" leaving the field unset, since every
+    protocol stored before it ran exact, bit for bit, and keeps its fingerprint)."""
     height, width = checkpoint.camera_size
     return {
         "versions": package_versions(),
@@ -154,6 +156,7 @@ def sweep_protocol(
         "noise_seed": noise_seed,
         "sim_check": sim_check,
         **({} if rtc is None else {"rtc": rtc_protocol(rtc)}),
+        **({} if batching == "exact" else {"batching": batching}),
     }
 
 

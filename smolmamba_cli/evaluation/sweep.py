@@ -218,7 +218,9 @@ def run_sweep(
     spec = dataclasses.replace(spec, batching=eval_batching(spec.batching, spec.device))
     rtc = spec.rtc if "rtc" in spec.executions else None  # RTC's settings are in the protocol when an rtc cell runs
     protocols = [
-        sweep_protocol(ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device, rtc=rtc)
+        sweep_protocol(
+            ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device, rtc, spec.batching
+        )
         for ckpt in ckpts
     ]
     if not spec.allow_protocol_change:
@@ -262,7 +264,7 @@ def run_sweep(
         if spec.engine == "ray":
             from .engine_ray import RayEngine
 
-            engine = engine or RayEngine(spec, runs, spec.workers)
+            engine = engine or RayEngine(spec, runs, spec.workers, _Collector)
             engine.run(batch, runner.store_record)
         elif pool is None:
             _run_in_processes(spec, runs, batch, min(workers, len(batch)), report)
@@ -395,6 +397,25 @@ class _Runner:
         run_id = self.runs.run_ids[job.checkpoint]
         stored = self.store.add_record(run_id, record, replace_error=self.spec.retry_errors)
         self.emit(record, stored)
+
+
+class _Collector(_Runner):
+    """A runner whose records go back to its caller (the Ray engine's driver) instead of into a store."""
+
+    def __init__(self, spec: SweepSpec, runs: _Runs):
+        super().__init__(spec, runs, None, None, EnvPool())
+        self.records: list[RolloutRecord] = []
+
+    def store_record(self, job: Job, record: RolloutRecord) -> None:
+        self.records.append(record)
+
+    def collect(self, job: Job) -> list[RolloutRecord]:
+        self.records = []
+        self.run(job)
+        return self.records
+
+    def close(self) -> None:
+        self.pool.close()
 
 
 # ------------------------------------------------------------------------------ worker processes

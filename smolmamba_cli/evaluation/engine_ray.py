@@ -1,0 +1,161 @@
+"""The Ray engine (issue 24): a sweep's jobs run on the env actors of a Ray cluster, one machine or many.
+
+The driver (the `smva sweep` process) plans the grid as a local sweep does (evaluation.sweep), splits each
+job into its horizons' batches of trials (an actor keeps its policy and its task's envs from one batch to
+the next, so nothing is rebuilt for that), and hands one batch at a time to each actor. An env actor is a
+CPU actor running the local workers' job function (sweep._Runner) on its own envs and policy; it hands the
+batch's records back, and the driver stores each one, as a local sweep does, exactly once per key. So an
+interrupted sweep loses at most the batches in flight, and a resumed one or a shard runs as today.
+
+A lost actor (its process or its node died, or ray.kill) loses only its batch in flight, none of whose
+records were stored: the batch is handed to a new actor, at most MAX_TRIES times in all.
+Ray is an optional extra (`smolmamba-cli[ray]`): without it, or without a cluster at the address given,
+`check` stops the sweep before anything runs, with one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+from collections import deque
+from collections.abc import Callable, Sequence
+
+from ..errors import UserError, param
+
+MAX_TRIES = 3  # a batch whose actor died this often is a crash of its own, not a lost node: stop the sweep
+CONNECT_SECONDS = 5.0  # an address that does not answer in this long is refused
+
+
+def check(address: str | None):
+    """Ray, imported, with this process connected to the cluster at `address` (ray.init's: 'HOST:PORT',
+    'auto', 'ray://HOST:PORT'; None: RAY_ADDRESS, else a new local cluster); UserError, one line, when Ray
+    is not installed or nothing answers at the address. A connection made before (ray.init) is kept."""
+    try:
+        import ray
+    except ImportError:
+        raise UserError(
+            f"{param('engine', 'ray')} needs Ray, an optional extra: pip install 'smolmamba-cli[ray]'"
+        ) from None
+    if ray.is_initialized():
+        return ray
+    host, port = _host_port(address)
+    if host is not None:  # ray.init retries an address that does not answer for a minute or more
+        try:
+            socket.create_connection((host, port), timeout=CONNECT_SECONDS).close()
+        except OSError as exc:
+            raise UserError(f"{param('ray_address')} {address}: no Ray cluster answers there ({exc})") from None
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="warning")
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise UserError(f"{param('ray_address')} {address}: cannot join a Ray cluster there ({first})") from None
+    return ray
+
+
+def _host_port(address: str | None) -> tuple[str | None, int]:
+    """(host, port) of an address that names one ('HOST:PORT', 'ray://HOST:PORT'); (None, 0) otherwise."""
+    if not address or address in ("auto", "local"):
+        return None, 0
+    rest = address.split("://", 1)[-1]
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit():
+        raise UserError(f"{param('ray_address')} {address}: expected HOST:PORT, e.g. 10.0.0.1:6379")
+    return host.strip("[]"), int(port)
+
+
+def batches(jobs: Sequence) -> list:
+    """Each job (a sweep.Job) split into one job per horizon: the unit an actor runs and hands back."""
+    return [dataclasses.replace(job, trials=(pair,)) for job in jobs for pair in job.trials]
+
+
+class EnvActor:
+    """An env actor (a ray.remote class once Ray is imported): one CPU, its own envs and policy.
+
+    `make_runner(spec, runs)` builds what runs its jobs: `collect(job)` runs one and returns its records,
+    `close()` closes its envs (sweep's collecting runner, passed in: this module does not import the sweep)."""
+
+    def __init__(self, spec, runs, make_runner: Callable):
+        import torch
+
+        torch.set_num_threads(1)  # the actor's one CPU: Ray runs as many actors as the node has
+        self.runner = make_runner(spec, runs)
+
+    def run(self, job) -> list:
+        return self.runner.collect(job)
+
+    def close(self) -> None:
+        self.runner.close()
+
+
+class RayEngine:
+    """The env actors of one sweep, kept from one call of `run` to the next (a sequential sweep's rounds)."""
+
+    def __init__(self, spec, runs, workers: int, make_runner: Callable):
+        self.ray = check(spec.ray_address)
+        options = {"num_cpus": 1}
+        if spec.device.startswith("cuda"):  # the actors share the cluster's GPUs (fractions allowed)
+            gpus = self.ray.cluster_resources().get("GPU", 0)
+            if not gpus:
+                raise UserError(f"device {spec.device}: the Ray cluster has no GPU")
+            options["num_gpus"] = min(1.0, gpus / workers)
+        self._actor = self.ray.remote(**options)(EnvActor)
+        self.spec, self.runs, self.workers, self.make_runner = spec, runs, workers, make_runner
+        self.actors: list = []
+        self.started = 0  # actors started, the lost ones' replacements included
+
+    def _new_actor(self):
+        self.started += 1
+        name = f"smva-env-{id(self):x}-{self.started}"  # named, so that tests can find and kill one
+        return self._actor.options(name=name).remote(self.spec, self.runs, self.make_runner)
+
+    def run(self, jobs: Sequence, store_record: Callable) -> None:
+        """Run the jobs on the actors; `store_record(job, record)` stores each record, in this process."""
+        from ray.exceptions import RayActorError, RayTaskError
+
+        todo = deque((job, 1) for job in batches(jobs))
+        while len(self.actors) < min(self.workers, len(todo)):
+            self.actors.append(self._new_actor())
+        running: dict = {}  # result ref -> (actor, job, try)
+
+        def hand_out(actor) -> None:
+            if todo:
+                job, tries = todo.popleft()
+                running[actor.run.remote(job)] = (actor, job, tries)
+
+        for actor in self.actors:
+            hand_out(actor)
+        while running:
+            (ref,), _ = self.ray.wait(list(running), num_returns=1)
+            actor, job, tries = running.pop(ref)
+            try:
+                records = self.ray.get(ref)
+            except RayActorError as exc:
+                if tries >= MAX_TRIES:
+                    where = f"{job.task.suite} task {job.task.task_id} N={job.trials[0][0]}"
+                    raise RuntimeError(f"{MAX_TRIES} env actors died running {where}: {exc}") from exc
+                self.actors.remove(actor)
+                actor = self._new_actor()
+                self.actors.append(actor)
+                todo.appendleft((job, tries + 1))
+                hand_out(actor)
+                continue
+            except RayTaskError as exc:  # the job raised: stop the sweep as a local worker's failure does
+                if isinstance(exc.cause, UserError):
+                    raise UserError(str(exc.cause)) from None
+                raise RuntimeError(f"env actor failed:\n{exc}") from None
+            for record in records:
+                store_record(job, record)
+            hand_out(actor)
+
+    def close(self) -> None:
+        """Close the actors' envs and end them."""
+        for actor in self.actors:
+            try:
+                self.ray.get(actor.close.remote())
+            except Exception:  # noqa: BLE001 - a dead actor has nothing left to close
+                pass
+            self.ray.kill(actor)
+        self.actors = []
+
+
+__all__ = ["MAX_TRIES", "EnvActor", "RayEngine", "batches", "check"]

@@ -123,3 +123,19 @@ def test_pooling_conflict_names_the_first_conflicting_pair_in_id_order():
     assert pooling_conflict([5, 3], fields) == "protocols 3 and 5 differ in noise_seed (5 vs 6)"
     assert pooling_conflict([4, 2], fields) == "protocols 2 and 4 differ in protocol (recorded vs unknown)"
     assert pooling_conflict([4], fields) is None
+    assert pooling_conflict([1, 3, 5], fields) == "protocols 1 and 3 differ in noise_seed (0 vs 5)"  # not 1 and 5
+
+
+def test_rtc_settings_set_on_one_side_only_do_not_keep_rollouts_apart():
+    """A sweep without rtc cells records no RTC settings; its rollouts pool with (and add to the run of) one
+    that had them. Two different settings still conflict, and every other field as before."""
+    rtc = {"guidance": 10.0, "schedule": "linear", "rtc_overlap": 10}
+    with_rtc, without = protocol(rtc=rtc), protocol()
+    assert describe_differences(without, with_rtc) == f"rtc (None vs {rtc})"  # shown where protocols are listed
+    assert describe_differences(without, with_rtc, conflicts_only=True) == ""
+    assert pooling_conflict([1, 2], {1: without, 2: with_rtc}) is None
+    other = protocol(rtc=rtc | {"guidance": 5.0})
+    assert describe_differences(with_rtc, other, conflicts_only=True) == "rtc.guidance (10.0 vs 5.0)"
+    assert pooling_conflict([1, 2], {1: with_rtc, 2: other}) == "protocols 1 and 2 differ in rtc.guidance (10.0 vs 5.0)"
+    seeded = protocol(noise_seed=1)
+    assert describe_differences(seeded, with_rtc, conflicts_only=True) == "noise_seed (1 vs 0)"

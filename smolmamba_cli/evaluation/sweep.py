@@ -316,7 +316,7 @@ def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequenc
             continue
         stored = stored or store.protocol_fields()
         for pid in sorted(store.run_protocols(run.id)):
-            diff = describe_differences(stored[pid], fields)
+            diff = describe_differences(stored[pid], fields, conflicts_only=True)
             if diff:
                 raise UserError(
                     f"{ckpt.label} seed {ckpt.seed} has rollouts under protocol {pid} and this sweep's "

@@ -29,6 +29,10 @@ PROTOCOL_FIELDS = (
 # canonical JSON only when set, so the fingerprints of protocols stored before them stay what they were. A
 # caller may leave them out: absent is unset.
 LATER_FIELDS = ("device", "batching", "rtc")
+# Fields that only the rollouts of one execution mode depend on (rtc: RTC's settings, recorded when a sweep runs
+# rtc cells). Unset on one side is no conflict: a sweep without rtc cells pools with one that had them, and adds
+# to its run; two different settings of the field conflict as any field does.
+MODE_FIELDS = ("rtc",)
 # Dict fields of which each protocol holds only some keys (the suites it evaluated).
 PARTIAL_FIELDS = ("max_steps",)
 # Package versions recorded since migration 0006, with `device`; absent and null both say "not installed".
@@ -103,9 +107,14 @@ def differences(a: dict | None, b: dict | None) -> list[tuple[str, object, objec
     return out
 
 
-def describe_differences(a: dict | None, b: dict | None) -> str:
-    """'versions.mujoco (3.3.2 vs 3.17.0), noise_seed (0 vs 1)': what a one-line error names."""
-    return ", ".join(f"{name} ({x} vs {y})" for name, x, y in differences(a, b))
+def describe_differences(a: dict | None, b: dict | None, *, conflicts_only: bool = False) -> str:
+    """'versions.mujoco (3.3.2 vs 3.17.0), noise_seed (0 vs 1)': what a one-line error names. conflicts_only:
+    only what keeps rollouts of a and b apart, every difference but a MODE_FIELDS field set on one side only
+    ('' when they may pool)."""
+    diffs = differences(a, b)
+    if conflicts_only:
+        diffs = [(n, x, y) for n, x, y in diffs if not (n in MODE_FIELDS and (x is None or y is None))]
+    return ", ".join(f"{name} ({x} vs {y})" for name, x, y in diffs)
 
 
 def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None:
@@ -115,7 +124,7 @@ def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None
     ids = sorted(set(protocol_ids))
     for i, a in enumerate(ids):
         for b in ids[i + 1 :]:
-            diff = describe_differences(fields[a], fields[b])
+            diff = describe_differences(fields[a], fields[b], conflicts_only=True)
             if diff:
                 return f"protocols {a} and {b} differ in {diff}"
     return None
@@ -123,6 +132,7 @@ def pooling_conflict(protocol_ids, fields: dict[int, dict | None]) -> str | None
 
 __all__ = [
     "LATER_FIELDS",
+    "MODE_FIELDS",
     "LATER_VERSIONS",
     "LEGACY_SIM_CHECK_PASS",
     "PARTIAL_FIELDS",

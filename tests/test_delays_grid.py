@@ -86,6 +86,10 @@ def test_the_plan_expands_each_task_over_the_cells_and_pending_keys_by_cell():
         (dict(delays=(0, -2), executions=("naive",)), "delays must be one or more steps >= 0, got 0, -2"),
         (dict(delays=(2, 2), executions=("naive",)), "delays repeats a value: 2, 2"),
         (dict(executions=()), "executions is empty"),
+        (
+            dict(horizons=(20,), delays=(0, 10), executions=("rtc",)),
+            "cannot run the rtc cells at d=10: RTC guides only the actions below its overlap (10)",
+        ),
     ],
 )
 def test_an_impossible_cell_is_refused_before_anything_runs(tiny_b0_m1, tmp_path, grid, message):

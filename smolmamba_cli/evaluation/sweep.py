@@ -305,6 +305,13 @@ def check_cells(spec: SweepSpec, chunk_size: int) -> None:
             problem = timing_problem(execution, delay, n, chunk_size)
             if problem:
                 raise UserError(f"cannot run the cell N={n}, d={delay}, {execution}: {problem}")
+        # RTC guides only the positions below its overlap (lerobot's prefix weights are 0 from there on), and
+        # the actions that run start at d: at d >= overlap it would guide none of them.
+        if execution == "rtc" and delay >= spec.rtc.rtc_overlap:
+            raise UserError(
+                f"cannot run the rtc cells at d={delay}: RTC guides only the actions below its overlap "
+                f"({spec.rtc.rtc_overlap}) and the executed ones start at d; raise {param('rtc_overlap')} above {delay}"
+            )
 
 
 def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequence[dict]) -> None:

@@ -15,7 +15,7 @@ def _cache(tmp_path_factory, monkeypatch):
 
 
 def test_paper_counts_json():
-    res = CliRunner().invoke(app, ["params", "--preset", "paper", "--json"])
+    res = CliRunner().invoke(app, ["params", "--preset", "paper", "--json", "--no-flops"])  # FLOPs: test_flops
     assert res.exit_code == 0, res.output
     counts = json.loads(res.stdout)
     assert (counts["B0"]["trainable"], counts["B0"]["total"]) == (99_880_992, 450_046_176)

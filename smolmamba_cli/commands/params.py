@@ -1,4 +1,5 @@
-"""`smva params`: trainable and total parameters of B0 and M1 per component, and of every mixer's expert."""
+"""`smva params`: trainable and total parameters of B0 and M1 per component, and of every mixer's expert; the
+FLOPs of one policy call of each."""
 
 from __future__ import annotations
 
@@ -17,18 +18,28 @@ def params_cmd(
             "--preset", help="paper (SmolVLM2-500M architecture, as in the paper) or tiny (the test backbone)."
         ),
     ] = "paper",
+    flops: Annotated[
+        bool,
+        typer.Option(
+            "--flops/--no-flops",
+            help="Also count the FLOPs of one policy call of each model (a forward without weights: "
+            "seconds per model at the paper size).",
+        ),
+    ] = True,
     json_out: JsonOption = False,
 ):
     """Count the parameters of B0 and M1 per component, and of every mixer's expert (built on the meta device:
-    no weights, no download)."""
+    no weights, no download), and the FLOPs of one policy call of each."""
     from rich.table import Table
 
-    from ..experts.params import expert_counts, reduction
+    from ..experts.params import expert_counts, expert_flops, reduction
 
     counts = expert_counts(preset)
+    call_flops = expert_flops(preset) if flops else None
     if json_out:
-        # Every mixer's model by label, with the table's rows: "components" with trainable, total, layers.
-        print(json.dumps(counts))
+        # Every mixer's model by label, with the table's rows: "components" with trainable, total, layers;
+        # then "flops": {label: {prefix, expert, total}} per call.
+        print(json.dumps({**counts, **({"flops": call_flops} if call_flops else {})}))
         return
     b0, m1 = counts["B0"], counts["M1"]
     table = Table(title=f"Parameters, {preset} preset (built on the meta device)")
@@ -72,6 +83,8 @@ def params_cmd(
     if per:
         console.print("per expert layer: " + ", ".join(per))
     console.print(mixers_table(counts, preset))
+    if call_flops:
+        console.print(flops_table(call_flops, preset))
 
 
 def mixers_table(counts: dict, preset: str):
@@ -95,5 +108,26 @@ def mixers_table(counts: dict, preset: str):
             f"{c['trainable']:,}",
             f"{c['total']:,}",
             f"{reduction(b0['trainable'], c['trainable']):+.1f}%",
+        )
+    return table
+
+
+def flops_table(flops: dict, preset: str):
+    """One row per model: the GFLOPs of one policy call (the VLM prefix, the expert's denoising steps, both)."""
+    from rich.table import Table
+
+    from ..experts.params import reduction
+
+    table = Table(title=f"GFLOPs of one policy call (one observation -> one chunk), {preset} preset")
+    for col in ("model", "VLM prefix", "expert (all steps)", "total", "expert vs B0"):
+        table.add_column(col, justify="left" if col == "model" else "right")
+    b0 = flops["B0"]["expert"]
+    for label, f in flops.items():
+        table.add_row(
+            label,
+            f"{f['prefix'] / 1e9:,.2f}",
+            f"{f['expert'] / 1e9:,.2f}",
+            f"{f['total'] / 1e9:,.2f}",
+            f"{reduction(b0, f['expert']):+.1f}%",
         )
     return table

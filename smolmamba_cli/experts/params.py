@@ -1,5 +1,5 @@
 """Parameter counts of every mixer's expert (B0, M1, ...), built on the meta device (no weights allocated,
-nothing downloaded)."""
+nothing downloaded), and the FLOPs of one policy call of each (experts.flops, no weights either)."""
 
 from __future__ import annotations
 
@@ -13,17 +13,32 @@ def expert_counts(preset: str = "paper") -> dict:
     preset "paper" is the paper's architecture (SmolVLM2-500M-Video-Instruct, first 16 layers, expert
     width 0.75) built from the shipped config with load_vlm_weights=False; "tiny" is the test backbone.
     """
+    from .factory import make_policy
+
+    return {
+        label: {"mixer": config.temporal_mixer, **param_counts(make_policy(config, device="meta"))}
+        for label, config in _configs(preset).items()
+    }
+
+
+def expert_flops(preset: str = "paper") -> dict:
+    """{label: {"prefix", "expert", "total"}} for every registered mixer in registry order: the FLOPs of one
+    policy call (one LIBERO observation -> one chunk) at the preset, counted from the architecture
+    (experts.flops.architecture_flops: no weights, no download)."""
+    from .flops import architecture_flops
+
+    return {label: architecture_flops(config).as_dict() for label, config in _configs(preset).items()}
+
+
+def _configs(preset: str) -> dict:
+    """{label: config} of every registered mixer at a params preset (see expert_counts)."""
     from ..errors import UserError
-    from .factory import LABELS, make_config, make_policy
+    from .factory import LABELS, make_config
 
     if preset not in PARAM_PRESETS:
         raise UserError(f"unknown preset {preset!r} (choose from {', '.join(PARAM_PRESETS)})")
     config_preset = "paper-arch" if preset == "paper" else "tiny"
-    out = {}
-    for mixer, label in LABELS.items():
-        config = make_config(mixer, config_preset, device="cpu")
-        out[label] = {"mixer": mixer, **param_counts(make_policy(config, device="meta"))}
-    return out
+    return {label: make_config(mixer, config_preset, device="cpu") for mixer, label in LABELS.items()}
 
 
 def reduction(b0: int, m1: int) -> float:

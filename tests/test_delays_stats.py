@@ -151,3 +151,26 @@ def test_cli_by_delay_and_the_default_slice(db_of):
         assert refused.returncode == 2 and f"--by-delay has no {flag}" in refused.stderr
     csv = smva("stats", "--db", both, "--by-delay", "--format", "csv")
     assert csv.returncode == 2 and "--by-delay writes table, json, latex, not csv" in csv.stderr
+
+
+def test_the_report_holds_the_delay_tables_and_their_command(db_of, tmp_path):
+    import shlex
+
+    from helpers.cli import smva
+
+    from smolmamba_cli.report import page
+    from smolmamba_cli.report.tables import plain
+
+    db = db_of(_grid())
+    opts = page.ReportOptions(db=db, spec=InferenceSpec(resamples=200))
+    report = page.build(opts, tmp_path / "r")
+    (section,) = report.sections
+    assert [t.title for t in section.tables] == ["Success rate (%) by inference delay", "Drop over delays (points)"]
+    printed = smva(*shlex.split(section.command)[1:])
+    assert printed.returncode == 0, printed.stderr
+    drop_row = [plain(c) for c in section.tables[1].sections[0][0]]
+    assert all(cell.split(" [")[0] in printed.stdout for cell in drop_row)
+    _, md = page.write(opts, tmp_path / "w")
+    assert "## Inference delay" in md.read_text() or "Inference delay" in md.read_text()
+    sync_only = page.build(page.ReportOptions(db=db_of([r for r in _grid() if r.execution == "sync"])), tmp_path / "s")
+    assert sync_only.sections == []

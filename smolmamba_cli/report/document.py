@@ -26,6 +26,17 @@ class Listing:
 
 
 @dataclasses.dataclass(frozen=True)
+class Section:
+    """An analysis beyond the paper's tables (the delay axis, ...): its heading, tables, the command that
+    prints them, and its figures."""
+
+    heading: str
+    tables: list[Table]
+    command: str
+    figures: list[Figure] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass(frozen=True)
 class Report:
     title: str
     source: str  # the database URL, password hidden
@@ -38,6 +49,7 @@ class Report:
     warnings: list[str]
     provenance: list[Listing]
     notes: list[str]
+    sections: list[Section] = dataclasses.field(default_factory=list)  # after the figures, in this order
 
 
 def blocks(report: Report) -> list[tuple[str, object]]:
@@ -58,5 +70,8 @@ def blocks(report: Report) -> list[tuple[str, object]]:
         ("command", report.latex_command),
     ]
     out += [("heading", "Figures"), *(("figure", f) for f in report.figures)]
+    for s in report.sections:
+        out += [("heading", s.heading), *(("table", t) for t in s.tables), ("note", "Reproduce:")]
+        out += [("command", s.command), *(("figure", f) for f in s.figures)]
     out += [("heading", "Provenance"), *(("listing", x) for x in report.provenance)]
     return out

@@ -19,7 +19,7 @@ from pathlib import Path
 from ..analysis.spec import InferenceSpec
 from ..errors import UserError, param
 from . import html, markdown
-from .document import Figure, Listing, Report
+from .document import Figure, Listing, Report, Section
 
 HTML_FILE = "report.html"
 MARKDOWN_FILE = "report.md"
@@ -176,6 +176,25 @@ def _probe_figures(store, runs, models: list[str] | None, out: Path, db: str) ->
     return figures
 
 
+def _delay_section(opts: ReportOptions, db: str, pair: tuple[str, str] | None) -> Section | None:
+    """The delay tables of `smva stats --by-delay` when the selected runs have rollouts off the default slice
+    (sync at d = 0); None when they have none."""
+    from ..analysis.delays import analyse_delays
+    from ..analysis.selection import Selection, select_records
+
+    records, _ = select_records(
+        opts.db, Selection(models=opts.models, protocol=opts.protocol, delays=None, executions=None)
+    )
+    if all(r.execution == "sync" and r.delay == 0 for r in records):
+        return None
+    from .delays import delay_tables
+
+    analysis = analyse_delays(records, opts.spec, pair=pair)
+    versus = ["--paired", "--baseline", pair[0], "--candidate", pair[1]] if pair else []
+    command = _cmd("smva", "stats", "--by-delay", *_selection(opts, db), *versus, *_inference_args(opts.spec))
+    return Section("Inference delay", delay_tables(analysis, opts.spec.level), command)
+
+
 def build(opts: ReportOptions, out: Path) -> Report:
     """Read the database, write the figures into `out`, and return what the page shows."""
     from ..analysis.selection import Selection, select_records
@@ -254,6 +273,9 @@ def build(opts: ReportOptions, out: Path) -> Report:
             warnings=list(summary.warnings),
             provenance=[_protocols(store, counts), _runs(runs)],
             notes=notes,
+            sections=[
+                s for s in (_delay_section(opts, db, compared if compared and len(compared) == 2 else None),) if s
+            ],
         )
 
 

@@ -156,6 +156,7 @@ CASES: dict[str, Case] = {
     ),
     "smva stats --robustness [...]": Case("synopsis"),
     "smva stats --sequential [...]": Case("synopsis", run=("stats", "--sequential", "--json")),
+    "smva stats --compute [...]": Case("synopsis", run=("stats", "--compute", "--json")),  # nulls: no measurements
     "smva stats [...]": Case(
         "synopsis", run=("stats", "--paired", "--interaction", "1,50", "--by-suite", "--resamples", "200", "--json")
     ),
@@ -166,6 +167,7 @@ CASES: dict[str, Case] = {
     "smva plot [...]": Case("synopsis", run=("plot", "--per-task", "--out", "figures"), files=("figures/*.png",)),
     "smva plot --loss DIR[,DIR...] [...]": Case("synopsis"),  # tests/test_train.py
     "smva plot --robustness [...]": Case("synopsis"),
+    "smva plot --frontier [...]": Case("synopsis"),  # the example has no FLOP counts; tests/test_compute.py
     "smva probe --checkpoints DIR[,DIR...] --dataset REPO_OR_PATH [...]": Case("synopsis"),
     "smva train --mixer attention --seed 0 --preset tiny --steps 20 --batch-size 8 --output runs/B0-tiny": Case(
         "tiny", extra=("--steps", "2"), files=("runs/B0-tiny/checkpoints/last",)

@@ -325,6 +325,38 @@ def stats_by_delay(db, options: SummaryOptions, fmt: str, out: Path | None) -> N
     show_delays(console, analysis, spec, fmt, out)
 
 
+ComputeOption = Annotated[
+    bool,
+    typer.Option(
+        "--compute",
+        help="Instead: per model and N the success rate, policy calls, GFLOPs per call and per episode, policy "
+        "seconds per episode, call latency p50/p90 (ms), the delay this device imposes (min_delay_steps = "
+        "ceil(p50 / LIBERO's 50 ms control period)) and whether it keeps up in real time (min_delay_steps <= N).",
+    ),
+]
+
+
+def _load_compute(db, chosen):
+    """analysis.compute's cells of the Selection `chosen` (one delay and execution slice), its warnings printed."""
+    from ..analysis.compute import compute_cells
+    from ..analysis.selection import select_records
+
+    records, others = select_records(db, chosen)
+    compute = compute_cells(records, chosen.models)
+    _print_notes(db, compute.warnings, others)
+    return compute
+
+
+def _compute(db, options: SummaryOptions, fmt: str, out: Path | None) -> None:
+    """`smva stats --compute`."""
+    from ..errors import UserError
+    from ..report.compute import show_compute
+
+    if options.paired or options.per_task:
+        raise UserError(f"--compute has no {'--paired' if options.paired else '--per-task'}")
+    show_compute(console, _load_compute(db, options.selection()), fmt, out)
+
+
 def _robustness(db, chosen, spec: InferenceSpec, pair: tuple[str, str]):
     """analysis.selection.robustness_selection, its warnings printed."""
     from ..analysis.selection import robustness_selection
@@ -447,6 +479,7 @@ def stats_cmd(
     sequential: SequentialOption = False,
     alpha: AlphaOption = None,
     test: TestOption = None,
+    compute: ComputeOption = False,
 ):
     """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
     from ..errors import UserError
@@ -459,6 +492,11 @@ def stats_cmd(
     if options.candidates is not None and (sequential or robustness):
         analysis = "--sequential" if sequential else "--robustness"
         raise UserError(f"{analysis} compares one --candidate, not --candidates")
+    if compute:
+        if sequential or robustness or options.by_delay:
+            raise UserError("--compute is an analysis of its own: give it without --sequential/--robustness/--by-delay")
+        _compute(db, options, fmt, out)
+        return
     if options.by_delay:
         if sequential or robustness:
             raise UserError(
@@ -524,6 +562,12 @@ def plot_cmd(
         ),
     ] = None,
     protocol: ProtocolOption = None,
+    frontier: bool = typer.Option(
+        False,
+        "--frontier",
+        help="Instead: the accuracy-complexity frontier, success against GFLOPs per episode (log x), a line per "
+        "model through its N points, the Pareto-optimal points ringed (the rollouts' flops_per_call; sync, d = 0).",
+    ),
 ):
     """Success rate vs execution horizon: four-suite mean, and one panel per suite (or --loss curves)."""
     from ..errors import UserError
@@ -535,6 +579,13 @@ def plot_cmd(
 
         _make_dir(out)
         console.print(f"wrote {plot_loss_curves(csv_list(loss), out / LOSS_FILE, smooth=smooth)}")
+        return
+    if frontier:
+        from ..report.compute import FRONTIER_FILE, plot_frontier
+
+        compute = _load_compute(db, selection(models, suites, None, protocol))
+        _make_dir(out)
+        console.print(f"wrote {plot_frontier(compute, out / FRONTIER_FILE)}")
         return
     if robustness:
         from ..report.robustness import FIGURE_FILE, plot_robustness

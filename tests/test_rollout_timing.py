@@ -13,6 +13,7 @@ from helpers.fake_env import FakeEnv
 
 from smolmamba_cli.evaluation import rollout
 from smolmamba_cli.evaluation.noise import chunk_noise
+from smolmamba_cli.evaluation.spec import Rtc
 from smolmamba_cli.libero.env import observation_hash
 from smolmamba_cli.libero.suites import Task
 
@@ -293,3 +294,78 @@ def test_latency_percentiles_are_over_the_rollouts_calls(monkeypatch):
     (record,) = run([StepEnv()], TimedPolicy(), [0], 1, 5)
     assert record.latency_ms_p50 == pytest.approx(3.0) and record.latency_ms_p90 == pytest.approx(7.6)
     assert record.policy_seconds == pytest.approx(0.020)
+
+
+def test_flops_per_call_counted_on_the_first_row_once_per_policy_and_kind_of_input(monkeypatch):
+    counted = []
+
+    def call_flops(policy, batch_one, noise_one):
+        counted.append((batch_one, noise_one.clone()))
+        return types.SimpleNamespace(prefix=1, expert=2, total=100 + len(counted))
+
+    monkeypatch.setitem(sys.modules, "smolmamba_cli.experts.flops", types.SimpleNamespace(call_flops=call_flops))
+
+    class LoadedPolicy(rollout.ChunkPolicy):
+        """A ChunkPolicy (the kind whose FLOPs are counted) that computes nothing."""
+
+        def __init__(self):
+            self.noise_shape = (CHUNK, 7)
+
+        def __call__(self, batch, noise):
+            return np.zeros((len(noise), CHUNK, 7), np.float32)
+
+    # A stand-in policy has no FLOPs to count.
+    assert run([StepEnv()], ScriptedPolicy(), [0], 2, 4)[0].flops_per_call is None and not counted
+
+    def inputs(obs, language):
+        return {
+            "observation.state": torch.tensor([[o["trial"], o["step"]] for o in obs]),
+            "task": [language] * len(obs),
+        }
+
+    monkeypatch.setattr(rollout, "policy_inputs", inputs)
+    policy = LoadedPolicy()
+    records = run([StepEnv(), StepEnv()], policy, [3, 1], 2, 6)
+    assert [r.flops_per_call for r in records] == [101, 101] and len(counted) == 1
+    batch_one, noise_one = counted[0]
+    assert torch.equal(batch_one["observation.state"], torch.tensor([[3, 0]])) and batch_one["task"] == [TASK.language]
+    assert torch.equal(noise_one[0], chunk_noise(0, TASK.suite, TASK.task_id, 3, 2, 0, (CHUNK, 7)))
+    # Other values of the same shapes and words: not counted again; other words, or another policy: counted.
+    assert run([StepEnv()], policy, [5], 2, 4)[0].flops_per_call == 101 and len(counted) == 1
+    other = Task(TASK.suite, 1, "close_the_drawer", "close the drawer")
+    assert rollout.run_trials([StepEnv()], policy, other, [0], 2, max_steps=4)[0].flops_per_call == 102
+    assert run([StepEnv()], LoadedPolicy(), [0], 2, 4)[0].flops_per_call == 103
+
+
+# ----------------------------------------------------------------------------- a tiny real policy
+
+
+def tensor_inputs(observations, language):
+    """Policy inputs that differ with each observation's trial and step, for the tiny policies."""
+    g = torch.Generator().manual_seed(sum(100 * o["trial"] + o["step"] for o in observations))
+    n = len(observations)
+    return {
+        "observation.images.image": torch.rand(n, 3, 64, 64, generator=g),
+        "observation.images.image2": torch.rand(n, 3, 64, 64, generator=g),
+        "observation.state": torch.randn(n, 8, generator=g),
+        "task": [language] * n,
+    }
+
+
+@pytest.mark.slow  # a minute on a loaded 2-core box: the first calls and the FLOP count of a real forward
+def test_tiny_m1_rolls_out_delayed_under_rtc_and_counts_its_flops(tiny_b0_m1, monkeypatch):
+    """M1 under RTC (its guidance takes a gradient through the expert), through the loop: the left-over slices
+    of real chunks, FLOPs counted on the first row's real inputs."""
+    from smolmamba_cli import experts
+    from smolmamba_cli.experts.flops import call_flops
+
+    policy = rollout.ChunkPolicy(*experts.load_pretrained(tiny_b0_m1[1])[:3])
+    monkeypatch.setattr(rollout, "policy_inputs", tensor_inputs)
+    # d=1, N=2: calls observe steps 0, 1 and 3.
+    env = StepEnv()
+    (record,) = run([env], policy, [0], 2, 5, delay=1, execution="rtc", rtc=Rtc(rtc_overlap=3))
+    first = rollout.batch_row(tensor_inputs([{"trial": 0, "step": 0}], TASK.language), 0)
+    total = call_flops(policy, first, chunk_noise(0, TASK.suite, TASK.task_id, 0, 2, 0, policy.noise_shape)[None]).total
+    assert (record.steps, record.policy_calls, record.delay, record.execution, record.error) == (5, 3, 1, "rtc", None)
+    assert record.flops_per_call == total > 0 and record.chunk_jump > 0
+    assert record.latency_ms_p90 >= record.latency_ms_p50 > 0 and np.isfinite(np.stack(env.actions)).all()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import weakref
 from collections import Counter
 from collections.abc import Callable, Sequence
 
@@ -209,6 +210,10 @@ def run_trials(
             ep.latencies.append(latency)
             ep.instruction = task.language
             ep.next, ep.raw, ep.observed_at = chunk[row], raws[row], step
+        if not flops:
+            t3 = time.perf_counter()
+            flops.append(_flops_per_call(policy, batch, noise))
+            clock["flops"] += time.perf_counter() - t3
 
     live: list[_Episode] = []
     for env, trial in zip(envs, trials):
@@ -279,13 +284,27 @@ def _call_latency(policy, seconds: float, rows: int) -> float:
     return seconds if getattr(policy, "batching", "exact") == "fast" else seconds / rows
 
 
+_FLOPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # ChunkPolicy -> {inputs' key: FLOPs}
+
+
 def _flops_per_call(policy, batch: dict, noise) -> int | None:
-    """FLOPs of one policy call on the batch's first row (experts.flops); None for a stand-in policy."""
+    """FLOPs of one policy call on the batch's first row (experts.flops); None for a stand-in policy.
+
+    A call's FLOPs depend on the model and on its inputs' shapes and words, not on their values, so each
+    policy counts them once per kind of input: counting runs a slow instrumented forward (several calls'
+    time), which every run_trials of a sweep would otherwise repeat."""
+    import torch
+
     if not isinstance(policy, ChunkPolicy):
         return None
     from ..experts.flops import call_flops
 
-    return call_flops(policy, batch_row(batch, 0), noise[:1]).total
+    one = batch_row(batch, 0)
+    key = tuple((k, tuple(v.shape) if isinstance(v, torch.Tensor) else repr(v)) for k, v in sorted(one.items()))
+    counted = _FLOPS.setdefault(policy, {})
+    if key not in counted:
+        counted[key] = call_flops(policy, one, noise[:1]).total
+    return counted[key]
 
 
 def batch_row(batch: dict, i: int) -> dict:

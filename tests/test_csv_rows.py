@@ -86,6 +86,9 @@ def test_every_column_is_parsed_to_its_type(tmp_path):
         ("B0,--1,libero_goal,0,1,0,1", "seed must be an integer, got '--1'"),
         ("B0,,libero_goal,0,1,0,1", "missing seed"),
         (",0,libero_goal,0,1,0,1", "missing model"),
+        ("B0,0,libero_goal,0,,0,1", "missing horizon"),  # and no other problem of a horizon
+        ("B0,0,libero_goal,,1,0,1", "missing task_id"),
+        ("B0,0,libero_100,,1,0,1", "missing task_id"),  # a suite of no tasks here: was a KeyError
     ],
 )
 def test_a_bad_row_is_named_by_line_exactly(tmp_path, row, problem):
@@ -123,9 +126,10 @@ def test_a_row_can_hold_several_problems_and_a_duplicate_names_its_first_line(tm
         "line 2: horizon must be >= 1, got 0",
         "line 2: trial must be >= 0, got -1",
     ]
-    assert problems_of(tmp_path, GOOD, "B0,0,libero_goal,1,1,0,1", GOOD) == [
+    assert problems_of(tmp_path, GOOD, "B0,0,libero_goal,1,1,0,1", GOOD, "B0,0,nope,0,1,0,1") == [
         "line 4: duplicate key model=B0 seed=0 suite=libero_goal task_id=0 horizon=1 delay=0 execution=sync "
-        "trial=0 (first on line 2)"
+        "trial=0 (first on line 2)",
+        "line 5: unknown suite 'nope' (`smva suites` lists the registered ones)",  # checked past a duplicate
     ]
 
 
@@ -206,6 +210,7 @@ def test_an_import_stores_every_row_with_its_protocol_or_refuses_the_rows_alread
         again = write(tmp_path / "y.csv", "B0,0,libero_goal,5,1,0,1\nB0,0,libero_goal,1,1,0,1\n")
         with pytest.raises(ImportErrors) as e:
             import_csv(store, again)
+        assert str(e.value).startswith(f"{again}: 1 problem(s), nothing imported\n  line 3: model=B0 ")
         assert e.value.problems == [
             "line 3: model=B0 seed=0 suite=libero_goal task_id=1 horizon=1 delay=0 execution=sync trial=0 "
             "is already in the database"

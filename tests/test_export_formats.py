@@ -81,6 +81,9 @@ def test_parquet_is_typed_and_holds_every_column(tmp_path):
     assert rows[1] == {name: getattr(RECORDS[1], name) for name in RECORD_FIELDS} | {"protocol": None}
     write_parquet(RECORDS, tmp_path / "bare.parquet")  # no protocols given: every protocol unknown
     assert pq.read_table(tmp_path / "bare.parquet").column("protocol").to_pylist() == [None, None]
+    # Typed by the schema, not guessed from the values: a file of unset columns keeps the column types.
+    write_parquet(RECORDS[1:], tmp_path / "unset.parquet")
+    assert pq.read_table(tmp_path / "unset.parquet").schema == table.schema
 
 
 @pytest.mark.parametrize("fmt", ["csv", "jsonl", "parquet"])
@@ -90,7 +93,7 @@ def test_export_records_writes_each_format_to_a_file(tmp_path, fmt):
     if fmt == "parquet":
         import pyarrow.parquet as pq
 
-        assert pq.read_table(out).num_rows == 2
+        assert pq.read_table(out).column("protocol").to_pylist() == [canonical_json(_protocol()), None]
         return
     expected = io.StringIO()
     (write_csv if fmt == "csv" else write_jsonl)(RECORDS, expected, {4: _protocol()})
@@ -99,10 +102,11 @@ def test_export_records_writes_each_format_to_a_file(tmp_path, fmt):
 
 @pytest.mark.parametrize("fmt", ["csv", "jsonl"])
 def test_export_records_writes_text_formats_to_stdout(capsys, fmt):
-    assert export_records(RECORDS, fmt, None) == 2
+    assert export_records(RECORDS, fmt, None, {4: _protocol()}) == 2
     expected = io.StringIO()
-    (write_csv if fmt == "csv" else write_jsonl)(RECORDS, expected)
+    (write_csv if fmt == "csv" else write_jsonl)(RECORDS, expected, {4: _protocol()})
     assert capsys.readouterr().out == expected.getvalue()
+    assert "noise_seed" in expected.getvalue()  # the protocol's fields, not the unknown protocol
 
 
 def test_export_records_refuses_an_unknown_format_and_parquet_to_stdout(tmp_path):

@@ -134,12 +134,15 @@ def _report(tmp_path):
         name="t<1>",
         title="Rates & <drops>",
         columns=[Column(Text("suite"), numeric=False), Column(Text(NASTY)), Column(Text("B0"))],
-        sections=[[[Text("a<b"), Mean(50.0, bold=True), Mean(25.0)]], [[Text("c&d"), Mean(1.0), None]]],
+        sections=[
+            [[Text("a<b"), Mean(50.0, bold=True), Mean(25.0)], [Text("e"), Mean(2.0), Mean(3.0)]],
+            [[Text("c&d"), Mean(1.0), None]],
+        ],
         caption="own <caption>",
         groups=[Group(None, 1), Group(Text("N=1 & <2>"), 2)],
         notes=["note 'one'"],
     )
-    listings = [Listing("Runs <all>", ["model", "seed"], [[NASTY, "0"]]), Listing("Probes", ["x"], [])]
+    listings = [Listing("Runs <all>", ["model", "seed"], [[NASTY, "0"], ["B0", "1"]]), Listing("Probes", ["x"], [])]
     return Report(
         title=TITLE,
         source="sqlite:///r&.db",
@@ -157,9 +160,10 @@ def _report(tmp_path):
 
 def test_the_html_of_each_block_is_escaped_exactly(tmp_path):
     import base64
+    import dataclasses
 
     from smolmamba_cli.report import html
-    from smolmamba_cli.report.tables import MISSING
+    from smolmamba_cli.report.tables import MISSING, Text
 
     page = html.render(_report(tmp_path), tmp_path)
     label = escape(NASTY)
@@ -169,7 +173,8 @@ def test_the_html_of_each_block_is_escaped_exactly(tmp_path):
         '<tr><th class="group" colspan="1"></th><th class="group" colspan="2">N=1 &amp; &lt;2&gt;</th></tr>'
         f'<tr><th class="label">suite</th><th class="num">{label}</th><th class="num">B0</th></tr></thead>'
         '<tbody><tr><td class="label">a&lt;b</td><td class="num"><strong>50.0</strong></td>'
-        '<td class="num">25.0</td></tr></tbody>'
+        '<td class="num">25.0</td></tr><tr><td class="label">e</td><td class="num">2.0</td><td class="num">3.0</td>'
+        "</tr></tbody>"
         f'<tbody><tr><td class="label">c&amp;d</td><td class="num">1.0</td><td class="num">{MISSING}</td></tr></tbody>'
         '</table><p class="note">own &lt;caption&gt;</p><p class="note">note &#x27;one&#x27;</p>'
     )
@@ -192,7 +197,7 @@ def test_the_html_of_each_block_is_escaped_exactly(tmp_path):
         "<pre><code>smva plot --out &#x27;a&amp;b&#x27;</code></pre></figure>",
         "<h2>Provenance</h2>",
         '<table class="listing"><caption>Runs &lt;all&gt;</caption><thead><tr><th>model</th><th>seed</th></tr>'
-        f"</thead><tbody><tr><td>{label}</td><td>0</td></tr></tbody></table>",
+        f"</thead><tbody><tr><td>{label}</td><td>0</td></tr><tr><td>B0</td><td>1</td></tr></tbody></table>",
         '<table class="listing"><caption>Probes</caption><thead><tr><th>x</th></tr></thead><tbody></tbody>'
         '</table><p class="note">none recorded</p>',
     ]
@@ -205,3 +210,6 @@ def test_the_html_of_each_block_is_escaped_exactly(tmp_path):
     assert html_errors(page) == []
     with pytest.raises(ValueError, match="unknown block 'chart'"):
         html._block("chart", None, tmp_path)
+    short = dataclasses.replace(_report(tmp_path).tables[0], sections=[[[Text("a row of one cell")]]])
+    with pytest.raises(ValueError):  # a row must have a cell per column, not lose the rest silently
+        html.table_html(short)

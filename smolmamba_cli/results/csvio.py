@@ -80,7 +80,7 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
     if "suite" in values:
         if not suites.known_suite(values["suite"]):
             problems.append(f"unknown suite {values['suite']!r} (`smva suites` lists the registered ones)")
-        elif values.get("task_id", 0) >= (n := suites.suite_info(values["suite"]).n_tasks):
+        elif "task_id" in values and values["task_id"] >= (n := suites.suite_info(values["suite"]).n_tasks):
             problems.append(f"{values['suite']} has tasks 0-{n - 1}; no task {values['task_id']}")
     if values.get("horizon", 1) < 1:
         problems.append(f"horizon must be >= 1, got {values['horizon']}")

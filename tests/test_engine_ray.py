@@ -20,6 +20,7 @@ from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.results.store import Store
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.slow  # a Ray cluster and its actors start in seconds to a minute on a busy box
 
 SUITE, TRIALS, MAX_STEPS = "libero_goal", 3, 6
 TESTS = Path(__file__).resolve().parent

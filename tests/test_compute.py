@@ -159,3 +159,18 @@ def test_cli_compute_warns_on_rows_without_measurements(db_of):
     out = json.loads(res.stdout)
     assert out["compute"]["B0"]["1"]["gflops_per_call"] is None and out["compute"]["B0"]["1"]["realtime"] is None
     assert "4 of 4 rollouts lack compute measurements" in res.stderr
+
+
+def test_report_page_shows_the_compute_section_and_frontier(db_of, tmp_path):
+    from smolmamba_cli.analysis.spec import InferenceSpec
+    from smolmamba_cli.report import page
+
+    opts = page.ReportOptions(db=db_of(_records()), spec=InferenceSpec(resamples=50))
+    report = page.build(opts, tmp_path / "r")
+    (section,) = [s for s in report.sections if s.heading == "Compute and real-time feasibility"]
+    assert section.tables[0].name == "compute" and section.command.startswith("smva stats --compute --db ")
+    assert [f.file for f in section.figures] == [FRONTIER_FILE] and png_size(tmp_path / "r" / FRONTIER_FILE)
+    # Rollouts without measurements (every database before them): no section, no figure.
+    old = page.build(page.ReportOptions(db=db_of(make_records()), spec=InferenceSpec(resamples=50)), tmp_path / "o")
+    assert not [s for s in old.sections if s.heading.startswith("Compute")]
+    assert not (tmp_path / "o" / FRONTIER_FILE).exists()

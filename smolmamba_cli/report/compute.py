@@ -135,3 +135,22 @@ def plot_frontier(c: Compute, path: Path) -> Path:
     from .figures import DPI
 
     return save_figure(frontier_figure(c), path, DPI)
+
+
+def compute_section(records, out: Path, models, stats_command: str, plot_command: str):
+    """The report page's section (document.Section): the --compute table and, where the rollouts have FLOP
+    counts, the frontier figure, written into `out`; None when no rollout has a compute measurement (the page
+    of an older database is unchanged)."""
+    from ..analysis.compute import compute_cells
+    from .document import Figure, Section
+
+    if not any(r.flops_per_call is not None or r.latency_ms_p50 is not None for r in records):
+        return None
+    c = compute_cells(records, models)
+    figures = []
+    if frontier_points(c):
+        plot_frontier(c, out / FRONTIER_FILE)
+        figures.append(
+            Figure(FRONTIER_FILE, "Accuracy-complexity frontier: success vs GFLOPs per episode", plot_command)
+        )
+    return Section("Compute and real-time feasibility", [compute_table(c)], stats_command, figures)

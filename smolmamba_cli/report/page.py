@@ -202,6 +202,7 @@ def build(opts: ReportOptions, out: Path) -> Report:
     from ..results.connection import display_url
     from ..results.store import Store
     from . import figures as success_figures
+    from .compute import compute_section
     from .heatmap import PER_TASK_FILE, plot_per_task
     from .inference import summary_tables
 
@@ -274,7 +275,18 @@ def build(opts: ReportOptions, out: Path) -> Report:
             provenance=[_protocols(store, counts), _runs(runs)],
             notes=notes,
             sections=[
-                s for s in (_delay_section(opts, db, compared if compared and len(compared) == 2 else None),) if s
+                s
+                for s in (
+                    _delay_section(opts, db, compared if compared and len(compared) == 2 else None),
+                    compute_section(
+                        records,
+                        out,
+                        opts.models,
+                        _cmd("smva", "stats", "--compute", *sel),
+                        _cmd("smva", "plot", "--frontier", *sel, "--out", out),
+                    ),
+                )
+                if s
             ],
         )
 

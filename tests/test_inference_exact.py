@@ -69,3 +69,56 @@ def test_wilson_takes_counts_of_any_integer_dtype():
     want = wilson(16384.0, 32768.0)
     assert got[0][0] == pytest.approx(want[0], abs=1e-15) and got[1][0] == pytest.approx(want[1], abs=1e-15)
     assert 0.49 < got[0][0] < got[1][0] < 0.51
+
+
+# --- Holm ----------------------------------------------------------------------------------------
+
+
+def test_holm_caps_at_1():
+    from smolmamba_cli.analysis.inference import holm
+
+    assert holm([0.6, 0.9]) == [1.0, 1.0]  # 2 x 0.6 = 1.2
+    assert holm([0.4, 0.5, 0.6]) == [1.0, 1.0, 1.0]  # 1.2, 1.0, 0.6 capped, then kept monotone
+
+
+def test_holm_array_adjusts_each_family_along_the_last_axis():
+    """As the sequential simulations call it: many families at once, each as holm() adjusts it alone."""
+    from smolmamba_cli.analysis.inference import holm, holm_array
+
+    families = np.array([[0.01, 0.04, 0.03], [0.3, 0.001, 0.02], [0.5, 0.5, 0.01]])
+    got = holm_array(families)
+    assert got.shape == families.shape
+    assert got.tolist() == [holm(list(row)) for row in families]
+    stacked = holm_array(np.stack([families, families[::-1]]))
+    assert stacked.tolist() == [got.tolist(), got[::-1].tolist()]
+
+
+# --- the two-level bootstrap and weighted sums ---------------------------------------------------
+
+
+def test_a_seed_that_did_not_run_a_task_adds_nothing_to_it():
+    """Rates twice as large give an interval twice as wide, in a grid where one seed lacks a task: what a
+    resampled seed that did not run the task fills in must weigh nothing."""
+    import dataclasses
+
+    from smolmamba_cli.analysis.inference import Contrast, contrast_ci
+
+    nan = float("nan")
+    base = np.array([[[50.0, 70.0, 20.0], [30.0, nan, nan]]])  # (H, T, S): seeds 1 and 2 did not run task 1
+    cand = np.array([[[60.0, 65.0], [40.0, 45.0]]])
+    c = Contrast([("libero_goal", 0), ("libero_goal", 1)], np.array([1.0]), [50], base, cand)
+    twice = dataclasses.replace(c, base=2 * base, cand=2 * cand)
+    for level in (0.5, 0.95):
+        low, high = contrast_ci(c, 400, level, "tasks+seeds", np.random.default_rng(2))
+        assert contrast_ci(twice, 400, level, "tasks+seeds", np.random.default_rng(2)) == pytest.approx(
+            (2 * low, 2 * high), abs=1e-9
+        )
+
+
+def test_weighted_sums_every_horizon_with_its_weight():
+    from smolmamba_cli.analysis.inference import weighted
+
+    x = np.array([[1.0, 2.0], [3.0, 5.0], [7.0, 11.0]])
+    assert weighted(np.array([2.0, -1.0, 0.5]), x).tolist() == [2 - 3 + 3.5, 4 - 5 + 5.5]
+    assert weighted(np.array([-1.0, 1.0, 0.0]), x).tolist() == [2.0, 3.0]
+    assert np.shares_memory(weighted(np.array([1.0]), x[:1]), x)  # a single weight of 1: x itself, bit for bit

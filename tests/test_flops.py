@@ -74,6 +74,14 @@ def test_counting_leaves_the_policy_as_it_was(tiny):
     call_flops(policy, obs, noise)
     assert "denoise_step" not in vars(policy.policy.model)  # the counting wrapper is gone
     assert (policy(obs, noise) == before).all()
+    model = policy.policy.model
+    wrapper = model.denoise_step  # another tool's wrapper (a bound method as instance attribute) survives a count
+    model.denoise_step = wrapper
+    try:
+        call_flops(policy, obs, noise)
+        assert vars(model)["denoise_step"] is wrapper
+    finally:
+        del model.denoise_step
     with pytest.raises(ValueError, match="one observation"):
         call_flops(policy, obs, torch.zeros(2, *policy.noise_shape))
 

@@ -85,13 +85,18 @@ def count_call(policy, batch: dict, noise) -> CallFlops:
         steps.append(counter.get_total_flops() - before)
         return out
 
-    # sample_actions calls self.denoise_step, so an instance attribute sees every step.
+    # sample_actions calls self.denoise_step, so an instance attribute sees every step; one already there
+    # (another tool's wrapper) is wrapped in turn and put back.
+    own = vars(model).get("denoise_step")
     model.denoise_step = counted_step
     try:
         with _unfused(), torch.inference_mode(), counter:
             policy.predict_action_chunk(batch, noise=noise)
     finally:
-        del model.denoise_step
+        if own is None:
+            del model.denoise_step
+        else:
+            model.denoise_step = own
     total, expert = counter.get_total_flops(), sum(steps)
     return CallFlops(prefix=total - expert, expert=expert, total=total)
 

@@ -96,23 +96,42 @@ def test_holm_array_adjusts_each_family_along_the_last_axis():
 # --- the two-level bootstrap and weighted sums ---------------------------------------------------
 
 
-def test_a_seed_that_did_not_run_a_task_adds_nothing_to_it():
-    """Rates twice as large give an interval twice as wide, in a grid where one seed lacks a task: what a
-    resampled seed that did not run the task fills in must weigh nothing."""
-    import dataclasses
+def _loop_one_horizon(base, cand, resamples, level, seed):
+    """contrast_ci's two-level bootstrap of (1, T, S) grids with loops and its draws (tasks, the candidate's
+    seeds, the baseline's): a task counts in a resample if each model's drawn seeds include one that ran it,
+    and its value is the mean of those seeds' rates (a seed drawn twice counts twice)."""
+    rng = np.random.default_rng(seed)
+    n_tasks = base.shape[1]
+    task_idx = rng.integers(0, n_tasks, size=(resamples, n_tasks))
+    seed_idx = [rng.integers(0, g.shape[2], size=(resamples, g.shape[2])) for g in (cand, base)]
+    means = []
+    for r in range(resamples):
+        values = []
+        for t in task_idx[r]:
+            got = [[g[0, t, s] for s in idx[r] if not np.isnan(g[0, t, s])] for g, idx in zip((cand, base), seed_idx)]
+            if all(got):
+                values.append(sum(got[0]) / len(got[0]) - sum(got[1]) / len(got[1]))
+        means.append(sum(values) / len(values) if values else float("nan"))
+    low, high = np.nanquantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return float(low), float(high)
+
+
+def test_the_two_level_bootstrap_of_a_grid_with_holes_matches_a_plain_loop():
+    """Seeds that did not run a task add nothing to it, a task no drawn seed ran drops out of the resample,
+    and one drawn seed that ran it is enough; the resamples that drop every task (0/0) raise no warning."""
+    import warnings
 
     from smolmamba_cli.analysis.inference import Contrast, contrast_ci
 
     nan = float("nan")
     base = np.array([[[50.0, 70.0, 20.0], [30.0, nan, nan]]])  # (H, T, S): seeds 1 and 2 did not run task 1
-    cand = np.array([[[60.0, 65.0], [40.0, 45.0]]])
+    cand = np.array([[[60.0, 65.0], [40.0, nan]]])
     c = Contrast([("libero_goal", 0), ("libero_goal", 1)], np.array([1.0]), [50], base, cand)
-    twice = dataclasses.replace(c, base=2 * base, cand=2 * cand)
-    for level in (0.5, 0.95):
-        low, high = contrast_ci(c, 400, level, "tasks+seeds", np.random.default_rng(2))
-        assert contrast_ci(twice, 400, level, "tasks+seeds", np.random.default_rng(2)) == pytest.approx(
-            (2 * low, 2 * high), abs=1e-9
-        )
+    for level in (0.5, 0.8, 0.95):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            got = contrast_ci(c, 400, level, "tasks+seeds", np.random.default_rng(2))
+        assert got == pytest.approx(_loop_one_horizon(base, cand, 400, level, 2), abs=1e-9)
 
 
 def test_weighted_sums_every_horizon_with_its_weight():
@@ -122,3 +141,45 @@ def test_weighted_sums_every_horizon_with_its_weight():
     assert weighted(np.array([2.0, -1.0, 0.5]), x).tolist() == [2 - 3 + 3.5, 4 - 5 + 5.5]
     assert weighted(np.array([-1.0, 1.0, 0.0]), x).tolist() == [2.0, 3.0]
     assert np.shares_memory(weighted(np.array([1.0]), x[:1]), x)  # a single weight of 1: x itself, bit for bit
+
+
+def test_a_contrast_keeps_its_horizons_in_order():
+    from smolmamba_cli.analysis.inference import contrast
+    from smolmamba_cli.analysis.stats import TaskRate
+
+    rates = [
+        TaskRate(m, 0, "libero_goal", 0, h, r, 10)
+        for m, h, r in [("B0", 50, 2), ("B0", 1, 9), ("M1", 50, 5), ("M1", 1, 8)]
+    ]
+    c = contrast(rates, "B0", "M1", {50: -1.0, 1: 1.0})
+    assert c.horizons == [1, 50] and c.weights.tolist() == [1.0, -1.0]
+
+
+# --- the sign-flip test --------------------------------------------------------------------------
+
+
+def test_sign_flips_are_enumerated_up_to_exact_max_tasks():
+    from smolmamba_cli.analysis.inference import EXACT_MAX_TASKS, sign_flip_test
+
+    values = np.arange(1.0, EXACT_MAX_TASKS + 1)
+    test = sign_flip_test(values, np.random.default_rng(0))
+    assert test.exact and test.permutations == 2**EXACT_MAX_TASKS
+    assert test.p == 2 / 2**EXACT_MAX_TASKS  # only all + and all - reach the observed sum
+
+
+def test_random_flips_never_report_0():
+    """(1 + hits) / (1 + flips): 17 equal values, 10 random patterns, none of them all + or all -."""
+    from smolmamba_cli.analysis.inference import sign_flip_test
+
+    test = sign_flip_test(np.ones(17), np.random.default_rng(0), flips=10)
+    assert not test.exact and test.permutations == 10 and test.p == 1 / 11
+
+
+@pytest.mark.parametrize(("gap", "tie"), [(1.0e-9, True), (2.5e-9, False)])
+def test_the_sign_flip_tolerance_is_1e_9_of_the_absolute_sum_plus_1(gap, tie):
+    """Values summing to about 1 in absolute value: a pattern within 1e-9 x (1 + 1) = 2e-9 of the observed
+    sum is a tie (another order of the same numbers), one 2.5e-9 away is not."""
+    from smolmamba_cli.analysis.inference import sign_flip_test
+
+    test = sign_flip_test(np.array([1.0, gap / 2]), np.random.default_rng(0))
+    assert test.p == (1.0 if tie else 0.5)

@@ -95,3 +95,10 @@ def test_reading_commands_leave_a_database_file_unchanged(copy):
         )
         assert r.returncode == 0, r.stderr
     assert copy.read_bytes() == before
+
+
+def test_the_shipped_file_is_in_rollback_journal_mode():
+    """A WAL-mode file (as an upgrade in place through the Store leaves it) makes every reader write -wal and
+    -shm files beside it, and fails to open on a read-only checkout."""
+    header = SHIPPED.read_bytes()[:100]
+    assert header[18:20] == b"\x01\x01", "run PRAGMA journal_mode=DELETE on results.db.example"

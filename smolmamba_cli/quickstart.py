@@ -2,9 +2,10 @@
 
 Records a tiny LIBERO-shaped dataset in the real simulator (cached), trains tiny random policies briefly
 (B0 and M1 by default; any set of registered mixers), sweeps a small grid of real LIBERO rollouts into the
-database, probes each policy's chunk error on the dataset's frames, summarises it all and writes the
-report page. Labels are the mixers' run labels with a `-tiny` suffix (B0-tiny, M1-tiny, MLP-tiny, ...) so a
-demo never mixes with the real experiment's runs.
+database, then a small grid of inference delays (naive and RTC execution, d = 0 and 2 at one N), probes
+each policy's chunk error on the dataset's frames, summarises it all and writes the report page. Labels
+are the mixers' run labels with a `-tiny` suffix (B0-tiny, M1-tiny, MLP-tiny, ...) so a demo never mixes
+with the real experiment's runs.
 """
 
 from __future__ import annotations
@@ -44,6 +45,11 @@ class QuickstartOptions:
     max_steps: int = 30
     probe_frames: int = 2  # per episode of the tiny dataset (2 episodes), one noise sample each
     mixers: tuple[str, ...] = DEFAULT_MIXERS  # registered names or labels, as `smva train --mixer` takes
+    # The delay grid (issue 21): these delays at one N, naive and rtc; () runs none. N=25 leaves room for d + N
+    # within the tiny policies' chunk of 50.
+    delays: tuple[int, ...] = (0, 2)
+    delay_horizon: int = 25
+    delay_executions: tuple[str, ...] = ("naive", "rtc")
 
 
 def models(mixers) -> dict[str, str]:
@@ -134,12 +140,25 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
         max_steps=opts.max_steps,
     )
     prepare(spec)
+    delayed = (
+        dataclasses.replace(spec, horizons=(opts.delay_horizon,), delays=opts.delays, executions=opts.delay_executions)
+        if opts.delays
+        else None
+    )
+    if delayed is not None:
+        prepare(delayed)  # an impossible cell stops here, before the sweep
     log(
         f"sweeping {opts.suite} tasks {list(opts.tasks)} at N={list(opts.horizons)}, {opts.trials} trials, "
         f"at most {opts.max_steps} steps each"
     )
     with Store(opts.db) as store:
         run_sweep(store, spec, on_start=on_start, on_rollout=on_rollout)
+        if delayed is not None:
+            log(
+                f"sweeping inference delays d={list(opts.delays)} at N={opts.delay_horizon}, "
+                f"{' and '.join(opts.delay_executions)} execution"
+            )
+            run_sweep(store, delayed, on_start=on_start, on_rollout=on_rollout)
     log(f"probing the chunk error of each policy on {opts.probe_frames} frames per episode of the tiny dataset")
     probes = list(
         probe_checkpoints(
@@ -153,7 +172,7 @@ def run(opts: QuickstartOptions, log=print, on_start=None, on_rollout=None) -> Q
         )
     )
     with Store(opts.db, read_only=True) as store:
-        records = store.records(models=labels)
+        records = store.records(models=labels, delays=[0], executions=["sync"])  # the tables' slice
     inference = InferenceSpec(resamples=RESAMPLES)
     summary = summarize(records, inference, models=labels, pair=compared)
     log("writing the report")

@@ -49,13 +49,19 @@ def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):
     assert f"report: {report}" in r.stdout and report.is_file() and (out / "report" / "report.md").is_file()
     page = report.read_text()
     assert "Mean success rate (%) over 1 suite, 1 task" in page and "M1-tiny−B0-tiny" in page
-    assert page.count("<img ") == 5  # success x2, per task, loss, probe
+    assert page.count("<img ") == 6  # success x2, per task, loss, probe, the compute frontier
 
     store = Store(db)
     assert {(p.model, p.split) for p in store.probe_rows()} == {("B0-tiny", "all"), ("M1-tiny", "all")}
     runs = {(run.label, run.mixer, run.status) for run in store.runs()}
     assert runs == {("B0-tiny", "attention", "done"), ("M1-tiny", "mamba", "done")}
-    recs = store.records()
+    everything = store.records()
+    recs = [r for r in everything if r.execution == "sync"]
+    # The delay grid: d = 0 and 2 at N=25, naive and rtc, one trial of the one task.
+    assert sorted((r.model, r.horizon, r.delay, r.execution) for r in everything if r.execution != "sync") == [
+        (m, 25, d, e) for m in ("B0-tiny", "M1-tiny") for d in (0, 2) for e in ("naive", "rtc")
+    ]
+    assert "Success rate (%) by inference delay" in page
     assert sorted((r.model, r.suite, r.task_id, r.horizon, r.trial) for r in recs) == [
         (m, "libero_object", 0, n, 0) for m in ("B0-tiny", "M1-tiny") for n in (1, 3)
     ]
@@ -66,7 +72,7 @@ def test_quickstart_trains_sweeps_and_reports(tmp_path, tiny_root):
     r = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("reusing") == 2 and "training B0-tiny" not in r.stdout
-    assert len(Store(db).records()) == 4
+    assert len(Store(db).records()) == 4 + 8
 
 
 def test_mixers_are_labelled_as_runs_and_paired_b0_first():

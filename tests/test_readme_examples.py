@@ -156,6 +156,7 @@ CASES: dict[str, Case] = {
     ),
     "smva stats --robustness [...]": Case("synopsis"),
     "smva stats --sequential [...]": Case("synopsis", run=("stats", "--sequential", "--json")),
+    "smva stats --by-delay [...]": Case("synopsis", run=("stats", "--by-delay", "--paired", "--json")),  # sync only
     "smva stats --compute [...]": Case("synopsis", run=("stats", "--compute", "--json")),  # nulls: no measurements
     "smva stats [...]": Case(
         "synopsis", run=("stats", "--paired", "--interaction", "1,50", "--by-suite", "--resamples", "200", "--json")

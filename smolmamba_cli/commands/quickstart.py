@@ -29,6 +29,13 @@ def quickstart_cmd(
         "e.g. attention,mamba,mlp; labelled B0-tiny, M1-tiny, MLP-tiny, ... The pair compared: B0 and M1 "
         "when both run, else B0 (or the first named) and the first other.",
     ),
+    delays: str = typer.Option(
+        "0,2",
+        "--delays",
+        help="Inference delays of the small delay grid, run at --delay-horizon with naive and rtc execution "
+        "(the report's delay section); 'none': no delay grid.",
+    ),
+    delay_horizon: int = typer.Option(25, "--delay-horizon", help="The one N of the delay grid."),
     verbose: bool = typer.Option(
         False,
         "--verbose",
@@ -59,6 +66,8 @@ def quickstart_cmd(
         trials=trials,
         max_steps=max_steps,
         mixers=tuple(csv_list(mixers)),
+        delays=() if delays == "none" else tuple(csv_list(delays, int)),
+        delay_horizon=delay_horizon,
     )
     models(opts.mixers)  # a bad --mixers fails here, before the log file is opened
     log = lambda msg: console.print(f"[bold]quickstart:[/] {msg}")  # noqa: E731

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import types
 
 import pytest
 from helpers.png import png_size
@@ -28,6 +29,9 @@ def test_min_delay_steps_and_realtime_edges():
     with pytest.raises(ValueError):
         min_delay_steps(-1.0)
     assert realtime(5, 5) and realtime(0, 1) and not realtime(6, 5)
+    # The actions d..d+N-1 must exist: at N = chunk size no delay fits.
+    assert realtime(2, 48, chunk_size=50) and not realtime(3, 48, chunk_size=50) and not realtime(1, 50, chunk_size=50)
+    assert realtime(0, 50, chunk_size=50)
 
 
 def _measured(records, model_cost: dict):
@@ -63,7 +67,7 @@ def test_cells():
     c = compute_cells(_records())
     assert c.models == ["B0", "M1"] and c.warnings == []
     b0 = c.cells["B0"]
-    assert sorted(b0) == [1, 10] and b0[1].rate == 1.0 and b0[10].rate == 0.0 and b0[1].n == 4
+    assert sorted(b0) == [1, 10] and b0[1].rate == 100.0 and b0[10].rate == 0.0 and b0[1].n == 4
     assert b0[1].calls_per_episode == 100 and b0[10].calls_per_episode == 10
     assert b0[1].gflops_per_call == pytest.approx(600)
     assert b0[10].gflops_per_episode == pytest.approx(6000)
@@ -117,6 +121,39 @@ def test_frontier_figure():
     assert len(ax.collections[0].get_offsets()) == 1  # one ring
     with pytest.raises(UserError, match="no rollouts with a FLOP count"):
         frontier_figure(compute_cells(make_records()))
+
+
+def test_rate_is_stats_rate_and_errors_are_no_outcomes():
+    """The rate is smva stats': each seed's mean task rate, averaged over seeds, in %; a crashed rollout is no
+    outcome (not a failure, and not in n or the per-episode means)."""
+    rows = make_records(models=("B0",), seeds=(0, 1), tasks=(0,), horizons=(1,), trials=(0, 1, 2, 3))
+    # seed 0: 4 of 4; seed 1: only trial 0 ran (a success), trials 1-3 crashed.
+    rows = [
+        dataclasses.replace(r, error="boom", success=False, policy_calls=0) if r.seed == 1 and r.trial else r
+        for r in _measured(rows, COST)
+    ]
+    cell = compute_cells(rows).cells["B0"][1]
+    assert cell.rate == 100.0 and cell.n == 5 and cell.calls_per_episode == 100.0
+    assert compute_cells(rows).warnings == []
+    half = [dataclasses.replace(r, success=r.trial < 2) if r.seed == 0 else r for r in rows]
+    # seed 0: 50%, seed 1: 100% -> 75 (pooled over rollouts it would be 3 of 5 = 60)
+    assert compute_cells(half).cells["B0"][1].rate == 75.0
+
+
+def test_realtime_uses_each_models_chunk_size():
+    c = compute_cells(_records(), chunk_sizes={"B0": 10})
+    assert c.cells["B0"][10].min_delay_steps == 3 and c.cells["B0"][10].realtime is False  # 3 + 10 > 10
+    assert compute_cells(_records()).cells["B0"][10].realtime is True  # N alone: 3 <= 10
+    assert c.cells["M1"][10].realtime is True  # no chunk size recorded for M1
+
+
+def test_run_chunk_sizes():
+    from smolmamba_cli.analysis.compute import run_chunk_sizes
+
+    def run(label, size):
+        return types.SimpleNamespace(label=label, config=None if size is None else {"policy": {"chunk_size": size}})
+
+    assert run_chunk_sizes([run("B0", 50), run("B0", 50), run("M1", None), run("X", 50), run("X", 40)]) == {"B0": 50}
 
 
 def test_cli_compute_json_latex_and_frontier(db_of, tmp_path):

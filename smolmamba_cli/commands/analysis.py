@@ -338,11 +338,13 @@ ComputeOption = Annotated[
 
 def _load_compute(db, chosen):
     """analysis.compute's cells of the Selection `chosen` (one delay and execution slice), its warnings printed."""
-    from ..analysis.compute import compute_cells
+    from ..analysis.compute import compute_cells, run_chunk_sizes
     from ..analysis.selection import select_records
 
     records, others = select_records(db, chosen)
-    compute = compute_cells(records, chosen.models)
+    with open_store(db, read_only=True) as store:
+        chunk_sizes = run_chunk_sizes(store.runs())
+    compute = compute_cells(records, chosen.models, chunk_sizes)
     _print_notes(db, compute.warnings, others)
     return compute
 

@@ -23,7 +23,7 @@ def compute_table(c: Compute) -> Table:
             [
                 Text(model),
                 Horizon(h),
-                Mean(100 * cell.rate),
+                Mean(cell.rate),
                 Count(cell.n),
                 num(cell.calls_per_episode),
                 num(cell.gflops_per_call),
@@ -81,7 +81,7 @@ def frontier_points(c: Compute) -> dict[str, list[tuple[int, float, float, bool]
     """{model: [(N, GFLOPs per episode, success %, Pareto-optimal over every model's points)]} for the cells
     with a FLOP count."""
     points = [
-        (m, h, cell.gflops_per_episode, 100 * cell.rate)
+        (m, h, cell.gflops_per_episode, cell.rate)
         for m, hs in c.cells.items()
         for h, cell in hs.items()
         if cell.gflops_per_episode is not None
@@ -137,16 +137,16 @@ def plot_frontier(c: Compute, path: Path) -> Path:
     return save_figure(frontier_figure(c), path, DPI)
 
 
-def compute_section(records, out: Path, models, stats_command: str, plot_command: str):
+def compute_section(records, out: Path, models, stats_command: str, plot_command: str, chunk_sizes=None):
     """The report page's section (document.Section): the --compute table and, where the rollouts have FLOP
     counts, the frontier figure, written into `out`; None when no rollout has a compute measurement (the page
-    of an older database is unchanged)."""
+    of an older database is unchanged). chunk_sizes: as analysis.compute.compute_cells takes them."""
     from ..analysis.compute import compute_cells
     from .document import Figure, Section
 
     if not any(r.flops_per_call is not None or r.latency_ms_p50 is not None for r in records):
         return None
-    c = compute_cells(records, models)
+    c = compute_cells(records, models, chunk_sizes)
     figures = []
     if frontier_points(c):
         plot_frontier(c, out / FRONTIER_FILE)

@@ -197,6 +197,7 @@ def _delay_section(opts: ReportOptions, db: str, pair: tuple[str, str] | None) -
 
 def build(opts: ReportOptions, out: Path) -> Report:
     """Read the database, write the figures into `out`, and return what the page shows."""
+    from ..analysis.compute import run_chunk_sizes
     from ..analysis.selection import Selection, select_records
     from ..analysis.stats import summarize
     from ..results.connection import display_url
@@ -284,6 +285,7 @@ def build(opts: ReportOptions, out: Path) -> Report:
                         opts.models,
                         _cmd("smva", "stats", "--compute", *sel),
                         _cmd("smva", "plot", "--frontier", *sel, "--out", out),
+                        run_chunk_sizes(runs),
                     ),
                 )
                 if s

@@ -281,6 +281,22 @@ def test_policy_seconds_and_latency_are_each_rollouts_share(monkeypatch, batchin
         assert r.wall_seconds == pytest.approx(0.03, abs=1e-3)
 
 
+def test_rtc_rows_latency_is_their_own_under_fast_batching(monkeypatch, fake_rtc):
+    """rtc_chunks computes its rows one after another whatever the batching: a row's latency is its share."""
+    clock = FakeClock()
+    monkeypatch.setattr(rollout, "time", clock)
+
+    class TimedPolicy(ScriptedPolicy):
+        def __call__(self, batch, noise):
+            clock.now += 0.01 * len(batch)
+            return super().__call__(batch, noise)
+
+    policy = TimedPolicy()
+    policy.batching = "fast"
+    records = run([StepEnv(), StepEnv(), StepEnv()], policy, [0, 1, 2], 2, 6, delay=1, execution="rtc")
+    assert [r.latency_ms_p50 for r in records] == pytest.approx([10.0] * 3)
+
+
 def test_latency_percentiles_are_over_the_rollouts_calls(monkeypatch):
     clock = FakeClock()
     monkeypatch.setattr(rollout, "time", clock)

@@ -202,7 +202,7 @@ def run_trials(
         clock["policy"] += t2 - t1
         if chunk.shape[0] != len(eps) or chunk.shape[1] < delay + horizon:
             raise ValueError(f"policy returned chunk {chunk.shape} for {len(eps)} envs at N={horizon}, d={delay}")
-        latency = _call_latency(policy, t2 - t1, len(eps))
+        latency = _call_latency(policy, t2 - t1, len(eps), one_by_one=execution == "rtc")
         for row, ep in enumerate(eps):
             ep.calls += 1
             ep.wall += (t2 - t0) / len(eps)
@@ -277,11 +277,13 @@ def _step(ep: _Episode, action: np.ndarray, first: bool, max_steps: int, finish,
         finish(ep, False)
 
 
-def _call_latency(policy, seconds: float, rows: int) -> float:
+def _call_latency(policy, seconds: float, rows: int, *, one_by_one: bool = False) -> float:
     """One row's latency in a batched call of `rows` rows. Exact batching computes the rows one after another,
     so a row's own forward takes the call's time / rows; "fast" batching computes them in one forward, so
-    every row waits for the whole call."""
-    return seconds if getattr(policy, "batching", "exact") == "fast" else seconds / rows
+    every row waits for the whole call. one_by_one: the call computed its rows one after another whatever the
+    batching (rtc_chunks does)."""
+    fast = getattr(policy, "batching", "exact") == "fast" and not one_by_one
+    return seconds if fast else seconds / rows
 
 
 _FLOPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # ChunkPolicy -> {inputs' key: FLOPs}

@@ -133,6 +133,7 @@ def test_rtc_settings_set_on_one_side_only_do_not_keep_rollouts_apart():
     with_rtc, without = protocol(rtc=rtc), protocol()
     assert describe_differences(without, with_rtc) == f"rtc (None vs {rtc})"  # shown where protocols are listed
     assert describe_differences(without, with_rtc, conflicts_only=True) == ""
+    assert describe_differences(with_rtc, without, conflicts_only=True) == ""  # either side unset
     assert pooling_conflict([1, 2], {1: without, 2: with_rtc}) is None
     other = protocol(rtc=rtc | {"guidance": 5.0})
     assert describe_differences(with_rtc, other, conflicts_only=True) == "rtc.guidance (10.0 vs 5.0)"

@@ -9,6 +9,8 @@ grid, the store, the noise and the engine are the real ones.
 
 import os
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -101,7 +103,8 @@ def test_a_ray_sweep_stores_what_a_local_sweep_stores(tiny_b0_m1, cluster, monke
         local_episodes = fake_ray.episodes(cluster)
     clear(cluster)
     with Store(tmp_path / "ray.db") as store:
-        summary = sweep.run_sweep(store, spec(tiny_b0_m1, engine="ray", workers=2))
+        # 3 workers on 2 CPUs: 2 actors (a third would hold a batch it never runs)
+        summary = sweep.run_sweep(store, spec(tiny_b0_m1, engine="ray", workers=3))
         assert rows(store) == local
     assert (summary.ran, summary.stored) == (len(local), len(local)) == (2 * 2 * 2 * TRIALS,) * 2
     assert {success for success, *_ in local.values()} == {True, False}  # outcomes follow the actions
@@ -112,26 +115,37 @@ def test_a_ray_sweep_stores_what_a_local_sweep_stores(tiny_b0_m1, cluster, monke
 
 def test_a_killed_env_actor_loses_no_rollout_and_stores_none_twice(tiny_b0_m1, cluster, tmp_path):
     clear(cluster)
-    (cluster / "step_seconds").write_text("0.05")  # a batch of N=1 runs for about a second
-    killed = []
+    hold = cluster / "hold"
+    hold.touch()  # every env waits at its first step: both actors are in the middle of a batch
+    done = {}
 
-    def kill_the_actors(record, stored):  # at the first stored rollout, every actor dies; one was busy
-        if not killed:
-            for name in ray.util.list_named_actors():
-                killed.append(name)
-                ray.kill(ray.get_actor(name))
+    def sweep_in_background():
+        try:
+            with Store(tmp_path / "r.db") as store:
+                done["summary"] = sweep.run_sweep(store, spec(tiny_b0_m1, engine="ray", workers=2))
+        except BaseException as exc:  # noqa: BLE001 - the test raises it
+            done["error"] = exc
 
+    thread = threading.Thread(target=sweep_in_background)
+    thread.start()
     try:
-        with Store(tmp_path / "r.db") as store:
-            summary = sweep.run_sweep(store, spec(tiny_b0_m1, engine="ray", workers=2), on_rollout=kill_the_actors)
-            records = store.records()
+        deadline = time.time() + 240
+        while len(list(cluster.glob("*.jsonl"))) < 2 and time.time() < deadline:  # both actors reset their envs
+            time.sleep(0.2)
+        names = ray.util.list_named_actors()
+        assert len(names) == 2 and len(list(cluster.glob("*.jsonl"))) == 2
+        for name in names:
+            ray.kill(ray.get_actor(name))
     finally:
-        (cluster / "step_seconds").unlink()
+        hold.unlink()
+        thread.join(timeout=600)
+    assert "error" not in done, done.get("error")
+    with Store(tmp_path / "r.db") as store:
+        records = store.records()
     grid = {(m, t, h, k) for m in ("B0", "M1") for t in (0, 1) for h in (1, 3) for k in range(TRIALS)}
-    assert len(killed) == 2
     assert len(records) == len(grid) and {(r.model, r.task_id, r.horizon, r.trial) for r in records} == grid
-    assert summary.ran == summary.stored == len(grid)
-    assert sum(fake_ray.episodes(cluster).values()) > len(grid)  # the lost batch ran again
+    assert done["summary"].ran == done["summary"].stored == len(grid)
+    assert sum(fake_ray.episodes(cluster).values()) == len(grid) + 2 * TRIALS  # the two lost batches ran again
     # A rerun finds everything stored: nothing is handed out.
     with Store(tmp_path / "r.db") as store:
         again = sweep.run_sweep(store, spec(tiny_b0_m1, engine="ray", workers=2))

@@ -113,7 +113,9 @@ class RayEngine:
         from ray.exceptions import RayActorError, RayTaskError
 
         todo = deque((job, 1) for job in batches(jobs))
-        while len(self.actors) < min(self.workers, len(todo)):
+        # An actor the cluster has no CPU for would wait, holding its batch, after the others ran out of work.
+        cpus = int(self.ray.cluster_resources().get("CPU", 1))
+        while len(self.actors) < min(self.workers, cpus, len(todo)):
             self.actors.append(self._new_actor())
         running: dict = {}  # result ref -> (actor, job, try)
 

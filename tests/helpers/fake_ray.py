@@ -17,15 +17,15 @@ import numpy as np
 
 from helpers.fake_env import FakeEnv
 
-DIR = "SMVA_FAKE_DIR"  # where the envs write; a file `step_seconds` there slows each step
+DIR = "SMVA_FAKE_DIR"  # where the envs write; there a file `hold` stops every step while it exists
 OFFSETS = {"B0": 0.0, "M1": 0.5}
 THRESHOLD = 1.5
 
 
 class LoggedEnv(FakeEnv):
-    def __init__(self, log: Path, step_seconds: float):
+    def __init__(self, log: Path):
         super().__init__()
-        self.log, self.step_seconds = log, step_seconds
+        self.log = log
 
     def _write(self, **event) -> None:
         with self.log.open("a") as f:
@@ -37,7 +37,8 @@ class LoggedEnv(FakeEnv):
         return obs
 
     def step(self, action):
-        time.sleep(self.step_seconds)
+        while (self.log.parent / "hold").exists():
+            time.sleep(0.05)
         obs, _reward, _terminated, truncated, _info = super().step(action)
         self._write(action=[float(a) for a in action])
         done = bool(action[0] > THRESHOLD)
@@ -48,10 +49,7 @@ class LoggedPool:
     """Stands in for EnvPool: fresh LoggedEnvs for each request."""
 
     def get(self, task, camera_size, n):
-        root = Path(os.environ[DIR])
-        slow = root / "step_seconds"
-        step_seconds = float(slow.read_text()) if slow.exists() else 0.0
-        return [LoggedEnv(root / f"{os.getpid()}.jsonl", step_seconds) for _ in range(n)]
+        return [LoggedEnv(Path(os.environ[DIR]) / f"{os.getpid()}.jsonl") for _ in range(n)]
 
     def close(self):
         pass

@@ -8,6 +8,7 @@ from helpers.records import make_records
 
 from smolmamba_cli.errors import UserError
 from smolmamba_cli.results.csvio import ImportErrors, import_csv, read_records, write_csv
+from smolmamba_cli.results.records import RolloutRecord
 from smolmamba_cli.results.store import Store, protocol_dict
 
 HEADER = "model,seed,suite,task_id,horizon,trial,success\n"
@@ -314,6 +315,7 @@ def test_a_file_without_delay_and_execution_imports_as_sync_at_d0(tmp_path):
         ("-1,naive,", "line 2: delay must be >= 0, got -1"),
         ("1.5,naive,", "line 2: delay must be an integer, got '1.5'"),
         ("2,naive,wide", "line 2: chunk_jump must be a number, got 'wide'"),
+        ("9,naive,", "line 2: delay 9 exceeds N=8: no such rollout can have run"),
     ],
 )
 def test_a_bad_delay_or_execution_is_reported_by_line(tmp_path, cell, problem):
@@ -323,3 +325,12 @@ def test_a_bad_delay_or_execution_is_reported_by_line(tmp_path, cell, problem):
     with pytest.raises(ImportErrors) as exc:
         read_records(path)
     assert exc.value.problems == [problem]
+
+
+def test_free_text_survives_the_round_trip_as_written(tmp_path):
+    """The instruction is what the policy was given: its spaces are kept (names and numbers are stripped)."""
+    rec = RolloutRecord("B0", 0, "libero_goal", 0, 8, 0, True, task_name=" open  the drawer ", instruction=" open it ")
+    with open(tmp_path / "r.csv", "w") as f:
+        write_csv([rec], f)
+    ((_, back),) = read_records(tmp_path / "r.csv").values()
+    assert (back.instruction, back.task_name) == (" open it ", " open  the drawer ")

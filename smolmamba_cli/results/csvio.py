@@ -52,11 +52,17 @@ def _parse_int(value: str) -> int:
     raise ValueError
 
 
+# Free text kept as written (the instruction is what the policy was given, spaces and all); other fields are
+# names and numbers, read without surrounding spaces.
+FREE_TEXT = ("task_name", "error", "instruction")
+
+
 def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
     problems: list[str] = []
     values: dict = {}
     for name in RECORD_FIELDS:
-        raw = (row.get(name) or "").strip()
+        text = row.get(name) or ""
+        raw = text.strip()
         if raw == "":
             if name in REQUIRED:
                 problems.append(f"missing {name}")
@@ -73,7 +79,7 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
             elif name == "created_at":
                 values[name] = dt.datetime.fromisoformat(raw)
             else:
-                values[name] = raw
+                values[name] = text if name in FREE_TEXT else raw
         except ValueError:
             expected = {"success": "0 or 1", "created_at": "an ISO time"} | dict.fromkeys(FLOAT_FIELDS, "a number")
             problems.append(f"{name} must be {expected.get(name, 'an integer')}, got {raw!r}")
@@ -93,6 +99,9 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
         problems.append(f"execution must be one of {', '.join(EXECUTIONS)}, got {execution!r}")
     elif execution == "sync" and values.get("delay", 0) != 0:
         problems.append(f"a sync rollout waits for its chunks, so its delay is 0, got {values['delay']}")
+    elif "delay" in values and "horizon" in values and values["delay"] > values["horizon"] >= 1:
+        # A call observes while the chunk before it runs (evaluation.spec.timing_problem): d <= N.
+        problems.append(f"delay {values['delay']} exceeds N={values['horizon']}: no such rollout can have run")
     return (None if problems else RolloutRecord(**values)), problems
 
 

@@ -111,7 +111,7 @@ def test_a_bad_optional_column_is_named(tmp_path, extra, values, problem):
 
 
 def test_the_last_task_and_a_naive_delay_are_accepted(tmp_path):
-    path = write(tmp_path / "x.csv", "B0,0,libero_goal,9,1,0,1,2,naive\nB0,0,libero_goal,0,1,0,1,0,sync\n")
+    path = write(tmp_path / "x.csv", "B0,0,libero_goal,9,25,0,1,2,naive\nB0,0,libero_goal,0,1,0,1,0,sync\n")
     path.write_text(f"{HEADER},delay,execution\n" + path.read_text().split("\n", 1)[1])
     assert [(r.task_id, r.delay, r.execution) for _, r in read_records(path).values()] == [
         (9, 2, "naive"),

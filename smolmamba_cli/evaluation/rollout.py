@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..libero.env import observation_hash, policy_inputs, view_frame
+from ..libero.env import batch_row, observation_hash, policy_inputs, view_frame
 from ..libero.suites import Task
 from ..results.records import RolloutRecord
 from .noise import chunk_noise, scene_seed
@@ -55,14 +55,7 @@ class ChunkPolicy:
         with torch.inference_mode():
             if self.batching == "fast":
                 return self._forward(batch, noise)
-            # Per-env entries (tensors, the task strings) are sliced; scalars such as next.reward are shared.
-            rows = [
-                self._forward(
-                    {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()},
-                    noise[i : i + 1],
-                )
-                for i in range(len(noise))
-            ]
+            rows = [self._forward(batch_row(batch, i), noise[i : i + 1]) for i in range(len(noise))]
         return np.concatenate(rows)
 
     def _forward(self, batch: dict, noise) -> np.ndarray:
@@ -307,14 +300,6 @@ def _flops_per_call(policy, batch: dict, noise) -> int | None:
     if key not in counted:
         counted[key] = call_flops(policy, one, noise[:1]).total
     return counted[key]
-
-
-def batch_row(batch: dict, i: int) -> dict:
-    """Row i of a policy batch as a batch of one: per-env entries (tensors, the task strings) are sliced,
-    scalars such as next.reward are shared."""
-    import torch
-
-    return {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
 
 
 def _call_facts(ep: _Episode, flops: list[int | None]) -> dict:

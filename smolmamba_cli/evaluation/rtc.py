@@ -23,6 +23,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from ..libero.env import batch_row
 from .spec import Rtc
 
 
@@ -86,8 +87,7 @@ def rtc_chunks(chunk_policy, batch: dict, noise, left_over: list, delay: int, se
     actions, raws = [], []
     with torch.no_grad(), rtc_enabled(policy, settings):
         for i, prev in enumerate(left_over):
-            # Per-env entries (tensors, the task strings) are sliced; scalars such as next.reward are shared.
-            one = {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
+            one = batch_row(batch, i)
             raw = policy.predict_action_chunk(
                 chunk_policy.preprocessor(one),
                 noise=noise[i : i + 1].to(device),

@@ -128,6 +128,14 @@ def policy_inputs(observations: list[dict], language: str) -> dict:
     return _env_processor()(batch)
 
 
+def batch_row(batch: dict, i: int) -> dict:
+    """Row i of a policy_inputs batch as a batch of one: per-env entries (tensors, the task strings) are
+    sliced, scalars such as next.reward are shared."""
+    import torch
+
+    return {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
+
+
 def observation_hash(observation: dict) -> str:
     """A short sha256 (16 hex digits) of a raw env observation: every array (the images, the robot state) with
     its key path, dtype and shape, in sorted key order, so that the same scene hashes the same on any machine."""

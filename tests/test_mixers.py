@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-from helpers.fake_env import FakeEnv
+from helpers.fake_env import FakeEnv, tiny_policy_inputs
 from helpers.training import tiny_train_options
 from typer.testing import CliRunner
 
@@ -346,14 +346,7 @@ class _Envs:
 
     @staticmethod
     def policy_inputs(observations, language):
-        g = torch.Generator().manual_seed(sum(obs["trial"] for obs in observations))
-        n = len(observations)
-        return {
-            "observation.images.image": torch.rand(n, 3, 64, 64, generator=g),
-            "observation.images.image2": torch.rand(n, 3, 64, 64, generator=g),
-            "observation.state": torch.randn(n, 8, generator=g),
-            "task": [language] * n,
-        }
+        return tiny_policy_inputs(len(observations), language, sum(obs["trial"] for obs in observations))
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ import types
 import numpy as np
 import pytest
 import torch
-from helpers.fake_env import FakeEnv
+from helpers.fake_env import FakeEnv, tiny_policy_inputs
 
 from smolmamba_cli.evaluation import rollout
 from smolmamba_cli.evaluation.noise import chunk_noise
@@ -358,14 +358,7 @@ def test_flops_per_call_counted_on_the_first_row_once_per_policy_and_kind_of_inp
 
 def tensor_inputs(observations, language):
     """Policy inputs that differ with each observation's trial and step, for the tiny policies."""
-    g = torch.Generator().manual_seed(sum(100 * o["trial"] + o["step"] for o in observations))
-    n = len(observations)
-    return {
-        "observation.images.image": torch.rand(n, 3, 64, 64, generator=g),
-        "observation.images.image2": torch.rand(n, 3, 64, 64, generator=g),
-        "observation.state": torch.randn(n, 8, generator=g),
-        "task": [language] * n,
-    }
+    return tiny_policy_inputs(len(observations), language, sum(100 * o["trial"] + o["step"] for o in observations))
 
 
 @pytest.mark.slow  # a minute on a loaded 2-core box: the first calls and the FLOP count of a real forward

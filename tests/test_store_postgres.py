@@ -104,18 +104,24 @@ def test_postgres_protocols(pg):
     assert pg.protocol_fields()[pid] == fields and pg.find_run("B0", 0).param_dtypes == {"float32": 10}
 
 
-def test_postgres_upgrade_from_0003_with_data(postgres_url):
+def _fresh_database(postgres_url: str, name: str):
+    """A new empty database `name` on the test server: its URL's base, and an engine on it."""
     from sqlalchemy import create_engine
-
-    from smolmamba_cli.results.connection import upgrade
 
     base, _, _ = postgres_url.rpartition("/")
     admin = create_engine(f"{base}/postgres", isolation_level="AUTOCOMMIT")
     with admin.connect() as c:
-        c.execute(text("DROP DATABASE IF EXISTS smva_v3"))
-        c.execute(text("CREATE DATABASE smva_v3"))
+        c.execute(text(f"DROP DATABASE IF EXISTS {name}"))
+        c.execute(text(f"CREATE DATABASE {name}"))
     admin.dispose()
-    engine = create_engine(f"{base}/smva_v3")
+    return base, create_engine(f"{base}/{name}")
+
+
+def test_postgres_upgrade_from_0003_with_data(postgres_url):
+
+    from smolmamba_cli.results.connection import upgrade
+
+    base, engine = _fresh_database(postgres_url, "smva_v3")
     upgrade(engine, "0003")
     with engine.begin() as c:
         c.execute(text("INSERT INTO runs (label, seed, status, created_at) VALUES ('B0', 0, 'done', now())"))
@@ -154,17 +160,11 @@ def test_postgres_0008_keys_by_delay_and_execution_and_downgrades(postgres_url):
     """0008 on PostgreSQL: stored rows become sync at d = 0, the key takes the delay and the mode, and the
     downgrade refuses while a delayed row would collide, then restores the old key."""
     from alembic import command
-    from sqlalchemy import create_engine, inspect
+    from sqlalchemy import inspect
 
     from smolmamba_cli.results.connection import _alembic_config, upgrade
 
-    base, _, _ = postgres_url.rpartition("/")
-    admin = create_engine(f"{base}/postgres", isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text("DROP DATABASE IF EXISTS smva_v7"))
-        c.execute(text("CREATE DATABASE smva_v7"))
-    admin.dispose()
-    engine = create_engine(f"{base}/smva_v7")
+    base, engine = _fresh_database(postgres_url, "smva_v7")
     upgrade(engine, "0007")
     with engine.begin() as c:
         c.execute(text("INSERT INTO runs (label, seed, status, created_at) VALUES ('B0', 0, 'done', now())"))

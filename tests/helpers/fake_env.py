@@ -25,6 +25,20 @@ class FakeEnv:
         self.closed = True
 
 
+def tiny_policy_inputs(n: int, language: str, seed: int) -> dict:
+    """What the tiny policies read (two 64x64 cameras, an 8-dim state, the task) for n envs, random from `seed`:
+    the fake envs' observations turned into policy inputs, as libero.env.policy_inputs turns the simulator's."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "observation.images.image": torch.rand(n, 3, 64, 64, generator=g),
+        "observation.images.image2": torch.rand(n, 3, 64, 64, generator=g),
+        "observation.state": torch.randn(n, 8, generator=g),
+        "task": [language] * n,
+    }
+
+
 def fake_sweep(monkeypatch, make_policy, pool) -> None:
     """Make `sweep.run_sweep` (and the CLI's sweeps) step `pool`'s fake envs and ask `make_policy(label)` for
     chunks: the grid, store, noise and rounds stay real, only the simulator and the loaded policy are faked."""

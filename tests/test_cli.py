@@ -12,7 +12,7 @@ from helpers.cli import smva
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["stats", "--nope"], "error: No such option: --nope (see smva stats --help)"),
+        (["stats", "--zzz"], "error: No such option: --zzz (see smva stats --help)"),
         (
             ["stats", "--resamples", "abc"],
             "error: Invalid value for '--resamples': 'abc' is not a valid int (see smva stats --help)",

@@ -120,7 +120,7 @@ def test_an_unknown_mixer_stops_the_command_before_it_writes(tmp_path):
 def test_quickstart_runs_any_set_of_mixers(tmp_path, tiny_root):
     db, out = tmp_path / "r.db", tmp_path / "qs"
     args = ["--db", str(db), "--output", str(out), "--steps", "2", "--tasks", "0", "--horizons", "1,3"]
-    args += ["--trials", "1", "--max-steps", "3", "--mixers", "attention,mlp"]
+    args += ["--trials", "1", "--max-steps", "3", "--mixers", "attention,mlp", "--delays", "none"]  # no delay grid
     r = subprocess.run([sys.executable, "-m", "smolmamba_cli", "quickstart", *args], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "training MLP-tiny (mlp mixer)" in r.stdout and "M1-tiny" not in r.stdout

@@ -239,7 +239,7 @@ def test_every_example_parses(example):
     if case.kind == "synopsis" or " [" in example:  # usage lines: each option named is one of the command's
         for part in re.split(r"\s\|\s(?=smva )", example):
             command, name, _ = _command(part.split()[1:])
-            known = {opt for p in command.params for opt in p.opts} | {"--help"}
+            known = {opt for p in command.params for opt in (*p.opts, *p.secondary_opts)} | {"--help"}
             unknown = sorted(set(re.findall(r"--[a-z][\w-]*", part)) - known)
             assert not unknown, f"`{name}` has no {', '.join(unknown)}"
         return

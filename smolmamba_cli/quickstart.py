@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from .errors import UserError
+from .errors import UserError, param
 from .experts import LABELS, mixer_name
 from .training.options import TrainOptions, last_checkpoint
 from .training.train import train
@@ -60,10 +60,10 @@ def models(mixers) -> dict[str, str]:
         name = mixer_name(mixer)  # its one-line error lists the registered names
         label = LABELS[name] + SUFFIX
         if label in out:
-            raise UserError(f"--mixers names {name} twice")
+            raise UserError(f"{param('mixers')} names {name} twice")
         out[label] = name
     if len(out) < 2:
-        raise UserError(f"--mixers needs at least two mixers (a baseline and a candidate), got {len(out)}")
+        raise UserError(f"{param('mixers')} needs at least two mixers (a baseline and a candidate), got {len(out)}")
     return out
 
 

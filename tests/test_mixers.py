@@ -67,7 +67,7 @@ def test_paper_counts_of_every_mixer(tmp_path_factory, monkeypatch):
     """`smva params --preset paper --json`: B0 and M1 as in the paper, every other mixer its 8 blocks (sizes
     worked out by hand at width 720) in place of B0's 8 self-attention layers."""
     monkeypatch.setenv("SMVA_CACHE", str(tmp_path_factory.getbasetemp() / "smva-cache"))
-    res = CliRunner().invoke(app, ["params", "--preset", "paper", "--json"])
+    res = CliRunner().invoke(app, ["params", "--preset", "paper", "--json", "--no-flops"])  # FLOPs: test_flops
     assert res.exit_code == 0, res.output
     counts = json.loads(res.stdout)
     assert list(counts) == [spec.label for spec in mixers.SPECS.values()]

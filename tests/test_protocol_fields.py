@@ -16,7 +16,13 @@ from helpers.records import make_records
 from smolmamba_cli import experts
 from smolmamba_cli.evaluation.protocol import device_label, sweep_protocol
 from smolmamba_cli.experts.tiny_backbone import build_tiny_backbone
-from smolmamba_cli.results.protocols import canonical_json, describe_differences, differences, fingerprint
+from smolmamba_cli.results.protocols import (
+    canonical_json,
+    describe_differences,
+    differences,
+    fingerprint,
+    with_later_fields,
+)
 from smolmamba_cli.results.store import Store
 from smolmamba_cli.training import precision
 
@@ -111,7 +117,7 @@ def test_protocols_stored_in_the_former_formats_read_and_pool_as_before(tmp_path
     records = make_records(models=("B0", "M1"), trials=(0,))
     store.add_records([dataclasses.replace(r, protocol_id=pid) for r in records])
     (row,) = [p for p in store.protocols() if p.id == pid]
-    assert store.protocol_fields()[pid] == former()
+    assert store.protocol_fields()[pid] == with_later_fields(former())  # batching, rtc: unset
     assert row.fingerprint == fingerprint(former())
     assert json.loads(canonical_json(former())) == former()  # every field in, as before
     assert len(store.poolable_records()) == len(records)

@@ -89,8 +89,8 @@ def test_mixers_are_labelled_as_runs_and_paired_b0_first():
     "mixers, message",
     [
         (["attention", "foo"], "unknown mixer 'foo' (choose attention/B0, mamba/M1, mamba2/M2, gated-deltanet/GDN, "),
-        (["mlp", "MLP"], "--mixers names mlp twice"),
-        (["mlp"], "--mixers needs at least two mixers (a baseline and a candidate), got 1"),
+        (["mlp", "MLP"], "mixers names mlp twice"),
+        (["mlp"], "mixers needs at least two mixers (a baseline and a candidate), got 1"),
     ],
 )
 def test_bad_mixers_are_one_line(mixers, message):

@@ -68,10 +68,10 @@ def compute_table(c: Compute) -> Table:
 
 def show_compute(console, c: Compute, fmt: str, out: Path | None) -> None:
     """`smva stats --compute`: the table, JSON or booktabs LaTeX (COMPUTE_FORMATS)."""
-    from ..errors import UserError
+    from ..errors import UserError, param
 
     if fmt not in COMPUTE_FORMATS:
-        raise UserError(f"--compute writes {', '.join(COMPUTE_FORMATS)}, not {fmt}")
+        raise UserError(f"{param('compute')} writes {', '.join(COMPUTE_FORMATS)}, not {fmt}")
     from .output import _show_tables  # the writer every table analysis of stats shares
 
     _show_tables(console, [compute_table(c)], fmt, out, lambda: compute_json(c), "smva stats --compute --format latex")

@@ -17,5 +17,6 @@ pytest_plugins = [
     "helpers.postgres",
     "helpers.records",
     "helpers.scan_refs",
+    "helpers.sim",
     "helpers.training",
 ]

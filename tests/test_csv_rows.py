@@ -33,11 +33,11 @@ def test_every_column_is_parsed_to_its_type(tmp_path):
     header = (
         "model,seed,suite,task_id,horizon,trial,success,task_name,init_state,steps,policy_calls,wall_seconds,error,"
         "delay,execution,policy_seconds,latency_ms_p50,latency_ms_p90,flops_per_call,chunk_jump,instruction,"
-        "obs_hash,created_at,protocol_id"
+        "obs_hash,policy_batch,created_at,protocol_id"
     )
     row = (
         " M1 , 2 ,libero_10, 9 ,50,3,0,put both pots,-4,520,11,61.25,boom,4,naive,1.5,20.5,30.25,1000,0.125,"
-        "go,abc1,2026-03-01T12:30:05+00:00,"
+        "go,abc1,7.25,2026-03-01T12:30:05+00:00,"
     )
     ((line, rec),) = read_records(write(tmp_path / "x.csv", row + "\n", header)).values()
     assert line == 2
@@ -64,12 +64,14 @@ def test_every_column_is_parsed_to_its_type(tmp_path):
         chunk_jump=0.125,
         instruction="go",
         obs_hash="abc1",
+        policy_batch=7.25,
         created_at=dt.datetime(2026, 3, 1, 12, 30, 5, tzinfo=dt.UTC),
         protocol_id=None,
     )
     assert type(rec.seed) is int and rec.success is False and type(rec.wall_seconds) is float
+    assert type(rec.policy_batch) is float
     ((_, ok),) = read_records(write(tmp_path / "y.csv", GOOD + "\n")).values()
-    assert ok.success is True and (ok.delay, ok.execution) == (0, "sync")
+    assert ok.success is True and (ok.delay, ok.execution, ok.policy_batch) == (0, "sync", None)
 
 
 @pytest.mark.parametrize(
@@ -104,6 +106,8 @@ def test_a_bad_row_is_named_by_line_exactly(tmp_path, row, problem):
         ("execution", "late", "execution must be one of sync, naive, rtc, got 'late'"),
         ("delay,execution", "2,sync", "a sync rollout waits for its chunks, so its delay is 0, got 2"),
         ("delay", "3", "a sync rollout waits for its chunks, so its delay is 0, got 3"),
+        ("policy_batch", "many", "policy_batch must be a number, got 'many'"),
+        ("policy_batch", "0.5", "policy_batch must be >= 1, got 0.5"),
     ],
 )
 def test_a_bad_optional_column_is_named(tmp_path, extra, values, problem):

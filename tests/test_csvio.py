@@ -257,16 +257,19 @@ def test_a_database_failure_after_validation_imports_nothing(tmp_path):
 
 
 def _delayed_records():
-    """Rollouts of one trial in three cells, every column of migration 0008 set (or left unmeasured)."""
+    """Rollouts of one trial in three cells, every column of migrations 0008 and 0009 set (or left unmeasured)."""
     import dataclasses
 
     (base,) = make_records(models=("M1",), tasks=(2,), horizons=(8,), trials=(0,))
     measured = dict(policy_seconds=1.25, latency_ms_p50=41.5, latency_ms_p90=47.0, flops_per_call=3 * 10**12)
     measured |= dict(chunk_jump=0.0625, instruction="open the top drawer, please", obs_hash="0123456789abcdef")
+    measured |= dict(policy_batch=7.5)
     return [
         dataclasses.replace(base, **measured),
         dataclasses.replace(base, delay=2, execution="naive", success=False, **measured),
-        dataclasses.replace(base, delay=2, execution="rtc", chunk_jump=None, instruction='put it, "there"'),
+        dataclasses.replace(
+            base, delay=2, execution="rtc", chunk_jump=None, instruction='put it, "there"', policy_batch=3.0
+        ),
     ]
 
 
@@ -282,6 +285,7 @@ def test_exports_carry_the_delay_execution_and_what_was_measured_and_given(tmp_p
     with Store(tmp_path / "a.db") as src:
         src.add_records(_delayed_records())
         stored = src.records()
+    assert [r.policy_batch for r in stored] == [7.5, 7.5, 3.0]  # the store keeps it (by key order)
     with open(tmp_path / "r.csv", "w") as f:
         write_csv(stored, f)
     with Store(tmp_path / "b.db") as dst:
@@ -290,13 +294,15 @@ def test_exports_carry_the_delay_execution_and_what_was_measured_and_given(tmp_p
     text = io.StringIO()
     write_jsonl(stored, text)
     rows = [json.loads(line) for line in text.getvalue().splitlines()]
-    assert [(r["delay"], r["execution"], r["flops_per_call"], r["obs_hash"]) for r in rows] == [
-        (rec.delay, rec.execution, rec.flops_per_call, rec.obs_hash) for rec in stored
+    assert [(r["delay"], r["execution"], r["flops_per_call"], r["obs_hash"], r["policy_batch"]) for r in rows] == [
+        (rec.delay, rec.execution, rec.flops_per_call, rec.obs_hash, rec.policy_batch) for rec in stored
     ]
     write_parquet(stored, tmp_path / "r.parquet")
     table = pq.read_table(tmp_path / "r.parquet")
     assert table.schema.field("flops_per_call").type == pa.int64()
     assert table.schema.field("chunk_jump").type == pa.float64()
+    assert table.schema.field("policy_batch").type == pa.float64()
+    assert table.column("policy_batch").to_pylist() == [r.policy_batch for r in stored]
     assert table.column("instruction").to_pylist() == [r.instruction for r in stored]
 
 
@@ -304,7 +310,7 @@ def test_a_file_without_delay_and_execution_imports_as_sync_at_d0(tmp_path):
     path = write(tmp_path / "old.csv", "B0,0,libero_goal,0,8,0,1\nB0,0,libero_goal,0,8,1,0\n")
     with Store(tmp_path / "r.db") as store:
         assert import_csv(store, path) == 2
-        assert {(r.delay, r.execution) for r in store.records()} == {(0, "sync")}
+        assert {(r.delay, r.execution, r.policy_batch) for r in store.records()} == {(0, "sync", None)}
 
 
 @pytest.mark.parametrize(

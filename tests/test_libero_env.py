@@ -31,11 +31,8 @@ def test_tasks_and_init_states():
 
 
 @pytest.fixture(scope="module")
-def env():
-    task = libero_env.suite_tasks("libero_object", [0])[0]
-    e = libero_env.make_env(task, (64, 64))
-    yield e
-    e.close()
+def env(libero_object_env):
+    return libero_object_env
 
 
 @pytest.mark.sim

@@ -235,7 +235,47 @@ def test_0008_keys_rollouts_by_delay_and_execution_and_keeps_every_stored_row_sy
         assert len(store.records()) == 2
 
 
-def test_the_example_database_is_at_0008_with_every_rollout_sync_at_d0():
+def test_0009_adds_policy_batch_keeping_every_stored_row_and_its_downgrade_drops_it(tmp_path):
+    """A database at 0008: its rollouts (a delayed one among them) read back whole with no policy batch; after
+    0009 a batch is stored and read back; downgrading to 0008 drops the column and keeps every row."""
+    from alembic import command
+    from sqlalchemy import inspect
+
+    from smolmamba_cli.results.connection import _alembic_config
+
+    db = tmp_path / "b.db"
+    _old_database(
+        db,
+        "0008",
+        "INSERT INTO runs (id, label, seed, created_at) VALUES (1, 'M1', 0, '2026-01-01 00:00:00')",
+        "INSERT INTO rollouts (run_id, suite, task_id, horizon, delay, execution, trial, success, obs_hash, "
+        "flops_per_call, created_at, protocol_id) VALUES (1, 'libero_goal', 0, 8, :d, :e, 0, 1, 'abc', 5, "
+        "'2026-01-01 00:00:00', 1)",
+        [{"d": 0, "e": "sync"}, {"d": 2, "e": "naive"}],
+    )
+    columns = lambda store: {c["name"] for c in inspect(store.engine).get_columns("rollouts")}  # noqa: E731
+    with Store(db) as store:
+        assert current_revision(store.engine) == head_revision() and "policy_batch" in columns(store)
+        before = store.records()
+        assert [(r.delay, r.execution, r.obs_hash, r.flops_per_call, r.policy_batch) for r in before] == [
+            (0, "sync", "abc", 5, None),
+            (2, "naive", "abc", 5, None),
+        ]
+        key = dict(suite="libero_goal", task_id=1, horizon=8, trial=0)
+        assert store.add_rollout(1, **key, success=True, policy_batch=7.5)
+        assert [(r.task_id, r.policy_batch) for r in store.records()] == [(0, None), (0, None), (1, 7.5)]
+        with store.engine.begin() as c:
+            command.downgrade(_alembic_config(c), "0008")
+        assert current_revision(store.engine) == "0008" and "policy_batch" not in columns(store)
+        (unique,) = inspect(store.engine).get_unique_constraints("rollouts")
+        assert unique["column_names"] == ["run_id", "suite", "task_id", "horizon", "delay", "execution", "trial"]
+        upgrade(store.engine)
+        after = store.records()
+        assert after[:2] == before  # the downgrade dropped the batch, not the row
+        assert (after[2].task_id, after[2].success, after[2].policy_batch) == (1, True, None)
+
+
+def test_the_example_database_is_at_the_head_with_every_rollout_sync_at_d0_and_no_policy_batch():
     from pathlib import Path
 
     from smolmamba_cli.results.protocols import fingerprint
@@ -243,7 +283,7 @@ def test_the_example_database_is_at_0008_with_every_rollout_sync_at_d0():
     with Store(Path(__file__).resolve().parents[1] / "results.db.example", read_only=True) as store:
         assert store.revision == head_revision()
         records = store.records()
-        assert len(records) == 7200 and {(r.delay, r.execution) for r in records} == {(0, "sync")}
+        assert len(records) == 7200 and {(r.delay, r.execution, r.policy_batch) for r in records} == {(0, "sync", None)}
         fields = {p.id: f for p, f in zip(store.protocols(), store.protocol_fields().values()) if f is not None}
         assert {pid: fingerprint(f) for pid, f in fields.items()} == {
             2: "c8b7381d65aff6a3102d58904db4a70deff43941ca2233f67e4723cd1df34ff0"

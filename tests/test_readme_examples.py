@@ -136,6 +136,9 @@ CASES: dict[str, Case] = {
     "--suites all --trials 10 --db postgresql+psycopg://user@db/smva": Case(
         "parse", why="a SLURM job starting a Ray cluster on its nodes"
     ),
+    # tests/test_estimate.py runs dry runs of the tiny checkpoints
+    "smva sweep --dry-run --checkpoints runs/B0-s0,runs/M1-s0 --horizons 1,25,50 --suites libero_object "
+    "--workers 2": Case("error", message="error: checkpoint runs/B0-s0 does not exist"),
     "smva protocols [...]": Case("synopsis", run=("protocols",)),
     "smva stats --protocol ID ...": Case("synopsis", run=("stats", "--protocol", "{protocol}")),
     "smva suites [...]": Case("synopsis", run=("suites", "--json")),

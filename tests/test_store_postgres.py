@@ -191,3 +191,36 @@ def test_postgres_0008_keys_by_delay_and_execution_and_downgrades(postgres_url):
         assert unique["column_names"] == ["run_id", "suite", "task_id", "horizon", "trial"]
         upgrade(store.engine)
         assert current_revision(store.engine) == head_revision()
+
+
+def test_postgres_0009_adds_policy_batch_and_downgrades(postgres_url):
+    """0009 on PostgreSQL: a row stored at 0008 reads back with no policy batch, a new one keeps its batch, and
+    the downgrade drops the column and keeps both rows."""
+    from alembic import command
+    from sqlalchemy import inspect
+
+    from smolmamba_cli.results.connection import _alembic_config, upgrade
+
+    base, engine = _fresh_database(postgres_url, "smva_v8")
+    upgrade(engine, "0008")
+    with engine.begin() as c:
+        c.execute(text("INSERT INTO runs (label, seed, status, created_at) VALUES ('B0', 0, 'done', now())"))
+        c.execute(
+            text(
+                "INSERT INTO rollouts (run_id, suite, task_id, horizon, delay, execution, trial, success, "
+                "created_at, protocol_id) VALUES (1, 'libero_goal', 0, 8, 2, 'naive', 0, true, now(), 1)"
+            )
+        )
+    engine.dispose()
+    with Store(f"{base}/smva_v8") as store:
+        (rec,) = store.records()
+        assert (rec.delay, rec.execution, rec.policy_batch) == (2, "naive", None)
+        assert store.add_rollout(1, suite="libero_goal", task_id=1, horizon=8, trial=0, success=True, policy_batch=7.4)
+        assert [r.policy_batch for r in store.records()] == [None, 7.4]
+        with store.engine.begin() as c:
+            command.downgrade(_alembic_config(c), "0008")
+        assert "policy_batch" not in {col["name"] for col in inspect(store.engine).get_columns("rollouts")}
+        with store.engine.connect() as c:
+            assert c.execute(text("SELECT COUNT(*) FROM rollouts")).scalar() == 2
+        upgrade(store.engine)
+        assert [r.policy_batch for r in store.records()] == [None, None]

@@ -163,7 +163,7 @@ def eval_cmd(
     _sweep(db, spec, options.allow_sim_drift)
 
 
-@flag_errors(executions="--execution", **RTC_FLAGS)
+@flag_errors(executions="--execution", server_wait="--server-wait-ms", **RTC_FLAGS)
 @option_group(SweepFlags)
 def sweep_cmd(
     checkpoints: Annotated[
@@ -213,6 +213,24 @@ def sweep_cmd(
             "(default: RAY_ADDRESS, else a new local cluster).",
         ),
     ] = SweepSpec.ray_address,
+    policy_server: Annotated[
+        bool,
+        typer.Option(
+            "--policy-server",
+            help="The env workers send their policy calls to one policy server per device, which batches the "
+            "requests of all of them (up to --server-batch rows, waiting at most --server-wait-ms); each "
+            "request carries its episodes' noise. Under --batching exact the outcomes are as without it.",
+        ),
+    ] = SweepSpec.policy_server,
+    server_batch: Annotated[
+        int, typer.Option("--server-batch", help="With --policy-server: the largest batch, in episodes.")
+    ] = SweepSpec.server_batch,
+    server_wait_ms: Annotated[
+        float,
+        typer.Option(
+            "--server-wait-ms", help="With --policy-server: the longest wait for more requests after a batch's first."
+        ),
+    ] = SweepSpec.server_wait * 1000,
     retry_errors: Annotated[
         bool, typer.Option("--retry-errors", help="Rerun rollouts stored with a simulator error.")
     ] = SweepSpec.retry_errors,
@@ -246,6 +264,15 @@ def sweep_cmd(
     by_suite: Annotated[
         bool, typer.Option("--by-suite", help="With --sequential: decide each suite and horizon apart.")
     ] = False,
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run",
+            help="Write nothing: check the flags, count the rollouts left and stored, time a few resets, env steps "
+            "and policy calls per checkpoint, and print the sweep's estimated hours (an upper bound: every rollout "
+            "runs to its step limit). The simulator check is skipped.",
+        ),
+    ] = False,
     db: DbOption = None,
 ):
     """Run checkpoints x suites x tasks x horizons x trials, resumably: what is stored is skipped."""
@@ -274,9 +301,15 @@ def sweep_cmd(
         workers=workers,
         engine=engine,
         ray_address=ray_address,
+        policy_server=policy_server,
+        server_batch=server_batch,
+        server_wait=server_wait_ms / 1000,
         retry_errors=retry_errors,
         sequential=design,
     )
+    if dry_run:
+        _dry_run(db, spec, where)
+        return
     _sweep(db, spec, options.allow_sim_drift, where)
 
 
@@ -327,6 +360,17 @@ def _sweep(db, spec: SweepSpec, allow_sim_drift: bool, where: str = "") -> None:
         console.print(_decisions(summary.design, summary.sequential), highlight=False)
 
 
+def _dry_run(db, spec: SweepSpec, where: str) -> None:
+    """`smva sweep --dry-run`: the spec checked as a sweep checks it, then its estimate; the database is only
+    read (not even created), and the simulator check, which changes no estimate, is skipped."""
+    from ..evaluation.estimate import describe, estimate, stored
+    from ..evaluation.sweep import prepare
+
+    prepare(spec)  # before the database is opened, as in a sweep
+    with stored(db) as store:
+        console.print(describe(estimate(spec, store), where), highlight=False)
+
+
 def _decisions(design, rep) -> str:
     """What a sequential sweep decided, per cell, in one line."""
     head = f"sequential ({design.candidate} vs {design.baseline}, test {design.test}, alpha {design.alpha:g}): "
@@ -350,8 +394,8 @@ def _shard_label(shard: str | None, index: int | None, count: int | None) -> str
 
 
 class SweepDisplay:
-    """Live view of a sweep: rollouts done / total with ETA and rollouts an hour, and success rates per model
-    and horizon."""
+    """Live view of a sweep: rollouts done / total with ETA, rollouts an hour and the policy's mean batch size,
+    and success rates per model and horizon."""
 
     def __init__(self, where: str = ""):
         from rich.progress import (
@@ -371,12 +415,15 @@ class SweepDisplay:
             TextColumn("ETA"),
             TimeRemainingColumn(),
             TextColumn("{task.fields[rate]}"),
+            TextColumn("{task.fields[batch]}"),
             console=console,
         )
         self.task = None
         # (label, (horizon, execution, delay)) -> [successes, rollouts, errors]
         self.counts: dict[tuple[str, tuple], list[int]] = {}
         self.live, self.where = None, where  # where: the shard, as _shard_label names it
+        # The finished rollouts' policy_batch values (a rollout that recorded none is left out): their sum, count.
+        self.batch_sum, self.batches = 0.0, 0
 
     def start(self, summary, _checkpoints) -> None:
         from rich.live import Live
@@ -389,7 +436,9 @@ class SweepDisplay:
             highlight=False,
         )
         skipped = f" ({summary.skipped} already stored)" if summary.skipped else ""
-        self.task = self.progress.add_task(f"rollouts{skipped}", total=summary.total - summary.skipped, rate="")
+        self.task = self.progress.add_task(
+            f"rollouts{skipped}", total=summary.total - summary.skipped, rate="", batch=""
+        )
         self.started = time.monotonic()
         self.live = Live(self._render(), console=console, refresh_per_second=2)
         self.live.start()
@@ -402,7 +451,16 @@ class SweepDisplay:
         counts[2] += record.error is not None
         elapsed = time.monotonic() - self.started
         done = sum(n for _, n, _ in self.counts.values())
-        self.progress.update(self.task, advance=1, rate=f"{3600 * done / elapsed:,.0f} rollouts/h" if elapsed else "")
+        if record.policy_batch is not None:
+            self.batch_sum += record.policy_batch
+            self.batches += 1
+        self.progress.update(
+            self.task,
+            advance=1,
+            rate=f"{3600 * done / elapsed:,.0f} rollouts/h" if elapsed else "",
+            # How full the policy's batches ran, shown once a rollout recorded its batches.
+            batch=f"batch {self.batch_sum / self.batches:.1f}" if self.batches else "",
+        )
         self.live.update(self._render())
 
     def _render(self):

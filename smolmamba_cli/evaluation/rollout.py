@@ -76,6 +76,7 @@ class _Episode:
     wall: float = 0.0
     policy_seconds: float = 0.0  # its share of its batched calls' time
     latencies: list[float] = dataclasses.field(default_factory=list)  # seconds, one per policy call
+    batch_rows: list[int] = dataclasses.field(default_factory=list)  # rows of the batch each call was in
     instruction: str | None = None  # the language its policy calls were given
     chunk: np.ndarray | None = None  # env actions of the chunk now executing
     offset: int = 0  # the chunk's position executed at the first step of its block: its delay
@@ -187,7 +188,9 @@ def run_trials(
         if execution == "rtc":
             # The previous chunk's actions from this observation's step on: prev_raw[s_k - s_{k-1}:].
             left_over = [None if ep.raw is None else ep.raw[step - ep.observed_at :] for ep in eps]
-            chunk, raws = rtc_chunks(policy, batch, noise, left_over, delay, rtc)
+            guided = getattr(policy, "guided", None)  # a policy server's (RemotePolicy) computes them itself
+            args = (batch, noise, left_over, delay, rtc)
+            chunk, raws = guided(*args) if guided is not None else rtc_chunks(policy, *args)
         else:
             chunk, raws = policy(batch, noise), [None] * len(eps)
         t2 = time.perf_counter()
@@ -195,17 +198,23 @@ def run_trials(
         clock["policy"] += t2 - t1
         if chunk.shape[0] != len(eps) or chunk.shape[1] < delay + horizon:
             raise ValueError(f"policy returned chunk {chunk.shape} for {len(eps)} envs at N={horizon}, d={delay}")
-        latency = _call_latency(policy, t2 - t1, len(eps), one_by_one=execution == "rtc")
+        served = getattr(policy, "served", None)  # a policy server's reply: its batch, a row's latency and compute
+        if served is not None:  # the wait for the server's batch to fill is wall time, not the policy's
+            latency, rows, compute = served.latency, served.rows, served.seconds
+        else:
+            latency = _call_latency(policy, t2 - t1, len(eps), one_by_one=execution == "rtc")
+            rows, compute = len(eps), t2 - t1
         for row, ep in enumerate(eps):
             ep.calls += 1
             ep.wall += (t2 - t0) / len(eps)
-            ep.policy_seconds += (t2 - t1) / len(eps)
+            ep.policy_seconds += compute / len(eps)
             ep.latencies.append(latency)
+            ep.batch_rows.append(rows)
             ep.instruction = task.language
             ep.next, ep.raw, ep.observed_at = chunk[row], raws[row], step
         if not flops:
             t3 = time.perf_counter()
-            flops.append(_flops_per_call(policy, batch, noise))
+            flops.append(flops_per_call(policy, batch, noise))
             clock["flops"] += time.perf_counter() - t3
 
     live: list[_Episode] = []
@@ -270,26 +279,33 @@ def _step(ep: _Episode, action: np.ndarray, first: bool, max_steps: int, finish,
         finish(ep, False)
 
 
+def row_latency(batching: str, seconds: float, rows: int) -> float:
+    """One row's latency in a call of `rows` rows that took `seconds`: exact batching computes the rows one after
+    another, so a row's own forward takes seconds / rows; fast computes them in one forward, which every row
+    waits for."""
+    return seconds if batching == "fast" else seconds / rows
+
+
 def _call_latency(policy, seconds: float, rows: int, *, one_by_one: bool = False) -> float:
-    """One row's latency in a batched call of `rows` rows. Exact batching computes the rows one after another,
-    so a row's own forward takes the call's time / rows; "fast" batching computes them in one forward, so
-    every row waits for the whole call. one_by_one: the call computed its rows one after another whatever the
-    batching (rtc_chunks does)."""
-    fast = getattr(policy, "batching", "exact") == "fast" and not one_by_one
-    return seconds if fast else seconds / rows
+    """row_latency under the policy's batching (a stand-in without one: exact). one_by_one: the call computed
+    its rows one after another whatever the batching (rtc_chunks does)."""
+    return row_latency("exact" if one_by_one else getattr(policy, "batching", "exact"), seconds, rows)
 
 
 _FLOPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # ChunkPolicy -> {inputs' key: FLOPs}
 
 
-def _flops_per_call(policy, batch: dict, noise) -> int | None:
-    """FLOPs of one policy call on the batch's first row (experts.flops); None for a stand-in policy.
+def flops_per_call(policy, batch: dict, noise) -> int | None:
+    """FLOPs of one policy call on the batch's first row (experts.flops), a policy server's count for its
+    RemotePolicy; None for a stand-in policy.
 
     A call's FLOPs depend on the model and on its inputs' shapes and words, not on their values, so each
     policy counts them once per kind of input: counting runs a slow instrumented forward (several calls'
     time), which every run_trials of a sweep would otherwise repeat."""
     import torch
 
+    if hasattr(policy, "flops"):  # a RemotePolicy: its server's policy counts them, on its row
+        return policy.flops(batch_row(batch, 0), noise[:1])
     if not isinstance(policy, ChunkPolicy):
         return None
     from ..experts.flops import call_flops
@@ -313,4 +329,5 @@ def _call_facts(ep: _Episode, flops: list[int | None]) -> dict:
         "chunk_jump": float(np.mean(ep.jumps)) if ep.jumps else None,
         "instruction": ep.instruction,
         "obs_hash": ep.obs_hash,
+        "policy_batch": round(float(np.mean(ep.batch_rows)), 3) if ep.calls else None,
     }

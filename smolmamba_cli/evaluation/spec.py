@@ -122,6 +122,11 @@ class SweepSpec:
             records it.
         ray_address: with engine "ray", the cluster to join (ray.init's address); None: RAY_ADDRESS, else a
             local cluster.
+        policy_server: the env workers send their policy calls to one policy server process per device, which
+            batches them (evaluation.policy_server); False: each worker loads and calls its own policies.
+        server_batch: the server's largest batch, in rows (one per episode): it stops gathering requests
+            when they hold this many.
+        server_wait: the server's longest wait, in seconds, from a batch's first request for more.
     Of these, only the grid's axes key a rollout; max_steps, noise, sim_check, device and
     batching are its protocol.
     """
@@ -155,6 +160,11 @@ class SweepSpec:
     engine: str = "local"
     batching: str | None = None
     ray_address: str | None = None
+    # The policy server (issue 24): where the forwards run, not what they compute (exact batching computes each
+    # row alone whoever it is gathered with; fast's batches are in the protocol as its batching).
+    policy_server: bool = False
+    server_batch: int = 16  # vla-eval's figures: batches of 16, 50 ms wait
+    server_wait: float = 0.05
 
     def __post_init__(self) -> None:
         # Lists are accepted and kept as tuples: a spec is immutable, hashable, and pickled to each worker.

@@ -89,6 +89,14 @@ def pending(job: Job, done: set[tuple]) -> Job | None:
     return dataclasses.replace(job, trials=left) if left else None
 
 
+def left_to_run(spec: SweepSpec, n_checkpoints: int, tasks: Sequence[Task], done: Sequence[set]) -> tuple[list, list]:
+    """The jobs of the spec's grid (or of its shard), and those jobs without what is stored (`done`: each
+    checkpoint's Store.done_keys), the ones with nothing left dropped."""
+    grid = plan(n_checkpoints, tasks, spec.horizons, spec.trials, cells(spec.executions, spec.delays))
+    jobs = shard(grid, *spec.shard)
+    return jobs, [left for job in jobs if (left := pending(job, done[job.checkpoint])) is not None]
+
+
 @dataclasses.dataclass
 class SweepSummary:
     total: int = 0  # rollouts in this shard of the grid
@@ -133,6 +141,10 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
     for name, allowed in (("batching", BATCHINGS), ("engine", ENGINES)):
         if getattr(spec, name) not in (None, *allowed):
             raise ParamError(name, f"must be one of {', '.join(allowed)}, got {getattr(spec, name)!r}")
+    if spec.server_batch < 1:
+        raise ParamError("server_batch", f"must be at least 1 row, got {spec.server_batch}")
+    if not spec.server_wait >= 0:
+        raise ParamError("server_wait", "must not be negative")
     if spec.ray_address is not None and spec.engine != "ray":
         raise UserError(f"{param('ray_address')} goes with {param('engine', 'ray')}")
     if spec.engine == "ray":  # Ray installed and its cluster answering, before the simulator check
@@ -236,10 +248,9 @@ def run_sweep(
         tuple(_ensure_run(store, ckpt) for ckpt in ckpts),
         tuple(store.ensure_protocol(fields) for fields in protocols),
     )
-    jobs = shard(plan(len(ckpts), tasks, spec.horizons, spec.trials, cells(spec.executions, spec.delays)), *spec.shard)
     done = [store.done_keys(run_id, include_errors=not spec.retry_errors) for run_id in runs.run_ids]
+    jobs, todo = left_to_run(spec, len(ckpts), tasks, done)
     summary = SweepSummary(total=sum(job.size for job in jobs))  # for a sequential sweep, at most
-    todo = [left for job in jobs if (left := pending(job, done[job.checkpoint])) is not None]
     summary.skipped = summary.total - sum(job.size for job in todo)
     for job in todo:
         key = ckpts[job.checkpoint].label, ckpts[job.checkpoint].seed
@@ -255,7 +266,8 @@ def run_sweep(
             on_rollout(record, stored)
 
     workers = min(spec.workers, len(todo))
-    pool = (env_pool or EnvPool()) if workers <= 1 and spec.engine == "local" else None
+    in_process = workers <= 1 and spec.engine == "local" and not spec.policy_server  # else env worker processes
+    pool = (env_pool or EnvPool()) if in_process else None
     runner = _Runner(spec, runs, store, report, pool)  # also the Ray engine's writer (store_record)
     engine = None  # the Ray engine's actors, started by the first batch and kept for the next rounds
 
@@ -264,7 +276,7 @@ def run_sweep(
         if spec.engine == "ray":
             from .engine_ray import RayEngine
 
-            engine = engine or RayEngine(spec, runs, spec.workers, _Collector)
+            engine = engine or RayEngine(spec, runs, spec.workers, _Collector, load_policy)
             engine.run(batch, runner.store_record)
         elif pool is None:
             _run_in_processes(spec, runs, batch, min(workers, len(batch)), report)
@@ -274,7 +286,8 @@ def run_sweep(
 
     try:
         if fields is None:
-            execute(todo)
+            if todo:  # nothing left: no process, server or actor is started
+                execute(todo)
         else:
             summary.design = rounds.save(store, found, fields)
             summary.sequential = rounds.run_rounds(store, summary.design, tasks, todo, execute)
@@ -342,21 +355,37 @@ def _ensure_run(store, ckpt: Checkpoint) -> int:
     return run.id
 
 
-class _Runner:
-    """Runs jobs one after another, keeping the last policy (and, in the pool, the last task's envs)."""
+def load_policy(spec: SweepSpec, runs: _Runs, index: int):
+    """The spec's checkpoint `index`, loaded on its device, as a ChunkPolicy under its batching."""
+    from ..experts import load_pretrained
+    from .rollout import ChunkPolicy
 
-    def __init__(self, spec: SweepSpec, runs: _Runs, store, emit: Callable[[RolloutRecord, bool], None], pool: EnvPool):
+    policy, pre, post, _info = load_pretrained(runs.checkpoints[index].path, spec.device)
+    return ChunkPolicy(policy, pre, post, spec.batching)
+
+
+class _Runner:
+    """Runs jobs one after another, keeping the last policy (and, in the pool, the last task's envs).
+    `load(index)` gives checkpoint `index`'s policy: by default loaded here (load_policy); an env worker of a
+    policy server gets a RemotePolicy."""
+
+    def __init__(
+        self,
+        spec: SweepSpec,
+        runs: _Runs,
+        store,
+        emit: Callable[[RolloutRecord, bool], None],
+        pool: EnvPool,
+        load: Callable | None = None,
+    ):
         self.spec, self.runs, self.store, self.emit, self.pool = spec, runs, store, emit, pool
+        self.load = load or (lambda index: load_policy(spec, runs, index))
         self._policy_key = self._policy = None
 
     def policy(self, index: int):
         if self._policy_key != index:
-            from ..experts import load_pretrained
-            from .rollout import ChunkPolicy
-
             self._policy = None  # free the previous one first: paper-size policies are large
-            policy, pre, post, _info = load_pretrained(self.runs.checkpoints[index].path, self.spec.device)
-            self._policy, self._policy_key = ChunkPolicy(policy, pre, post, self.spec.batching), index
+            self._policy, self._policy_key = self.load(index), index
         return self._policy
 
     def run(self, job: Job) -> None:
@@ -409,8 +438,8 @@ class _Runner:
 class _Collector(_Runner):
     """A runner whose records go back to its caller (the Ray engine's driver) instead of into a store."""
 
-    def __init__(self, spec: SweepSpec, runs: _Runs):
-        super().__init__(spec, runs, None, None, EnvPool())
+    def __init__(self, spec: SweepSpec, runs: _Runs, load: Callable | None = None):
+        super().__init__(spec, runs, None, None, EnvPool(), load)
         self.records: list[RolloutRecord] = []
 
     def store_record(self, job: Job, record: RolloutRecord) -> None:
@@ -429,6 +458,8 @@ class _Collector(_Runner):
 
 
 def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: int, report) -> None:
+    """Run the jobs on `workers` env worker processes, and with spec.policy_server one policy server process
+    that computes all their policy calls; `report(record, stored)` per rollout, in this process."""
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # a fresh interpreter each: no inherited EGL contexts or torch threads
@@ -437,8 +468,16 @@ def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: in
         job_q.put(job)
     for _ in range(workers):
         job_q.put(None)
-    procs = [
-        ctx.Process(target=_worker, args=(spec, runs, workers, job_q, event_q), daemon=True) for _ in range(workers)
+    channels: list = [None] * workers
+    procs = []
+    if spec.policy_server:  # the requests of every worker go to one queue, each worker's replies to its own
+        request_q, reply_qs = ctx.Queue(), [ctx.Queue() for _ in range(workers)]
+        channels = [(i, request_q, reply_qs[i]) for i in range(workers)]
+        serve_args = (spec, runs, request_q, reply_qs, event_q)
+        procs.append(ctx.Process(target=_serve, args=serve_args, daemon=True, name="policy server"))
+    procs += [
+        ctx.Process(target=_worker, args=(spec, runs, workers, job_q, event_q, ch), daemon=True, name="sweep worker")
+        for ch in channels
     ]
     for proc in procs:
         proc.start()
@@ -450,16 +489,18 @@ def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: in
             except queue.Empty:
                 dead = [proc for proc in procs if proc.exitcode not in (None, 0)]
                 if dead:
-                    raise RuntimeError(f"sweep worker died (exit code {dead[0].exitcode})") from None
+                    raise RuntimeError(f"{dead[0].name} died (exit code {dead[0].exitcode})") from None
                 continue
             if kind == "rollout":
                 report(*payload)
             elif kind == "exit":
                 running -= 1
+                if not running and spec.policy_server:
+                    request_q.put(None)  # the server ends once the workers have
             elif kind == "user_error":
                 raise UserError(payload)
             else:
-                raise RuntimeError(f"sweep worker failed:\n{payload}")
+                raise RuntimeError(f"{payload[0]} failed:\n{payload[1]}")
     finally:
         for proc in procs:
             if proc.is_alive():
@@ -484,8 +525,9 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q) -> None:
-    """One worker process: `workers` of them share the cores; each opens the store and builds its own envs."""
+def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q, channel=None) -> None:
+    """One env worker process: `workers` of them share the cores; each opens the store and builds its own envs.
+    `channel`: (its index, the policy server's request queue, its reply queue); None: it loads its own policies."""
     import os
 
     import torch
@@ -494,10 +536,13 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q) -> None:
 
     _die_with_parent()
     # Share the cores: W workers each running torch on all of them thrash (seconds per call on 2 busy cores).
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+    # A policy server's workers leave torch's work to it.
+    torch.set_num_threads(1 if channel is not None else max(1, (os.cpu_count() or 1) // workers))
+    load = None if channel is None else _remote_loader(runs, spec.batching, *channel)
     pool = EnvPool()
     with Store(runs.url, migrate=False) as store:
-        runner = _Runner(spec, runs, store, lambda record, stored: event_q.put(("rollout", (record, stored))), pool)
+        emit = lambda record, stored: event_q.put(("rollout", (record, stored)))
+        runner = _Runner(spec, runs, store, emit, pool, load)
         try:
             for job in iter(job_q.get, None):
                 runner.run(job)
@@ -505,9 +550,56 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q) -> None:
         except UserError as exc:
             event_q.put(("user_error", str(exc)))
         except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it
-            event_q.put(("failed", traceback.format_exc()))
+            event_q.put(("failed", ("sweep worker", traceback.format_exc())))
         finally:
             pool.close()
+
+
+# Requests and replies cross the queues pickled by the caller: a queue would pickle their tensors into shared
+# memory in its feeder thread, which drops an item it cannot share (no room in /dev/shm, too many open files)
+# and leaves its caller waiting for good; plain pickle copies a tensor's data into the bytes.
+
+
+def _remote_loader(runs: _Runs, batching: str, client: int, request_q, reply_q) -> Callable:
+    """An env worker's `load` under the policy server process: its RemotePolicies over the queues."""
+    import pickle
+
+    from .policy_server import remote_loader
+
+    def ask(request):
+        request_q.put(pickle.dumps((client, request)))
+        return pickle.loads(reply_q.get())
+
+    return remote_loader(runs.checkpoints, batching, ask)
+
+
+def _serve(spec: SweepSpec, runs: _Runs, request_q, reply_qs, event_q) -> None:
+    """The policy server process: the env workers' policy calls, batched (evaluation.policy_server), until None.
+    Under exact batching it takes what is queued and waits for nothing: a batch computes its rows one by one
+    there, no faster together."""
+    import os
+    import pickle
+
+    import torch
+
+    from .policy_server import PolicyServer
+
+    _die_with_parent()
+    workers = len(reply_qs)
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) - workers))  # the workers step their envs on the rest
+    wait = 0.0 if spec.batching == "exact" else spec.server_wait
+    server = PolicyServer(lambda index: load_policy(spec, runs, index), spec.server_batch, wait, clients=workers)
+
+    def get(timeout):
+        item = request_q.get(timeout=timeout)
+        return None if item is None else pickle.loads(item)
+
+    try:
+        server.serve(get, lambda client, reply: reply_qs[client].put(pickle.dumps(reply)))
+    except UserError as exc:
+        event_q.put(("user_error", str(exc)))
+    except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it
+        event_q.put(("failed", ("policy server", traceback.format_exc())))
 
 
 __all__ = [
@@ -518,6 +610,7 @@ __all__ = [
     "cells",
     "check_cells",
     "check_protocols",
+    "left_to_run",
     "pending",
     "plan",
     "prepare",

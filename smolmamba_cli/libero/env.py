@@ -11,9 +11,12 @@ instruction of a LIBERO-PRO instruction perturbation comes from its BDDL file (s
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
+import threading
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -75,9 +78,60 @@ def _libero_env_class():
                     f"{len(self._init_states)} init states; no init state {k}"
                 )
             self.init_state_id = k
-            return self.reset(seed=seed)[0]
+            with _settle_renders_only(self):
+                return self.reset(seed=seed)[0]
 
     return TaskEnv
+
+
+_RENDERS = threading.local()  # .skip: this thread's camera renders return blank images
+
+
+@functools.cache
+def _skippable_renders() -> None:
+    """Wrap robosuite's MjSim.render (once per process) so that a reset can skip the camera images it throws
+    away. Rendering only reads the simulation, so what the physics does is the same without them."""
+    from robosuite.utils.binding_utils import MjSim
+
+    render = MjSim.render
+
+    @functools.wraps(render)
+    def maybe_render(self, width=None, height=None, *, depth=False, segmentation=False, **kwargs):
+        if getattr(_RENDERS, "skip", False) and not depth and not segmentation:
+            return np.zeros((height, width, 3), np.uint8)  # the shape and dtype robosuite's observables check
+        return render(self, width, height, depth=depth, segmentation=segmentation, **kwargs)
+
+    MjSim.render = maybe_render
+
+
+@contextlib.contextmanager
+def _settle_renders_only(env):
+    """Within it, lerobot's reset renders the cameras at its last settle step only. A reset renders both
+    cameras about 13 times (the hard reset's model rebuild, the init state, every settle step) and returns
+    the last settle step's images alone; on a CPU (llvmpipe) those discarded renders were half of a reset.
+    robosuite samples a camera once per control step, so the last step's images are rendered as before."""
+    if env.num_steps_wait < 1:  # the reset's own observation is returned: nothing to skip
+        yield
+        return
+    _skippable_renders()
+    _RENDERS.skip = True
+    try:
+        env._ensure_env()  # a first reset builds the simulator, which renders too
+        inner, settled = env._env, 0
+
+        def settle_step(action):
+            nonlocal settled
+            settled += 1
+            _RENDERS.skip = settled < env.num_steps_wait
+            return type(inner).step(inner, action)
+
+        inner.step = settle_step  # lerobot's reset calls self._env.step once per settle step
+        try:
+            yield
+        finally:
+            del inner.step
+    finally:
+        _RENDERS.skip = False
 
 
 def make_env(task: Task, camera_size: tuple[int, int] = (256, 256)):
@@ -134,6 +188,21 @@ def batch_row(batch: dict, i: int) -> dict:
     import torch
 
     return {k: v[i : i + 1] if isinstance(v, torch.Tensor | list) else v for k, v in batch.items()}
+
+
+def concat_batches(batches: Sequence[dict]) -> dict:
+    """policy_inputs batches as one, rows in their order (batch_row's inverse): per-env entries are joined,
+    shared scalars are the first batch's."""
+    import torch
+
+    def join(key: str, value):
+        if isinstance(value, torch.Tensor):
+            return torch.cat([batch[key] for batch in batches])
+        if isinstance(value, list):
+            return [item for batch in batches for item in batch[key]]
+        return value
+
+    return {key: join(key, value) for key, value in batches[0].items()}
 
 
 def observation_hash(observation: dict) -> str:

@@ -28,7 +28,7 @@ INT_FIELDS = {
     "flops_per_call",
     "protocol_id",
 }
-FLOAT_FIELDS = {"wall_seconds", "policy_seconds", "latency_ms_p50", "latency_ms_p90", "chunk_jump"}
+FLOAT_FIELDS = {"wall_seconds", "policy_seconds", "latency_ms_p50", "latency_ms_p90", "chunk_jump", "policy_batch"}
 MAX_REPORTED = 20
 # Exports carry each rollout's protocol twice: its id in the source database, and its fields (canonical
 # JSON; empty for the unknown protocol), so an import into another database recreates it.
@@ -93,6 +93,8 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
     for name in ("task_id", "delay", "trial"):
         if values.get(name, 0) < 0:
             problems.append(f"{name} must be >= 0, got {values[name]}")
+    if values.get("policy_batch", 1) < 1:  # every batch holds the call's own row
+        problems.append(f"policy_batch must be >= 1, got {values['policy_batch']}")
     # A file written before delays were recorded has no delay or execution: its rollouts ran sync at d = 0.
     execution = values.get("execution", "sync")
     if execution not in EXECUTIONS:

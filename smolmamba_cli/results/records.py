@@ -47,6 +47,9 @@ class RolloutRecord:
     chunk_jump: float | None = None  # mean L2 jump between consecutive executed chunks; None with < 2 chunks
     instruction: str | None = None  # the language string given to the policy
     obs_hash: str | None = None  # short sha256 of the first observation after the settle steps
+    # Since migration 0009 (issue 24): the mean number of rows in the policy batches the rollout's calls were
+    # gathered in (a policy server's batches, else the live episodes of each call); None: not recorded.
+    policy_batch: float | None = None
     created_at: object | None = None
     protocol_id: int | None = None  # None when storing: the unknown protocol
 

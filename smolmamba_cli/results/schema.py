@@ -126,6 +126,7 @@ class Rollout(Base):
     chunk_jump: Mapped[float | None] = mapped_column(Float)  # mean L2 jump between executed chunks; None: < 2
     instruction: Mapped[str | None] = mapped_column(Text)  # the language string given to the policy
     obs_hash: Mapped[str | None] = mapped_column(String(16))  # of the first observation after settling
+    policy_batch: Mapped[float | None] = mapped_column(Float)  # mean rows of its calls' policy batches (0009)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     protocol_id: Mapped[int] = mapped_column(ForeignKey("protocols.id"), index=True)
 

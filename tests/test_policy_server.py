@@ -173,6 +173,24 @@ def test_a_rollout_through_the_server_is_the_rollout_on_its_own_policy(loaded, m
 
 
 @pytest.mark.sim
+@pytest.mark.parametrize(("batching", "wait"), [("exact", 0.0), ("fast", 0.2)])
+def test_the_sweeps_server_waits_for_nothing_under_exact_and_loads_the_sweeps_checkpoints(batching, wait, monkeypatch):
+    """One rule for the local server process and the Ray server actors (sweep.new_policy_server): under exact a
+    batch computes its rows one by one, so waiting for more would only delay them."""
+    spec = SweepSpec(
+        checkpoints=["a", "b"],
+        suites=["libero_object"],
+        horizons=[1],
+        batching=batching,
+        server_batch=7,
+        server_wait=0.2,
+    )
+    monkeypatch.setattr(sweep, "load_policy", lambda spec_, runs, index: ("loaded", spec_.batching, runs, index))
+    server = sweep.new_policy_server(spec, "runs", clients=3)
+    assert (server.max_rows, server.max_wait, server.clients) == (7, wait, 3)
+    assert server.policy(1) == ("loaded", batching, "runs", 1)
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_a_sweep_through_a_policy_server_process_stores_what_an_in_process_sweep_stores(tiny_b0_m1, tmp_path):

@@ -97,9 +97,9 @@ class EnvActor:
 class RayEngine:
     """The env actors of one sweep, kept from one call of `run` to the next (a sequential sweep's rounds)."""
 
-    def __init__(self, spec, runs, workers: int, make_runner: Callable, load_policy: Callable | None = None):
-        """`load_policy(spec, runs, index)`: a checkpoint's ChunkPolicy, for the policy servers of
-        spec.policy_server (evaluation.server_ray), whose env actors then hold no policy and no GPU."""
+    def __init__(self, spec, runs, workers: int, make_runner: Callable, new_server: Callable | None = None):
+        """`new_server(spec, runs, clients)`: a PolicyServer, for the policy server actors of spec.policy_server
+        (evaluation.server_ray), whose env actors then hold no policy and no GPU."""
         from .server_ray import start_servers
 
         self.ray = check(spec.ray_address)
@@ -108,7 +108,7 @@ class RayEngine:
             raise UserError(f"device {spec.device}: the Ray cluster has no GPU")
         if spec.device.startswith("cuda") and not spec.policy_server:  # the actors share the GPUs (fractions allowed)
             options["num_gpus"] = min(1.0, self.ray.cluster_resources()["GPU"] / workers)
-        self.servers = start_servers(self.ray, spec, runs, load_policy, workers) if spec.policy_server else []
+        self.servers = start_servers(self.ray, spec, runs, new_server, workers) if spec.policy_server else []
         if self.servers and self.ray.cluster_resources().get("CPU", 0) <= len(self.servers):
             self.close()
             raise UserError(

@@ -20,15 +20,12 @@ POLL_SECONDS = 1.0  # how often a waiting ask looks whether the serving thread d
 
 class ServerActor:
     """A policy server as a Ray actor (a ray.remote class with max_concurrency MAX_CALLS once Ray is imported):
-    `load_policy(spec, runs, index)` loads a checkpoint, on the actor's device, as a ChunkPolicy."""
+    `new_server(spec, runs, clients)` builds its PolicyServer, which loads the checkpoints on the actor's device."""
 
-    def __init__(self, spec, runs, load_policy: Callable, clients: int):
-        from .policy_server import PolicyServer
-
+    def __init__(self, spec, runs, new_server: Callable, clients: int):
         self.inbox: queue.Queue = queue.Queue()
         self.failure: BaseException | None = None
-        wait = 0.0 if spec.batching == "exact" else spec.server_wait  # as the local server (sweep._serve)
-        server = PolicyServer(lambda index: load_policy(spec, runs, index), spec.server_batch, wait, clients)
+        server = new_server(spec, runs, clients)
         threading.Thread(target=self._serve, args=(server,), daemon=True).start()
 
     def _serve(self, server) -> None:
@@ -49,7 +46,7 @@ class ServerActor:
                     raise self.failure from None
 
 
-def start_servers(ray, spec, runs, load_policy: Callable, workers: int) -> list:
+def start_servers(ray, spec, runs, new_server: Callable, workers: int) -> list:
     """The sweep's server actors for `workers` env actors: one per GPU of the cluster on CUDA (a fraction of one
     when the cluster has less), one CPU's on the CPU."""
     if spec.device.startswith("cuda"):
@@ -62,7 +59,7 @@ def start_servers(ray, spec, runs, load_policy: Callable, workers: int) -> list:
     # An env actor has one ask in flight at most, and Ray starts an actor's every thread at once: size them.
     calls = -(-workers // len(options)) + SPARE_CALLS
     actor = ray.remote(max_concurrency=calls, max_restarts=MAX_RESTARTS, max_task_retries=MAX_RESTARTS)(ServerActor)
-    return [actor.options(**how).remote(spec, runs, load_policy, calls) for how in options]
+    return [actor.options(**how).remote(spec, runs, new_server, calls) for how in options]
 
 
 def server_loader(ray, server, runs, batching: str) -> Callable:

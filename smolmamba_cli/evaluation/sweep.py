@@ -276,7 +276,7 @@ def run_sweep(
         if spec.engine == "ray":
             from .engine_ray import RayEngine
 
-            engine = engine or RayEngine(spec, runs, spec.workers, _Collector, load_policy)
+            engine = engine or RayEngine(spec, runs, spec.workers, _Collector, new_policy_server)
             engine.run(batch, runner.store_record)
         elif pool is None:
             _run_in_processes(spec, runs, batch, min(workers, len(batch)), report)
@@ -362,6 +362,16 @@ def load_policy(spec: SweepSpec, runs: _Runs, index: int):
 
     policy, pre, post, _info = load_pretrained(runs.checkpoints[index].path, spec.device)
     return ChunkPolicy(policy, pre, post, spec.batching)
+
+
+def new_policy_server(spec: SweepSpec, runs: _Runs, clients: int):
+    """The policy server of `clients` env workers (the local server process's and each Ray server actor's).
+    Under exact batching it takes what is queued and waits for nothing: a batch computes its rows one by one
+    there, no faster together."""
+    from .policy_server import PolicyServer
+
+    wait = 0.0 if spec.batching == "exact" else spec.server_wait
+    return PolicyServer(lambda index: load_policy(spec, runs, index), spec.server_batch, wait, clients)
 
 
 class _Runner:
@@ -574,21 +584,16 @@ def _remote_loader(runs: _Runs, batching: str, client: int, request_q, reply_q) 
 
 
 def _serve(spec: SweepSpec, runs: _Runs, request_q, reply_qs, event_q) -> None:
-    """The policy server process: the env workers' policy calls, batched (evaluation.policy_server), until None.
-    Under exact batching it takes what is queued and waits for nothing: a batch computes its rows one by one
-    there, no faster together."""
+    """The policy server process: the env workers' policy calls, batched (new_policy_server), until None."""
     import os
     import pickle
 
     import torch
 
-    from .policy_server import PolicyServer
-
     _die_with_parent()
     workers = len(reply_qs)
     torch.set_num_threads(max(1, (os.cpu_count() or 1) - workers))  # the workers step their envs on the rest
-    wait = 0.0 if spec.batching == "exact" else spec.server_wait
-    server = PolicyServer(lambda index: load_policy(spec, runs, index), spec.server_batch, wait, clients=workers)
+    server = new_policy_server(spec, runs, workers)
 
     def get(timeout):
         item = request_q.get(timeout=timeout)

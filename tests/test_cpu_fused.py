@@ -34,6 +34,45 @@ def test_a_changed_flag_set_gets_its_own_build(monkeypatch):
     assert cpu_fused._build_tag() != tag
 
 
+def test_a_build_killed_midway_does_not_stop_the_next_one(tmp_path, monkeypatch):
+    """torch's lock file left by a killed build is cleared, under the build's flock, which is held while torch
+    builds (another process's build waits for it) and is free again after."""
+    import fcntl
+
+    monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
+    name = f"smva_cpu_fused_{cpu_fused._build_tag()}"
+    directory = cpu_fused.build_directory(name)
+    directory.mkdir()
+    (directory / "lock").touch()  # what a SIGKILL'd build leaves: torch's FileBaton would wait on it for good
+    seen = {}
+
+    def held() -> bool:
+        with open(directory / "smva-build.flock") as other:  # another open file: as another process sees it
+            try:
+                fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(other, fcntl.LOCK_UN)
+            return False
+
+    def load(name_, sources, build_directory, **flags):
+        seen.update(name=name_, directory=build_directory, lock=(directory / "lock").exists(), held=held())
+        return "built"
+
+    monkeypatch.setattr(torch.utils.cpp_extension, "load", load)
+    monkeypatch.setattr(torch.utils.cpp_extension, "is_ninja_available", lambda: True)
+    assert cpu_fused.extension.__wrapped__() == "built"
+    assert seen == {"name": name, "directory": str(directory), "lock": False, "held": True}
+    assert not held()
+
+
+def test_two_checkouts_build_apart(monkeypatch, tmp_path):
+    """ninja's build file names the source by its path: one directory for two checkouts would rebuild in turn."""
+    tag = cpu_fused._build_tag()
+    monkeypatch.setattr(cpu_fused, "SOURCE", tmp_path / "cpu_fused.cpp")
+    assert cpu_fused._build_tag() != tag
+
+
 @pytest.mark.skipif(platform.machine() != "x86_64", reason="libmvec's variants are declared for x86_64")
 def test_the_loops_call_the_vector_exp_and_log1p():
     """Without finite-math, glibc's headers no longer declare libmvec's functions; the .cpp does."""

@@ -9,13 +9,19 @@ has a backward: a forward that needs one (training) runs the PyTorch code.
 torch.utils.cpp_extension compiles them on first use into torch's extension cache (TORCH_EXTENSIONS_DIR,
 by default ~/.cache/torch_extensions; about 25 s here, then a load in well under a second), which needs
 a C++ compiler and ninja (`make setup` installs g++ and ninja-build). Without them, or if the build
-fails, the PyTorch code runs instead (logged once).
+fails, the PyTorch code runs instead (logged once). A build killed midway (a Ctrl-C'd or killed sweep, a
+test's SIGKILL) leaves torch's lock file behind, on which every later load would wait for good: builds take
+an flock of their own first, which the system releases with its process, and clear a lock found under it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
+import os
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -34,9 +40,11 @@ ENABLED = True
 
 
 def _build_tag() -> str:
-    """A short tag of this CPU's instruction sets and the build flags, for the extension's name: the build
-    uses -march=native, so machines that share a home directory (and torch's extension cache) with other
-    CPUs each get their own build, and a changed flag set never loads a build cached under the old one."""
+    """A short tag of this CPU's instruction sets, the build flags, the source's place and the Python and
+    torch it builds for, for the extension's name: the build uses -march=native, so machines that share a
+    home directory (and torch's extension cache) with other CPUs each get their own build, a changed flag set
+    never loads a build cached under the old one, and two checkouts do not rebuild one directory in turn
+    (ninja's build file names the source by its path)."""
     import hashlib
     import platform
 
@@ -44,7 +52,26 @@ def _build_tag() -> str:
         cpu = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
     except (OSError, StopIteration):
         cpu = platform.processor() or platform.machine()
-    return hashlib.sha1("\n".join([cpu, *CFLAGS, *LDFLAGS]).encode()).hexdigest()[:8]
+    where = [str(SOURCE.resolve()), sys.version, torch.__version__]
+    return hashlib.sha1("\n".join([cpu, *CFLAGS, *LDFLAGS, *where]).encode()).hexdigest()[:8]
+
+
+def build_directory(name: str) -> Path:
+    """Where the extension `name` is built: torch's extension cache, as torch.utils.cpp_extension names it."""
+    return Path(os.environ.get("TORCH_EXTENSIONS_DIR") or Path.home() / ".cache" / "torch_extensions") / name
+
+
+@contextlib.contextmanager
+def building(directory: Path) -> Iterator[None]:
+    """Hold `directory`'s build flock for the block; torch's lock file found under it is a killed build's
+    (torch's own lock is created and removed within each build, which runs under this flock)."""
+    import fcntl
+
+    directory.mkdir(parents=True, exist_ok=True)
+    with open(directory / "smva-build.flock", "w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)  # released when the file closes or its process dies
+        (directory / "lock").unlink(missing_ok=True)
+        yield
 
 
 @functools.cache
@@ -57,8 +84,16 @@ def extension():
         return None
     try:
         name = f"smva_cpu_fused_{_build_tag()}"
-        # copies: load appends torch's own flags to the lists it is given
-        return cpp_extension.load(name, [str(SOURCE)], extra_cflags=list(CFLAGS), extra_ldflags=list(LDFLAGS))
+        directory = build_directory(name)
+        with building(directory):
+            # copies: load appends torch's own flags to the lists it is given
+            return cpp_extension.load(
+                name,
+                [str(SOURCE)],
+                extra_cflags=list(CFLAGS),
+                extra_ldflags=list(LDFLAGS),
+                build_directory=str(directory),
+            )
     except (RuntimeError, OSError) as exc:  # no compiler, or it failed: the message says which
         log.warning("fused CPU forwards unavailable (%s); using PyTorch's", str(exc).strip().splitlines()[-1])
         return None

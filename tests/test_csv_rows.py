@@ -107,7 +107,9 @@ def test_a_bad_row_is_named_by_line_exactly(tmp_path, row, problem):
         ("delay,execution", "2,sync", "a sync rollout waits for its chunks, so its delay is 0, got 2"),
         ("delay", "3", "a sync rollout waits for its chunks, so its delay is 0, got 3"),
         ("policy_batch", "many", "policy_batch must be a number, got 'many'"),
-        ("policy_batch", "0.5", "policy_batch must be >= 1, got 0.5"),
+        ("policy_batch", "0.5", "policy_batch must be a finite number >= 1, got 0.5"),
+        ("policy_batch", "nan", "policy_batch must be a finite number >= 1, got nan"),
+        ("policy_batch", "inf", "policy_batch must be a finite number >= 1, got inf"),
     ],
 )
 def test_a_bad_optional_column_is_named(tmp_path, extra, values, problem):

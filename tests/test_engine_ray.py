@@ -300,22 +300,26 @@ def test_a_sequential_ray_sweep_runs_the_rounds_a_local_one_runs(tiny_b0_m1, clu
     assert len(list(cluster.glob("*.jsonl"))) == 2  # the same two actors ran every round
 
 
+@pytest.mark.parametrize("batching", ["exact", "fast"])
 def test_a_ray_sweep_through_a_policy_server_actor_stores_what_a_local_sweep_stores(
-    tiny_b0_m1, cluster, one_thread, monkeypatch, tmp_path
+    tiny_b0_m1, cluster, one_thread, monkeypatch, tmp_path, batching
 ):
     """--policy-server on Ray: the env actor holds no policy; the real tiny B0 and M1 run in a server actor
-    (one of the cluster's 2 CPUs), which computes each row alone under exact: the same rows and actions."""
-    grid = spec(tiny_b0_m1, **SMALL)
+    (one of the cluster's 2 CPUs), which computes each row alone under exact: the same rows and actions. Under
+    fast its one env actor's call is a whole batch (the driver told the server it is the one client), so the
+    batch waits for no more (a minute a call else), and is the call a local sweep makes: the same rows too."""
+    grid = spec(tiny_b0_m1, **SMALL, batching=batching)
     (cluster / "tiny").touch()
     try:
         local, local_episodes, _ = local_run(monkeypatch, cluster, tmp_path / "local.db", grid)
         clear(cluster)
         with Store(tmp_path / "r.db") as store:
-            served = dataclasses.replace(grid, engine="ray", workers=2, policy_server=True, server_wait=0.2)
+            served = dataclasses.replace(grid, engine="ray", workers=2, policy_server=True, server_wait=60.0)
             summary = sweep.run_sweep(store, served)
             assert rows(store) == local
             batches = {r.policy_batch for r in store.records()}  # one env actor: a job's live trials per call
             assert 2.0 in batches and batches <= {1.0, 1.5, 2.0}
+            assert max(r.wall_seconds for r in store.records()) < 60.0  # no call waited for the longest wait
     finally:
         (cluster / "tiny").unlink()
     assert summary.stored == 8 and fake_ray.episodes(cluster) == local_episodes

@@ -13,7 +13,7 @@ import pytest
 from helpers.fake_env import FakeEnv, tiny_policy_inputs
 
 from smolmamba_cli.evaluation import estimate, rollout, sim_gate
-from smolmamba_cli.evaluation.estimate import Costs, policy_calls, seconds
+from smolmamba_cli.evaluation.estimate import Costs, policy_calls, rounds_order, seconds
 from smolmamba_cli.evaluation.sweep import Job
 from smolmamba_cli.libero.suites import Task
 from smolmamba_cli.results.records import RolloutRecord
@@ -48,6 +48,23 @@ LIMITS = {"libero_goal": 100, "libero_object": 10}
 )
 def test_seconds_by_hand(batching, workers, expected):
     assert seconds(JOBS, [A, B], batching=batching, step_limits=LIMITS, workers=workers) == pytest.approx(expected)
+
+
+def test_a_policy_servers_calls_are_one_process_and_not_divided():
+    # exact's calls by hand (test_seconds_by_hand): 20.6 + 3.3 + 6.6 + 2.4 = 32.9 of the 69.5; the envs' 36.6
+    # are divided over the 2 workers, the one server's calls are not.
+    served = seconds(JOBS, [A, B], batching="exact", step_limits=LIMITS, workers=2, policy_server=True)
+    assert served == pytest.approx(36.6 / 2 + 32.9)
+
+
+def test_a_sequential_sweep_is_costed_in_rounds_of_one_trial_a_job():
+    jobs = [Job(0, GOAL, ((1, (0, 1)), (50, (0, 1, 2)))), Job(1, OBJECT, ((3, (1,)),))]
+    assert rounds_order(jobs) == [
+        Job(0, GOAL, ((1, (0,)), (50, (0,)))),
+        Job(0, GOAL, ((1, (1,)), (50, (1,)))),
+        Job(1, OBJECT, ((3, (1,)),)),
+        Job(0, GOAL, ((50, (2,)),)),
+    ]
 
 
 def test_envs_are_built_again_for_another_camera_size():
@@ -131,14 +148,24 @@ def grid(checkpoints, db) -> tuple[str, ...]:
     )
 
 
+def store_one(db: Path, checkpoint: Path, max_steps: int = 3, verdict: str = sim_gate.PASS) -> None:
+    """Store trial 1 of grid's B0 seed 1, N=2, under the protocol of a sweep of `max_steps` (the grid's: 3)."""
+    from smolmamba_cli.evaluation.protocol import sweep_protocol
+    from smolmamba_cli.experts import inspect_checkpoint
+
+    fields = sweep_protocol(inspect_checkpoint(checkpoint), ["libero_object"], max_steps, 0, verdict)
+    with Store(db) as store:
+        pid = store.ensure_protocol(fields)
+        store.add_records([RolloutRecord("B0", 1, "libero_object", 0, 2, 1, True, init_state=1, protocol_id=pid)])
+
+
 def listing(root: Path) -> dict:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.iterdir())}
 
 
 def test_dry_run_reads_the_store_and_writes_nothing(tiny_b0_m1, tmp_path, monkeypatch, capsys, fake_sim):
     db = tmp_path / "r.db"
-    with Store(db) as store:  # one of the grid's 4 rollouts is stored
-        store.add_records([RolloutRecord("B0", 1, "libero_object", 0, 2, 1, True, init_state=1)])
+    store_one(db, tiny_b0_m1[0])  # one of the grid's 4 rollouts is stored
     before = listing(tmp_path)
     code, out, err = sweep(monkeypatch, capsys, *grid(tiny_b0_m1[:1], db))
     assert code == 0, err
@@ -151,6 +178,21 @@ def test_dry_run_reads_the_store_and_writes_nothing(tiny_b0_m1, tmp_path, monkey
     assert "upper bound from 2 measured steps" in out and "libero_object 3 steps" in out
     left = [Job(0, OBJECT, ((1, (0, 1)), (2, (0,))))]  # to 3 steps each
     assert est.seconds == seconds(left, est.costs, batching="exact", step_limits={"libero_object": 3}, workers=1)
+
+
+def test_dry_run_refuses_what_the_sweep_would_refuse_but_the_simulator_verdict(
+    tiny_b0_m1, tmp_path, monkeypatch, capsys, fake_sim
+):
+    """A run stored under another step limit stops the dry run as it stops the sweep; a stored verdict of the
+    simulator check, which a dry run does not run, is not compared."""
+    for steps, verdict, refused in ((9, sim_gate.PASS, True), (3, "drift allowed: 1 scene", False)):
+        db = tmp_path / f"r{steps}.db"
+        store_one(db, tiny_b0_m1[0], steps, verdict)
+        code, out, err = sweep(monkeypatch, capsys, *grid(tiny_b0_m1[:1], db))
+        if refused:
+            assert code == 2 and "differs in max_steps" in err and len(err.strip().splitlines()) == 1, err
+        else:
+            assert code == 0 and "3 rollouts to run, 1 already stored" in out, err
 
 
 def test_dry_run_without_a_database_creates_none(tiny_b0_m1, tmp_path, monkeypatch, capsys, fake_sim):

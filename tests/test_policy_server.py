@@ -17,7 +17,7 @@ from helpers.fake_env import FakeEnv, tiny_policy_inputs
 
 from smolmamba_cli import experts
 from smolmamba_cli.evaluation import rollout, sweep
-from smolmamba_cli.evaluation.policy_server import PolicyServer, RemotePolicy, Reply, Request
+from smolmamba_cli.evaluation.policy_server import Clients, PolicyServer, RemotePolicy, Reply, Request
 from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials
 from smolmamba_cli.evaluation.spec import SweepSpec
 from smolmamba_cli.libero.suites import Task
@@ -85,6 +85,24 @@ def test_a_batch_with_a_request_of_every_client_waits_for_no_more():
         assert time.monotonic() - t0 < 4.0  # each client has one request in flight at most: none can come
     finally:
         late.cancel()
+
+
+def test_a_batch_waits_for_no_client_that_has_left_and_for_one_that_joined():
+    """Clients messages (a worker's last request asked; an actor handed a batch) change whom a batch waits for."""
+    box, get = inbox((0, chunk_request(0, 1, 0, (2, 2))), (1, Clients(-1)))
+    late = threading.Timer(5.0, lambda: box.put((2, chunk_request(0, 1, 2, (2, 2)))))
+    late.start()
+    try:
+        t0 = time.monotonic()
+        server = PolicyServer(None, max_rows=8, max_wait=60.0, clients=2)
+        assert [tag for tag, _ in server.gather(get)] == [0] and server.clients == 1
+        assert time.monotonic() - t0 < 4.0  # client 1 has left: client 0's request is the whole batch
+    finally:
+        late.cancel()
+
+    joined = PolicyServer(None, max_rows=8, max_wait=60.0, clients=0)  # a Ray server before the driver's word
+    _, get = inbox((None, Clients(1)), (None, Clients(1)), *[(tag, chunk_request(0, 1, tag, (2, 2))) for tag in (0, 1)])
+    assert [tag for tag, _ in joined.gather(get)] == [0, 1] and joined.clients == 2
 
 
 def test_exact_answers_each_request_with_its_own_policys_rows_bit_for_bit(loaded):
@@ -189,6 +207,12 @@ def test_the_sweeps_server_waits_for_nothing_under_exact_and_loads_the_sweeps_ch
     server = sweep.new_policy_server(spec, "runs", clients=3)
     assert (server.max_rows, server.max_wait, server.clients) == (7, wait, 3)
     assert server.policy(1) == ("loaded", batching, "runs", 1)
+
+
+def test_the_server_computes_exact_rows_on_the_threads_a_workers_own_policy_has():
+    assert [sweep.policy_threads(w, 16) for w in (1, 2, 4, 32)] == [16, 8, 4, 1]
+    assert [sweep.server_threads("exact", w, 16) for w in (1, 4, 32)] == [16, 4, 1]
+    assert [sweep.server_threads("fast", w, 16) for w in (1, 4, 32)] == [15, 12, 1]  # the cores the workers leave
 
 
 @pytest.mark.slow

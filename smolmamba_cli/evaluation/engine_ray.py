@@ -119,12 +119,23 @@ class RayEngine:
         self.spec, self.runs, self.workers, self.make_runner = spec, runs, workers, make_runner
         self.actors: list = []
         self.started = 0  # actors started, the lost ones' replacements included
+        self.server_of: dict = {}  # id(actor) -> its policy server actor
+        self.asking: set = set()  # id(actor) of the actors with a batch, counted in their server's clients
 
     def _new_actor(self):
         self.started += 1
         name = f"smva-env-{id(self):x}-{self.started}"  # named, so that tests can find and kill one
         server = self.servers[self.started % len(self.servers)] if self.servers else None
-        return self._actor.options(name=name).remote(self.spec, self.runs, self.make_runner, server)
+        actor = self._actor.options(name=name).remote(self.spec, self.runs, self.make_runner, server)
+        self.server_of[id(actor)] = server
+        return actor
+
+    def _asking(self, actor, asking: bool) -> None:
+        """Tell the actor's server that it starts or ends asking; waited for, so that the server hears it before
+        the actor's first call and after its last."""
+        if self.server_of.get(id(actor)) is not None and asking != (id(actor) in self.asking):
+            (self.asking.add if asking else self.asking.discard)(id(actor))
+            self.ray.get(self.server_of[id(actor)].clients.remote(1 if asking else -1))
 
     def run(self, jobs: Sequence, store_record: Callable) -> None:
         """Run the jobs on the actors; `store_record(job, record)` stores each record, in this process.
@@ -141,6 +152,7 @@ class RayEngine:
         unstored: deque = deque()  # (job, record) of a batch handed back, not stored yet
 
         def hand_out(actor) -> None:
+            self._asking(actor, bool(todo))
             if todo:
                 job, tries = todo.popleft()
                 running[actor.run.remote(job)] = (actor, job, tries)
@@ -164,6 +176,7 @@ class RayEngine:
                     if tries >= MAX_TRIES:
                         where = f"{job.task.suite} task {job.task.task_id} N={job.trials[0][0]}"
                         raise RuntimeError(f"{MAX_TRIES} env actors died running {where}: {exc}") from exc
+                    self._asking(actor, False)
                     self._end(actor)  # an unavailable actor may yet be alive, holding a CPU
                     actor = self._new_actor()
                     self.actors.append(actor)

@@ -25,9 +25,8 @@ from ..libero.env import EnvPool, policy_inputs
 from ..libero.suites import Task
 from ..libero.suites import max_steps as suite_max_steps
 from .noise import chunk_noise, scene_seed
-from .protocol import eval_batching, eval_device
 from .spec import SweepSpec
-from .sweep import Job, left_to_run, prepare
+from .sweep import Job, check_stored, left_to_run, prepare, resolved
 
 STEPS = 5  # env steps timed per checkpoint's cameras
 CALLS = 3  # policy calls timed per kind of call, after one warm-up call
@@ -68,29 +67,49 @@ def policy_calls(steps: int, horizon: int, delay: int = 0) -> int:
     return blocks + (delay > 0 and last > horizon - delay)
 
 
+def rounds_order(jobs: Sequence[Job]) -> list[Job]:
+    """A sequential sweep's jobs as rounds.run_rounds runs them: round k is trial k of every job that has one,
+    so each of its calls has one row (the whole grid: the rounds that stopping saves are not known ahead)."""
+    last = max((k for job in jobs for _, ks in job.trials for k in ks), default=-1)
+    rounds = [
+        [dataclasses.replace(job, trials=tuple((h, (k,)) for h, ks in job.trials if k in ks)) for job in jobs]
+        for k in range(last + 1)
+    ]
+    return [job for round_ in rounds for job in round_ if job.trials]
+
+
 def seconds(
-    jobs: Sequence[Job], costs: Sequence[Costs], *, batching: str, step_limits: Mapping[str, int], workers: int
+    jobs: Sequence[Job],
+    costs: Sequence[Costs],
+    *,
+    batching: str,
+    step_limits: Mapping[str, int],
+    workers: int,
+    policy_server: bool = False,
 ) -> float:
     """The duration of `jobs` (in the order one process runs them) with these costs (per checkpoint, by the
     jobs' index), every rollout running to its suite's step limit: per horizon's batch of R trials, R resets,
     R x limit steps and policy_calls calls of R rows (exact: R x a row's time; fast: a call of R rows; rtc: R
     x an rtc row's time), plus the environments EnvPool builds; divided over min(workers, jobs) workers,
-    assuming they scale."""
-    total, pool_key, pool_size = 0.0, None, 0
+    assuming they scale. With a policy server one process computes every worker's calls: their time is not
+    divided (its batches of several workers' calls, which would take less under fast, are not modelled)."""
+    envs, calls, pool_key, pool_size = 0.0, 0.0, None, 0
     for job in jobs:
         cost, limit = costs[job.checkpoint], step_limits[job.task.suite]
         if pool_key != (job.task, cost.camera):  # a new task: the pool closes its envs and builds new ones
             pool_key, pool_size = (job.task, cost.camera), 0
         for horizon, trials in job.trials:
             rows = len(trials)
-            total += max(0, rows - pool_size) * cost.build
+            envs += max(0, rows - pool_size) * cost.build
             pool_size = max(pool_size, rows)
             if job.execution == "rtc":
                 call = rows * cost.rtc_row
             else:
                 call = cost.batched[rows] if batching == "fast" else rows * cost.row
-            total += rows * (cost.reset + limit * cost.step) + policy_calls(limit, horizon, job.delay) * call
-    return total / max(1, min(workers, len(jobs)))
+            envs += rows * (cost.reset + limit * cost.step)
+            calls += policy_calls(limit, horizon, job.delay) * call
+    share = max(1, min(workers, len(jobs)))
+    return envs / share + (calls if policy_server else calls / share)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,7 +127,8 @@ class Estimate:
     measured_on: Task | None  # the task the costs were measured on
     measured: tuple[int, int, int]  # resets, steps and calls timed (medians of)
     seconds: float
-    policy_server: bool = False  # the spec's: its batching across workers is not modelled
+    policy_server: bool = False  # the spec's: one process computes every worker's calls
+    sequential: bool = False  # the spec's: costed in rounds, as if no cell stopped
 
     @property
     def to_run(self) -> int:
@@ -132,9 +152,13 @@ def estimate(
     stored) lacks of its grid or shard, measure the checkpoints left and add it up (`seconds`). Reads the store
     only: no run, protocol or rollout is written. `env_pool`: environments to use and leave open."""
     ckpts, tasks = prepare(spec)
-    device = eval_device(spec.device)
-    batching = eval_batching(spec.batching, device)
+    spec = resolved(spec)
+    device, batching = spec.device, spec.batching
+    if store is not None:  # what the sweep would refuse (the simulator check's verdict aside: not run here)
+        check_stored(store, spec, ckpts, unchecked=("sim_check",))
     jobs, todo = left_to_run(spec, len(ckpts), tasks, [_done_keys(store, ckpt, spec.retry_errors) for ckpt in ckpts])
+    if spec.sequential is not None:
+        todo = rounds_order(todo)
     total = sum(job.size for job in jobs)
     limits = {suite: spec.max_steps or suite_max_steps(suite) for suite in spec.suites}
     pool = env_pool or EnvPool()
@@ -154,8 +178,13 @@ def estimate(
         workers=max(1, min(spec.workers, len(todo))),
         measured_on=todo[0].task if todo else None,
         measured=(resets, steps, calls),
-        seconds=seconds(todo, costs, batching=batching, step_limits=limits, workers=spec.workers) if todo else 0.0,
+        seconds=seconds(
+            todo, costs, batching=batching, step_limits=limits, workers=spec.workers, policy_server=spec.policy_server
+        )
+        if todo
+        else 0.0,
         policy_server=spec.policy_server,
+        sequential=spec.sequential is not None,
     )
 
 
@@ -310,8 +339,16 @@ def describe(est: Estimate, where: str = "") -> str:
         "policy loads and the simulator check are not counted"
     )
     if est.policy_server:
-        lines.append("the policy server's batches of several workers' calls are not modelled: each worker's are costed")
+        lines.append(
+            "policy calls costed in one policy server, one after another: its batches of several workers' calls "
+            "(fewer, larger calls under fast) are not modelled"
+        )
+    if est.sequential:
+        lines.append(
+            "sequential: costed as rounds of one trial per job running the whole grid (the rounds that stopping "
+            "saves are not known ahead); each round's worker start-up is not counted"
+        )
     return "\n".join(lines)
 
 
-__all__ = ["Costs", "Estimate", "describe", "estimate", "policy_calls", "seconds", "stored"]
+__all__ = ["Costs", "Estimate", "describe", "estimate", "policy_calls", "rounds_order", "seconds", "stored"]

@@ -11,6 +11,8 @@ for their request alone, as a worker's own policy computes them.
 
 The transport is the caller's: `PolicyServer.serve` takes `get` and `put` (multiprocessing queues in the local
 engine, evaluation.sweep), and a RemotePolicy takes `ask`, which sends a request and waits for its reply.
+A batch that holds one request of every client is complete, so the server is told, with a Clients message in
+its queue, when a client's work starts or ends: a batch never waits for a client that has nothing to ask.
 """
 
 from __future__ import annotations
@@ -39,6 +41,14 @@ class Request:
     @property
     def rows(self) -> int:
         return len(self.noise)
+
+
+@dataclasses.dataclass(frozen=True)
+class Clients:
+    """A message in the server's queue, in a request's place: `change` more clients (+1: one starts asking,
+    -1: one has asked its last)."""
+
+    change: int
 
 
 @dataclasses.dataclass
@@ -73,22 +83,25 @@ class PolicyServer:
     def gather(self, get: Callable) -> list:
         """The next batch of (tag, Request): its first request, waited for as long as it takes, then those that
         are queued or come within max_wait of it, until they hold max_rows rows or one request of every client.
-        `get(timeout)` returns a (tag, Request), None at the end (then `ended` is set and the batch so far is
-        returned), or raises queue.Empty after `timeout` seconds (None: no limit)."""
-        first = get(None)
-        if first is None:
-            self.ended = True
-            return []
-        batch, rows = [first], first[1].rows
-        deadline = time.monotonic() + self.max_wait
-        while rows < self.max_rows and len(batch) != self.clients:
+        `get(timeout)` returns a (tag, Request), a (tag, Clients), which changes `clients`, None at the end (then
+        `ended` is set and the batch so far is returned), or raises queue.Empty after `timeout` seconds (None: no
+        limit)."""
+        batch: list = []
+        rows, deadline = 0, None
+        while not batch or (rows < self.max_rows and len(batch) != self.clients):
+            timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
             try:  # what is queued already is taken after the wait too
-                item = get(max(0.0, deadline - time.monotonic()))
+                item = get(timeout)
             except queue.Empty:
                 break
             if item is None:
                 self.ended = True
                 break
+            if isinstance(item[1], Clients):
+                self.clients = None if self.clients is None else self.clients + item[1].change
+                continue
+            if deadline is None:
+                deadline = time.monotonic() + self.max_wait
             batch.append(item)
             rows += item[1].rows
         return batch
@@ -180,8 +193,12 @@ class RemotePolicy:
         return self._call("rtc", batch, noise, (left_over, delay, settings))
 
     def flops(self, batch: dict, noise) -> int | None:
-        """evaluation.rollout.flops_per_call's count, by the server's policy."""
-        return self.ask(Request(self.checkpoint, "flops", batch, noise)).value
+        """evaluation.rollout.flops_per_call's count, by the server's policy, of `batch`'s one row: copied, since
+        pickle sends the whole storage of a tensor's view (every row's images)."""
+        import torch
+
+        row = {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        return self.ask(Request(self.checkpoint, "flops", row, noise.clone())).value
 
 
 def remote_loader(checkpoints, batching: str, ask: Callable) -> Callable:
@@ -195,4 +212,4 @@ def remote_loader(checkpoints, batching: str, ask: Callable) -> Callable:
     return load
 
 
-__all__ = ["KINDS", "PolicyServer", "RemotePolicy", "Reply", "Request", "remote_loader"]
+__all__ = ["KINDS", "Clients", "PolicyServer", "RemotePolicy", "Reply", "Request", "remote_loader"]

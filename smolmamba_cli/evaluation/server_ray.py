@@ -22,10 +22,10 @@ class ServerActor:
     """A policy server as a Ray actor (a ray.remote class with max_concurrency MAX_CALLS once Ray is imported):
     `new_server(spec, runs, clients)` builds its PolicyServer, which loads the checkpoints on the actor's device."""
 
-    def __init__(self, spec, runs, new_server: Callable, clients: int):
+    def __init__(self, spec, runs, new_server: Callable):
         self.inbox: queue.Queue = queue.Queue()
         self.failure: BaseException | None = None
-        server = new_server(spec, runs, clients)
+        server = new_server(spec, runs, 0)  # the driver says when an env actor starts and ends asking (clients)
         threading.Thread(target=self._serve, args=(server,), daemon=True).start()
 
     def _serve(self, server) -> None:
@@ -33,6 +33,13 @@ class ServerActor:
             server.serve(lambda timeout: self.inbox.get(timeout=timeout), lambda box, reply: box.put(reply))
         except BaseException as exc:  # noqa: BLE001 - every waiting ask raises it (see ask)
             self.failure = exc
+
+    def clients(self, change: int) -> None:
+        """`change` more env actors with calls to come (the driver's: +1 when it hands an idle actor a batch, -1
+        when it has none left for it), so that a batch waits for no actor that has nothing to ask."""
+        from .policy_server import Clients
+
+        self.inbox.put((None, Clients(change)))
 
     def ask(self, request):
         """The Reply to one Request, once the serving thread has computed it in a batch; its error if it died."""
@@ -59,7 +66,7 @@ def start_servers(ray, spec, runs, new_server: Callable, workers: int) -> list:
     # An env actor has one ask in flight at most, and Ray starts an actor's every thread at once: size them.
     calls = -(-workers // len(options)) + SPARE_CALLS
     actor = ray.remote(max_concurrency=calls, max_restarts=MAX_RESTARTS, max_task_retries=MAX_RESTARTS)(ServerActor)
-    return [actor.options(**how).remote(spec, runs, new_server, calls) for how in options]
+    return [actor.options(**how).remote(spec, runs, new_server) for how in options]
 
 
 def server_loader(ray, server, runs, batching: str) -> Callable:

@@ -14,6 +14,7 @@ of one trial each and stops the cells that are decided (evaluation.rounds).
 from __future__ import annotations
 
 import dataclasses
+import math
 import queue
 import traceback
 from collections.abc import Callable, Sequence
@@ -32,6 +33,8 @@ from .spec import BATCHINGS, ENGINES, EXECUTIONS, SweepSpec, timing_problem
 
 if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to check a spec or list its jobs
     from ..experts.checkpoints import Checkpoint
+
+SERVER_END_SECONDS = 30.0  # how long the policy server process has to end on its own once every worker has
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,8 +146,11 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
             raise ParamError(name, f"must be one of {', '.join(allowed)}, got {getattr(spec, name)!r}")
     if spec.server_batch < 1:
         raise ParamError("server_batch", f"must be at least 1 row, got {spec.server_batch}")
-    if not spec.server_wait >= 0:
-        raise ParamError("server_wait", "must not be negative")
+    if not 0 <= spec.server_wait < math.inf:  # NaN too
+        raise ParamError("server_wait", "must be a finite time of at least 0")
+    changed = [name for name in ("server_batch", "server_wait") if getattr(spec, name) != getattr(SweepSpec, name)]
+    if changed and not spec.policy_server:  # else silently unused
+        raise UserError(f"{param(changed[0])} goes with {param('policy_server', True)}")
     if spec.ray_address is not None and spec.engine != "ray":
         raise UserError(f"{param('ray_address')} goes with {param('engine', 'ray')}")
     if spec.engine == "ray":  # Ray installed and its cluster answering, before the simulator check
@@ -226,22 +232,9 @@ def run_sweep(
         {(label, seed, horizon, delay, execution): [successes, rollouts]} of those that ran.
     """
     ckpts, tasks = prepare(spec)
-    spec = dataclasses.replace(spec, device=eval_device(spec.device))  # None: what every worker would pick
-    spec = dataclasses.replace(spec, batching=eval_batching(spec.batching, spec.device))
-    rtc = spec.rtc if "rtc" in spec.executions else None  # RTC's settings are in the protocol when an rtc cell runs
-    protocols = [
-        sweep_protocol(
-            ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device, rtc, spec.batching
-        )
-        for ckpt in ckpts
-    ]
-    if not spec.allow_protocol_change:
-        check_protocols(store, ckpts, protocols)
+    spec = resolved(spec)
+    protocols, fields, found = check_stored(store, spec, ckpts)
     keys = [(ckpt.label, ckpt.seed) for ckpt in ckpts]
-    fields = None
-    if spec.sequential is not None:
-        fields = rounds.design_fields(rounds.resolve(spec.sequential, [k[0] for k in keys]), spec, keys)
-    found = rounds.recorded(store, keys, fields)  # a resume with another design stops here, nothing written
     runs = _Runs(
         store.url,
         tuple(ckpts),
@@ -327,16 +320,49 @@ def check_cells(spec: SweepSpec, chunk_size: int) -> None:
             )
 
 
-def check_protocols(store, checkpoints: Sequence[Checkpoint], protocols: Sequence[dict]) -> None:
-    """UserError if a checkpoint's run already has rollouts under a protocol that conflicts with its new one."""
+def resolved(spec: SweepSpec) -> SweepSpec:
+    """The spec with its device and batching as this machine resolves them (None: what every worker would pick)."""
+    spec = dataclasses.replace(spec, device=eval_device(spec.device))
+    return dataclasses.replace(spec, batching=eval_batching(spec.batching, spec.device))
+
+
+def check_stored(
+    store, spec: SweepSpec, ckpts: Sequence[Checkpoint], unchecked: Sequence[str] = ()
+) -> tuple[list[dict], dict | None, object]:
+    """What a sweep checks against the store before it writes anything (read only): the checkpoints' protocols
+    (check_protocols, unless allow_protocol_change; `unchecked`: fields left out, a dry run's sim_check, which
+    it does not run) and the sequential design (rounds.recorded: a resume with another design stops here).
+    Returns the protocols, the design's fields (None: a fixed sweep) and the design recorded. `spec`: resolved."""
+    rtc = spec.rtc if "rtc" in spec.executions else None  # RTC's settings are in the protocol when an rtc cell runs
+    protocols = [
+        sweep_protocol(
+            ckpt, spec.suites, spec.max_steps, spec.noise_seed, spec.sim_check, spec.device, rtc, spec.batching
+        )
+        for ckpt in ckpts
+    ]
+    if not spec.allow_protocol_change:
+        check_protocols(store, ckpts, protocols, unchecked)
+    keys = [(ckpt.label, ckpt.seed) for ckpt in ckpts]
+    fields = None
+    if spec.sequential is not None:
+        fields = rounds.design_fields(rounds.resolve(spec.sequential, [k[0] for k in keys]), spec, keys)
+    return protocols, fields, rounds.recorded(store, keys, fields)
+
+
+def check_protocols(
+    store, checkpoints: Sequence[Checkpoint], protocols: Sequence[dict], unchecked: Sequence[str] = ()
+) -> None:
+    """UserError if a checkpoint's run already has rollouts under a protocol that conflicts with its new one
+    (the `unchecked` fields aside)."""
     stored = None
+    drop = lambda fields: None if fields is None else {k: v for k, v in fields.items() if k not in unchecked}
     for ckpt, fields in zip(checkpoints, protocols):
         run = store.find_run(ckpt.label, ckpt.seed)
         if run is None:
             continue
         stored = stored or store.protocol_fields()
         for pid in sorted(store.run_protocols(run.id)):
-            diff = describe_differences(stored[pid], fields, conflicts_only=True)
+            diff = describe_differences(drop(stored[pid]), drop(fields), conflicts_only=True)
             if diff:
                 raise UserError(
                     f"{ckpt.label} seed {ckpt.seed} has rollouts under protocol {pid} and this sweep's "
@@ -489,9 +515,9 @@ def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: in
         ctx.Process(target=_worker, args=(spec, runs, workers, job_q, event_q, ch), daemon=True, name="sweep worker")
         for ch in channels
     ]
-    for proc in procs:
-        proc.start()
     try:
+        for proc in procs:
+            proc.start()
         running = workers
         while running:
             try:
@@ -507,12 +533,13 @@ def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: in
                 running -= 1
                 if not running and spec.policy_server:
                     request_q.put(None)  # the server ends once the workers have
+                    procs[0].join(SERVER_END_SECONDS)
             elif kind == "user_error":
                 raise UserError(payload)
             else:
                 raise RuntimeError(f"{payload[0]} failed:\n{payload[1]}")
     finally:
-        for proc in procs:
+        for proc in (proc for proc in procs if proc.pid is not None):  # those started
             if proc.is_alive():
                 proc.terminate()
             proc.join()
@@ -539,15 +566,16 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q, channel=
     """One env worker process: `workers` of them share the cores; each opens the store and builds its own envs.
     `channel`: (its index, the policy server's request queue, its reply queue); None: it loads its own policies."""
     import os
+    import pickle
 
     import torch
 
     from ..results.store import Store
+    from .policy_server import Clients
 
     _die_with_parent()
-    # Share the cores: W workers each running torch on all of them thrash (seconds per call on 2 busy cores).
     # A policy server's workers leave torch's work to it.
-    torch.set_num_threads(1 if channel is not None else max(1, (os.cpu_count() or 1) // workers))
+    torch.set_num_threads(1 if channel is not None else policy_threads(workers, os.cpu_count() or 1))
     load = None if channel is None else _remote_loader(runs, spec.batching, *channel)
     pool = EnvPool()
     with Store(runs.url, migrate=False) as store:
@@ -556,6 +584,8 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q, channel=
         try:
             for job in iter(job_q.get, None):
                 runner.run(job)
+            if channel is not None:  # the server's batches stop waiting for this worker's requests
+                channel[1].put(pickle.dumps((channel[0], Clients(-1))))
             event_q.put(("exit", None))
         except UserError as exc:
             event_q.put(("user_error", str(exc)))
@@ -568,6 +598,19 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q, channel=
 # Requests and replies cross the queues pickled by the caller: a queue would pickle their tensors into shared
 # memory in its feeder thread, which drops an item it cannot share (no room in /dev/shm, too many open files)
 # and leaves its caller waiting for good; plain pickle copies a tensor's data into the bytes.
+
+
+def policy_threads(workers: int, cpus: int) -> int:
+    """The torch threads of an env worker's own policy: W workers each running torch on every core thrash
+    (seconds per call on 2 busy cores)."""
+    return max(1, cpus // workers)
+
+
+def server_threads(batching: str, workers: int, cpus: int) -> int:
+    """The policy server process's torch threads. Under exact those of a worker's own policy: on the CPU a row's
+    last bits can depend on torch's thread count, and exact rows are those of a sweep without the server. Under
+    fast the cores the workers leave, who step their envs on the rest."""
+    return policy_threads(workers, cpus) if batching == "exact" else max(1, cpus - workers)
 
 
 def _remote_loader(runs: _Runs, batching: str, client: int, request_q, reply_q) -> Callable:
@@ -592,7 +635,7 @@ def _serve(spec: SweepSpec, runs: _Runs, request_q, reply_qs, event_q) -> None:
 
     _die_with_parent()
     workers = len(reply_qs)
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) - workers))  # the workers step their envs on the rest
+    torch.set_num_threads(server_threads(spec.batching, workers, os.cpu_count() or 1))
     server = new_policy_server(spec, runs, workers)
 
     def get(timeout):
@@ -615,10 +658,12 @@ __all__ = [
     "cells",
     "check_cells",
     "check_protocols",
+    "check_stored",
     "left_to_run",
     "pending",
     "plan",
     "prepare",
+    "resolved",
     "run_sweep",
     "shard",
 ]

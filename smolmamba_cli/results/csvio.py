@@ -6,6 +6,7 @@ import csv
 import datetime as dt
 import io
 import json
+import math
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -93,8 +94,8 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
     for name in ("task_id", "delay", "trial"):
         if values.get(name, 0) < 0:
             problems.append(f"{name} must be >= 0, got {values[name]}")
-    if values.get("policy_batch", 1) < 1:  # every batch holds the call's own row
-        problems.append(f"policy_batch must be >= 1, got {values['policy_batch']}")
+    if not 1 <= values.get("policy_batch", 1) < math.inf:  # every batch holds the call's own row; NaN too
+        problems.append(f"policy_batch must be a finite number >= 1, got {values['policy_batch']}")
     # A file written before delays were recorded has no delay or execution: its rollouts ran sync at d = 0.
     execution = values.get("execution", "sync")
     if execution not in EXECUTIONS:

@@ -6,7 +6,8 @@
 1. Bare simulator: reset_to(k) + `steps` zero-action steps per trial, nothing else.
 2. The same rollouts through `run_sweep` (batching, observation conversion, one DB transaction per
    rollout) with a trivial policy that returns zero chunks at N=1 (the most replanning): the ratio
-   to (1) is the harness overhead. Both reuse the same, already built environments.
+   to (1) is the harness overhead. Both reuse the same, already built environments. 1 and 2 are
+   bench_engine.py's part (a), run here on this benchmark's task, trials, steps and repeats.
 3. Per-step split: each camera render timed alone vs a whole env step (physics + controller + both
    renders).
 4. Rollouts/hour of the tiny policy at N=1 and N=50 with the step cap (time split into reset, step,
@@ -28,21 +29,12 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
+from bench_engine import part_a  # noqa: E402
+
 from smolmamba_cli import experts  # noqa: E402
-from smolmamba_cli.evaluation import sweep  # noqa: E402
 from smolmamba_cli.evaluation.rollout import ChunkPolicy, run_trials  # noqa: E402
-from smolmamba_cli.evaluation.spec import SweepSpec  # noqa: E402
 from smolmamba_cli.libero.env import CAMERAS, EnvPool, suite_tasks  # noqa: E402
 from smolmamba_cli.libero.suites import max_steps as suite_max_steps  # noqa: E402
-from smolmamba_cli.results.store import Store  # noqa: E402
-
-
-class ZeroPolicy:
-    chunk_size = 50
-    noise_shape = (50, 32)
-
-    def __call__(self, batch, noise):
-        return np.zeros((len(batch["task"]), self.chunk_size, 7), np.float32)
 
 
 def timed(fn) -> float:
@@ -69,6 +61,13 @@ def main() -> None:
     ckpt = build_tiny_checkpoint(work / "ckpt", "mamba")
     size = experts.inspect_checkpoint(ckpt).camera_size
     trials, steps = list(range(args.trials)), args.steps
+    # 1 and 2: bench_engine's part (a), with its scene seeds, warm-up and alternated pairs. First: its envs,
+    # closed at its end, would leave the envs below without a current GL context for the raw renders of 3.
+    grid = argparse.Namespace(
+        suite=args.suite, tasks=[args.task], trials=args.trials, steps=steps, repeats=args.repeats
+    )
+    part_a(grid, ckpt, work)
+
     pool = EnvPool()
     t0 = time.perf_counter()
     envs = pool.get(task, size, len(trials))
@@ -76,34 +75,7 @@ def main() -> None:
         env.reset_to(k)
     print(f"{task.suite} task {task.task_id}, {len(trials)} trials, {steps} steps each, cameras {size}")
     print(f"build + first reset: {(time.perf_counter() - t0) / len(trials):.2f} s per env")
-
     zero = np.zeros(7)
-    sweep._Runner.policy = lambda self, index: ZeroPolicy()  # the harness alone, no model
-    bare, harness = [], []
-    for rep in range(args.repeats):  # alternated, so that a background load hits both alike
-        t0 = time.perf_counter()
-        for env, k in zip(envs, trials):
-            env.reset_to(k)
-            for _ in range(steps):
-                env.step(zero)
-        bare.append(time.perf_counter() - t0)
-        store = Store(work / f"bench{rep}.db")  # a fresh database: nothing to skip
-        t0 = time.perf_counter()
-        spec = SweepSpec(
-            checkpoints=[ckpt],
-            suites=[task.suite],
-            task_ids=[task.task_id],
-            horizons=[1],
-            trials=len(trials),
-            max_steps=steps,
-        )
-        summary = sweep.run_sweep(store, spec, env_pool=pool)
-        harness.append(time.perf_counter() - t0)
-        assert summary.ran == len(trials) and summary.errors == 0
-    print(
-        f"\nbare env (reset + steps): {min(bare):.1f} s; same rollouts via run_sweep, zero policy, N=1: "
-        f"{min(harness):.1f} s (best of {args.repeats}); overhead ratio {min(harness) / min(bare):.3f}"
-    )
 
     # Interleaved, so that a background load on a shared machine hits renders and steps alike.
     sim, cams, total = envs[0]._env.env.sim, [c.removesuffix("_image") for c in CAMERAS], Counter()

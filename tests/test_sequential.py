@@ -94,6 +94,39 @@ def test_a_decided_cell_is_frozen_and_decisions_only_accumulate():
     assert d.p[0, 0, -1] == 1.0  # b = c: the mixture is below 1, never evidence
 
 
+# The review's case (issue 31): 3 horizons, 30 pairs a round. At N=1 the candidate wins 16 discordant pairs
+# in round 1 (b=0, c=16: E=32.98, p 0.030), then the baseline catches up; N=50 is decided in round 2, N=25
+# in round 2 or 3, and Holm then decides N=1 on its round-1 maximum, when its counts are tied or reversed.
+REVIEW_B = {1: [0, 16, 30, 30], 25: [0, 0, 0, 0], 50: [0, 0, 0, 0]}  # cumulative, after each round
+REVIEW_C = {1: [16, 16, 16, 16], 50: [10, 30, 50, 70]}
+N25_C = {"tied": [4, 30, 50, 70], "reversed": [4, 4, 30, 50]}
+
+
+@pytest.mark.parametrize("counts", ["tied", "reversed"])
+def test_a_decision_takes_the_side_its_maximum_was_built_on(counts):
+    c_by = REVIEW_C | {25: N25_C[counts]}
+    b, c = (np.array([by[h] for h in (1, 25, 50)]) for by in (REVIEW_B, c_by))
+    assert math.exp(log_e_value(0, 16)) == pytest.approx(32.98, abs=0.01)
+    d = paired_decisions(b, c, ALPHA)
+    at = int(d.round[0])
+    assert (
+        at == {"tied": 1, "reversed": 2}[counts] and np.sign(c[0, at] - b[0, at]) == {"tied": 0, "reversed": -1}[counts]
+    )
+    assert d.sign.tolist() == [1, 1, 1] and d.p_holm[0] == pytest.approx(1 / 32.978, rel=1e-3)
+
+    # The same counts as stored rollouts (10 tasks x 3 seeds, pair 3 task + seed): the replay decides N=1 for
+    # the candidate, so a sequential sweep (evaluation.rounds stops Replay.decided()) stops it, for that side.
+    def success(model, seed, suite, task, horizon, trial):
+        pair = 3 * task + seed
+        cand_won = np.diff([0, *c_by[horizon]])[trial]
+        base_won = np.diff([0, *REVIEW_B[horizon]])[trial]
+        return pair < cand_won if model == "M1" else cand_won <= pair < cand_won + base_won
+
+    rep = replay(_grid(success, trials=4, horizons=(1, 25, 50), tasks=range(10), seeds=(0, 1, 2)), "B0", "M1")
+    assert rep.decided() == {(None, 1): "candidate", (None, 25): "candidate", (None, 50): "candidate"}
+    assert rep.cells[(None, 1)].round == at + 1
+
+
 # --- the replay of stored rollouts ---------------------------------------------------------------
 
 

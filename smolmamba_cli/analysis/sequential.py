@@ -12,7 +12,7 @@ the likelihood ratio of a Beta(PRIOR, PRIOR) mixture over that probability again
 
 a nonnegative martingale under H0, so by Ville's inequality P(E ever reaches 1/alpha) <= alpha. The
 anytime p is 1 / its running maximum (capped at 1). The prior is symmetric, so the test is two-sided:
-a rejection decides for whoever has more discordant wins.
+a rejection decides for whoever had more discordant wins when that maximum was set.
 
 "step": STEP (Snyder et al., RSS 2025), through the sequentialized-barnard-tests package: an unpaired
 test of the two success rates (it ignores which trials were matched). It gives a decision, no p.
@@ -74,22 +74,27 @@ def paired_decisions(b: np.ndarray, c: np.ndarray, alpha: float, prior: float = 
     """The paired test on cumulative discordant counts b, c of shape (..., cells, rounds).
 
     After each round the anytime p of every cell not yet decided is updated, Holm adjusts the family's,
-    and a cell whose adjusted p is <= alpha is decided, for the side with more wins, and frozen. Every
+    and a cell whose adjusted p is <= alpha is decided and frozen. Its side is the one the running maximum
+    of E was built on, recorded when that maximum was set: Holm can decide a cell rounds later, when its
+    current counts may be tied or reversed. A side of 0 (no maximum above E_0 = 1) is never decided. Every
     operation is over arrays, so the simulations run this code on many families at once."""
     log_e = log_e_value(b, c, prior)
     shape, rounds = log_e.shape[:-1], log_e.shape[-1]
     decided = np.full(shape, -1)
     sign = np.zeros(shape, dtype=int)
     best = np.zeros(shape)  # running max of log E; E_0 = 1
+    side = np.zeros(shape, dtype=int)  # sign of c - b where `best` was last set
     frozen_e, frozen_p = np.empty(log_e.shape), np.empty(log_e.shape)
     for r in range(rounds):
         live = decided < 0
-        best = np.where(live, np.maximum(best, log_e[..., r]), best)
+        higher = live & (log_e[..., r] > best)
+        best = np.where(higher, log_e[..., r], best)
+        side = np.where(higher, np.sign(c[..., r] - b[..., r]).astype(int), side)
         frozen_e[..., r] = np.where(live, log_e[..., r], frozen_e[..., r - 1] if r else 0.0)
         frozen_p[..., r] = np.minimum(1.0, np.exp(-best))
-        now = live & (holm_array(frozen_p[..., r]) <= alpha)
+        now = live & (side != 0) & (holm_array(frozen_p[..., r]) <= alpha)
         decided = np.where(now, r, decided)
-        sign = np.where(now, np.sign(c[..., r] - b[..., r]).astype(int), sign)
+        sign = np.where(now, side, sign)
     return Decisions(decided, sign, frozen_e, frozen_p, holm_array(frozen_p[..., -1]))
 
 

@@ -19,7 +19,7 @@ from smolmamba_cli.analysis.inference import holm
 from smolmamba_cli.analysis.sequential import (
     PRIOR,
     log_e_value,
-    mcnemar_rejects,
+    mcnemar_p,
     paired_decisions,
     replay,
     simulate,
@@ -48,7 +48,7 @@ def _null_counts(rng, base_rate, base_sd, *, cells=1, sweeps=SWEEPS, tasks=40, s
     b, c = zip(
         *(simulate_outcomes(base_rate, 0.0, 0.0, base_sd, tasks, seeds, rounds, sweeps, rng) for _ in range(cells))
     )
-    return np.stack(b, axis=1), np.stack(c, axis=1)
+    return np.stack(b, axis=1).sum(axis=2), np.stack(c, axis=1).sum(axis=2)
 
 
 @pytest.mark.parametrize("base_rate,base_sd", [(50, 0), (15, 5), (85, 10), (60, 30)])
@@ -60,7 +60,7 @@ def test_type_one_error_with_a_look_after_every_round(base_rate, base_sd):
     assert error <= ALPHA
     # The same looks with fixed-sample McNemar after every round: the optional stopping the test guards
     # against, and which these simulations are sized to see.
-    naive = float(mcnemar_rejects(b[:, 0], c[:, 0], ALPHA).any(axis=1).mean())
+    naive = float((mcnemar_p(b[:, 0], c[:, 0]) <= ALPHA).any(axis=1).mean())
     assert naive > ALPHA
 
 
@@ -76,7 +76,7 @@ def test_holm_holds_the_family_wise_error():
     alone = paired_decisions(b.reshape(-1, 1, b.shape[-1]), c.reshape(-1, 1, c.shape[-1]), ALPHA)
     assert float((alone.round.reshape(-1, cells) >= 0).any(axis=1).mean()) > ALPHA
 
-    b[:, 0], c[:, 0] = simulate_outcomes(50, 15, 5, 20, 40, 3, 10, SWEEPS, rng)
+    b[:, 0], c[:, 0] = (n.sum(axis=1) for n in simulate_outcomes(50, 15, 5, 20, 40, 3, 10, SWEEPS, rng))
     d = paired_decisions(b, c, ALPHA)
     assert float((d.round[:, 1:] >= 0).any(axis=1).mean()) <= ALPHA
     assert float((d.sign[:, 0] > 0).mean()) > 0.9  # the real difference is found
@@ -267,6 +267,21 @@ def test_simulated_power_against_fixed_mcnemar():
     assert worse.power == pytest.approx(sim.power, abs=0.05) and worse.wrong < 0.01  # decided for the baseline
 
 
+def test_simulated_sweeps_test_the_holm_family_of_their_cells():
+    """A sweep over three horizons where one differs decides that one later than a sweep of it alone would
+    (Holm asks p <= alpha / 3 until another cell decides), so it has less power and spends more rollouts;
+    the two null cells are decided no more often than alpha allows."""
+    design = dict(task_sd=12, base_sd=20, tasks=40, seeds=3, rounds=18, sweeps=2000)
+    alone, family = simulate(50, 7.5, **design), simulate(50, 7.5, cells=3, **design)
+    assert (alone.cells, family.cells) == (1, 3) and alone.family_error == 0
+    assert family.power < alone.power - 0.02 and family.rollouts_expected > alone.rollouts_expected + 150
+    assert family.mcnemar_power < alone.mcnemar_power and family.family_error <= ALPHA
+    # The whole sweep: the effect's cell until its decision, the null cells mostly to the budget.
+    assert family.sweep_rollouts_expected == pytest.approx(
+        family.rollouts_expected + 2 * family.rollouts_budget * (1 - family.family_error), rel=0.02
+    )
+
+
 # --- the commands ------------------------------------------------------------------------------------
 
 
@@ -321,8 +336,17 @@ def test_power_sequential(seq_db):
     assert out.returncode == 0, out.stderr
     sim = json.loads(out.stdout)["sequential"]
     assert sim["sweeps"] == 500 and sim["rollouts_budget"] == 2 * 20 * 2 * 10
+    assert sim["cells"] == 2  # the pilot's horizons, as a sweep of them tests them
+    assert sim["sweep_rollouts_expected"] >= sim["rollouts_expected"] + sim["rollouts_budget"] * 0.9
     assert 0 <= sim["power"] <= 1 and sim["rollouts_expected"] <= sim["rollouts_budget"]
     table = smva("power", "--rates", "50,65", "--task-sd", "5", "--sequential", "--sweeps", "500")
     assert table.returncode == 0 and "Sequential design" in table.stdout and "fixed McNemar" in table.stdout
+    assert "Holm family of 3 cell(s)" in table.stdout  # the paper's three horizons
     bad = smva("power", "--db", seq_db, "--sequential", "--interaction", "1,50")
     assert bad.returncode == 2 and "not --interaction" in bad.stderr
+    for args, message in (
+        (("--cells", "2"), "--cells goes with --sequential"),
+        (("--sequential", "--cells", "0"), "cells"),
+    ):
+        bad = smva("power", "--db", seq_db, *args)
+        assert bad.returncode == 2 and message in bad.stderr and len(bad.stderr.strip().splitlines()) == 1, bad.stderr

@@ -366,14 +366,16 @@ def sequential_design(
     analysis: PowerAnalysis,
     baseline_rates: tuple[float, float],
     *,
+    cells: int = 1,
     alpha: float = 0.05,
     sweeps: int = 2000,
     seed: int = 0,
 ):
     """`smva power --sequential`: the paired sequential test (analysis.sequential.simulate) at the analysis'
-    effect (the pilot's estimate unless one was given), the analysis' first design as the budget (its trials
-    are the rounds), and the difference's spread over tasks of the analysis; `baseline_rates` is the
-    baseline's rate and its sd over tasks (points, see baseline_spread)."""
+    effect (the pilot's estimate unless one was given) in one of the `cells` a sweep tests as one Holm
+    family (the others null), the analysis' first design as the budget (its trials are the rounds), and the
+    difference's spread over tasks of the analysis; `baseline_rates` is the baseline's rate and its sd over
+    tasks (points, see baseline_spread)."""
     from .sequential import simulate
 
     c = analysis.components
@@ -386,6 +388,7 @@ def sequential_design(
         tasks=tasks,
         seeds=seeds,
         rounds=trials,
+        cells=cells,
         alpha=alpha,
         sweeps=sweeps,
         seed=seed,

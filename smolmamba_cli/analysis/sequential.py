@@ -315,16 +315,20 @@ def _step(
 
 @dataclass(frozen=True)
 class Simulated:
-    """A sequential design's operating characteristics from simulated sweeps, one cell."""
+    """A sequential sweep's operating characteristics from simulated sweeps: its Holm family of `cells` cells,
+    the effect in the first and none in the others (as a sweep over horizons where one differs)."""
 
     sweeps: int
-    power: float  # share decided for the side of the effect (the candidate when it is >= 0)
-    wrong: float  # share decided for the other side
-    rollouts_expected: float  # mean rollouts of both models until the decision (the budget when undecided)
-    rollouts_budget: int
-    mcnemar_power: float  # fixed-sample McNemar at alpha on the whole budget, the same sweeps
-    # The fewest rounds whose fixed-sample McNemar reaches the sequential power, and its rollouts (None:
-    # not within the budget).
+    cells: int
+    power: float  # share of sweeps that decide the effect's cell for its side (the candidate when it is >= 0)
+    wrong: float  # share that decide it for the other side
+    family_error: float  # share that decide any null cell
+    rollouts_expected: float  # mean rollouts of both models in the effect's cell until its decision (or budget)
+    rollouts_budget: int  # of one cell
+    sweep_rollouts_expected: float  # mean rollouts of the whole sweep, every cell
+    mcnemar_power: float  # fixed-sample McNemar, Holm over the cells, on the whole budget, the same sweeps
+    # The fewest rounds whose fixed-sample McNemar (Holm over the cells) reaches the sequential power, and its
+    # rollouts in one cell (None: not within the budget).
     equal_power_rounds: int | None
     equal_power_rollouts: int | None
 
@@ -339,29 +343,30 @@ def simulate_outcomes(
     rounds: int,
     sweeps: int,
     rng: np.random.Generator,
+    seed_sd: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Cumulative discordant counts b, c (sweeps, rounds) of simulated sweeps. Rates are in points: each
-    task's baseline rate varies over tasks with sd `base_sd`, its candidate - baseline difference with sd
-    `task_sd` (normal, clipped into [0, 100]); the two models' trials of a pair are independent given the
-    task, as power.py takes them (shared init states can only help)."""
-    p_base = np.clip((base_rate + rng.normal(0, base_sd, size=(sweeps, tasks))) / 100, 0, 1)
-    p_cand = np.clip(p_base + (effect + rng.normal(0, task_sd, size=(sweeps, tasks))) / 100, 0, 1)
-    pairs = tasks * seeds
-    wb = np.repeat(p_base * (1 - p_cand), seeds, axis=1)  # (sweeps, pairs): P(only the baseline succeeds)
-    wc = np.repeat(p_cand * (1 - p_base), seeds, axis=1)
-    u = rng.random((sweeps, rounds, pairs))
-    b = (u < wb[:, None, :]).sum(axis=2)
-    c = ((u >= wb[:, None, :]) & (u < (wb + wc)[:, None, :])).sum(axis=2)
-    return b.cumsum(axis=1), c.cumsum(axis=1)
+    """Cumulative discordant counts b, c (sweeps, seeds, rounds) of simulated sweeps of one cell, per seed pair
+    (the i-th seed of each model). Rates are in points: each task's baseline rate varies over tasks with sd
+    `base_sd`, its candidate - baseline difference with sd `task_sd`, and each trained network (a model's seed)
+    adds its own offset on every task, sd `seed_sd` (normal, clipped into [0, 100]); the two models' trials of
+    a pair are independent given the task, as power.py takes them (shared init states can only help)."""
+    p_base = (base_rate + rng.normal(0, base_sd, size=(sweeps, 1, tasks))) / 100
+    p_cand = p_base + (effect + rng.normal(0, task_sd, size=(sweeps, 1, tasks))) / 100
+    offset = rng.normal(0, seed_sd, size=(2, sweeps, seeds, 1)) / 100
+    p_base, p_cand = np.clip(p_base + offset[0], 0, 1), np.clip(p_cand + offset[1], 0, 1)  # (sweeps, seeds, tasks)
+    wb = p_base * (1 - p_cand)  # P(only the baseline succeeds)
+    wc = p_cand * (1 - p_base)
+    u = rng.random((sweeps, seeds, rounds, tasks))
+    b = (u < wb[:, :, None, :]).sum(axis=3)
+    c = ((u >= wb[:, :, None, :]) & (u < (wb + wc)[:, :, None, :])).sum(axis=3)
+    return b.cumsum(axis=2), c.cumsum(axis=2)
 
 
-def mcnemar_rejects(b: np.ndarray, c: np.ndarray, alpha: float) -> np.ndarray:
-    """Elementwise: does McNemar's exact two-sided test reject at alpha (inference.mcnemar_p, vectorised)?"""
+def mcnemar_p(b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Elementwise McNemar's exact two-sided p (inference.mcnemar_p, vectorised; 1 without discordant pairs)."""
     from scipy.stats import binom
 
-    n = b + c
-    p = np.minimum(1.0, 2 * binom.cdf(np.minimum(b, c), n, 0.5))
-    return (n > 0) & (p <= alpha)
+    return np.minimum(1.0, 2 * binom.cdf(np.minimum(b, c), b + c, 0.5))
 
 
 def simulate(
@@ -373,35 +378,46 @@ def simulate(
     tasks: int,
     seeds: int,
     rounds: int,
+    cells: int = 1,
     alpha: float = 0.05,
     sweeps: int = 2000,
     seed: int = 0,
 ) -> Simulated:
-    """The paired test's power and expected rollouts at this effect (points) and budget (`rounds` trials
-    per task and seed), beside fixed-sample McNemar on the same simulated sweeps."""
+    """The paired test's power and expected rollouts at this effect (points) in one of `cells` cells tested as
+    one Holm family, the others null at the same baseline rates (the family a sequential sweep tests), and
+    budget (`rounds` trials per task and seed), beside fixed-sample McNemar with Holm on the same sweeps."""
     check(alpha, "paired")
-    if min(tasks, seeds, rounds, sweeps) < 1:
-        raise UserError("tasks, seeds, trials and sweeps must be >= 1")
+    if min(tasks, seeds, rounds, sweeps, cells) < 1:
+        raise UserError("tasks, seeds, trials, cells and sweeps must be >= 1")
     if not 0 <= base_rate <= 100:
         raise ParamError("rates", f"must be percentages, got {base_rate}")
     rng = np.random.default_rng(seed)
-    b, c = simulate_outcomes(base_rate, effect, task_sd, base_sd, tasks, seeds, rounds, sweeps, rng)
-    d = paired_decisions(b[:, None, :], c[:, None, :], alpha)
-    r, sign = d.round[:, 0], d.sign[:, 0]
+    per_cell = [
+        simulate_outcomes(
+            base_rate, effect if i == 0 else 0.0, task_sd if i == 0 else 0.0, base_sd, tasks, seeds, rounds, sweeps, rng
+        )
+        for i in range(cells)
+    ]
+    b, c = (np.stack([counts[j].sum(axis=1) for counts in per_cell], axis=1) for j in (0, 1))  # (sweeps, cells, rounds)
+    d = paired_decisions(b, c, alpha)
     per_round = 2 * tasks * seeds
+    used = np.where(d.round >= 0, d.round + 1, rounds) * per_round  # (sweeps, cells)
     side = 1 if effect >= 0 else -1  # the right decision
-    power = float((sign == side).mean())
-    # (sweeps, rounds): McNemar on the first k rounds rejects for the right side.
-    fixed = mcnemar_rejects(b, c, alpha) & (np.sign(c - b) == side)
-    by_rounds = fixed.mean(axis=0)
+    power = float((d.sign[:, 0] == side).mean())
+    # (sweeps, rounds): McNemar on the first k rounds, Holm over the cells, rejects the effect's cell for its side.
+    holm = holm_array(np.moveaxis(mcnemar_p(b, c), 1, 2))[..., 0]
+    by_rounds = ((holm <= alpha) & (np.sign(c[:, 0] - b[:, 0]) == side)).mean(axis=0)
     reach = np.flatnonzero(by_rounds >= power)
     k = int(reach[0]) + 1 if len(reach) else None
     return Simulated(
         sweeps,
+        cells,
         power,
-        float((sign == -side).mean()),
-        float(np.where(r >= 0, r + 1, rounds).mean() * per_round),
+        float((d.sign[:, 0] == -side).mean()),
+        float((d.round[:, 1:] >= 0).any(axis=1).mean()),
+        float(used[:, 0].mean()),
         rounds * per_round,
+        float(used.sum(axis=1).mean()),
         float(by_rounds[-1]),
         k,
         None if k is None else k * per_round,

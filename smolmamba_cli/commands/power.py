@@ -76,6 +76,13 @@ def power_cmd(
         "decision, beside fixed-sample McNemar at 1 - --ci.",
     ),
     sweeps: int = typer.Option(2000, "--sweeps", help="With --sequential: simulated sweeps."),
+    cells: int | None = typer.Option(
+        None,
+        "--cells",
+        help="With --sequential: the cells the sweep tests as one Holm family (its horizons, x suites with "
+        "--by-suite), the effect in one and none in the others (default: the pilot's horizons; 3, the paper's, "
+        "with --rates).",
+    ),
 ):
     """Trials per task, seeds and tasks needed for a CI half-width, or the power to detect an effect."""
     import json
@@ -119,7 +126,11 @@ def power_cmd(
         if pair is not None:
             raise UserError("--sequential plans the difference at one horizon, not --interaction")
         spread = (given[0], 0.0) if given is not None else baseline_spread(pilot, baseline, horizon)
-        simulated = sequential_design(result, spread, alpha=1 - ci, sweeps=sweeps)
+        if cells is None:
+            cells = 3 if given is not None else len({r.horizon for r in pilot})
+        simulated = sequential_design(result, spread, cells=cells, alpha=1 - ci, sweeps=sweeps)
+    elif cells is not None:
+        raise UserError("--cells goes with --sequential")
     if json_out:
         from ..report.sequential import simulated_json
 

@@ -94,7 +94,8 @@ def sequential_json(rep: Replay) -> dict:
 
 
 def simulated_table(sim: Simulated, contrast: str, design: tuple[int, int, int], alpha: float) -> Table:
-    """`smva power --sequential`: the paired sequential test beside fixed-sample McNemar, one budget."""
+    """`smva power --sequential`: the paired sequential test beside fixed-sample McNemar, one budget, both
+    with Holm over the sweep's cells."""
     tasks, seeds, trials = design
     rows = [
         [
@@ -130,9 +131,13 @@ def simulated_table(sim: Simulated, contrast: str, design: tuple[int, int, int],
         ],
         sections=[rows],
         notes=[
-            f"{sim.sweeps} simulated sweeps at alpha {alpha:g}, looked at after every round; rollouts of both "
-            "models, expected until the decision (the budget when undecided).",
-            f"Power: decided for the side of the effect; for the other side in {100 * sim.wrong:.1f}%.",
+            f"{sim.sweeps} simulated sweeps at alpha {alpha:g}, looked at after every round, of a Holm family of "
+            f"{sim.cells} cell(s) (the sweep's horizons, or suites x horizons): this effect in one, none in the "
+            f"{sim.cells - 1} other(s); both tests adjust over the family.",
+            "Rollouts: both models' in the effect's cell, expected until its decision (the budget when undecided); "
+            f"the whole sweep expects {sim.sweep_rollouts_expected:,.0f} of {sim.cells * sim.rollouts_budget:,}.",
+            f"Power: decided for the side of the effect; for the other side in {100 * sim.wrong:.1f}%; a null "
+            f"cell decided in {100 * sim.family_error:.1f}%.",
             saved[0].upper() + saved[1:] + ".",
         ],
     )

@@ -18,10 +18,14 @@ from scipy.stats import beta as beta_dist
 from smolmamba_cli.analysis.inference import holm
 from smolmamba_cli.analysis.sequential import (
     PRIOR,
+    SEED_PRIOR,
+    claim_decisions,
+    claim_rejections,
     log_e_value,
     mcnemar_p,
     paired_decisions,
     replay,
+    seed_units,
     simulate,
     simulate_outcomes,
 )
@@ -282,6 +286,32 @@ def test_simulated_sweeps_test_the_holm_family_of_their_cells():
     )
 
 
+def test_a_network_claim_is_not_an_architecture_claim_under_seed_variance():
+    """Equal architectures, each trained network with its own offset (sd 0, 1 and 2.2 points, the example's B0
+    spread between seeds at N=1), 40 tasks x 3 seeds x 20 rounds at the example's N=1 baseline rates: the
+    networks claim, pooling the seed pairs, rejects more often than alpha once seeds vary; the architecture
+    claim, seed pairs as the unit, holds alpha at every spread (with 10 seeds: 3 never decide) and has power
+    with enough seeds."""
+    design = dict(base_rate=76.4, base_sd=24.9, tasks=40, rounds=20, sweeps=4000)
+    networks = [claim_rejections("networks", 0, sd, seeds=3, **design) for sd in (0, 1, 2.2)]
+    architecture = [claim_rejections("architecture", 0, sd, seeds=10, **design) for sd in (0, 1, 2.2)]
+    assert networks[0] <= ALPHA < networks[2] and networks[0] < networks[1] < networks[2]
+    assert max(architecture) <= ALPHA
+    assert claim_rejections("architecture", 0, 2.2, seeds=3, **design) == 0  # 3 seed pairs can never reach 1/alpha
+    assert claim_rejections("architecture", 7.5, 2.2, seeds=10, **design) > 0.5
+
+
+def test_the_architecture_claim_counts_seed_pairs():
+    """Seed pair i won by the candidate when it won more of its discordant pairs over all its trials."""
+    b = np.array([[[[0, 1, 3], [0, 0, 0], [2, 2, 2]]]])  # (families, cells, seeds, rounds), cumulative
+    c = np.array([[[[1, 1, 1], [1, 2, 3], [2, 2, 2]]]])
+    wins_b, wins_c = seed_units(b, c)
+    assert wins_b.tolist() == [[[1, 1, 1]]] and wins_c.tolist() == [[[0, 1, 1]]]  # the third pair tied
+    d = claim_decisions(b, c, ALPHA, "architecture")
+    assert d.log_e[0, 0].tolist() == pytest.approx(log_e_value(wins_b[0, 0], wins_c[0, 0], SEED_PRIOR).tolist())
+    assert claim_decisions(b, c, ALPHA, "networks").log_e[0, 0, -1] == pytest.approx(log_e_value(5, 6))
+
+
 # --- the commands ------------------------------------------------------------------------------------
 
 
@@ -298,6 +328,11 @@ def test_stats_sequential_json(seq_db):
     expected = "decision round rounds rollouts_used rollouts_total e_value p_anytime p_holm path".split()
     assert list(cell) == expected and cell["decision"] == "candidate" and data["sequential"]["1"]["round"] is None
     assert (data["test"], data["alpha"], data["baseline"], data["candidate"]) == ("paired", 0.05, "B0", "M1")
+    assert data["claim"] == "networks" and "these trained networks" in data["methods"]["claim"]
+    arch = json.loads(smva("stats", "--db", seq_db, "--sequential", "--claim", "architecture", "--json").stdout)
+    assert arch["claim"] == "architecture" and "architectures are equal" in arch["methods"]["claim"]
+    assert arch["sequential"]["50"]["rounds"] == 2  # two seed pairs: too few to decide
+    assert arch["sequential"]["50"]["decision"] == "undecided"
     by_suite = json.loads(smva("stats", "--db", seq_db, "--sequential", "--by-suite", "--json").stdout)
     assert list(by_suite["sequential_by_suite"]["libero_goal"]) == ["1", "50"]
 
@@ -306,7 +341,9 @@ def test_stats_sequential_table(seq_db):
     out = smva("stats", "--db", seq_db, "--sequential", "--alpha", "0.01")
     assert out.returncode == 0, out.stderr
     assert "Anytime-valid sequential test" in out.stdout and "Anytime p after each round" in out.stdout
-    assert "at alpha 0.01" in out.stdout
+    assert "at alpha 0.01" in out.stdout and "Claim networks: a decision supports rejecting" in " ".join(
+        out.stdout.split()
+    )
 
 
 @pytest.mark.parametrize(
@@ -318,6 +355,8 @@ def test_stats_sequential_table(seq_db):
         (("--models", "B0"), "needs two models"),
         (("--format", "csv"), "writes table or json"),
         (("--robustness",), "separate analyses"),
+        (("--claim", "seeds"), "--claim must be one of networks, architecture"),
+        (("--claim", "architecture", "--test", "step"), "--claim architecture needs test paired"),
     ],
 )
 def test_stats_sequential_bad_input_is_one_line(seq_db, args, message):
@@ -329,6 +368,8 @@ def test_stats_sequential_bad_input_is_one_line(seq_db, args, message):
 def test_alpha_without_sequential_is_refused(seq_db):
     out = smva("stats", "--db", seq_db, "--alpha", "0.1")
     assert out.returncode == 2 and "--alpha goes with --sequential" in out.stderr
+    out = smva("stats", "--db", seq_db, "--claim", "architecture")
+    assert out.returncode == 2 and "--claim goes with --sequential" in out.stderr
 
 
 def test_power_sequential(seq_db):
@@ -341,7 +382,8 @@ def test_power_sequential(seq_db):
     assert 0 <= sim["power"] <= 1 and sim["rollouts_expected"] <= sim["rollouts_budget"]
     table = smva("power", "--rates", "50,65", "--task-sd", "5", "--sequential", "--sweeps", "500")
     assert table.returncode == 0 and "Sequential design" in table.stdout and "fixed McNemar" in table.stdout
-    assert "Holm family of 3 cell(s)" in table.stdout  # the paper's three horizons
+    assert "Holm family of 3 cell(s)" in " ".join(table.stdout.split())  # the paper's three horizons
+    assert sim["claim"] == "networks" and "Claim networks" in " ".join(table.stdout.split())
     bad = smva("power", "--db", seq_db, "--sequential", "--interaction", "1,50")
     assert bad.returncode == 2 and "not --interaction" in bad.stderr
     for args, message in (

@@ -243,11 +243,13 @@ def test_smva_sweep_sequential_then_stats_knows_it_stopped_early(checkpoints, ca
     stop = rep.cells[(None, 2)].round
     assert f"sequential (M1 vs B0, test paired, alpha 0.05): {TRIALS} of {TRIALS} rounds run" in out
     assert f"N=2 candidate (round {stop}, {rep.cells[(None, 2)].rollouts_used} rollouts)" in out
+    assert "a decision rejects that these trained networks" in " ".join(out.split())  # the claim it supports
 
     code, out, err = smva(["stats", "--db", str(db), "--suites", SUITE], monkeypatch, capsys)
     assert code == 0, err
     assert "stopped early" in err and "biased" in err
     assert out.index("Anytime-valid sequential test") < out.index("success rate (%)")
+    assert "Claim networks" in " ".join(out.split())
     code, out, err = smva(["stats", "--db", str(db), "--suites", SUITE, "--json"], monkeypatch, capsys)
     assert code == 0 and "biased" in err
 

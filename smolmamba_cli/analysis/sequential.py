@@ -14,6 +14,16 @@ a nonnegative martingale under H0, so by Ville's inequality P(E ever reaches 1/a
 anytime p is 1 / its running maximum (capped at 1). The prior is symmetric, so the test is two-sided:
 a rejection decides for whoever had more discordant wins when that maximum was set.
 
+What a decision is about (the claim): the paired test pools every seed pair's discordant pairs (the i-th
+seed of each model), so it tests "these trained networks win discordant pairs equally often", not "these
+architectures are equal": each network has its own offset from its training seed, so two networks of one
+architecture differ too, and with enough trials the test finds that. claim "architecture" makes the seed
+pair the unit: a pair counts for whichever model won more of its discordant pairs over all its trials (a tie
+counts for neither), and the same mixture e-process, with prior Beta(SEED_PRIOR, SEED_PRIOR), runs over
+the seed pairs in seed order. If the architectures are equal, the two networks of a pair are exchangeable,
+so each pair's win is a fair coin however much seeds vary, and alpha holds; it needs many seeds (at one cell
+and alpha 0.05, seven pairs all won at least; nine at 0.05 / 3), and each pair's trials fixed in advance.
+
 "step": STEP (Snyder et al., RSS 2025), through the sequentialized-barnard-tests package: an unpaired
 test of the two success rates (it ignores which trials were matched). It gives a decision, no p.
 
@@ -39,16 +49,28 @@ from ..errors import ParamError, UserError
 from .inference import holm_array, matched_trials
 
 TESTS = ("paired", "step")
+CLAIMS = ("networks", "architecture")
+CLAIM_TEXT = {
+    "networks": "these trained networks (each seed pair's) win matched trials equally often",
+    "architecture": "the architectures are equal (a seed pair is the unit, so seed variance is allowed for)",
+}
 PRIOR = 10.0  # Beta(10, 10): sd 0.11 around 1/2, the moderate effects a sequential test is for (README)
+# Beta(1/2, 1/2) over a seed pair's chance of winning: seeds are few and an architecture's edge, if any, shows in
+# most of them. E after c pairs all won: 14 at c = 6, 27 at 7, 95 at 9 (a fixed sign test needs 6 at 0.05).
+SEED_PRIOR = 0.5
 UNDECIDED = "undecided"
 STEP_PACKAGE = "sequentialized-barnard-tests"
 
 
-def check(alpha: float, test: str) -> None:
+def check(alpha: float, test: str, claim: str = "networks") -> None:
     if not 0 < alpha < 1:
         raise ParamError("alpha", f"must be between 0 and 1 (exclusive), got {alpha}")
     if test not in TESTS:
         raise ParamError("test", f"must be one of {', '.join(TESTS)} (got {test!r})")
+    if claim not in CLAIMS:
+        raise ParamError("claim", f"must be one of {', '.join(CLAIMS)} (got {claim!r})")
+    if claim != "networks" and test != "paired":
+        raise ParamError("claim", f"{claim} needs test paired (STEP pools the networks' trials)")
 
 
 def log_e_value(b: np.ndarray, c: np.ndarray, prior: float = PRIOR) -> np.ndarray:
@@ -98,6 +120,21 @@ def paired_decisions(b: np.ndarray, c: np.ndarray, alpha: float, prior: float = 
     return Decisions(decided, sign, frozen_e, frozen_p, holm_array(frozen_p[..., -1]))
 
 
+def seed_units(b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-seed cumulative counts (..., seeds, rounds) -> the architecture claim's cumulative counts over seed
+    pairs (..., seeds): pairs won by the baseline and by the candidate, each on all its rounds."""
+    last = np.sign(c[..., -1] - b[..., -1])
+    return (last < 0).cumsum(axis=-1), (last > 0).cumsum(axis=-1)
+
+
+def claim_decisions(b: np.ndarray, c: np.ndarray, alpha: float, claim: str) -> Decisions:
+    """The paired test of `claim` on per-seed cumulative counts (..., cells, seeds, rounds): "networks" pools the
+    seed pairs, round by round; "architecture" runs over the seed pairs (its rounds are seed pairs)."""
+    if claim == "networks":
+        return paired_decisions(b.sum(axis=-2), c.sum(axis=-2), alpha)
+    return paired_decisions(*seed_units(b, c), alpha, SEED_PRIOR)
+
+
 # --- the replay of stored rollouts ----------------------------------------------------------------
 
 
@@ -108,6 +145,7 @@ class CellPairs:
     base: np.ndarray  # (P,) bool: the baseline succeeded
     cand: np.ndarray  # (P,) bool
     round: np.ndarray  # (P,) 0-based round (index into Replay.trials)
+    seed: np.ndarray  # (P,) the seed pair: the i-th seed of each model
 
 
 def cell_pairs(
@@ -127,6 +165,7 @@ def cell_pairs(
             np.array([r[4] for r in rows], dtype=bool),
             np.array([r[5] for r in rows], dtype=bool),
             np.array([r[0] for r in rows], dtype=int),
+            np.array([r[3] for r in rows], dtype=int),
         )
     return trials, cells
 
@@ -143,8 +182,8 @@ class RoundValue:
 @dataclass(frozen=True)
 class CellResult:
     decision: str  # "candidate", "baseline" or "undecided"
-    round: int | None  # 1-based round of the decision
-    rounds: int  # rounds in the data
+    round: int | None  # 1-based round of the decision (claim architecture: the seed pair)
+    rounds: int  # rounds in the data (claim architecture: seed pairs)
     rollouts_used: int  # both models' rollouts up to the decision (all of them when undecided)
     rollouts_total: int
     e_value: float | None  # at the decision (or the last round); None for STEP
@@ -163,6 +202,7 @@ class Replay:
     cells: dict[tuple, CellResult]  # (suite or None, horizon) -> result
     by_suite: bool
     notes: list[str]
+    claim: str = "networks"  # what a decision supports: CLAIM_TEXT
 
     def decided(self) -> dict[tuple, str]:
         """The cells a sequential sweep stops: {cell: "candidate" or "baseline"}."""
@@ -179,13 +219,15 @@ def replay(
     by_suite: bool = False,
     seed: int = 0,
     planned_trials: int | None = None,
+    claim: str = "networks",
 ) -> Replay:
     """The sequential test over stored rollouts, round by round (module docstring). `seed` drives STEP's
     randomised decisions, so a replay repeats exactly. A sweep in rounds calls it after each complete
     round on the rollouts stored so far and stops the cells of `Replay.decided()`; it passes the trials
     it plans (`planned_trials`), from which STEP sizes its policy, so that every round's call and the
-    replay of the stopped sweep use the same one (without it, the pairs stored)."""
-    check(alpha, test)
+    replay of the stopped sweep use the same one (without it, the pairs stored). `claim` "architecture" runs
+    over the seed pairs instead of the rounds (module docstring)."""
+    check(alpha, test, claim)
     records = list(records)
     present = {r.model for r in records}
     if baseline == candidate or not {baseline, candidate} <= present:
@@ -197,27 +239,36 @@ def replay(
     if not cells:
         raise UserError(f"no trial of {baseline} matches one of {candidate} (seed index, suite, task, horizon, trial)")
     rounds = len(trials)
-    per_round = {k: np.bincount(p.round, minlength=rounds) for k, p in cells.items()}
     if test == "paired":
-        results, notes = _paired(cells, per_round, rounds, alpha), []
+        results, notes = _paired(cells, rounds, alpha, claim), []
     else:
+        per_round = {k: np.bincount(p.round, minlength=rounds) for k, p in cells.items()}
         results, notes = _step(cells, per_round, rounds, alpha, seed, planned_trials)
-    return Replay(test, alpha, baseline, candidate, trials, results, by_suite, notes)
+    return Replay(test, alpha, baseline, candidate, trials, results, by_suite, notes, claim)
 
 
 def _used(pairs_per_round: np.ndarray, decided: int) -> int:
     return 2 * int(pairs_per_round[: decided + 1].sum() if decided >= 0 else pairs_per_round.sum())
 
 
-def _paired(cells: dict, per_round: dict, rounds: int, alpha: float) -> dict[tuple, CellResult]:
+def _paired(cells: dict, trial_rounds: int, alpha: float, claim: str) -> dict[tuple, CellResult]:
     keys = list(cells)
-    counts = np.zeros((2, len(keys), rounds), dtype=int)
+    seeds = 1 + max(int(p.seed.max()) for p in cells.values())
+    counts = np.zeros((2, len(keys), seeds, trial_rounds), dtype=int)
     for i, k in enumerate(keys):
         p = cells[k]
-        counts[0, i] = np.bincount(p.round, weights=p.base & ~p.cand, minlength=rounds)
-        counts[1, i] = np.bincount(p.round, weights=p.cand & ~p.base, minlength=rounds)
-    b, c = counts.cumsum(axis=2)
-    d = paired_decisions(b, c, alpha)
+        np.add.at(counts[0, i], (p.seed, p.round), p.base & ~p.cand)
+        np.add.at(counts[1, i], (p.seed, p.round), p.cand & ~p.base)
+    counts = counts.cumsum(axis=3)
+    d = claim_decisions(*counts, alpha, claim)
+    if claim == "networks":
+        b, c = counts.sum(axis=2)
+        unit = {k: p.round for k, p in cells.items()}
+    else:
+        b, c = seed_units(*counts)
+        unit = {k: p.seed for k, p in cells.items()}
+    rounds = b.shape[-1]
+    per_round = {k: np.bincount(u, minlength=rounds) for k, u in unit.items()}
     out = {}
     for i, k in enumerate(keys):
         r = int(d.round[i])
@@ -422,3 +473,26 @@ def simulate(
         k,
         None if k is None else k * per_round,
     )
+
+
+def claim_rejections(
+    claim: str,
+    effect: float,
+    seed_sd: float,
+    *,
+    base_rate: float,
+    base_sd: float,
+    tasks: int,
+    seeds: int,
+    rounds: int,
+    alpha: float = 0.05,
+    sweeps: int = 2000,
+    seed: int = 0,
+) -> float:
+    """The share of simulated sweeps of one cell that the paired test of `claim` decides, where the architectures
+    differ by `effect` points (0: equal, the type-I error) and each trained network adds its own offset, sd
+    `seed_sd` points, on every task (simulate_outcomes; the difference does not vary over tasks)."""
+    check(alpha, "paired", claim)
+    rng = np.random.default_rng(seed)
+    b, c = simulate_outcomes(base_rate, effect, 0.0, base_sd, tasks, seeds, rounds, sweeps, rng, seed_sd)
+    return float((claim_decisions(b[:, None], c[:, None], alpha, claim).round[:, 0] >= 0).mean())

@@ -389,16 +389,26 @@ TestOption = Annotated[
         "unpaired; needs the sequentialized-barnard-tests package).",
     ),
 ]
+ClaimOption = Annotated[
+    str | None,
+    typer.Option(
+        "--claim",
+        help="With --sequential: what a decision supports. 'networks' (default): these trained networks differ "
+        "(the seed pairs' trials pooled, round by round); 'architecture': the architectures differ, seed pairs "
+        "as the unit (a seed pair won by the model that won more of its discordant pairs), valid under seed "
+        "variance, needing many seeds.",
+    ),
+]
 
 
-def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, out: Path | None) -> None:
+def _sequential(db, options: SummaryOptions, alpha: float, test: str, claim: str, fmt: str, out: Path | None) -> None:
     """`smva stats --sequential`: the replay (analysis.sequential) as a table or JSON."""
     from ..analysis.selection import select_records
     from ..analysis.sequential import check, replay
     from ..evaluation.rounds import planned_trials
     from ..report.output import check_sequential_format, show_sequential
 
-    check(alpha, test)
+    check(alpha, test, claim)
     check_sequential_format(fmt)
     records, _ = select_records(db, options.selection())
     with open_store(db, read_only=True) as store:  # a sequential sweep's STEP policy was sized by its plan
@@ -412,6 +422,7 @@ def _sequential(db, options: SummaryOptions, alpha: float, test: str, fmt: str, 
         by_suite=options.by_suite,
         seed=options.seed,
         planned_trials=planned,
+        claim=claim,
     )
     note_provenance(db)
     show_sequential(console, rep, fmt, out)
@@ -481,6 +492,7 @@ def stats_cmd(
     sequential: SequentialOption = False,
     alpha: AlphaOption = None,
     test: TestOption = None,
+    claim: ClaimOption = None,
     compute: ComputeOption = False,
 ):
     """Success rates per suite, model and horizon (mean ± std over seeds), like the paper's Tables 1-2."""
@@ -509,10 +521,11 @@ def stats_cmd(
     if sequential:
         if robustness:
             raise UserError("--sequential and --robustness are separate analyses: give one")
-        _sequential(db, options, 0.05 if alpha is None else alpha, test or "paired", fmt, out)
+        _sequential(db, options, 0.05 if alpha is None else alpha, test or "paired", claim or "networks", fmt, out)
         return
-    if alpha is not None or test is not None:
-        raise UserError(f"{'--alpha' if alpha is not None else '--test'} goes with --sequential")
+    given = {"--alpha": alpha, "--test": test, "--claim": claim}
+    if any(v is not None for v in given.values()):
+        raise UserError(f"{next(k for k, v in given.items() if v is not None)} goes with --sequential")
     if robustness:
         rob = _robustness(db, options.selection("all,pro:all"), options.spec(), (options.baseline, options.candidate))
         show_robustness(console, rob, fmt, out)

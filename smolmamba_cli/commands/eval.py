@@ -382,7 +382,13 @@ def _decisions(design, rep) -> str:
         name = f"{suite} N={horizon}" if suite is not None else f"N={horizon}"
         when = f"round {r.round}" if r.round is not None else f"{r.rounds} rounds"
         cells.append(f"{name} {r.decision} ({when}, {r.rollouts_used} rollouts)")
-    return f"{head}; {', '.join(cells)} (smva stats --sequential)"
+    from ..analysis.sequential import CLAIM_TEXT
+
+    # The sweep stops by rounds of trials: its decisions are about its trained networks (analysis.sequential).
+    return (
+        f"{head}; {', '.join(cells)}; a decision rejects that {CLAIM_TEXT['networks']} (claim networks, not the "
+        "architectures: smva stats --sequential --claim architecture)"
+    )
 
 
 def _shard_label(shard: str | None, index: int | None, count: int | None) -> str:

@@ -4,13 +4,30 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..analysis.sequential import PRIOR, Replay, Simulated
+from ..analysis.sequential import CLAIM_TEXT, PRIOR, SEED_PRIOR, Replay, Simulated
 from .tables import Column, Count, Horizon, Mean, PValue, Table, Text
 
 TEST_NAMES = {
     "paired": f"paired e-process on the discordant pairs (Beta({PRIOR:g}, {PRIOR:g}) mixture), Holm over the cells",
     "step": "STEP (Snyder et al. 2025, unpaired), Bonferroni over the cells",
 }
+ROUNDS = {
+    "networks": "looked at after every round (round k: the k-th trial of every task and seed of both models)",
+    "architecture": "looked at after every seed pair in seed order (round k: the k-th seed pair, won by whichever "
+    "model won more of its discordant pairs over its trials)",
+}
+
+
+def _test_name(rep: Replay) -> str:
+    if rep.claim == "architecture":
+        prior = f"Beta({SEED_PRIOR:g}, {SEED_PRIOR:g})"
+        return f"paired e-process on the seed pairs' wins ({prior} mixture), Holm over the cells"
+    return TEST_NAMES[rep.test]
+
+
+def claim_note(claim: str) -> str:
+    """The sentence every output of a sequential decision carries: the claim it supports."""
+    return f"Claim {claim}: a decision supports rejecting that {CLAIM_TEXT[claim]}."
 
 
 def _cell_label(key: tuple) -> list:
@@ -40,8 +57,8 @@ def sequential_tables(rep: Replay) -> list[Table]:
         for k, r in rep.cells.items()
     ]
     notes = [
-        f"{rep.candidate} vs {rep.baseline} at alpha {rep.alpha:g}, looked at after every round (round k: the "
-        f"k-th trial of every task and seed of both models): {TEST_NAMES[rep.test]}.",
+        f"{rep.candidate} vs {rep.baseline} at alpha {rep.alpha:g}, {ROUNDS[rep.claim]}: {_test_name(rep)}.",
+        claim_note(rep.claim),
         "A decided cell stops there, as a sequential sweep stops it; rollouts count both models'.",
         *rep.notes,
     ]
@@ -62,7 +79,7 @@ def sequential_tables(rep: Replay) -> list[Table]:
     )
     if rep.test != "paired":
         return [decisions]
-    rounds = len(rep.trials)
+    rounds = max(r.rounds for r in rep.cells.values())
     path_rows = [
         [*_cell_label(k), *(PValue(v.p_anytime) for v in r.path), *([None] * (rounds - len(r.path)))]
         for k, r in rep.cells.items()
@@ -79,8 +96,20 @@ def sequential_tables(rep: Replay) -> list[Table]:
 
 def sequential_json(rep: Replay) -> dict:
     """`smva stats --sequential --json`: sequential{N: ...}, or sequential_by_suite{suite: {N: ...}}."""
-    methods = {"test": TEST_NAMES[rep.test], "alpha": rep.alpha, "rounds": rep.trials, "notes": rep.notes}
-    out: dict = {"baseline": rep.baseline, "candidate": rep.candidate, "test": rep.test, "alpha": rep.alpha}
+    methods = {
+        "test": _test_name(rep),
+        "alpha": rep.alpha,
+        "rounds": rep.trials,
+        "claim": claim_note(rep.claim),
+        "notes": rep.notes,
+    }
+    out: dict = {
+        "baseline": rep.baseline,
+        "candidate": rep.candidate,
+        "test": rep.test,
+        "alpha": rep.alpha,
+        "claim": rep.claim,
+    }
     cells = {k: dataclasses.asdict(r) for k, r in rep.cells.items()}
     if rep.by_suite:
         nested: dict = {}
@@ -138,10 +167,11 @@ def simulated_table(sim: Simulated, contrast: str, design: tuple[int, int, int],
             f"the whole sweep expects {sim.sweep_rollouts_expected:,.0f} of {sim.cells * sim.rollouts_budget:,}.",
             f"Power: decided for the side of the effect; for the other side in {100 * sim.wrong:.1f}%; a null "
             f"cell decided in {100 * sim.family_error:.1f}%.",
+            claim_note("networks"),
             saved[0].upper() + saved[1:] + ".",
         ],
     )
 
 
 def simulated_json(sim: Simulated) -> dict:
-    return dataclasses.asdict(sim)
+    return dataclasses.asdict(sim) | {"claim": "networks"}

@@ -275,6 +275,48 @@ def test_0009_adds_policy_batch_keeping_every_stored_row_and_its_downgrade_drops
         assert (after[2].task_id, after[2].success, after[2].policy_batch) == (1, True, None)
 
 
+def test_0010_adds_the_latency_layout_and_run_chunk_size_keeping_every_row_and_its_downgrade_drops_them(tmp_path):
+    """A database at 0009: its run and rollout read back with nothing of 0010 recorded; after 0010 the calls'
+    latencies (a list), the cold call, threads, engine and the run's chunk size are stored and read back;
+    downgrading to 0009 drops the columns and keeps every row."""
+    from alembic import command
+    from sqlalchemy import inspect
+
+    from smolmamba_cli.results.connection import _alembic_config
+
+    db = tmp_path / "c.db"
+    _old_database(
+        db,
+        "0009",
+        "INSERT INTO runs (id, label, seed, created_at) VALUES (1, 'M1', 0, '2026-01-01 00:00:00')",
+        "INSERT INTO rollouts (run_id, suite, task_id, horizon, delay, execution, trial, success, policy_batch, "
+        "created_at, protocol_id) VALUES (1, 'libero_goal', 0, 8, 0, 'sync', :k, 1, 2.0, '2026-01-01 00:00:00', 1)",
+        [{"k": 0}, {"k": 1}],
+    )
+    new = ("call_ms", "cold_ms", "torch_threads", "engine")
+    columns = lambda store, table: {c["name"] for c in inspect(store.engine).get_columns(table)}  # noqa: E731
+    with Store(db) as store:
+        assert current_revision(store.engine) == head_revision() and set(new) <= columns(store, "rollouts")
+        before = store.records()
+        assert [(r.trial, r.policy_batch, *(getattr(r, f) for f in new)) for r in before] == [
+            (0, 2.0, None, None, None, None),
+            (1, 2.0, None, None, None, None),
+        ]
+        assert store.runs()[0].chunk_size is None
+        measured = dict(call_ms=[75.5, 80.0], cold_ms=379.0, torch_threads=1, engine="ray")
+        assert store.add_rollout(1, suite="libero_goal", task_id=1, horizon=8, trial=0, success=True, **measured)
+        store.update_run(1, chunk_size=50)
+        (got,) = [r for r in store.records() if r.task_id == 1]
+        assert {f: getattr(got, f) for f in new} == measured and store.runs()[0].chunk_size == 50
+        with store.engine.begin() as c:
+            command.downgrade(_alembic_config(c), "0009")
+        assert current_revision(store.engine) == "0009"
+        assert not set(new) & columns(store, "rollouts") and "chunk_size" not in columns(store, "runs")
+        upgrade(store.engine)
+        after = store.records()
+        assert after[:2] == before and after[2].call_ms is None  # the downgrade dropped the columns, not the rows
+
+
 def test_the_example_database_is_at_the_head_with_every_rollout_sync_at_d0_and_no_policy_batch():
     from pathlib import Path
 

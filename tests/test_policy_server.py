@@ -123,7 +123,7 @@ def test_fast_runs_a_checkpoints_requests_as_one_forward(loaded, monkeypatch):
     monkeypatch.setattr(policy, "_forward", lambda batch, noise: forwards.append(len(noise)) or real(batch, noise))
     requests = [chunk_request(0, 2, 1), chunk_request(0, 3, 2)]
     replies = PolicyServer(lambda i: policy, max_rows=16, max_wait=0.0).answer(requests)
-    assert forwards == [5]
+    assert forwards == [1, 5]  # the untimed warm-up of its first row, then one forward of all five
     for request, reply in zip(requests, replies):
         alone = ChunkPolicy(*loaded[1], "exact")(request.batch, request.noise)
         np.testing.assert_allclose(reply.value, alone, atol=1e-5)  # one forward's rows: close, not bit-equal
@@ -173,7 +173,8 @@ def rollouts(policy, execution="sync", delay=0):
     return records, [np.stack(env.actions) for env in envs]
 
 
-MEASURED = ("wall_seconds", "policy_seconds", "latency_ms_p50", "latency_ms_p90")  # times differ run to run
+# Times differ run to run; the first of the two runs warms the policy up (its cold_ms), the second finds it warm.
+MEASURED = ("wall_seconds", "policy_seconds", "latency_ms_p50", "latency_ms_p90", "call_ms", "cold_ms")
 
 
 @pytest.mark.parametrize("execution, delay", [("sync", 0), ("rtc", 1)])
@@ -209,10 +210,68 @@ def test_the_sweeps_server_waits_for_nothing_under_exact_and_loads_the_sweeps_ch
     assert server.policy(1) == ("loaded", batching, "runs", 1)
 
 
-def test_the_server_computes_exact_rows_on_the_threads_a_workers_own_policy_has():
-    assert [sweep.policy_threads(w, 16) for w in (1, 2, 4, 32)] == [16, 8, 4, 1]
-    assert [sweep.server_threads("exact", w, 16) for w in (1, 4, 32)] == [16, 4, 1]
-    assert [sweep.server_threads("fast", w, 16) for w in (1, 4, 32)] == [15, 12, 1]  # the cores the workers leave
+def test_every_process_that_computes_calls_has_the_sweeps_threads_and_an_env_worker_one():
+    spec = SweepSpec(checkpoints=[], suites=["libero_goal"], horizons=[1], policy_threads=3)
+    before = torch.get_num_threads()
+    with sweep.policy_threads(spec):
+        assert torch.get_num_threads() == 3
+    with sweep.policy_threads(spec, computes=False):  # a policy server's env worker only steps its envs
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before  # the caller's, back
+    assert SweepSpec.policy_threads == 1  # one default under every engine
+
+
+def test_the_layout_names_who_computes_the_calls():
+    spec = SweepSpec(checkpoints=[], suites=["libero_goal"], horizons=[1])
+    layouts = [
+        sweep.layout(dataclasses.replace(spec, **how), in_process)
+        for how, in_process in (
+            ({}, True),
+            ({"workers": 2}, False),
+            ({"policy_server": True}, False),
+            ({"engine": "ray"}, False),
+            ({"engine": "ray", "policy_server": True}, False),
+        )
+    ]
+    assert layouts == ["in-process", "workers", "policy-server", "ray", "ray+policy-server"]
+
+
+def slow_first(loaded_policy, batching="exact") -> ChunkPolicy:
+    """A real tiny policy whose first call takes 0.3 s more, as M1's does when it loads its fused kernel: its
+    preprocessor, which every call and RTC's guided ones run first, sleeps once."""
+    policy, pre, post = loaded_policy
+    first = [True]
+
+    def preprocess(batch):
+        if first.pop() if first else False:
+            time.sleep(0.3)
+        return pre(batch)
+
+    return ChunkPolicy(policy, preprocess, post, batching)
+
+
+@pytest.mark.parametrize("execution, delay", [("sync", 0), ("rtc", 1)])
+def test_a_policys_first_call_of_a_kind_is_warmed_up_untimed_and_recorded_apart(loaded, monkeypatch, execution, delay):
+    """Cold starts are not timed: the first call's 0.3 s goes to cold_ms, never into call_ms or the latency
+    quantiles, and the outcome is what a warm policy gives, bit for bit."""
+    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: tiny_policy_inputs(len(obs), language, 7))
+    policy = slow_first(loaded[1])
+    (cold, cold_actions), (warm, warm_actions) = rollouts(policy, execution, delay), rollouts(policy, execution, delay)
+    assert all(r.cold_ms >= 300 for r in cold) and all(r.cold_ms is None for r in warm)
+    assert all(len(r.call_ms) == r.policy_calls >= 3 for r in cold + warm)
+    assert max(max(r.call_ms) for r in cold + warm) < 300
+    assert all(r.torch_threads == 1 for r in cold + warm)  # the loaded fixture's one thread
+    blank = dict.fromkeys(MEASURED)
+    assert [dataclasses.replace(r, **blank) for r in cold] == [dataclasses.replace(r, **blank) for r in warm]
+    assert all(np.array_equal(a, b) for a, b in zip(cold_actions, warm_actions))
+
+
+def test_a_policy_server_warms_its_policy_up_and_says_so_with_its_threads(loaded):
+    policy = slow_first(loaded[0])
+    server = PolicyServer(lambda i: policy, max_rows=16, max_wait=0.0)
+    first, second = (server.answer([chunk_request(0, 2, seed)])[0] for seed in (1, 2))
+    assert first.cold >= 0.3 and first.latency < 0.3 and second.cold is None
+    assert first.threads == second.threads == torch.get_num_threads()
 
 
 @pytest.mark.slow
@@ -228,8 +287,16 @@ def test_a_sweep_through_a_policy_server_process_stores_what_an_in_process_sweep
             summary = sweep.run_sweep(store, dataclasses.replace(spec, **how))
             assert summary.stored == 2 * 2 * 2
             stored.append({r.key: r for r in store.records()})
+        with Store(tmp_path / f"{name}.db") as store:
+            assert {run.chunk_size for run in store.runs()} == {50}  # from the checkpoints, for real-time's check
     own, served = stored
     assert {k: facts(r) for k, r in served.items()} == {k: facts(r) for k, r in own.items()}
+    # The same threads whoever computes the calls, each rollout saying which layout did.
+    assert {(r.engine, r.torch_threads) for r in own.values()} == {("in-process", 1)}
+    assert {(r.engine, r.torch_threads) for r in served.values()} == {("policy-server", 1)}
+    for records in (own, served):  # each checkpoint's first call was warmed up, apart from the timed ones
+        assert {r.model for r in records.values() if r.cold_ms is not None} == {"B0", "M1"}
+        assert all(len(r.call_ms) == r.policy_calls for r in records.values())
     assert all(r.chunk_jump is not None and r.error is None for r in own.values())  # the actions were compared
     assert {r.policy_batch for r in own.values()} == {2.0}  # a job's two trials, one call
     assert all(1.0 <= r.policy_batch <= 4.0 for r in served.values())

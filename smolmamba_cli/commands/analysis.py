@@ -329,9 +329,11 @@ ComputeOption = Annotated[
     bool,
     typer.Option(
         "--compute",
-        help="Instead: per model and N the success rate, policy calls, GFLOPs per call and per episode, policy "
-        "seconds per episode, call latency p50/p90 (ms), the delay this device imposes (min_delay_steps = "
-        "ceil(p50 / LIBERO's 50 ms control period)) and whether it keeps up in real time (min_delay_steps <= N).",
+        help="Instead: per model and N the success rate, policy calls, GFLOPs per call, per control step and per "
+        "episode (which mixes in success), and per process layout (engine, torch threads) the warm calls' latency "
+        "p50/p90/p99 (ms), the cold first call, the delay this device imposes (min d = ceil(p90 / LIBERO's 50 ms "
+        "control period)) and whether it keeps up in real time (min d <= N and min d + N <= the chunk size; "
+        "unknown without a recorded chunk size).",
     ),
 ]
 
@@ -580,7 +582,7 @@ def plot_cmd(
     frontier: bool = typer.Option(
         False,
         "--frontier",
-        help="Instead: the accuracy-complexity frontier, success against GFLOPs per episode (log x), a line per "
+        help="Instead: the accuracy-complexity frontier, success against GFLOPs per control step (log x), a line per "
         "model through its N points, the Pareto-optimal points ringed (the rollouts' flops_per_call; sync, d = 0).",
     ),
 ):

@@ -72,6 +72,14 @@ ExecutionOption = Annotated[
         "swaps each late chunk in; rtc generates it with lerobot's real-time chunking.",
     ),
 ]
+PolicyThreadsOption = Annotated[
+    int,
+    typer.Option(
+        "--policy-threads",
+        help="torch threads of every process that computes policy calls, whatever --engine, --workers or "
+        "--policy-server: a call's latency depends on them, and each rollout records them with its latency.",
+    ),
+]
 BatchingOption = Annotated[
     str | None,
     typer.Option(
@@ -133,6 +141,7 @@ class SweepFlags:
     allow_protocol_change: AllowProtocolOption = SweepSpec.allow_protocol_change
     allow_sim_drift: AllowDriftOption = False  # the spec records the simulator check's verdict it leads to
     batching: BatchingOption = SweepSpec.batching  # None: by device, resolved with it (protocol.eval_batching)
+    policy_threads: PolicyThreadsOption = SweepSpec.policy_threads
     rtc_guidance: RtcGuidanceOption = Rtc.guidance  # spec.Rtc's, for the rtc cells
     rtc_schedule: RtcScheduleOption = Rtc.schedule
     rtc_overlap: RtcOverlapOption = Rtc.rtc_overlap
@@ -329,6 +338,7 @@ def _spec(flags: SweepFlags, checkpoints: list, suites: str, horizons: str, **ho
         max_steps=flags.max_steps,
         noise_seed=flags.noise_seed,
         batching=flags.batching,
+        policy_threads=flags.policy_threads,
         rtc=Rtc(guidance=flags.rtc_guidance, schedule=flags.rtc_schedule, rtc_overlap=flags.rtc_overlap),
         allow_protocol_change=flags.allow_protocol_change,
         **how,

@@ -83,7 +83,9 @@ class EnvActor:
 
         from .server_ray import server_loader
 
-        torch.set_num_threads(1)  # the actor's one CPU: Ray runs as many actors as the node has
+        # The policy's threads are the sweep's under every engine (spec.policy_threads); an actor whose calls a
+        # server computes only steps its envs.
+        torch.set_num_threads(spec.policy_threads if server is None else 1)
         load = None if server is None else server_loader(ray, server, runs, spec.batching)
         self.runner = make_runner(spec, runs, load)
 

@@ -55,12 +55,16 @@ class Clients:
 class Reply:
     """What a request gets back: its rows' value (chunks; RTC's chunks and model-space chunks; a FLOP count),
     the rows of the batch it was computed in, one row's latency in that batch, and its rows' share of that
-    batch's compute (seconds both; neither counts the wait for the batch to fill)."""
+    batch's compute (seconds both; neither counts the wait for the batch to fill); the seconds of the untimed
+    warm-up call that preceded its batch (rollout.warm_up; None: the policy was warm) and the server's torch
+    threads, which run_trials records as a local policy's."""
 
     value: object
     rows: int
     latency: float
     seconds: float = 0.0
+    cold: float | None = None
+    threads: int | None = None
 
 
 class PolicyServer:
@@ -111,7 +115,7 @@ class PolicyServer:
         `on_reply(i, reply)` as each is ready, so that a request does not wait for the other checkpoints'."""
         import torch
 
-        from .rollout import row_latency
+        from .rollout import row_latency, warm_up
 
         replies: list = [None] * len(requests)
 
@@ -132,6 +136,7 @@ class PolicyServer:
             policy = self.policy(checkpoint)
             batch = concat_batches([requests[i].batch for i in members])
             noise = torch.cat([requests[i].noise for i in members])
+            cold = warm_up(policy, policy, batch, noise)
             t0 = time.perf_counter()
             chunk = policy(batch, noise)
             seconds = time.perf_counter() - t0
@@ -141,23 +146,30 @@ class PolicyServer:
             start = 0
             for i in members:
                 end = start + requests[i].rows
-                ready(i, Reply(chunk[start:end], len(noise), latency, seconds * requests[i].rows / len(noise)))
+                share = seconds * requests[i].rows / len(noise)
+                ready(i, Reply(chunk[start:end], len(noise), latency, share, cold, torch.get_num_threads()))
                 start = end
         return replies
 
     def _alone(self, request: Request) -> Reply:
-        from .rollout import flops_per_call
+        import torch
+
+        from .rollout import flops_per_call, warm_up
 
         policy = self.policy(request.checkpoint)
         if request.kind == "flops":
             return Reply(flops_per_call(policy, request.batch, request.noise), request.rows, 0.0)
         from .rtc import rtc_chunks
 
+        left_over, settings = request.rtc[0], request.rtc[1:]
+        compute = lambda batch, noise, left_over: rtc_chunks(policy, batch, noise, left_over, *settings)
+        cold = warm_up(policy, compute, request.batch, request.noise, left_over)
         t0 = time.perf_counter()
-        chunk, raws = rtc_chunks(policy, request.batch, request.noise, *request.rtc)
+        chunk, raws = compute(request.batch, request.noise, left_over)
         # Its rows were computed one after another; the model-space chunks go back to a worker: on the CPU.
         seconds = time.perf_counter() - t0
-        return Reply((chunk, [raw.cpu() for raw in raws]), request.rows, seconds / request.rows, seconds)
+        value = (chunk, [raw.cpu() for raw in raws])
+        return Reply(value, request.rows, seconds / request.rows, seconds, cold, torch.get_num_threads())
 
     def serve(self, get: Callable, put: Callable) -> None:
         """Answer requests until `get` returns None: `put(tag, reply)` for each (tag, request) it gave."""

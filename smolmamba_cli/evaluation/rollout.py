@@ -18,6 +18,7 @@ import time
 import weakref
 from collections import Counter
 from collections.abc import Callable, Sequence
+from functools import partial
 
 import numpy as np
 
@@ -77,6 +78,8 @@ class _Episode:
     policy_seconds: float = 0.0  # its share of its batched calls' time
     latencies: list[float] = dataclasses.field(default_factory=list)  # seconds, one per policy call
     batch_rows: list[int] = dataclasses.field(default_factory=list)  # rows of the batch each call was in
+    cold: float | None = None  # seconds of its policy's first untimed warm-up call, if in that call's batch
+    threads: int | None = None  # torch threads of the process that computed its calls
     instruction: str | None = None  # the language its policy calls were given
     chunk: np.ndarray | None = None  # env actions of the chunk now executing
     offset: int = 0  # the chunk's position executed at the first step of its block: its delay
@@ -124,8 +127,9 @@ def run_trials(
     as it is; rtc asks evaluation.rtc for chunks guided by the previous chunk's actions from s_k on, with
     RTC's settings `rtc` (spec.Rtc; None: its defaults).
     `on_done` gets each record as its rollout ends (to store it at once); `videos` maps a trial to a
-    `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs", "policy" and "flops"
-    (counting one call's FLOPs, once per run_trials, outside the rollouts' times).
+    `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs", "policy", "warm_up" and
+    "flops" (the last two outside the rollouts' times: the untimed first call of each kind a policy makes,
+    see warm_up, and counting one call's FLOPs, once per run_trials).
     """
     import torch
 
@@ -184,38 +188,47 @@ def run_trials(
                 for ep in eps
             ]
         )
-        t1 = time.perf_counter()
         if execution == "rtc":
             # The previous chunk's actions from this observation's step on: prev_raw[s_k - s_{k-1}:].
             left_over = [None if ep.raw is None else ep.raw[step - ep.observed_at :] for ep in eps]
             guided = getattr(policy, "guided", None)  # a policy server's (RemotePolicy) computes them itself
-            args = (batch, noise, left_over, delay, rtc)
-            chunk, raws = guided(*args) if guided is not None else rtc_chunks(policy, *args)
+            compute = lambda b, n, lo: (guided or partial(rtc_chunks, policy))(b, n, lo, delay, rtc)
+            args = (batch, noise, left_over)
         else:
-            chunk, raws = policy(batch, noise), [None] * len(eps)
+            left_over = None
+            compute = lambda b, n: (policy(b, n), [None] * len(n))
+            args = (batch, noise)
+        t1 = time.perf_counter()
+        cold = warm_up(policy, compute, *args)
         t2 = time.perf_counter()
+        chunk, raws = compute(*args)
+        t3 = time.perf_counter()
         clock["inputs"] += t1 - t0
-        clock["policy"] += t2 - t1
+        clock["warm_up"] += t2 - t1
+        clock["policy"] += t3 - t2
         if chunk.shape[0] != len(eps) or chunk.shape[1] < delay + horizon:
             raise ValueError(f"policy returned chunk {chunk.shape} for {len(eps)} envs at N={horizon}, d={delay}")
         served = getattr(policy, "served", None)  # a policy server's reply: its batch, a row's latency and compute
         if served is not None:  # the wait for the server's batch to fill is wall time, not the policy's
-            latency, rows, compute = served.latency, served.rows, served.seconds
+            latency, rows, compute_s = served.latency, served.rows, served.seconds
+            cold, threads = served.cold, served.threads
         else:
-            latency = _call_latency(policy, t2 - t1, len(eps), one_by_one=execution == "rtc")
-            rows, compute = len(eps), t2 - t1
+            latency = _call_latency(policy, t3 - t2, len(eps), one_by_one=execution == "rtc")
+            rows, compute_s, threads = len(eps), t3 - t2, torch.get_num_threads()
         for row, ep in enumerate(eps):
             ep.calls += 1
-            ep.wall += (t2 - t0) / len(eps)
-            ep.policy_seconds += compute / len(eps)
+            ep.wall += (t1 - t0 + t3 - t2) / len(eps)
+            ep.policy_seconds += compute_s / len(eps)
             ep.latencies.append(latency)
             ep.batch_rows.append(rows)
+            ep.cold = cold if ep.cold is None else ep.cold  # its policy's first warm-up (RTC's guided one follows)
+            ep.threads = threads
             ep.instruction = task.language
             ep.next, ep.raw, ep.observed_at = chunk[row], raws[row], step
         if not flops:
-            t3 = time.perf_counter()
+            t4 = time.perf_counter()
             flops.append(flops_per_call(policy, batch, noise))
-            clock["flops"] += time.perf_counter() - t3
+            clock["flops"] += time.perf_counter() - t4
 
     live: list[_Episode] = []
     for env, trial in zip(envs, trials):
@@ -292,6 +305,44 @@ def _call_latency(policy, seconds: float, rows: int, *, one_by_one: bool = False
     return row_latency("exact" if one_by_one else getattr(policy, "batching", "exact"), seconds, rows)
 
 
+def call_kind(batch: dict, left_over: list | None = None) -> tuple:
+    """What a call's first-use costs depend on: the shapes of its first row's tensors, and for an RTC call
+    (`left_over` given) whether it is guided by a previous chunk."""
+    import torch
+
+    one = batch_row(batch, 0)
+    kind = tuple((k, tuple(v.shape)) for k, v in sorted(one.items()) if isinstance(v, torch.Tensor))
+    return kind if left_over is None else (*kind, ("guided", left_over[0] is not None))
+
+
+def first_row(batch: dict, noise, left_over: list | None = None) -> tuple:
+    """A call's arguments cut to its first row (what a warm-up computes)."""
+    return (batch_row(batch, 0), noise[:1]) + (() if left_over is None else (left_over[:1],))
+
+
+_WARM: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # ChunkPolicy -> the kinds of call it has made
+
+
+def warm_up(policy, compute: Callable, batch: dict, noise, left_over: list | None = None) -> float | None:
+    """The seconds of one untimed `compute` of the call's first row (first_row), the first time `policy` (a
+    ChunkPolicy) makes a call of its kind (call_kind); None when it is warm already, and for a stand-in or a
+    policy server's RemotePolicy (the server warms its own policies).
+
+    A policy's first call loads kernels (M1's fused scan: 379 ms against 75 ms warm, 25-55 s where it must be
+    compiled) and allocates its buffers; at N=50 a rollout makes about 6 calls, so a timed cold call would move
+    its p90 and even its median. The warm-up's result is thrown away: calls are deterministic in their inputs
+    and noise, so the timed call's outcome is unchanged."""
+    if not isinstance(policy, ChunkPolicy):
+        return None
+    seen, kind = _WARM.setdefault(policy, set()), call_kind(batch, left_over)
+    if kind in seen:
+        return None
+    t0 = time.perf_counter()
+    compute(*first_row(batch, noise, left_over))
+    seen.add(kind)
+    return time.perf_counter() - t0
+
+
 _FLOPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # ChunkPolicy -> {inputs' key: FLOPs}
 
 
@@ -310,11 +361,11 @@ def flops_per_call(policy, batch: dict, noise) -> int | None:
         return None
     from ..experts.flops import call_flops
 
-    one = batch_row(batch, 0)
-    key = tuple((k, tuple(v.shape) if isinstance(v, torch.Tensor) else repr(v)) for k, v in sorted(one.items()))
+    words = tuple((k, repr(v)) for k, v in sorted(batch_row(batch, 0).items()) if not isinstance(v, torch.Tensor))
+    key = (call_kind(batch), words)  # the prompt's words set its token count
     counted = _FLOPS.setdefault(policy, {})
     if key not in counted:
-        counted[key] = call_flops(policy, one, noise[:1]).total
+        counted[key] = call_flops(policy, *first_row(batch, noise)).total
     return counted[key]
 
 
@@ -325,6 +376,9 @@ def _call_facts(ep: _Episode, flops: list[int | None]) -> dict:
         "policy_seconds": round(ep.policy_seconds, 6) if ep.calls else None,
         "latency_ms_p50": round(1000 * float(np.percentile(lat, 50)), 3) if ep.calls else None,
         "latency_ms_p90": round(1000 * float(np.percentile(lat, 90)), 3) if ep.calls else None,
+        "call_ms": [round(1000 * x, 3) for x in ep.latencies] if ep.calls else None,
+        "cold_ms": None if ep.cold is None else round(1000 * ep.cold, 3),
+        "torch_threads": ep.threads,
         "flops_per_call": flops[0] if flops else None,
         "chunk_jump": float(np.mean(ep.jumps)) if ep.jumps else None,
         "instruction": ep.instruction,

@@ -23,6 +23,9 @@ class ServerActor:
     `new_server(spec, runs, clients)` builds its PolicyServer, which loads the checkpoints on the actor's device."""
 
     def __init__(self, spec, runs, new_server: Callable):
+        import torch
+
+        torch.set_num_threads(spec.policy_threads)  # the sweep's under every engine (a process of its own here)
         self.inbox: queue.Queue = queue.Queue()
         self.failure: BaseException | None = None
         server = new_server(spec, runs, 0)  # the driver says when an env actor starts and ends asking (clients)

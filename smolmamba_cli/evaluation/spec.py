@@ -127,6 +127,9 @@ class SweepSpec:
         server_batch: the server's largest batch, in rows (one per episode): it stops gathering requests
             when they hold this many.
         server_wait: the server's longest wait, in seconds, from a batch's first request for more.
+        policy_threads: the torch threads of every process that computes policy calls, whatever the engine: a
+            call's latency depends on them, so a layout change alone does not change it. Each rollout records
+            them with its engine (results.records.LAYOUTS).
     Of these, only the grid's axes key a rollout; max_steps, noise, sim_check, device and
     batching are its protocol.
     """
@@ -165,6 +168,10 @@ class SweepSpec:
     policy_server: bool = False
     server_batch: int = 16  # vla-eval's figures: batches of 16, 50 ms wait
     server_wait: float = 0.05
+    # One thread by default under every engine: the same latency whoever computes the call (issue 31), and on a
+    # CPU box the fastest one, since the renderer's threads compete for the cores (575 ms at 2 threads in
+    # process against 64 ms at 1 on Ray, B0 at N=1 on this 2-core box).
+    policy_threads: int = 1
 
     def __post_init__(self) -> None:
         # Lists are accepted and kept as tuples: a spec is immutable, hashable, and pickled to each worker.

@@ -13,6 +13,7 @@ of one trial each and stops the cells that are decided (evaluation.rounds).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import queue
@@ -126,12 +127,37 @@ class SweepSummary:
 @dataclasses.dataclass(frozen=True)
 class _Runs:
     """Where a sweep's rollouts go, which a worker receives with the spec: the store's URL and, for each of
-    the spec's checkpoints in its order, the checkpoint inspected, its run and its protocol."""
+    the spec's checkpoints in its order, the checkpoint inspected, its run and its protocol; and the process
+    layout (results.records.LAYOUTS) that every rollout records with its latency."""
 
     url: str
     checkpoints: tuple[Checkpoint, ...]
     run_ids: tuple[int, ...]
     protocol_ids: tuple[int, ...]
+    layout: str = "in-process"
+
+
+def layout(spec: SweepSpec, in_process: bool) -> str:
+    """The results.records.LAYOUTS name of the processes that compute a sweep's policy calls."""
+    if spec.engine == "ray":
+        return "ray+policy-server" if spec.policy_server else "ray"
+    if spec.policy_server:
+        return "policy-server"
+    return "in-process" if in_process else "workers"
+
+
+@contextlib.contextmanager
+def policy_threads(spec: SweepSpec, computes: bool = True):
+    """torch's threads in a process of the sweep: spec.policy_threads where it computes policy calls, one where it
+    only steps envs (a policy server's env workers); the caller's threads are back afterwards."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(spec.policy_threads if computes else 1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
@@ -141,6 +167,8 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
 
     if spec.workers < 1:
         raise ParamError("workers", f"must be at least 1, got {spec.workers}")
+    if spec.policy_threads < 1:
+        raise ParamError("policy_threads", f"must be at least 1, got {spec.policy_threads}")
     for name, allowed in (("batching", BATCHINGS), ("engine", ENGINES)):
         if getattr(spec, name) not in (None, *allowed):
             raise ParamError(name, f"must be one of {', '.join(allowed)}, got {getattr(spec, name)!r}")
@@ -235,14 +263,13 @@ def run_sweep(
     spec = resolved(spec)
     protocols, fields, found = check_stored(store, spec, ckpts)
     keys = [(ckpt.label, ckpt.seed) for ckpt in ckpts]
-    runs = _Runs(
-        store.url,
-        tuple(ckpts),
-        tuple(_ensure_run(store, ckpt) for ckpt in ckpts),
-        tuple(store.ensure_protocol(fields) for fields in protocols),
-    )
-    done = [store.done_keys(run_id, include_errors=not spec.retry_errors) for run_id in runs.run_ids]
+    run_ids = tuple(_ensure_run(store, ckpt) for ckpt in ckpts)
+    done = [store.done_keys(run_id, include_errors=not spec.retry_errors) for run_id in run_ids]
     jobs, todo = left_to_run(spec, len(ckpts), tasks, done)
+    workers = min(spec.workers, len(todo))
+    in_process = workers <= 1 and spec.engine == "local" and not spec.policy_server  # else env worker processes
+    protocol_ids = tuple(store.ensure_protocol(fields) for fields in protocols)
+    runs = _Runs(store.url, tuple(ckpts), run_ids, protocol_ids, layout(spec, in_process))
     summary = SweepSummary(total=sum(job.size for job in jobs))  # for a sequential sweep, at most
     summary.skipped = summary.total - sum(job.size for job in todo)
     for job in todo:
@@ -258,8 +285,6 @@ def run_sweep(
         if on_rollout is not None:
             on_rollout(record, stored)
 
-    workers = min(spec.workers, len(todo))
-    in_process = workers <= 1 and spec.engine == "local" and not spec.policy_server  # else env worker processes
     pool = (env_pool or EnvPool()) if in_process else None
     runner = _Runner(spec, runs, store, report, pool)  # also the Ray engine's writer (store_record)
     engine = None  # the Ray engine's actors, started by the first batch and kept for the next rounds
@@ -274,8 +299,9 @@ def run_sweep(
         elif pool is None:
             _run_in_processes(spec, runs, batch, min(workers, len(batch)), report)
         else:
-            for job in batch:
-                runner.run(job)
+            with policy_threads(spec):
+                for job in batch:
+                    runner.run(job)
 
     try:
         if fields is None:
@@ -372,7 +398,9 @@ def check_protocols(
 
 def _ensure_run(store, ckpt: Checkpoint) -> int:
     """The checkpoint's run row, with its parameter counts when it has none yet (an imported run)."""
-    run = store.ensure_run(ckpt.label, ckpt.seed, mixer=ckpt.mixer, checkpoint=str(ckpt.path))
+    run = store.ensure_run(
+        ckpt.label, ckpt.seed, mixer=ckpt.mixer, checkpoint=str(ckpt.path), chunk_size=ckpt.chunk_size
+    )
     if run.trainable_params is None or run.total_params is None:
         from ..experts import checkpoint_param_counts
 
@@ -465,7 +493,8 @@ class _Runner:
                     video.abort()
 
     def store_record(self, job: Job, record: RolloutRecord) -> None:
-        record = dataclasses.replace(record, protocol_id=self.runs.protocol_ids[job.checkpoint])
+        protocol = self.runs.protocol_ids[job.checkpoint]
+        record = dataclasses.replace(record, protocol_id=protocol, engine=self.runs.layout)
         run_id = self.runs.run_ids[job.checkpoint]
         stored = self.store.add_record(run_id, record, replace_error=self.spec.retry_errors)
         self.emit(record, stored)
@@ -512,7 +541,7 @@ def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: in
         serve_args = (spec, runs, request_q, reply_qs, event_q)
         procs.append(ctx.Process(target=_serve, args=serve_args, daemon=True, name="policy server"))
     procs += [
-        ctx.Process(target=_worker, args=(spec, runs, workers, job_q, event_q, ch), daemon=True, name="sweep worker")
+        ctx.Process(target=_worker, args=(spec, runs, job_q, event_q, ch), daemon=True, name="sweep worker")
         for ch in channels
     ]
     try:
@@ -562,23 +591,18 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q, channel=None) -> None:
-    """One env worker process: `workers` of them share the cores; each opens the store and builds its own envs.
-    `channel`: (its index, the policy server's request queue, its reply queue); None: it loads its own policies."""
-    import os
+def _worker(spec: SweepSpec, runs: _Runs, job_q, event_q, channel=None) -> None:
+    """One env worker process: it opens the store and builds its own envs. `channel`: (its index, the policy
+    server's request queue, its reply queue); None: it loads its own policies."""
     import pickle
-
-    import torch
 
     from ..results.store import Store
     from .policy_server import Clients
 
     _die_with_parent()
-    # A policy server's workers leave torch's work to it.
-    torch.set_num_threads(1 if channel is not None else policy_threads(workers, os.cpu_count() or 1))
     load = None if channel is None else _remote_loader(runs, spec.batching, *channel)
     pool = EnvPool()
-    with Store(runs.url, migrate=False) as store:
+    with Store(runs.url, migrate=False) as store, policy_threads(spec, computes=channel is None):
         emit = lambda record, stored: event_q.put(("rollout", (record, stored)))
         runner = _Runner(spec, runs, store, emit, pool, load)
         try:
@@ -600,19 +624,6 @@ def _worker(spec: SweepSpec, runs: _Runs, workers: int, job_q, event_q, channel=
 # and leaves its caller waiting for good; plain pickle copies a tensor's data into the bytes.
 
 
-def policy_threads(workers: int, cpus: int) -> int:
-    """The torch threads of an env worker's own policy: W workers each running torch on every core thrash
-    (seconds per call on 2 busy cores)."""
-    return max(1, cpus // workers)
-
-
-def server_threads(batching: str, workers: int, cpus: int) -> int:
-    """The policy server process's torch threads. Under exact those of a worker's own policy: on the CPU a row's
-    last bits can depend on torch's thread count, and exact rows are those of a sweep without the server. Under
-    fast the cores the workers leave, who step their envs on the rest."""
-    return policy_threads(workers, cpus) if batching == "exact" else max(1, cpus - workers)
-
-
 def _remote_loader(runs: _Runs, batching: str, client: int, request_q, reply_q) -> Callable:
     """An env worker's `load` under the policy server process: its RemotePolicies over the queues."""
     import pickle
@@ -628,22 +639,18 @@ def _remote_loader(runs: _Runs, batching: str, client: int, request_q, reply_q) 
 
 def _serve(spec: SweepSpec, runs: _Runs, request_q, reply_qs, event_q) -> None:
     """The policy server process: the env workers' policy calls, batched (new_policy_server), until None."""
-    import os
     import pickle
 
-    import torch
-
     _die_with_parent()
-    workers = len(reply_qs)
-    torch.set_num_threads(server_threads(spec.batching, workers, os.cpu_count() or 1))
-    server = new_policy_server(spec, runs, workers)
+    server = new_policy_server(spec, runs, len(reply_qs))
 
     def get(timeout):
         item = request_q.get(timeout=timeout)
         return None if item is None else pickle.loads(item)
 
     try:
-        server.serve(get, lambda client, reply: reply_qs[client].put(pickle.dumps(reply)))
+        with policy_threads(spec):
+            server.serve(get, lambda client, reply: reply_qs[client].put(pickle.dumps(reply)))
     except UserError as exc:
         event_q.put(("user_error", str(exc)))
     except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..analysis.compute import CONTROL_DT, Compute, compute_json, pareto
+from ..analysis.compute import CONTROL_DT, DELAY_QUANTILE, Compute, compute_json, pareto
 from .tables import Column, Count, Horizon, Mean, Table, Text
 
 FRONTIER_FILE = "frontier.png"
@@ -13,55 +13,76 @@ COMPUTE_FORMATS = ("table", "json", "latex")
 
 
 def compute_table(c: Compute) -> Table:
-    """One section per model, one row per N."""
+    """One section per model, one row per N and layout: the outcome and FLOP columns on an N's first row (they
+    pool over layouts), the latency columns on each layout's own."""
 
     def num(x, scale: float = 1.0):
         return None if x is None else Mean(x * scale)
 
-    sections = [
-        [
-            [
-                Text(model),
-                Horizon(h),
-                Mean(cell.rate),
-                Count(cell.n),
-                num(cell.calls_per_episode),
-                num(cell.gflops_per_call),
-                num(cell.gflops_per_episode),
-                num(cell.policy_s_per_episode),
-                num(cell.latency_ms_p50),
-                num(cell.latency_ms_p90),
-                None if cell.min_delay_steps is None else Count(cell.min_delay_steps),
-                None if cell.realtime is None else Text("yes" if cell.realtime else "no"),
-            ]
-            for h, cell in hs.items()
+    def verdict(ok: bool | None):
+        return Text("unknown" if ok is None else "yes" if ok else "no")
+
+    def rows(h: int, cell) -> list:
+        pooled = [
+            Mean(cell.rate),
+            Count(cell.n),
+            num(cell.calls_per_episode),
+            num(cell.gflops_per_call),
+            num(cell.gflops_per_step),
+            num(cell.gflops_per_episode),
         ]
-        for model, hs in c.cells.items()
-        if hs
-    ]
+        out = []
+        for i, (layout, lat) in enumerate(cell.latency.items()):
+            out.append(
+                [Text(model if not out else ""), Horizon(h)]
+                + (pooled if i == 0 else [None] * len(pooled))
+                + [
+                    Text(layout),
+                    num(lat.rows_per_call),
+                    num(lat.cold_ms),
+                    num(lat.p50_ms),
+                    num(lat.p90_ms),
+                    num(lat.p99_ms),
+                    None if lat.min_delay_steps is None else Count(lat.min_delay_steps),
+                    verdict(lat.realtime),
+                ]
+            )
+        return out
+
+    sections = []
+    for model, hs in c.cells.items():
+        section = [row for h, cell in hs.items() for row in rows(h, cell)]
+        if section:
+            section[0][0] = Text(model)
+            sections.append(section)
     labels = (
         "SR %",
         "rollouts",
         "calls/ep",
         "GFLOPs/call",
-        "GFLOPs/ep",
-        "policy s/ep",
-        "p50 ms",
-        "p90 ms",
-        "min d",
-        "real-time",
+        "GFLOPs/step",
+        "GFLOPs/ep*",
     )
+    latency_labels = ("rows/call", "cold ms", "p50 ms", "p90 ms", "p99 ms", "min d", "real-time")
     return Table(
         name="compute",
         title="Success and its cost per model and horizon",
         columns=[Column(Text("model"), numeric=False), Column(Text("N"), numeric=False)]
-        + [Column(Text(label)) for label in labels],
+        + [Column(Text(label)) for label in labels]
+        + [Column(Text("layout"), numeric=False)]
+        + [Column(Text(label)) for label in latency_labels],
         sections=sections,
         notes=[
-            "GFLOPs: torch.utils.flop_counter's count of one call (experts.flops); per episode, times its calls.",
-            "p50/p90: the median over rollouts of each rollout's median and 90th-percentile call latency.",
-            f"min d = ceil(p50 / {CONTROL_DT * 1000:g} ms), LIBERO's control period: the delay this device "
-            "imposes; real-time when min d <= N.",
+            "GFLOPs: torch.utils.flop_counter's count of one call (experts.flops); per step: calls x FLOPs / control "
+            "steps, the cost of running the policy. *Per episode mixes cost and success: successful episodes stop "
+            "early and make fewer calls, so it reads lower for the more successful model.",
+            "layout: the processes and torch threads that computed the calls; latencies depend on it and are never "
+            "pooled across layouts (outcomes and FLOPs are). rows/call: the mean rows of the calls' batches.",
+            "p50/p90/p99: over every warm call of the layout's rollouts; cold: the median untimed first call of a "
+            "policy, apart.",
+            f"min d = ceil(p{DELAY_QUANTILE} / {CONTROL_DT * 1000:g} ms), LIBERO's control period: the delay this "
+            "device imposes on nearly every chunk; real-time when min d <= N and min d + N <= the chunk size, "
+            "unknown where the run records no chunk size.",
         ],
     )
 
@@ -78,13 +99,14 @@ def show_compute(console, c: Compute, fmt: str, out: Path | None) -> None:
 
 
 def frontier_points(c: Compute) -> dict[str, list[tuple[int, float, float, bool]]]:
-    """{model: [(N, GFLOPs per episode, success %, Pareto-optimal over every model's points)]} for the cells
-    with a FLOP count."""
+    """{model: [(N, GFLOPs per control step, success %, Pareto-optimal over every model's points)]} for the cells
+    with a FLOP count. Per step, not per episode: a successful episode stops early, so per episode the cost
+    axis would reward success (analysis.compute)."""
     points = [
-        (m, h, cell.gflops_per_episode, cell.rate)
+        (m, h, cell.gflops_per_step, cell.rate)
         for m, hs in c.cells.items()
         for h, cell in hs.items()
-        if cell.gflops_per_episode is not None
+        if cell.gflops_per_step is not None
     ]
     best = pareto([(cost, rate) for _m, _h, cost, rate in points])
     out: dict[str, list] = {}
@@ -94,7 +116,7 @@ def frontier_points(c: Compute) -> dict[str, list[tuple[int, float, float, bool]
 
 
 def frontier_figure(c: Compute):
-    """Success against GFLOPs per episode (log x), a line per model through its N points (labelled N=...),
+    """Success against GFLOPs per control step (log x), a line per model through its N points (labelled N=...),
     the Pareto-optimal points ringed. A Figure (matplotlib's object API: no pyplot state)."""
     from matplotlib.figure import Figure
 
@@ -121,7 +143,7 @@ def frontier_figure(c: Compute):
         zorder=3,
     )
     ax.set_xscale("log")
-    ax.set_xlabel("GFLOPs per episode (log)")
+    ax.set_xlabel("GFLOPs per control step (log)")
     ax.set_ylabel("success rate (%)")
     ax.set_title("Accuracy-complexity frontier")
     ax.grid(True, alpha=0.3)
@@ -144,13 +166,13 @@ def compute_section(records, out: Path, models, stats_command: str, plot_command
     from ..analysis.compute import compute_cells
     from .document import Figure, Section
 
-    if not any(r.flops_per_call is not None or r.latency_ms_p50 is not None for r in records):
+    if not any(r.flops_per_call is not None or r.call_ms is not None for r in records):
         return None
     c = compute_cells(records, models, chunk_sizes)
     figures = []
     if frontier_points(c):
         plot_frontier(c, out / FRONTIER_FILE)
         figures.append(
-            Figure(FRONTIER_FILE, "Accuracy-complexity frontier: success vs GFLOPs per episode", plot_command)
+            Figure(FRONTIER_FILE, "Accuracy-complexity frontier: success vs GFLOPs per control step", plot_command)
         )
     return Section("Compute and real-time feasibility", [compute_table(c)], stats_command, figures)

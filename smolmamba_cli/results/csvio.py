@@ -13,7 +13,7 @@ from pathlib import Path
 from ..errors import UserError
 from ..libero import suites
 from .protocols import canonical_json, with_later_fields
-from .records import EXECUTIONS, RECORD_FIELDS, RUN_KEY, TRIAL_KEY, RolloutRecord
+from .records import EXECUTIONS, LAYOUTS, RECORD_FIELDS, RUN_KEY, TRIAL_KEY, RolloutRecord
 from .store import Store, StoreError
 
 REQUIRED = ("model", "seed", "suite", "task_id", "horizon", "trial", "success")
@@ -27,9 +27,20 @@ INT_FIELDS = {
     "steps",
     "policy_calls",
     "flops_per_call",
+    "torch_threads",
     "protocol_id",
 }
-FLOAT_FIELDS = {"wall_seconds", "policy_seconds", "latency_ms_p50", "latency_ms_p90", "chunk_jump", "policy_batch"}
+FLOAT_FIELDS = {
+    "wall_seconds",
+    "policy_seconds",
+    "latency_ms_p50",
+    "latency_ms_p90",
+    "chunk_jump",
+    "policy_batch",
+    "cold_ms",
+}
+# Lists of numbers, written in a CSV cell as JSON text: each warm call's latency.
+LIST_FIELDS = {"call_ms"}
 MAX_REPORTED = 20
 # Exports carry each rollout's protocol twice: its id in the source database, and its fields (canonical
 # JSON; empty for the unknown protocol), so an import into another database recreates it.
@@ -58,6 +69,15 @@ def _parse_int(value: str) -> int:
 FREE_TEXT = ("task_name", "error", "instruction")
 
 
+def _parse_latencies(raw: str) -> list[float]:
+    values = json.loads(raw)
+    if not isinstance(values, list) or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and 0 <= v < math.inf for v in values
+    ):
+        raise ValueError
+    return [float(v) for v in values]
+
+
 def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
     problems: list[str] = []
     values: dict = {}
@@ -77,12 +97,18 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
                 values[name] = raw == "1"
             elif name in FLOAT_FIELDS:
                 values[name] = float(raw)
+            elif name in LIST_FIELDS:
+                values[name] = _parse_latencies(raw)
             elif name == "created_at":
                 values[name] = dt.datetime.fromisoformat(raw)
             else:
                 values[name] = text if name in FREE_TEXT else raw
         except ValueError:
-            expected = {"success": "0 or 1", "created_at": "an ISO time"} | dict.fromkeys(FLOAT_FIELDS, "a number")
+            expected = (
+                {"success": "0 or 1", "created_at": "an ISO time"}
+                | dict.fromkeys(FLOAT_FIELDS, "a number")
+                | dict.fromkeys(LIST_FIELDS, "a JSON list of latencies >= 0 ms")
+            )
             problems.append(f"{name} must be {expected.get(name, 'an integer')}, got {raw!r}")
     if "suite" in values:
         if not suites.known_suite(values["suite"]):
@@ -96,6 +122,12 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
             problems.append(f"{name} must be >= 0, got {values[name]}")
     if not 1 <= values.get("policy_batch", 1) < math.inf:  # every batch holds the call's own row; NaN too
         problems.append(f"policy_batch must be a finite number >= 1, got {values['policy_batch']}")
+    if values.get("torch_threads", 1) < 1:
+        problems.append(f"torch_threads must be >= 1, got {values['torch_threads']}")
+    if not 0 <= values.get("cold_ms", 0) < math.inf:
+        problems.append(f"cold_ms must be a finite time >= 0, got {values['cold_ms']}")
+    if values.get("engine", LAYOUTS[0]) not in LAYOUTS:
+        problems.append(f"engine must be one of {', '.join(LAYOUTS)}, got {values['engine']!r}")
     # A file written before delays were recorded has no delay or execution: its rollouts ran sync at d = 0.
     execution = values.get("execution", "sync")
     if execution not in EXECUTIONS:
@@ -204,6 +236,7 @@ def write_csv(records: Iterable[RolloutRecord], out, protocols: Protocols | None
     n = 0
     for rec in records:
         values = [*(_plain(getattr(rec, name)) for name in RECORD_FIELDS), _protocol_text(rec, protocols or {})]
+        values = [json.dumps(v) if isinstance(v, list) else v for v in values]
         writer.writerow(["" if v is None else int(v) if isinstance(v, bool) else v for v in values])
         n += 1
     return n
@@ -234,6 +267,8 @@ def write_parquet(records: list[RolloutRecord], path: str | Path, protocols: Pro
             "task_name": pa.string(),
             "error": pa.string(),
             "execution": pa.string(),
+            "engine": pa.string(),
+            "call_ms": pa.list_(pa.float64()),
             "instruction": pa.string(),
             "obs_hash": pa.string(),
             "success": pa.bool_(),

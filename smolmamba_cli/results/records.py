@@ -18,6 +18,11 @@ TRIAL_KEY = ("suite", "task_id", "horizon", "delay", "execution", "trial")
 # How a rollout executes its chunks (issue 21): sync waits for every chunk (a delay changes nothing, so sync
 # runs at d = 0 only); naive swaps the late chunk in; rtc generates it with real-time chunking.
 EXECUTIONS = ("sync", "naive", "rtc")
+# Which processes computed a rollout's policy calls (issue 31): the sweep's own ("in-process"), spawned env
+# workers each with its policy ("workers"), a policy server process between workers ("policy-server"), Ray env
+# actors each with its policy ("ray") or Ray policy-server actors ("ray+policy-server"). A call's latency
+# depends on it, on the torch threads and on the batch, so latencies are compared within one layout only.
+LAYOUTS = ("in-process", "workers", "policy-server", "ray", "ray+policy-server")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +55,14 @@ class RolloutRecord:
     # Since migration 0009 (issue 24): the mean number of rows in the policy batches the rollout's calls were
     # gathered in (a policy server's batches, else the live episodes of each call); None: not recorded.
     policy_batch: float | None = None
+    # Since migration 0010 (issue 31): how its latency was measured. call_ms: each warm policy call's latency in
+    # ms, in call order (a call's first row's latency); cold_ms: the untimed first call its policy made for this
+    # kind of input, on the rollouts of that call's batch (None on the rest); torch_threads and engine
+    # (LAYOUTS): the process layout that computed the calls.
+    call_ms: list | None = None
+    cold_ms: float | None = None
+    torch_threads: int | None = None
+    engine: str | None = None
     created_at: object | None = None
     protocol_id: int | None = None  # None when storing: the unknown protocol
 
@@ -99,6 +112,7 @@ class RunRecord:
     steps: int | None
     precision: str | None
     param_dtypes: dict | None
+    chunk_size: int | None  # actions per chunk, from its checkpoint (0010); None: not recorded
     status: str
     created_at: object
     updated_at: object | None

@@ -65,6 +65,7 @@ class Run(Base):
     steps: Mapped[int | None] = mapped_column(Integer)
     precision: Mapped[str | None] = mapped_column(String(32))  # how it was trained, e.g. "lerobot", "bf16-mixed"
     param_dtypes: Mapped[dict | None] = mapped_column(JSON)  # dtype -> parameter count
+    chunk_size: Mapped[int | None] = mapped_column(Integer)  # actions per chunk, from its checkpoint (0010)
     status: Mapped[str] = mapped_column(String(16), default="imported", server_default="imported")
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     updated_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, onupdate=utcnow)
@@ -127,6 +128,10 @@ class Rollout(Base):
     instruction: Mapped[str | None] = mapped_column(Text)  # the language string given to the policy
     obs_hash: Mapped[str | None] = mapped_column(String(16))  # of the first observation after settling
     policy_batch: Mapped[float | None] = mapped_column(Float)  # mean rows of its calls' policy batches (0009)
+    call_ms: Mapped[list | None] = mapped_column(JSON)  # each warm policy call's latency (0010)
+    cold_ms: Mapped[float | None] = mapped_column(Float)  # the untimed first call of its policy, when in its batch
+    torch_threads: Mapped[int | None] = mapped_column(Integer)  # of the process that computed its calls
+    engine: Mapped[str | None] = mapped_column(String(24))  # the process layout (results.records.LAYOUTS)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     protocol_id: Mapped[int] = mapped_column(ForeignKey("protocols.id"), index=True)
 

@@ -22,13 +22,16 @@ from functools import partial
 
 import numpy as np
 
-from ..libero.env import batch_row, observation_hash, policy_inputs, view_frame
+from ..libero.env import batch_row, camera_renders, observation_hash, policy_inputs, view_frame
 from ..libero.suites import Task
 from ..results.records import RolloutRecord
 from .noise import chunk_noise, scene_seed
 from .spec import BATCHINGS, Rtc, timing_problem
 
 MAX_ERROR_CHARS = 500
+# Which env steps render the cameras: "used", only those whose images something reads (the next policy call's
+# observation, a video's frames); "all", every step, as before (the equality tests' and benchmarks' baseline).
+RENDERS = ("used", "all")
 
 
 class ChunkPolicy:
@@ -113,6 +116,7 @@ def run_trials(
     delay: int = 0,
     execution: str = "sync",
     rtc: Rtc | None = None,
+    renders: str = "used",
 ) -> list[RolloutRecord]:
     """Run trial k from init state k in envs[i] for each (i, k); return the records in trial order.
 
@@ -130,6 +134,9 @@ def run_trials(
     `VideoWriter`; `timings` accumulates seconds spent in "reset", "step", "inputs", "policy", "warm_up" and
     "flops" (the last two outside the rollouts' times: the untimed first call of each kind a policy makes,
     see warm_up, and counting one call's FLOPs, once per run_trials).
+    `renders` (RENDERS): under "used" a step renders the cameras only when something reads its images: the
+    step before a call's observation, and every step of a rollout with a video. At N=50 that is one step in 50,
+    and the outcome is the same bit for bit (tested).
     """
     import torch
 
@@ -139,6 +146,8 @@ def run_trials(
     problem = timing_problem(execution, delay, horizon, policy.noise_shape[0])
     if problem:
         raise ValueError(problem)
+    if renders not in RENDERS:
+        raise ValueError(f"renders must be one of {', '.join(RENDERS)}, got {renders!r}")
     if execution == "rtc":
         from .rtc import rtc_chunks  # lerobot's RTC machinery, which only RTC cells need
 
@@ -248,7 +257,9 @@ def run_trials(
         live.append(ep)
 
     # Blocks of N steps in lockstep: every live episode is at the same step, so one batched call serves them.
-    # Within block k (steps kN..kN+N-1), call k+1 observes at position N-d (after the block when d = 0).
+    # Within block k (steps kN..kN+N-1), call k+1 observes at position N-d (after the block when d = 0): it reads
+    # the observation of the step at position N-d-1 (at d = N, the previous block's last).
+    read = (horizon - delay - 1) % horizon
     start = 0
     if live:
         call(live, 0)
@@ -261,17 +272,20 @@ def run_trials(
             if j < horizon:
                 for ep in live:
                     if not ep.done:
-                        _step(ep, ep.chunk[ep.offset + j], j == 0, max_steps, finish, clock)
+                        render = renders == "all" or j == read or ep.video is not None
+                        _step(ep, ep.chunk[ep.offset + j], j == 0, max_steps, finish, clock, render)
         live = [ep for ep in live if not ep.done]
         start += horizon
     return [results[k] for k in sorted(results)]
 
 
-def _step(ep: _Episode, action: np.ndarray, first: bool, max_steps: int, finish, clock: Counter) -> None:
-    """Execute one action; `first`: the first of its chunk, so the jump from the last chunk's last counts."""
+def _step(ep: _Episode, action: np.ndarray, first: bool, max_steps: int, finish, clock: Counter, render: bool) -> None:
+    """Execute one action; `first`: the first of its chunk, so the jump from the last chunk's last counts;
+    `render`: whether the cameras render (else the observation's images are blank: nothing reads them)."""
     t0 = time.perf_counter()
     try:
-        obs, _reward, terminated, _truncated, info = ep.env.step(action)
+        with camera_renders(render):
+            obs, _reward, terminated, _truncated, info = ep.env.step(action)
     except Exception as exc:  # noqa: BLE001 - see run_trials
         ep.wall += time.perf_counter() - t0
         finish(ep, False, exc)

@@ -105,6 +105,23 @@ def _skippable_renders() -> None:
 
 
 @contextlib.contextmanager
+def camera_renders(on: bool):
+    """Within it, this thread's camera renders are done (on) or return blank images (off), for an env step whose
+    images nothing reads: physics, robot state and success are the same either way (rendering only reads the
+    simulation), and robosuite samples each camera afresh at the next step that renders."""
+    if on:
+        yield
+        return
+    _skippable_renders()
+    before = getattr(_RENDERS, "skip", False)
+    _RENDERS.skip = True
+    try:
+        yield
+    finally:
+        _RENDERS.skip = before
+
+
+@contextlib.contextmanager
 def _settle_renders_only(env):
     """Within it, lerobot's reset renders the cameras at its last settle step only. A reset renders both
     cameras about 13 times (the hard reset's model rebuild, the init state, every settle step) and returns

@@ -20,8 +20,9 @@ from smolmamba_cli.results.records import RolloutRecord
 from smolmamba_cli.results.store import Store
 
 GOAL, OBJECT = Task("libero_goal", 0, "a", "a"), Task("libero_object", 0, "b", "b")
-A = Costs(camera=(64, 64), build=2.0, reset=0.5, step=0.01, row=0.1, batched={2: 0.15, 3: 0.2}, rtc_row=0.3)
-B = Costs(camera=(64, 64), build=4.0, reset=1.0, step=0.02, row=0.2, batched={3: 0.5}, rtc_row=0.6)
+# Steps cost the same rendering or not here: the by-hand sums below count steps alone.
+A = Costs(camera=(64, 64), build=2.0, reset=0.5, step=0.01, blind=0.01, row=0.1, batched={2: 0.15, 3: 0.2}, rtc_row=0.3)
+B = Costs(camera=(64, 64), build=4.0, reset=1.0, step=0.02, blind=0.02, row=0.2, batched={3: 0.5}, rtc_row=0.6)
 JOBS = [
     Job(0, GOAL, ((1, (0, 1)), (50, (0, 1, 2)))),
     Job(0, GOAL, ((10, (0, 1, 2)),), delay=4, execution="naive"),
@@ -68,7 +69,7 @@ def test_a_sequential_sweep_is_costed_in_rounds_of_one_trial_a_job():
 
 
 def test_envs_are_built_again_for_another_camera_size():
-    other = Costs(camera=(32, 32), build=4.0, reset=1.0, step=0.0, row=0.0)
+    other = Costs(camera=(32, 32), build=4.0, reset=1.0, step=0.0, blind=0.0, row=0.0)
     jobs = [Job(0, GOAL, ((5, (0, 1)),)), Job(1, GOAL, ((5, (0, 1)),))]
     # A: 2 envs (4) + 2 x (0.5 + 10 x 0.01) + 2 calls x 2 rows x 0.1 = 5.6; the other camera: 2 envs again (8)
     # + 2 x 1 = 10.
@@ -98,6 +99,50 @@ def test_policy_calls_are_run_trials(monkeypatch, steps, horizon, delay):
         [FakeEnv()], ZeroPolicy(), GOAL, [0], horizon, steps, delay=delay, execution=execution
     )
     assert record.steps == steps and record.policy_calls == policy_calls(steps, horizon, delay)
+
+
+class RenderLog(FakeEnv):
+    """A FakeEnv that notes, at each step, whether the cameras would render (libero.env.camera_renders)."""
+
+    def __init__(self):
+        super().__init__()
+        self.rendered = []
+
+    def step(self, action):
+        from smolmamba_cli.libero import env as libero_env
+
+        self.rendered.append(not getattr(libero_env._RENDERS, "skip", False))
+        return super().step(action)
+
+
+@pytest.mark.parametrize(
+    ("steps", "horizon", "delay"),
+    [(7, 1, 0), (7, 3, 0), (9, 3, 0), (10, 4, 2), (11, 4, 2), (12, 4, 1), (13, 4, 3), (9, 5, 5), (10, 5, 5)],
+)
+def test_rendered_steps_are_run_trials(monkeypatch, steps, horizon, delay):
+    """The steps that render, as run_trials renders them; with a video, every one."""
+    monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: list(obs))
+    execution = "naive" if delay else "sync"
+    env = RenderLog()
+    rollout.run_trials([env], ZeroPolicy(), GOAL, [0], horizon, steps, delay=delay, execution=execution)
+    assert len(env.rendered) == steps and sum(env.rendered) == estimate.rendered_steps(steps, horizon, delay)
+    video = type("Video", (), {"add": lambda self, frame: None, "close": lambda self: None})()
+    monkeypatch.setattr(rollout, "view_frame", lambda obs: None)
+    env = RenderLog()
+    rollout.run_trials(
+        [env], ZeroPolicy(), GOAL, [0], horizon, steps, delay=delay, execution=execution, videos={0: video}
+    )
+    assert env.rendered == [True] * steps
+
+
+def test_only_the_observed_steps_are_costed_as_rendering():
+    # One job of 2 trials at N=5, limit 10: per rollout 2 steps render (positions 4 and 9), 8 do not. A step that
+    # renders costs 0.2 s, one that does not 0.01: 2 x (0.5 reset + 2 x 0.2 + 8 x 0.01) = 1.96, 2 envs 4, 2 calls
+    # x 2 rows x 0.1 = 0.4: 6.36; with videos every step renders: 2 x (0.5 + 10 x 0.2) + 4 + 0.4 = 9.4.
+    cost = Costs(camera=(64, 64), build=2.0, reset=0.5, step=0.2, blind=0.01, row=0.1)
+    jobs, limits = [Job(0, GOAL, ((5, (0, 1)),))], {"libero_goal": 10}
+    assert seconds(jobs, [cost], batching="exact", step_limits=limits, workers=1) == pytest.approx(6.36)
+    assert seconds(jobs, [cost], batching="exact", step_limits=limits, workers=1, videos=True) == pytest.approx(9.4)
 
 
 class FakePool:

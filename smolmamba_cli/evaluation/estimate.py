@@ -21,7 +21,7 @@ import statistics
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 
-from ..libero.env import EnvPool, policy_inputs
+from ..libero.env import EnvPool, camera_renders, policy_inputs
 from ..libero.suites import Task
 from ..libero.suites import max_steps as suite_max_steps
 from .noise import chunk_noise, scene_seed
@@ -41,7 +41,8 @@ class Costs:
         jobs (EnvPool), so they are built once for them.
     build: an environment built, beyond a reset (the first reset starts its simulator).
     reset: a reset, with its settle steps.
-    step: an env step.
+    step: an env step that renders the cameras (one whose observation a policy call reads, or a video's).
+    blind: an env step that renders nothing (rollout.run_trials's other steps).
     row: exact batching, one row of a policy call computed alone: its inputs, noise and forward.
     batched: fast batching, a call of B rows in one forward, for each B the jobs call with.
     rtc_row: one row of an rtc cell's call (rtc computes the rows one by one, whatever the batching).
@@ -52,6 +53,7 @@ class Costs:
     build: float
     reset: float
     step: float
+    blind: float
     row: float | None = None
     batched: Mapping[int, float] = dataclasses.field(default_factory=dict)
     rtc_row: float | None = None
@@ -65,6 +67,13 @@ def policy_calls(steps: int, horizon: int, delay: int = 0) -> int:
     blocks = math.ceil(steps / horizon)
     last = steps - (blocks - 1) * horizon  # the steps of the last block, 1..N
     return blocks + (delay > 0 and last > horizon - delay)
+
+
+def rendered_steps(steps: int, horizon: int, delay: int = 0) -> int:
+    """The steps of a rollout of `steps` steps that render the cameras (rollout.run_trials without a video): those
+    whose observation the next call reads, at position (N - d - 1) mod N of each block of N."""
+    read = (horizon - delay - 1) % horizon
+    return steps // horizon + (steps % horizon > read)
 
 
 def rounds_order(jobs: Sequence[Job]) -> list[Job]:
@@ -86,10 +95,12 @@ def seconds(
     step_limits: Mapping[str, int],
     workers: int,
     policy_server: bool = False,
+    videos: bool = False,
 ) -> float:
     """The duration of `jobs` (in the order one process runs them) with these costs (per checkpoint, by the
     jobs' index), every rollout running to its suite's step limit: per horizon's batch of R trials, R resets,
-    R x limit steps and policy_calls calls of R rows (exact: R x a row's time; fast: a call of R rows; rtc: R
+    R x limit steps (rendered_steps of them rendering the cameras; every one with `videos`), policy_calls calls of
+    R rows (exact: R x a row's time; fast: a call of R rows; rtc: R
     x an rtc row's time), plus the environments EnvPool builds; divided over min(workers, jobs) workers,
     assuming they scale. With a policy server one process computes every worker's calls: their time is not
     divided (its batches of several workers' calls, which would take less under fast, are not modelled)."""
@@ -106,7 +117,8 @@ def seconds(
                 call = rows * cost.rtc_row
             else:
                 call = cost.batched[rows] if batching == "fast" else rows * cost.row
-            envs += rows * (cost.reset + limit * cost.step)
+            rendered = limit if videos else rendered_steps(limit, horizon, job.delay)
+            envs += rows * (cost.reset + rendered * cost.step + (limit - rendered) * cost.blind)
             calls += policy_calls(limit, horizon, job.delay) * call
     share = max(1, min(workers, len(jobs)))
     return envs / share + (calls if policy_server else calls / share)
@@ -129,6 +141,7 @@ class Estimate:
     seconds: float
     policy_server: bool = False  # the spec's: one process computes every worker's calls
     sequential: bool = False  # the spec's: costed in rounds, as if no cell stopped
+    videos: bool = False  # the spec's: every step renders, for the videos
 
     @property
     def to_run(self) -> int:
@@ -179,12 +192,19 @@ def estimate(
         measured_on=todo[0].task if todo else None,
         measured=(resets, steps, calls),
         seconds=seconds(
-            todo, costs, batching=batching, step_limits=limits, workers=spec.workers, policy_server=spec.policy_server
+            todo,
+            costs,
+            batching=batching,
+            step_limits=limits,
+            workers=spec.workers,
+            policy_server=spec.policy_server,
+            videos=spec.video_dir is not None,
         )
         if todo
         else 0.0,
         policy_server=spec.policy_server,
         sequential=spec.sequential is not None,
+        videos=spec.video_dir is not None,
     )
 
 
@@ -255,7 +275,7 @@ def _measure_checkpoint(spec, ckpt, jobs, task, device, batching, pool, envs, st
     if ckpt.camera_size not in envs:
         env = pool.get(task, ckpt.camera_size, 1)[0]
         envs[ckpt.camera_size] = _measure_env(env, task, spec.noise_seed, policy, noise(1), steps, resets)
-    build, reset, step, obs = envs[ckpt.camera_size]
+    build, reset, step, blind, obs = envs[ckpt.camera_size]
 
     def call(rows: int):
         return lambda: policy(policy_inputs([obs] * rows, task.language), noise(rows))
@@ -267,6 +287,7 @@ def _measure_checkpoint(spec, ckpt, jobs, task, device, batching, pool, envs, st
         build=build,
         reset=reset,
         step=step,
+        blind=blind,
         row=_timed(call(1), calls)[0] if batching == "exact" and sizes else None,
         batched={rows: _timed(call(rows), calls)[0] for rows in sorted(sizes)} if batching == "fast" else {},
         rtc_row=None if rtc is None else _rtc_row(policy, spec.rtc, task, obs, noise, rtc, calls),
@@ -275,20 +296,24 @@ def _measure_checkpoint(spec, ckpt, jobs, task, device, batching, pool, envs, st
 
 
 def _measure_env(env, task: Task, noise_seed: int, policy, noise, steps: int, resets: int) -> tuple:
-    """(build, reset, step) seconds of `env` and the observation after its steps: the first reset starts the
-    simulator, `resets` more are timed, then `steps` steps of the policy's first chunk."""
+    """(build, reset, step, blind) seconds of `env` and the last rendered observation: the first reset starts the
+    simulator, `resets` more are timed, then `steps` steps of the policy's first chunk that render and as many
+    that do not, in alternation (so that both see the same load)."""
     seed = scene_seed(noise_seed, task.suite, task.task_id, 0)
     t0 = time.perf_counter()
     env.reset_to(0, seed=seed)
     first = time.perf_counter() - t0
     reset, obs = _timed(lambda: env.reset_to(0, seed=seed), resets, warm_up=False)
     chunk = policy(policy_inputs([obs], task.language), noise)[0]
-    times = []
-    for j in range(steps):
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for j in range(2 * steps):
+        render = j % 2 == 0
         t0 = time.perf_counter()
-        obs = env.step(chunk[j % len(chunk)])[0]
-        times.append(time.perf_counter() - t0)
-    return max(0.0, first - reset), reset, statistics.median(times), obs
+        with camera_renders(render):
+            out = env.step(chunk[j % len(chunk)])[0]
+        times[render].append(time.perf_counter() - t0)
+        obs = out if render else obs
+    return max(0.0, first - reset), reset, statistics.median(times[True]), statistics.median(times[False]), obs
 
 
 def _rtc_row(policy, settings, task: Task, obs: dict, noise, job: Job, calls: int) -> float:
@@ -327,7 +352,7 @@ def describe(est: Estimate, where: str = "") -> str:
         call += [f"rtc {1000 * cost.rtc_row:.1f} ms a row"] if cost.rtc_row is not None else []
         lines.append(
             f"  {label} seed {seed}: load {cost.load:.1f} s, env build {cost.build:.2f} s, reset {cost.reset:.2f} s, "
-            f"step {1000 * cost.step:.1f} ms, policy call {', '.join(call)}"
+            f"step {1000 * cost.step:.1f} ms rendering, {1000 * cost.blind:.1f} ms not, policy call {', '.join(call)}"
         )
     limits = ", ".join(f"{suite} {n}" for suite, n in est.step_limits.items())
     lines.append(
@@ -335,8 +360,10 @@ def describe(est: Estimate, where: str = "") -> str:
         f"worker{'s' if est.workers > 1 else ''} (assumed to scale)"
     )
     lines.append(
-        f"an upper bound from {steps} measured steps: every rollout runs to its step limit ({limits} steps); "
-        "policy loads and the simulator check are not counted"
+        f"an upper bound from {steps} measured steps of each kind: every rollout runs to its step limit ({limits} "
+        "steps), rendering the cameras only at the steps a policy call observes"
+        + (" and, for its video, at every step" if est.videos else "")
+        + "; policy loads and the simulator check are not counted"
     )
     if est.policy_server:
         lines.append(
@@ -351,4 +378,14 @@ def describe(est: Estimate, where: str = "") -> str:
     return "\n".join(lines)
 
 
-__all__ = ["Costs", "Estimate", "describe", "estimate", "policy_calls", "rounds_order", "seconds", "stored"]
+__all__ = [
+    "Costs",
+    "Estimate",
+    "describe",
+    "estimate",
+    "policy_calls",
+    "rendered_steps",
+    "rounds_order",
+    "seconds",
+    "stored",
+]

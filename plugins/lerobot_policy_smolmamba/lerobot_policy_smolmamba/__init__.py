@@ -5,9 +5,12 @@ block's width options.
 
 lerobot's `register_third_party_plugins` imports this module; importing the policy package registers
 `SmolMambaConfig` with `PreTrainedConfig`, and lerobot finds `SmolMambaPolicy` and
-`make_smolmamba_pre_post_processors` beside it by its naming convention.
+`make_smolmamba_pre_post_processors` beside it by its naming convention. The same holds for
+`pi0mamba` / `pi05mamba` (smolmamba_cli.policies.pimamba: lerobot's pi0 / pi0.5 with the action mask and
+mixer axes).
 """
 
+from smolmamba_cli.policies.pimamba import PI0MambaConfig, PI0MambaPolicy, PI05MambaConfig, PI05MambaPolicy
 from smolmamba_cli.policies.smolmamba import SmolMambaConfig, SmolMambaPolicy
 
-__all__ = ["SmolMambaConfig", "SmolMambaPolicy"]
+__all__ = ["PI05MambaConfig", "PI05MambaPolicy", "PI0MambaConfig", "PI0MambaPolicy", "SmolMambaConfig", "SmolMambaPolicy"]

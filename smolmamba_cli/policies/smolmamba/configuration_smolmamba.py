@@ -9,6 +9,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
 
 from .mixers import get as mixer_spec
+from .mixers.widths import MixerWidths
 
 # A checkpoint keeps the VLM's config, processor and tokenizer (no weights) here, so that it loads offline.
 BACKBONE_SUBDIR = "vlm_backbone"
@@ -16,7 +17,7 @@ BACKBONE_SUBDIR = "vlm_backbone"
 
 @PreTrainedConfig.register_subclass("smolmamba")
 @dataclass
-class SmolMambaConfig(SmolVLAConfig):
+class SmolMambaConfig(SmolVLAConfig, MixerWidths):
     """SmolVLA with a choice of temporal mixer for the action expert's self-attention layers.
 
     temporal_mixer="attention" is exactly lerobot's SmolVLA (model B0). Any other mixer of the registry
@@ -29,23 +30,6 @@ class SmolMambaConfig(SmolVLAConfig):
     """
 
     temporal_mixer: str = "attention"
-    mamba_d_state: int = 16
-    mamba_d_conv: int = 4
-    mamba_expand: int = 2
-    mamba2_d_state: int = 128
-    mamba2_d_conv: int = 4
-    mamba2_expand: int = 2
-    mamba2_head_dim: int = 48
-    gdn_num_heads: int = 6
-    gdn_head_dim: int = 96
-    gdn_expand_v: int = 2
-    gdn_d_conv: int = 4
-    mlstm_num_heads: int = 4
-    mlstm_head_dim: int = 224
-    gru_expand: int = 1
-    conv_kernel: int = 4
-    conv_expand: int = 2
-    mlp_expand: int = 2
 
     def __post_init__(self):
         super().__post_init__()
@@ -56,9 +40,7 @@ class SmolMambaConfig(SmolVLAConfig):
                     f"temporal_mixer={self.temporal_mixer!r} replaces the expert's interleaved self-attention "
                     "layers: it needs attention_mode='cross_attn' and self_attn_every_n_layers > 0"
                 )
-            for name in spec.options:
-                if int(getattr(self, name)) <= 0:
-                    raise ValueError(f"{name} must be positive")
+            self.check_widths(self.temporal_mixer)
 
 
 def vlm_available(name: str) -> bool:

@@ -169,9 +169,9 @@ def test_receptive_field_of_each_mask_and_direction(family, mask, direction):
 
 
 def test_the_plugin_registers_both_families_for_lerobots_factory():
+    import lerobot_policy_smolmamba  # noqa: F401
     from lerobot.policies.factory import get_policy_class
 
-    import lerobot_policy_smolmamba  # noqa: F401
     from smolmamba_cli.policies.pimamba import PI0MambaPolicy, PI05MambaPolicy
 
     assert get_policy_class("pi0mamba") is PI0MambaPolicy
@@ -182,3 +182,30 @@ def test_bad_axes_are_rejected():
     for axes in ({"action_mask": "diagonal"}, {"mixer_direction": "both"}, {"temporal_mixer": "none"}):
         with pytest.raises(ValueError):
             _config("pi05", **axes)
+
+
+@pytest.mark.parametrize("family", ["pi0", "pi05"])
+def test_a_tiny_checkpoint_saves_inspects_and_loads(tmp_path, family):
+    from smolmamba_cli import experts
+
+    config = experts.make_config("mamba", "tiny", policy=family, action_mask="none", device="cpu")
+    stats = {
+        k: {"mean": torch.zeros(n), "std": torch.ones(n), "q01": -torch.ones(n), "q99": torch.ones(n)}
+        for k, n in (("observation.state", 8), ("action", 7))
+    }
+    pre, post = experts.make_processors(config, stats)
+    policy = experts.make_policy(config)
+    ckpt = experts.save_pretrained(tmp_path, policy, pre, post, {"seed": 3})
+    found = experts.inspect_checkpoint(ckpt)
+    assert (found.family, found.label, found.chunk_size) == (family, f"{family.upper()}-none+M1", 10)
+    loaded, pre2, post2, _ = experts.load_pretrained(ckpt)
+    assert all(torch.equal(a, b) for a, b in zip(policy.state_dict().values(), loaded.state_dict().values()))
+    obs = {
+        "observation.images.image": torch.rand(3, 64, 64),
+        "observation.images.image2": torch.rand(3, 64, 64),
+        "observation.state": torch.rand(8),
+        "task": "put the bowl on the stove",
+    }
+    batch = pre2(obs)
+    assert (batch["observation.language.tokens"] > 1).sum() >= 5  # the tiny tokenizer read the prompt
+    assert post2(loaded.predict_action_chunk(batch)).shape == (1, 10, 7)

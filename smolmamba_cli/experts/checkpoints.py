@@ -11,6 +11,7 @@ from pathlib import Path
 from ..errors import UserError
 from ..policies.smolmamba.configuration_smolmamba import BACKBONE_SUBDIR, use_checkpoint_vlm
 from .factory import label_of, quiet
+from .pi import family_of
 
 RUN_INFO_FILE = "smva_run.json"
 PREPROCESSOR_FILE = "policy_preprocessor.json"
@@ -40,15 +41,17 @@ def save_pretrained(directory, policy, preprocessor, postprocessor, run_info: di
     policy.save_pretrained(d)
     preprocessor.save_pretrained(d)
     postprocessor.save_pretrained(d)
-    vwe = policy.model.vlm_with_expert
-    backbone = d / BACKBONE_SUBDIR
-    backbone.mkdir(exist_ok=True)
-    vwe.config.save_pretrained(backbone)
-    vwe.processor.save_pretrained(backbone)
     info = dict(run_info or {})
+    info.setdefault("family", family_of(policy.config))
+    if info["family"] == "smolvla":  # pi's backbone is built from its config alone (pimamba.tiny or lerobot's)
+        vwe = policy.model.vlm_with_expert
+        backbone = d / BACKBONE_SUBDIR
+        backbone.mkdir(exist_ok=True)
+        vwe.config.save_pretrained(backbone)
+        vwe.processor.save_pretrained(backbone)
+        info.setdefault("vlm_model_name", policy.config.vlm_model_name)
     info.setdefault("mixer", policy.config.temporal_mixer)
     info.setdefault("label", label_of(policy.config))
-    info.setdefault("vlm_model_name", policy.config.vlm_model_name)
     with atomic_text(d / RUN_INFO_FILE) as f:
         json.dump(info, f, indent=2, sort_keys=True, default=str)
         f.write("\n")
@@ -78,6 +81,7 @@ class Checkpoint:
     chunk_size: int
     camera_size: tuple[int, int]  # (height, width) of the policy's camera inputs
     max_action_dim: int = 32  # the sampler noise is (chunk_size, max_action_dim); lerobot's default
+    family: str = "smolvla"  # smolvla, pi0 or pi05 (experts.pi): part of the model's identity
 
 
 def inspect_checkpoint(path: str | os.PathLike) -> Checkpoint:
@@ -97,7 +101,10 @@ def inspect_checkpoint(path: str | os.PathLike) -> Checkpoint:
     label = info.get("label") or (label_of(mixer) if mixer else None)
     if label is None or "seed" not in info:
         raise UserError(f"{ckpt / RUN_INFO_FILE} must name the model label and training seed")
-    return Checkpoint(ckpt.resolve(), str(label), int(info["seed"]), mixer, chunk_size, camera_size, max_action_dim)
+    family = info.get("family") or family_of(config.get("type"))
+    return Checkpoint(
+        ckpt.resolve(), str(label), int(info["seed"]), mixer, chunk_size, camera_size, max_action_dim, family
+    )
 
 
 def checkpoint_param_counts(directory) -> dict:
@@ -132,6 +139,9 @@ def _policy_config(ckpt: Path, device: str):
 
     with quiet():
         config = PreTrainedConfig.from_pretrained(ckpt)
+    if family_of(config) != "smolvla":
+        config.device = device
+        return config
     if not isinstance(config, SmolMambaConfig):
         raise UserError(f"{ckpt} holds a {getattr(config, 'type', type(config).__name__)!r} policy, not smolmamba")
     try:
@@ -146,12 +156,16 @@ def _load(ckpt: Path, device: str):
     from lerobot.policies.factory import make_pre_post_processors
 
     from ..policies.smolmamba import SmolMambaPolicy
+    from .factory import make_policy
+    from .tiny_backbone import build_tiny_backbone
 
     run_info = read_run_info(ckpt)
     config = _policy_config(ckpt, device)
-    vlm = config.vlm_model_name
+    pi = family_of(config) != "smolvla"
+    # The tokenizer: the VLM's (SmolVLA), the tiny backbone's (tiny pi), lerobot's saved name (pi).
+    tokenizer = (str(build_tiny_backbone()) if config.size == "tiny" else None) if pi else config.vlm_model_name
     with quiet():
-        policy = SmolMambaPolicy(config)
+        policy = make_policy(config, "cpu") if pi else SmolMambaPolicy(config)
     model_file = ckpt / "model.safetensors"
     # Match each tensor's dtype to the saved one (e.g. a bf16 VLM), so loaded numerics equal trained ones.
     _match_dtypes(policy, saved_dtypes(ckpt))
@@ -161,7 +175,10 @@ def _load(ckpt: Path, device: str):
     preprocessor, postprocessor = make_pre_post_processors(
         config,
         pretrained_path=str(ckpt),
-        preprocessor_overrides={"device_processor": {"device": device}, "tokenizer_processor": {"tokenizer_name": vlm}},
+        preprocessor_overrides={
+            "device_processor": {"device": device},
+            **({"tokenizer_processor": {"tokenizer_name": tokenizer}} if tokenizer else {}),
+        },
         postprocessor_overrides={},
     )
     return policy, preprocessor, postprocessor, run_info

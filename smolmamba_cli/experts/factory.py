@@ -58,15 +58,25 @@ def mixer_name(mixer: str) -> str:
 
 
 def label_of(config_or_mixer) -> str:
-    """The default label (B0, M1, GRU, ...) of a config or mixer name."""
+    """The default label (B0, M1, GRU, ...; PI05, PI05-causal+M1, ... for pi) of a config or mixer name."""
+    from .pi import family_of, pi_label
+
+    if family_of(config_or_mixer) != "smolvla":
+        return pi_label(config_or_mixer)
     mixer = getattr(config_or_mixer, "temporal_mixer", config_or_mixer)
     return LABELS[mixer_name(mixer)]
 
 
-def make_config(mixer: str, preset: str = "paper", vlm: str | None = None, **overrides):
+def make_config(mixer: str, preset: str = "paper", vlm: str | None = None, policy: str = "smolvla", **overrides):
     """A `SmolMambaConfig` for a registered mixer ("attention": B0, "mamba": M1, ...) at a preset, with field
-    overrides (a mixer's width options among them)."""
+    overrides (a mixer's width options among them); policy "pi0" / "pi05" gives the pi family's (experts.pi)."""
     from ..policies.smolmamba import SmolMambaConfig
+    from .pi import PI_FAMILIES, make_pi_config
+
+    if policy in PI_FAMILIES:
+        return make_pi_config(policy, mixer, preset, **overrides)
+    if policy != "smolvla":
+        raise UserError(f"unknown policy {policy!r} (choose smolvla, {', '.join(PI_FAMILIES)})")
 
     mixer = mixer_name(mixer)
     if preset == "paper":
@@ -117,7 +127,10 @@ def make_policy(config, device: str | None = None):
     import torch
 
     from ..policies.smolmamba import SmolMambaPolicy
+    from .pi import family_of, make_pi_policy
 
+    if family_of(config) != "smolvla":
+        return make_pi_policy(config, device)
     if device == "meta":
         if config.load_vlm_weights:
             raise UserError("cannot load VLM weights on the meta device: use load_vlm_weights=False")
@@ -132,7 +145,10 @@ def make_policy(config, device: str | None = None):
 def make_processors(config, dataset_stats: dict | None = None):
     """(preprocessor, postprocessor): SmolVLA's (normalize, tokenize, device moves), as lerobot builds them."""
     from ..policies.smolmamba import make_smolmamba_pre_post_processors
+    from .pi import family_of, make_pi_processors
 
+    if family_of(config) != "smolvla":
+        return make_pi_processors(config, dataset_stats)
     return make_smolmamba_pre_post_processors(config, dataset_stats)
 
 

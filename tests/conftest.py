@@ -13,6 +13,7 @@ pytest_plugins = [
     "helpers.datasets",
     "helpers.fake_env",
     "helpers.latex",
+    "helpers.plugin",
     "helpers.png",
     "helpers.postgres",
     "helpers.records",

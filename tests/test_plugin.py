@@ -2,7 +2,6 @@
 with no smva import by the user."""
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -12,37 +11,6 @@ import pytest
 from helpers.checkpoints import build_tiny_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
-PLUGIN = ROOT / "plugins" / "lerobot_policy_smolmamba"
-
-
-@pytest.fixture(scope="module")
-def plugin_env(tmp_path_factory) -> dict:
-    """The environment of a process that has the plugin installed (its own dist-info on the path)."""
-    tmp = tmp_path_factory.mktemp("plugin")
-    src = tmp / "src"
-    shutil.copytree(PLUGIN, src, ignore=shutil.ignore_patterns("*.egg-info", "build", "__pycache__"))
-    site = tmp / "site"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pip",
-            "install",
-            "-q",
-            "--no-deps",
-            "--no-build-isolation",
-            "--target",
-            str(site),
-            str(src),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
-    (dist,) = site.glob("lerobot_policy_smolmamba-*.dist-info")
-    assert "Name: lerobot_policy_smolmamba\n" in (dist / "METADATA").read_text()  # the prefix lerobot looks for
-    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(ROOT)])}
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,16 @@
-"""LIBERO demonstrations as LeRobot datasets, mapped onto the policy's inputs.
+"""LeRobot datasets (LIBERO's demonstrations, or any robot's), mapped onto the policy's inputs.
 
 A dataset is named by a local directory (a LeRobot v3 dataset root) or a hub id with a revision.
-The three public forms of the same 1,693 episodes differ only in feature names:
-`lerobot/libero` (MP4) and `HuggingFaceVLA/libero` (images) already use the policy's keys;
-`physical-intelligence/libero` uses image, wrist_image, state, actions. Whatever the form, items
-come out with the policy's keys (two cameras, 8-dim state, 7-dim action window, task text), and the
-normalization statistics are renamed the same way.
+A dataset that names LIBERO's cameras is read as LIBERO. The three public forms of the same 1,693
+episodes differ only in feature names: `lerobot/libero` (MP4) and `HuggingFaceVLA/libero` (images)
+already use the policy's keys; `physical-intelligence/libero` uses image, wrist_image, state, actions.
+Whatever the form, items come out with the policy's keys (two cameras, 8-dim state, 7-dim action
+window, task text), the normalization statistics are renamed the same way, and the policy keeps
+`experts.make_config`'s LIBERO features.
+
+Any other dataset (a real arm's, recorded by lerobot-record or lerobot-rollout) keeps its own keys: the
+policy's features are the dataset's, as lerobot's `dataset_to_policy_features` reads them (its cameras,
+however many and whatever their size; `observation.state` and `action` of any width).
 """
 
 from __future__ import annotations
@@ -77,8 +82,15 @@ def open_metadata(source: DatasetSource):
         raise UserError(f"cannot open dataset {where}: {type(exc).__name__}: {exc}".replace("\n", " ")) from None
 
 
+def is_libero(features: dict) -> bool:
+    """Whether a dataset names one of LIBERO's cameras (in either hub form): then it is read as LIBERO."""
+    return any(alias in features for key in (IMAGE, IMAGE2) for alias in ALIASES[key])
+
+
 def key_map(features: dict, name: str) -> dict[str, str]:
     """{dataset key: policy key}; a missing or misshapen feature is a UserError naming it."""
+    if not is_libero(features):
+        return {key: key for key in own_features(features, name)}
     mapping = {}
     for policy_key, aliases in ALIASES.items():
         found = next((a for a in aliases if a in features), None)
@@ -92,6 +104,37 @@ def key_map(features: dict, name: str) -> dict[str, str]:
             raise UserError(f"dataset {name}: feature {found!r} is not a camera ({features[found]['dtype']})")
         mapping[found] = policy_key
     return mapping
+
+
+def own_features(features: dict, name: str) -> dict:
+    """The policy features of a dataset that is not LIBERO's, by lerobot's `dataset_to_policy_features`:
+    its cameras, `observation.state` and `action` (SmolVLA reads no other key); a UserError without them."""
+    from lerobot.configs import FeatureType
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    try:
+        found = dataset_to_policy_features(features)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"dataset {name}: {exc}") from None
+    cameras = {k: f for k, f in found.items() if f.type is FeatureType.VISUAL}
+    if not cameras:
+        raise UserError(f"dataset {name} has no camera feature (dtype video or image)")
+    for key in (STATE, ACTION):
+        if key not in found or len(found[key].shape) != 1:
+            raise UserError(f"dataset {name} has no {key!r} feature of one dimension")
+    return {**cameras, STATE: found[STATE], ACTION: found[ACTION]}
+
+
+def config_features(features: dict, name: str) -> dict:
+    """The policy config's feature fields for a dataset: none for LIBERO's (make_config's own, unchanged),
+    else its input_features and output_features."""
+    if is_libero(features):
+        return {}
+    own = own_features(features, name)
+    return {
+        "input_features": {k: f for k, f in own.items() if k != ACTION},
+        "output_features": {ACTION: own[ACTION]},
+    }
 
 
 def delta_timestamps(mapping: dict[str, str], config, fps: int) -> dict[str, list[float]]:

@@ -50,17 +50,15 @@ def rtc_enabled(policy, settings: Rtc) -> Iterator[None]:
     """Within the block, `policy` (a SmolVLAPolicy) generates with RTC under `settings`, its weights frozen
     (see the module's docstring); after it, its config, RTC processor and weights' requires_grad are as
     they were."""
+    from ..policies.smolmamba.frozen import frozen_weights
+
     saved = policy.config.rtc_config, policy.rtc_processor, policy.model.rtc_processor
-    trainable = [p for p in policy.parameters() if p.requires_grad]
     policy.config.rtc_config = rtc_config(settings)
     policy.init_rtc_processor()  # builds the processor and hands it to the flow-matching model
-    for p in trainable:
-        p.requires_grad_(False)
     try:
-        yield
+        with frozen_weights(policy):
+            yield
     finally:
-        for p in trainable:
-            p.requires_grad_(True)
         # Set back by hand: init_rtc_processor without a config would leave the model's processor in place.
         policy.config.rtc_config, policy.rtc_processor, policy.model.rtc_processor = saved
 

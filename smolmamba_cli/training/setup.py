@@ -91,14 +91,20 @@ def setup(settings: TrainSettings, accelerator) -> Session:
     from lerobot.utils.constants import PRETRAINED_MODEL_DIR
     from lerobot.utils.random_utils import set_seed
 
-    from ..data.datasets import open_training_data
+    from ..data.datasets import check_dataset, config_features, open_training_data
 
     opts, world, rank = settings.opts, accelerator.num_processes, accelerator.process_index
     # "cuda:1" keeps each rank on its own GPU; lerobot's configs know only a bare "cpu".
     device = str(accelerator.device) if accelerator.device.type == "cuda" else accelerator.device.type
     set_seed(opts.seed)  # initialization: the same on every rank
+    meta, _ = check_dataset(settings.source)
     config = experts.make_config(
-        settings.mixer, opts.preset, vlm=opts.vlm, device=device, **PRESET_OVERRIDES.get(opts.preset, {})
+        settings.mixer,
+        opts.preset,
+        vlm=opts.vlm,
+        device=device,
+        **PRESET_OVERRIDES.get(opts.preset, {}),
+        **config_features(meta.features, settings.source.name),  # none for LIBERO: make_config's own
     )
     data = open_training_data(settings.source, config)
     if settings.resume_from is not None:

@@ -36,3 +36,38 @@ def write_stateless_dataset(root: Path) -> Path:
     ds.save_episode()
     ds.finalize()
     return root
+
+
+SO101_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
+SO101_CAMERAS = {"front": (48, 80), "wrist": (48, 80)}  # (height, width): not LIBERO's square 256 nor 64
+
+
+def write_so101_dataset(root: Path, episodes: int = 2, frames: int = 30, fps: int = 30) -> Path:
+    """A LeRobot dataset shaped as lerobot-record writes an SO-101 arm's: 6 joint positions as state and
+    action, two cameras at 48x80, features built by lerobot's own `hw_to_dataset_features`. The action is
+    the next state of a random walk and the cameras show the state, so a policy can learn from them."""
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.utils.feature_utils import hw_to_dataset_features
+
+    joints = {f"{j}.pos": float for j in SO101_JOINTS}
+    hw = {**joints, **{name: (*size, 3) for name, size in SO101_CAMERAS.items()}}
+    feats = {**hw_to_dataset_features(hw, "observation"), **hw_to_dataset_features(joints, "action")}
+    ds = LeRobotDataset.create("local/so101", fps=fps, features=feats, root=root, robot_type="so101_follower")
+    rng = np.random.default_rng(0)
+    for _ in range(episodes):
+        state = rng.uniform(-30, 30, len(SO101_JOINTS)).astype(np.float32)
+        for _ in range(frames):
+            action = (state + rng.normal(0, 2, state.shape)).astype(np.float32)
+            frame = {"observation.state": state, "action": action, "task": "pick up the cube"}
+            for name, (h, w) in SO101_CAMERAS.items():
+                frame[f"observation.images.{name}"] = np.full((h, w, 3), state[:3] + 128, np.uint8)
+            ds.add_frame(frame)
+            state = action
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+@pytest.fixture(scope="session")
+def so101_root(tmp_path_factory) -> Path:
+    return write_so101_dataset(tmp_path_factory.mktemp("so101") / "so101")

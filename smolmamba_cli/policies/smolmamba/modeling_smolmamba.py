@@ -24,6 +24,7 @@ from torch import nn
 
 from . import mixers
 from .configuration_smolmamba import SmolMambaConfig, use_checkpoint_vlm
+from .frozen import frozen_weights
 from .mixers.mamba import MambaMixerLayer
 
 __all__ = ["MambaMixerLayer", "SmolMambaPolicy", "SmolVLMWithMixerExpertModel"]
@@ -126,6 +127,14 @@ class SmolMambaPolicy(SmolVLAPolicy):
                 config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
             use_checkpoint_vlm(config, Path(pretrained_name_or_path))
         return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
+    def predict_action_chunk(self, batch, noise=None, **kwargs):
+        """SmolVLA's, with the weights frozen under RTC (lerobot-rollout's RTC engine calls it on a policy
+        whose weights require grad): M1 keeps its fused scan and the result of smva's own RTC cells."""
+        if not self._rtc_enabled():
+            return super().predict_action_chunk(batch, noise, **kwargs)
+        with frozen_weights(self):
+            return super().predict_action_chunk(batch, noise, **kwargs)
 
     def __init__(self, config: SmolMambaConfig, **kwargs):
         super().__init__(config, **kwargs)

@@ -13,7 +13,7 @@ export HF_HUB_OFFLINE ?= 1
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup demo test bench gpu-wheels lint system-packages example-db clean mutate
+.PHONY: setup demo test test-fast bench gpu-wheels lint system-packages example-db clean mutate
 
 setup: system-packages $(VENV)/.installed
 
@@ -44,6 +44,10 @@ demo: setup
 TEST_WORKERS ?= 2
 test: setup
 	$(VENV)/bin/pytest -q -n $(TEST_WORKERS) --dist loadfile
+
+# The inner loop: every test that needs neither the simulator nor more than a few seconds (README: Tests).
+test-fast: setup
+	$(VENV)/bin/pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not sim and not slow"
 
 bench: setup
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

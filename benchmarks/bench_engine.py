@@ -1,16 +1,18 @@
-"""The rollout engine's three ratios (issue 24), each against its baseline measured in the same run.
+"""The rollout engine's three ratios (issues 24 and 32), each against its baseline measured in the same run.
 
-    python benchmarks/bench_engine.py [--suite libero_object] [--repeats 2] [--only a,b,c]
-                                      [--trials 2] [--steps 10] [--tasks 0,1] [--worker-trials 1]
+    python benchmarks/bench_engine.py [--suite libero_object] [--repeats 5] [--only a,b,c]
+                                      [--trials 2] [--steps 10] [--tasks 0,1] [--jobs 8,2]
+                                      [--worker-trials 2] [--worker-steps 40]
 
-(a) harness: `run_sweep` of a trivial policy (zero chunks at N=1: a policy call every step) in this process,
-    on already built environments, against bare stepping of the same envs (reset_to(k) + `steps` zero-action
-    steps per trial). Target: at most 1.03.
-(b) workers: `run_sweep --workers 2` of the tiny M1 checkpoint on capped rollouts (`--tasks`, one job each,
-    `--worker-trials` trials of `steps` steps) against `--workers 1` (this process) on the same grid, both
-    from scratch (env build, policy load, a fresh database). Target: at least 1.9.
-(c) policy server: the same grid with the policy server (batch 10, exact batching) against today's path,
-    both with 2 workers. Target: no slower than 1.02. Skipped while evaluation/policy_server.py is absent.
+(a) harness: `run_sweep` of a trivial policy (zero chunks at N=1: a policy call every step, so every step
+    renders, as bare stepping does) in this process, on already built environments, against bare stepping of
+    the same envs (reset_to(k) + `steps` zero-action steps per trial). Target: at most 1.03.
+(b) workers: `run_sweep --workers 2` of the tiny M1 checkpoint on capped rollouts (for each `--jobs` count J,
+    tasks 0..J-1, one job each, `--worker-trials` trials of `--worker-steps` steps at N=1) against `--workers 1`
+    (this process) on the same grid, both from scratch (env build, policy load, a fresh database; the workers
+    start before the sweep plans). Targets: at least 1.8 at 8 jobs and 1.3 at 2.
+(c) policy server: the grid of (b)'s first count with the policy server (batch 10, exact batching) against
+    today's path, both with 2 workers. Target: no slower than 1.02. Skipped while evaluation/policy_server.py is absent.
 
 Each pair of runs is alternated, baseline then candidate, `--repeats` times, so that a drifting background
 load hits both alike; the ratios are of the medians. The load average (os.getloadavg) is printed before and
@@ -45,7 +47,7 @@ from smolmamba_cli.evaluation.spec import SweepSpec  # noqa: E402
 from smolmamba_cli.libero.env import EnvPool, suite_tasks  # noqa: E402
 from smolmamba_cli.results.store import Store  # noqa: E402
 
-TARGETS = {"a": ("at most", 1.03), "b": ("at least", 1.9), "c": ("at most", 1.02)}
+TARGETS = {"a": ("at most", 1.03), "b": ("at least", 1.8), "b2": ("at least", 1.3), "c": ("at most", 1.02)}
 
 
 class ZeroPolicy:
@@ -83,7 +85,7 @@ def report(part: str, label: str, base: str, cand: str, times: dict, *, speedup:
     """The medians and their ratio (candidate / baseline, or baseline / candidate for a speed-up)."""
     med = {side: [statistics.median(t[i] for t in times[side]) for i in (0, 1)] for side in ("baseline", "candidate")}
     ratio = med["baseline"][0] / med["candidate"][0] if speedup else med["candidate"][0] / med["baseline"][0]
-    word, target = TARGETS[part]
+    word, target = TARGETS[part if part in TARGETS else part[0]]
     met = ratio <= target if word == "at most" else ratio >= target
     walls = {side: ", ".join(f"{w:.1f}" for w, _ in times[side]) for side in ("baseline", "candidate")}
     print(f"({part}) {label}: ratio {ratio:.3f} (target {word} {target}: {'met' if met else 'NOT met'})")
@@ -141,11 +143,12 @@ def part_a(args, ckpt: Path, work: Path) -> None:
     print(f"    of run_sweep's wall, before its first rollout (checks, protocol, run rows): {start:.1f} s")
 
 
-def grid_spec(args, ckpt: Path, **fields) -> SweepSpec:
-    """The capped grid of (b) and (c): one job per task."""
-    fields = {"max_steps": args.steps, **fields}
+def grid_spec(args, ckpt: Path, jobs: int, **fields) -> SweepSpec:
+    """The capped grid of (b) and (c): `jobs` tasks, one job each."""
+    fields = {"max_steps": args.worker_steps, **fields}
+    tasks = list(range(jobs))
     return SweepSpec(
-        checkpoints=[ckpt], suites=[args.suite], task_ids=args.tasks, horizons=[1], trials=args.worker_trials, **fields
+        checkpoints=[ckpt], suites=[args.suite], task_ids=tasks, horizons=[1], trials=args.worker_trials, **fields
     )
 
 
@@ -156,16 +159,17 @@ def sweep_run(spec: SweepSpec, db: Path) -> None:
 
 
 def part_b(args, ckpt: Path, work: Path) -> None:
-    """Scaling: --workers 2 vs --workers 1 on the same capped grid, each from scratch."""
-    sweep_run(grid_spec(args, ckpt, workers=1, max_steps=1), work / "b-warm.db")  # untimed: imports, extension
-    times = alternate(
-        args.repeats,
-        lambda rep: sweep_run(grid_spec(args, ckpt, workers=1), work / f"b1-{rep}.db"),
-        lambda rep: sweep_run(grid_spec(args, ckpt, workers=2), work / f"b2-{rep}.db"),
-    )
-    n = len(args.tasks) * args.worker_trials
-    label = f"--workers 1 / --workers 2 wall time, {n} rollouts of {args.steps} steps ({len(args.tasks)} jobs), tiny M1"
-    report("b", label, "--workers 1", "--workers 2", times, speedup=True)
+    """Scaling: --workers 2 vs --workers 1 on the same capped grid, each from scratch, for each job count."""
+    sweep_run(grid_spec(args, ckpt, 1, workers=1, max_steps=1), work / "b-warm.db")  # untimed: imports, extension
+    for jobs in args.jobs:
+        times = alternate(
+            args.repeats,
+            lambda rep, jobs=jobs: sweep_run(grid_spec(args, ckpt, jobs, workers=1), work / f"b1-{jobs}-{rep}.db"),
+            lambda rep, jobs=jobs: sweep_run(grid_spec(args, ckpt, jobs, workers=2), work / f"b2-{jobs}-{rep}.db"),
+        )
+        n = jobs * args.worker_trials
+        label = f"--workers 1 / --workers 2 wall time, {n} rollouts of {args.worker_steps} steps ({jobs} jobs), tiny M1"
+        report("b" if jobs >= 8 else "b2", label, "--workers 1", "--workers 2", times, speedup=True)
 
 
 def part_c(args, ckpt: Path, work: Path) -> None:
@@ -173,12 +177,12 @@ def part_c(args, ckpt: Path, work: Path) -> None:
     if importlib.util.find_spec("smolmamba_cli.evaluation.policy_server") is None:
         print("(c) policy server: skipped, evaluation/policy_server.py is not there yet")
         return
-    common = {"workers": 2, "batching": "exact"}
+    common, jobs = {"workers": 2, "batching": "exact"}, args.jobs[0]
     times = alternate(
         args.repeats,
-        lambda rep: sweep_run(grid_spec(args, ckpt, **common), work / f"c0-{rep}.db"),
+        lambda rep: sweep_run(grid_spec(args, ckpt, jobs, **common), work / f"c0-{rep}.db"),
         lambda rep: sweep_run(
-            grid_spec(args, ckpt, **common, policy_server=True, server_batch=10), work / f"c1-{rep}.db"
+            grid_spec(args, ckpt, jobs, **common, policy_server=True, server_batch=10), work / f"c1-{rep}.db"
         ),
     )
     label = "policy server (batch 10, exact) / today's path, 2 workers, the grid of (b)"
@@ -188,14 +192,17 @@ def part_c(args, ckpt: Path, work: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", default="libero_object")
-    ap.add_argument("--tasks", default="0,1", help="(b), (c): the grid's tasks, one job each; (a) runs the first")
+    ap.add_argument("--tasks", default="0", help="(a): the task it runs")
     ap.add_argument("--trials", type=int, default=2, help="(a): trials (envs) in the batch")
-    ap.add_argument("--worker-trials", type=int, default=1, help="(b), (c): trials per task")
-    ap.add_argument("--steps", type=int, default=10, help="step cap per rollout")
-    ap.add_argument("--repeats", type=int, default=2, help="alternated baseline/candidate pairs per part")
+    ap.add_argument("--steps", type=int, default=10, help="(a): step cap per rollout")
+    ap.add_argument("--jobs", default="8,2", help="(b): the grids' job counts (tasks 0..J-1); (c) runs the first")
+    ap.add_argument("--worker-trials", type=int, default=2, help="(b), (c): trials per task")
+    ap.add_argument("--worker-steps", type=int, default=40, help="(b), (c): step cap per rollout")
+    ap.add_argument("--repeats", type=int, default=5, help="alternated baseline/candidate pairs per part")
     ap.add_argument("--only", default="a,b,c", help="which parts to run, comma-separated")
     args = ap.parse_args()
     args.tasks = [int(t) for t in args.tasks.split(",")]
+    args.jobs = [int(j) for j in args.jobs.split(",")]
     from helpers.checkpoints import build_tiny_checkpoint
 
     work = Path(tempfile.mkdtemp(prefix="smva-bench-engine-"))

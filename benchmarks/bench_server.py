@@ -62,9 +62,10 @@ def main() -> None:
     envs = pool.get(task, runs.checkpoints[0].camera_size, len(trials))
 
     ctx = mp.get_context("spawn")
-    request_q, reply_q, event_q = ctx.Queue(), ctx.Queue(), ctx.Queue()
-    server = ctx.Process(target=sweep._serve, args=(spec, runs, request_q, [reply_q], event_q), daemon=True)
+    setup_q, request_q, reply_q, event_q = ctx.Queue(), ctx.Queue(), ctx.Queue(), ctx.Queue()
+    server = ctx.Process(target=sweep._serve, args=(setup_q, request_q, [reply_q], event_q), daemon=True)
     server.start()
+    setup_q.put((spec, runs, 1))
     sides = {
         "today's path": sweep.load_policy(spec, runs, 0),
         "policy server": sweep._remote_loader(runs, "exact", 0, request_q, reply_q)(0),

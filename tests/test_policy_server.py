@@ -236,15 +236,18 @@ def test_the_layout_names_who_computes_the_calls():
     assert layouts == ["in-process", "workers", "policy-server", "ray", "ray+policy-server"]
 
 
+COLD_S = 2.0  # far above a warm tiny call, tens of ms (a few hundred on a loaded box)
+
+
 def slow_first(loaded_policy, batching="exact") -> ChunkPolicy:
-    """A real tiny policy whose first call takes 0.3 s more, as M1's does when it loads its fused kernel: its
+    """A real tiny policy whose first call takes COLD_S more, as M1's does when it loads its fused kernel: its
     preprocessor, which every call and RTC's guided ones run first, sleeps once."""
     policy, pre, post = loaded_policy
     first = [True]
 
     def preprocess(batch):
         if first.pop() if first else False:
-            time.sleep(0.3)
+            time.sleep(COLD_S)
         return pre(batch)
 
     return ChunkPolicy(policy, preprocess, post, batching)
@@ -252,14 +255,14 @@ def slow_first(loaded_policy, batching="exact") -> ChunkPolicy:
 
 @pytest.mark.parametrize("execution, delay", [("sync", 0), ("rtc", 1)])
 def test_a_policys_first_call_of_a_kind_is_warmed_up_untimed_and_recorded_apart(loaded, monkeypatch, execution, delay):
-    """Cold starts are not timed: the first call's 0.3 s goes to cold_ms, never into call_ms or the latency
+    """Cold starts are not timed: the first call's COLD_S goes to cold_ms, never into call_ms or the latency
     quantiles, and the outcome is what a warm policy gives, bit for bit."""
     monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: tiny_policy_inputs(len(obs), language, 7))
     policy = slow_first(loaded[1])
     (cold, cold_actions), (warm, warm_actions) = rollouts(policy, execution, delay), rollouts(policy, execution, delay)
-    assert all(r.cold_ms >= 300 for r in cold) and all(r.cold_ms is None for r in warm)
+    assert all(r.cold_ms >= 1000 * COLD_S for r in cold) and all(r.cold_ms is None for r in warm)
     assert all(len(r.call_ms) == r.policy_calls >= 3 for r in cold + warm)
-    assert max(max(r.call_ms) for r in cold + warm) < 300
+    assert max(max(r.call_ms) for r in cold + warm) < 1000 * COLD_S
     assert all(r.torch_threads == 1 for r in cold + warm)  # the loaded fixture's one thread
     blank = dict.fromkeys(MEASURED)
     assert [dataclasses.replace(r, **blank) for r in cold] == [dataclasses.replace(r, **blank) for r in warm]
@@ -270,7 +273,7 @@ def test_a_policy_server_warms_its_policy_up_and_says_so_with_its_threads(loaded
     policy = slow_first(loaded[0])
     server = PolicyServer(lambda i: policy, max_rows=16, max_wait=0.0)
     first, second = (server.answer([chunk_request(0, 2, seed)])[0] for seed in (1, 2))
-    assert first.cold >= 0.3 and first.latency < 0.3 and second.cold is None
+    assert first.cold >= COLD_S and first.latency < COLD_S and second.cold is None
     assert first.threads == second.threads == torch.get_num_threads()
 
 

@@ -250,7 +250,9 @@ PARENT = textwrap.dedent(
     if __name__ == "__main__":
         jobs = sweep.plan(1, [Task("libero_goal", t) for t in range(4)], [1], 1)
         spec = SweepSpec(checkpoints=(), suites=["libero_goal"], horizons=[1], trials=1, device="cpu")
-        sweep._run_in_processes(spec, sweep._Runs(sys.argv[1], (), (), ()), jobs, 2, lambda *event: None)
+        workers = sweep._Processes(2, policy_server=False)
+        workers.setup(spec, sweep._Runs(sys.argv[1], (), (), ()), 2)
+        workers.run(jobs, lambda *event: None)
     """
 )
 
@@ -289,6 +291,52 @@ def test_a_killed_parent_leaves_no_worker_behind(tmp_path):
     for w in left:  # do not leave them to the next test either
         os.kill(w, signal.SIGKILL)
     assert left == []
+
+
+ROUNDS = textwrap.dedent(
+    """
+    import os
+    import sys
+    import time
+    from pathlib import Path
+
+    from smolmamba_cli.evaluation import sweep
+    from smolmamba_cli.evaluation.spec import SweepSpec
+    from smolmamba_cli.libero.suites import Task
+
+    def noted(self, job):  # stands in for a job: notes which process ran it, in which batch
+        (Path(os.environ["MARKS"]) / f"{job.task.task_id}-{os.getpid()}").touch()
+        time.sleep(0.2)
+
+    sweep._Runner.run = noted  # at the top level: spawned workers import this file too
+
+    if __name__ == "__main__":
+        spec = SweepSpec(checkpoints=(), suites=["libero_goal"], horizons=[1], trials=1, device="cpu")
+        workers = sweep._Processes(2, policy_server=False)
+        started = [proc.pid for proc in workers.procs]
+        workers.setup(spec, sweep._Runs(sys.argv[1], (), (), ()), 2)
+        for batch in range(3):  # a sequential sweep's rounds
+            workers.run(sweep.plan(1, [Task("libero_goal", 2 * batch + t) for t in range(2)], [1], 1), print)
+        assert [proc.pid for proc in workers.procs] == started
+        workers.close()
+        assert all(proc.exitcode == 0 for proc in workers.procs)  # ended on their control, not terminated
+    """
+)
+
+
+@pytest.mark.timeout(180)
+def test_workers_are_started_once_and_kept_from_one_batch_to_the_next(tmp_path):
+    """A sequential sweep's rounds run on the same two processes, which end on their own once the sweep is done."""
+    db, marks = tmp_path / "r.db", tmp_path / "marks"
+    Store(db).close()
+    marks.mkdir()
+    (tmp_path / "parent.py").write_text(ROUNDS)
+    subprocess.run(
+        [sys.executable, str(tmp_path / "parent.py"), str(db)], env={**os.environ, "MARKS": str(marks)}, check=True
+    )
+    ran = [tuple(map(int, p.name.split("-"))) for p in marks.iterdir()]
+    assert sorted(task for task, _pid in ran) == list(range(6))  # every job of the three batches, once
+    assert len({pid for _task, pid in ran}) <= 2
 
 
 LATE_WORKER = textwrap.dedent(

@@ -259,6 +259,18 @@ def run_sweep(
         ran, stored, errors; missing {(label, seed): rollouts not stored before}; outcomes
         {(label, seed, horizon, delay, execution): [successes, rollouts]} of those that ran.
     """
+    # Env worker processes start first, so that their imports (seconds each) overlap the checks and planning.
+    local = spec.engine == "local" and (spec.workers > 1 or spec.policy_server)
+    procs = _Processes(max(1, spec.workers), spec.policy_server) if local else None
+    try:
+        return _run_sweep(store, spec, procs, env_pool, on_start, on_rollout)
+    finally:
+        if procs is not None:
+            procs.close()
+
+
+def _run_sweep(store, spec: SweepSpec, procs, env_pool, on_start, on_rollout) -> SweepSummary:
+    """run_sweep's work, with its worker processes `procs` started (None: in this process, or on Ray)."""
     ckpts, tasks = prepare(spec)
     spec = resolved(spec)
     protocols, fields, found = check_stored(store, spec, ckpts)
@@ -288,6 +300,8 @@ def run_sweep(
     pool = (env_pool or EnvPool()) if in_process else None
     runner = _Runner(spec, runs, store, report, pool)  # also the Ray engine's writer (store_record)
     engine = None  # the Ray engine's actors, started by the first batch and kept for the next rounds
+    if procs is not None and todo and not in_process:
+        procs.setup(spec, runs, workers)  # the extra processes end; the others wait for the first batch
 
     def execute(batch: list[Job]) -> None:
         nonlocal engine
@@ -297,7 +311,7 @@ def run_sweep(
             engine = engine or RayEngine(spec, runs, spec.workers, _Collector, new_policy_server)
             engine.run(batch, runner.store_record)
         elif pool is None:
-            _run_in_processes(spec, runs, batch, min(workers, len(batch)), report)
+            procs.run(batch, report)
         else:
             with policy_threads(spec):
                 for job in batch:
@@ -522,53 +536,90 @@ class _Collector(_Runner):
 # ------------------------------------------------------------------------------ worker processes
 
 
-def _run_in_processes(spec: SweepSpec, runs: _Runs, jobs: list[Job], workers: int, report) -> None:
-    """Run the jobs on `workers` env worker processes, and with spec.policy_server one policy server process
-    that computes all their policy calls; `report(record, stored)` per rollout, in this process."""
-    import multiprocessing as mp
+class _Processes:
+    """A local sweep's env worker processes (each a `_worker`) and, with a policy server, its server process
+    (`_serve`), which computes every worker's policy calls.
 
-    ctx = mp.get_context("spawn")  # a fresh interpreter each: no inherited EGL contexts or torch threads
-    job_q, event_q = ctx.Queue(), ctx.Queue()
-    for job in jobs:
-        job_q.put(job)
-    for _ in range(workers):
-        job_q.put(None)
-    channels: list = [None] * workers
-    procs = []
-    if spec.policy_server:  # the requests of every worker go to one queue, each worker's replies to its own
-        request_q, reply_qs = ctx.Queue(), [ctx.Queue() for _ in range(workers)]
-        channels = [(i, request_q, reply_qs[i]) for i in range(workers)]
-        serve_args = (spec, runs, request_q, reply_qs, event_q)
-        procs.append(ctx.Process(target=_serve, args=serve_args, daemon=True, name="policy server"))
-    procs += [
-        ctx.Process(target=_worker, args=(spec, runs, job_q, event_q, ch), daemon=True, name="sweep worker")
-        for ch in channels
-    ]
-    try:
-        for proc in procs:
-            proc.start()
-        running = workers
+    They are started before the sweep plans, so that their imports (torch, lerobot, the simulator: seconds each)
+    overlap its checks; `setup` then hands them the sweep. They are kept from one `run` to the next (a sequential
+    sweep's rounds), each worker with its last policy and envs, until `close`."""
+
+    def __init__(self, workers: int, policy_server: bool):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # a fresh interpreter each: no inherited EGL contexts or torch threads
+        self.job_q, self.event_q = ctx.Queue(), ctx.Queue()
+        self.controls = [ctx.Queue() for _ in range(workers)]  # each worker's: its sweep, then go (True) or end (None)
+        self.server_setup = ctx.Queue() if policy_server else None  # the server's sweep (or None)
+        self.server_q = ctx.Queue() if policy_server else None  # the workers' requests
+        self.reply_qs = [ctx.Queue() for _ in range(workers)] if policy_server else []
+        self.active = 0  # workers set up
+        self.procs = []
+        if policy_server:
+            args = (self.server_setup, self.server_q, self.reply_qs, self.event_q)
+            self.procs.append(ctx.Process(target=_serve, args=args, daemon=True, name="policy server"))
+        for i, control in enumerate(self.controls):
+            channel = (i, self.server_q, self.reply_qs[i]) if policy_server else None
+            args = (control, self.job_q, self.event_q, channel)
+            self.procs.append(ctx.Process(target=_worker, args=args, daemon=True, name="sweep worker"))
+        self.batches, self.idle = 0, True  # idle: every worker set up waits for its control
+        try:
+            for proc in self.procs:
+                proc.start()
+        except BaseException:
+            self.close()
+            raise
+
+    def setup(self, spec: SweepSpec, runs: _Runs, workers: int) -> None:
+        """Hand the first `workers` workers (and the server) the sweep; the others end."""
+        self.active = min(workers, len(self.controls))
+        if self.server_setup is not None:
+            self.server_setup.put((spec, runs, self.active))
+        for i, control in enumerate(self.controls):
+            control.put((spec, runs) if i < self.active else None)
+
+    def run(self, jobs: list[Job], report) -> None:
+        """Run the jobs on the workers set up; `report(record, stored)` per rollout, in this process."""
+        if self.batches:
+            for control in self.controls[: self.active]:
+                control.put(True)  # the next batch
+        self.batches, self.idle = self.batches + 1, False
+        for job in jobs:
+            self.job_q.put(job)
+        for _ in range(self.active):
+            self.job_q.put(None)  # one end of the batch for each worker, which then waits for its control
+        running = self.active
         while running:
             try:
-                kind, payload = event_q.get(timeout=2.0)
+                kind, payload = self.event_q.get(timeout=2.0)
             except queue.Empty:
-                dead = [proc for proc in procs if proc.exitcode not in (None, 0)]
+                dead = [proc for proc in self.procs if proc.exitcode not in (None, 0)]
                 if dead:
                     raise RuntimeError(f"{dead[0].name} died (exit code {dead[0].exitcode})") from None
                 continue
             if kind == "rollout":
                 report(*payload)
-            elif kind == "exit":
+            elif kind == "idle":
                 running -= 1
-                if not running and spec.policy_server:
-                    request_q.put(None)  # the server ends once the workers have
-                    procs[0].join(SERVER_END_SECONDS)
             elif kind == "user_error":
                 raise UserError(payload)
             else:
                 raise RuntimeError(f"{payload[0]} failed:\n{payload[1]}")
-    finally:
-        for proc in (proc for proc in procs if proc.pid is not None):  # those started
+        self.idle = True
+
+    def close(self) -> None:
+        """End the workers, then the server (on its end marker), when they are idle; whatever still runs (after an
+        error or an interrupt, mid-batch: its rollouts in flight are lost, as a resume expects) is terminated."""
+        if self.active and self.idle:
+            for control in self.controls[: self.active]:
+                control.put(None)
+            for proc in self.procs:
+                if proc.name == "sweep worker":
+                    proc.join(SERVER_END_SECONDS)
+            if self.server_q is not None:
+                self.server_q.put(None)  # the server ends once the workers have
+                self.procs[0].join(SERVER_END_SECONDS)
+        for proc in (proc for proc in self.procs if proc.pid is not None):  # those started
             if proc.is_alive():
                 proc.terminate()
             proc.join()
@@ -591,26 +642,47 @@ def _die_with_parent() -> None:
         os._exit(1)
 
 
-def _worker(spec: SweepSpec, runs: _Runs, job_q, event_q, channel=None) -> None:
-    """One env worker process: it opens the store and builds its own envs. `channel`: (its index, the policy
-    server's request queue, its reply queue); None: it loads its own policies."""
+def _preload() -> None:
+    """Import what a worker needs before it is handed its sweep: the policies' and the simulator's packages."""
+    from ..experts import load_pretrained  # noqa: F401 - lerobot, transformers, the policies
+    from ..libero.env import _libero_env_class
+    from . import rollout  # noqa: F401
+
+    _libero_env_class()  # lerobot's LIBERO env: robosuite and MuJoCo
+
+
+def _worker(control, job_q, event_q, channel=None) -> None:
+    """One env worker process (_Processes): it opens the store and builds its own envs. `control` gives it its
+    sweep, (spec, runs), or None, then after each batch True (the next) or None (the end). `channel`: (its index,
+    the policy server's request queue, its reply queue); None: it loads its own policies."""
     import pickle
 
     from ..results.store import Store
     from .policy_server import Clients
 
     _die_with_parent()
+    _preload()
+    setup = control.get()
+    if setup is None:
+        return
+    spec, runs = setup
     load = None if channel is None else _remote_loader(runs, spec.batching, *channel)
+    tell = (lambda change: channel[1].put(pickle.dumps((channel[0], Clients(change))))) if channel else None
     pool = EnvPool()
     with Store(runs.url, migrate=False) as store, policy_threads(spec, computes=channel is None):
         emit = lambda record, stored: event_q.put(("rollout", (record, stored)))
         runner = _Runner(spec, runs, store, emit, pool, load)
         try:
-            for job in iter(job_q.get, None):
-                runner.run(job)
-            if channel is not None:  # the server's batches stop waiting for this worker's requests
-                channel[1].put(pickle.dumps((channel[0], Clients(-1))))
-            event_q.put(("exit", None))
+            while True:
+                for job in iter(job_q.get, None):
+                    runner.run(job)
+                if tell:  # the server's batches stop waiting for this worker's requests
+                    tell(-1)
+                event_q.put(("idle", None))
+                if control.get() is None:
+                    break
+                if tell:
+                    tell(+1)
         except UserError as exc:
             event_q.put(("user_error", str(exc)))
         except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it
@@ -637,12 +709,18 @@ def _remote_loader(runs: _Runs, batching: str, client: int, request_q, reply_q) 
     return remote_loader(runs.checkpoints, batching, ask)
 
 
-def _serve(spec: SweepSpec, runs: _Runs, request_q, reply_qs, event_q) -> None:
-    """The policy server process: the env workers' policy calls, batched (new_policy_server), until None."""
+def _serve(setup_q, request_q, reply_qs, event_q) -> None:
+    """The policy server process (_Processes): its sweep, (spec, runs, clients), from `setup_q` (None: it ends
+    unused), then the env workers' policy calls from `request_q`, batched (new_policy_server), until None."""
     import pickle
 
     _die_with_parent()
-    server = new_policy_server(spec, runs, len(reply_qs))
+    _preload()
+    setup = setup_q.get()
+    if setup is None:
+        return
+    spec, runs, clients = setup
+    server = new_policy_server(spec, runs, clients)
 
     def get(timeout):
         item = request_q.get(timeout=timeout)

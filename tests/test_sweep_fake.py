@@ -388,3 +388,12 @@ def test_a_worker_whose_parent_died_while_it_started_exits(tmp_path):
     if _alive(worker):
         os.kill(worker, signal.SIGKILL)
     assert not survived
+
+
+def test_a_runner_loads_each_policy_once_however_its_jobs_alternate():
+    """A sequential sweep's rounds take each worker through the checkpoints again every round: no reload."""
+    loads = []
+    spec = SweepSpec(checkpoints=(), suites=["libero_goal"], horizons=[1])
+    runner = sweep._Runner(spec, None, None, None, None, load=lambda index: loads.append(index) or f"policy {index}")
+    assert [runner.policy(i) for i in (0, 1, 0, 1, 0)] == ["policy 0", "policy 1"] * 2 + ["policy 0"]
+    assert loads == [0, 1]

@@ -443,9 +443,10 @@ def new_policy_server(spec: SweepSpec, runs: _Runs, clients: int):
 
 
 class _Runner:
-    """Runs jobs one after another, keeping the last policy (and, in the pool, the last task's envs).
+    """Runs jobs one after another, keeping every policy it has loaded (and, in the pool, the last task's envs).
     `load(index)` gives checkpoint `index`'s policy: by default loaded here (load_policy); an env worker of a
-    policy server gets a RemotePolicy."""
+    policy server gets a RemotePolicy. A policy is loaded once per process: a sequential sweep's rounds move
+    each worker through the checkpoints again every round (as the policy server, it holds them all)."""
 
     def __init__(
         self,
@@ -458,13 +459,12 @@ class _Runner:
     ):
         self.spec, self.runs, self.store, self.emit, self.pool = spec, runs, store, emit, pool
         self.load = load or (lambda index: load_policy(spec, runs, index))
-        self._policy_key = self._policy = None
+        self._policies: dict = {}
 
     def policy(self, index: int):
-        if self._policy_key != index:
-            self._policy = None  # free the previous one first: paper-size policies are large
-            self._policy, self._policy_key = self.load(index), index
-        return self._policy
+        if index not in self._policies:
+            self._policies[index] = self.load(index)
+        return self._policies[index]
 
     def run(self, job: Job) -> None:
         from .rollout import run_trials

@@ -143,7 +143,7 @@ def selection(
     `every_slice` every delay and mode (--by-delay)."""
     from ..analysis.selection import DEFAULT_DELAYS, DEFAULT_EXECUTIONS, Selection
     from ..errors import UserError
-    from ..libero.suites import parse_suites
+    from ..benchmarks import parse_suites
     from ..results.records import EXECUTIONS
 
     suite_list = None if suites is None else parse_suites(suites, usable_only=False)

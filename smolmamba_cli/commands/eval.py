@@ -325,7 +325,7 @@ def sweep_cmd(
 def _spec(flags: SweepFlags, checkpoints: list, suites: str, horizons: str, **how) -> SweepSpec:
     """The spec of a command's flags: the shared ones, the grid's strings parsed, and `how` (SweepSpec fields)
     as given. A malformed string is a one-line error that names its flag."""
-    from ..libero.suites import parse_suites
+    from ..benchmarks import parse_suites
 
     return SweepSpec(
         checkpoints=checkpoints,

@@ -21,9 +21,9 @@ import statistics
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 
-from ..libero.env import EnvPool, camera_renders, policy_inputs
+from ..benchmarks import EnvPool, camera_renders, policy_inputs
+from ..benchmarks import max_steps as suite_max_steps
 from ..libero.suites import Task
-from ..libero.suites import max_steps as suite_max_steps
 from .noise import chunk_noise, scene_seed
 from .spec import SweepSpec
 from .sweep import Job, check_stored, left_to_run, prepare, resolved

@@ -9,8 +9,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..libero.env import SETTLE_STEPS
-from ..libero.suites import max_steps as suite_max_steps
+from ..benchmarks import camera_label, settle_steps, simulator_versions
+from ..benchmarks import max_steps as suite_max_steps
 from .noise import NOISE_SCHEME
 from .rtc import rtc_protocol
 from .spec import (
@@ -143,12 +143,11 @@ def sweep_protocol(
     each suite's own limit; device: a torch device; rtc: RTC's settings when an rtc cell runs, else None,
     which leaves the field unset; batching: spec.BATCHINGS, "exact" leaving the field unset, since every
     protocol stored before it ran exact, bit for bit, and keeps its fingerprint)."""
-    height, width = checkpoint.camera_size
     return {
-        "versions": package_versions(),
+        "versions": {**package_versions(), **simulator_versions(suites)},
         "max_steps": {s: max_steps or suite_max_steps(s) for s in suites},
-        "settle_steps": SETTLE_STEPS,
-        "camera_size": f"{height}x{width}",
+        "settle_steps": settle_steps(suites),
+        "camera_size": camera_label(suites, checkpoint.camera_size),
         "policy_dtype": policy_dtype(checkpoint.path),
         "precision": precision_label(checkpoint.path),
         "device": device_label(device),

@@ -22,7 +22,8 @@ from functools import partial
 
 import numpy as np
 
-from ..libero.env import batch_row, camera_renders, observation_hash, policy_inputs, view_frame
+from ..benchmarks import camera_renders, policy_inputs, view_frame
+from ..libero.env import batch_row, observation_hash
 from ..libero.suites import Task
 from ..results.records import RolloutRecord
 from .noise import chunk_noise, scene_seed

@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import ParamError, UserError, param
-from ..libero.env import EnvPool, init_states, suite_tasks
+from ..benchmarks import EnvPool, suite_tasks, trial_limit
+from ..benchmarks import max_steps as suite_max_steps
 from ..libero.suites import Task
-from ..libero.suites import max_steps as suite_max_steps
 from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord
 from . import rounds
@@ -211,9 +211,9 @@ def prepare(spec: SweepSpec) -> tuple[list[Checkpoint], list[Task]]:
     if spec.trials < 1:
         raise ParamError("trials", f"must be at least 1, got {spec.trials}")
     for task in tasks:
-        if spec.trials > len(init_states(task)):
+        if (limit := trial_limit(task)) is not None and spec.trials > limit:
             raise UserError(
-                f"{task.suite} task {task.task_id} has {len(init_states(task))} init states, "
+                f"{task.suite} task {task.task_id} has {limit} init states, "
                 f"fewer than {spec.trials} trials (trial k starts from init state k)"
             )
     if spec.max_steps is not None and spec.max_steps < 1:

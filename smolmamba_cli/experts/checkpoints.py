@@ -93,7 +93,8 @@ def inspect_checkpoint(path: str | os.PathLike) -> Checkpoint:
     try:
         config = json.loads((ckpt / "config.json").read_text())
         chunk_size, max_action_dim = int(config["chunk_size"]), int(config["max_action_dim"])
-        image = next(f for k, f in config["input_features"].items() if k.startswith("observation.images."))
+        # A camera by its type: Meta-World's is lerobot's `observation.image`, LIBERO's `observation.images.*`.
+        image = next(f for f in config["input_features"].values() if f["type"] == "VISUAL")
         camera_size = (int(image["shape"][1]), int(image["shape"][2]))
     except (OSError, ValueError, KeyError, TypeError, StopIteration, IndexError) as exc:
         raise UserError(f"unreadable checkpoint config {ckpt / 'config.json'}: {type(exc).__name__}: {exc}") from None

@@ -157,16 +157,17 @@ def make_env(task: Task, camera_size: tuple[int, int] = (256, 256)):
 
 
 class EnvPool:
-    """The environments of the last task asked for, kept open: a reset costs less than a new env."""
+    """The environments of the last task asked for, kept open: a reset costs less than a new env.
+    `make(task, camera_size)` builds one (benchmarks.make_env routes Meta-World tasks to their env)."""
 
-    def __init__(self):
-        self._key, self._envs = None, []
+    def __init__(self, make=make_env):
+        self._make, self._key, self._envs = make, None, []
 
     def get(self, task: Task, camera_size: tuple[int, int], n: int) -> list:
         if self._key != (task, camera_size):
             self.close()
             self._key = (task, camera_size)
-        self._envs += [make_env(task, camera_size) for _ in range(n - len(self._envs))]
+        self._envs += [self._make(task, camera_size) for _ in range(n - len(self._envs))]
         return self._envs[:n]
 
     def close(self) -> None:

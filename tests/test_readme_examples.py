@@ -124,6 +124,9 @@ CASES: dict[str, Case] = {
     "smva doctor [...]": Case("synopsis"),  # a minute to 20 in the simulator; tests/test_doctor.py
     "smva eval --checkpoint DIR --suite libero_object --horizon 25 [...]": Case("synopsis"),
     "smva sweep --checkpoints DIR[,DIR...] --horizons 1,25,50 [...]": Case("synopsis"),
+    "smva sweep --checkpoints runs/B0-mw,runs/M1-mw --suites metaworld_easy --horizons 1,25,50 --trials 10": Case(
+        "parse", why="needs B0/M1 trained on Meta-World"
+    ),
     "smva sweep --checkpoints ... --horizons 1,25,50 --suites all --trials 10 --shard-index $SLURM_ARRAY_TASK_ID "
     "--shards 16 --db postgresql+psycopg://user@db/smva": Case(
         "parse", why="a job array on a cluster; every task id of its #SBATCH --array must name a distinct shard"

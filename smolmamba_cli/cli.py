@@ -20,6 +20,7 @@ from .commands import (
     protocols,
     quickstart,
     report,
+    robot,
     suites,
     train,
 )
@@ -61,6 +62,9 @@ db_app = typer.Typer(help=db.DB_HELP, no_args_is_help=True)
 db_app.command("upgrade")(db.upgrade_cmd)
 db_app.command("current")(db.current_cmd)
 app.add_typer(db_app, name="db")
+robot_app = typer.Typer(help=robot.ROBOT_HELP, no_args_is_help=True)
+robot_app.command("check", context_settings=robot.ROBOT_ARGS)(robot.check_cmd)
+app.add_typer(robot_app, name="robot")
 
 
 def main() -> None:

@@ -97,6 +97,10 @@ CASES: dict[str, Case] = {
     "smva stats --paired --format latex --out tables.tex": Case("run", files=("tables.tex",)),
     "smva report --out report": Case("run", files=("report/report.html", "report/report.md")),
     "smva params [...]": Case("synopsis", run=("params", "--preset", "tiny", "--json")),
+    "smva robot check CHECKPOINT --robot.type=TYPE [...]": Case("synopsis"),
+    "smva robot check runs/M1-s0/checkpoints/last/pretrained_model --robot.type=smva_mock --inference rtc": Case(
+        "error", message="error: checkpoint runs/M1-s0/checkpoints/last/pretrained_model does not exist"
+    ),
     "smva train --mixer A|B --seed S [...]": Case("synopsis"),
     "smva runs [...]": Case("synopsis", run=("runs", "--json")),
     "smva train --mixer attention --seed 0": Case("hub", message=PAPER_VLM_MISSING),
@@ -246,7 +250,8 @@ def test_every_example_parses(example):
         for part in re.split(r"\s\|\s(?=smva )", example):
             command, name, _ = _command(part.split()[1:])
             known = {opt for p in command.params for opt in (*p.opts, *p.secondary_opts)} | {"--help"}
-            unknown = sorted(set(re.findall(r"--[a-z][\w-]*", part)) - known)
+            # A dotted argument (--robot.type=...) is lerobot's, passed through by `smva robot`.
+            unknown = sorted(set(re.findall(r"--[a-z][\w-]*(?![\w.-])", part)) - known)
             assert not unknown, f"`{name}` has no {', '.join(unknown)}"
         return
     block = next(b for e, b in EXAMPLES if e == example)

@@ -18,7 +18,8 @@ def train_cmd(
         "--mixer",
         # Written out (not read from the registry) so that `smva runs` imports no torch; test_mixers checks it.
         help="Temporal mixer of the action expert: attention (B0), mamba (M1), mamba2 (M2), gated-deltanet (GDN), "
-        "mlstm (MLSTM), or a control: gru, conv, mlp, none (the self-attention layers removed).",
+        "mlstm (MLSTM), or a control: gru, conv, mlp, none (the self-attention layers removed); or one a package "
+        "registers (entry point group smva.mixers).",
     ),
     seed: int = typer.Option(..., "--seed", help="Fixes initialization, data order and noise/time sampling."),
     name: str = typer.Option(
@@ -92,8 +93,13 @@ def train_cmd(
     db: DbOption = None,
 ):
     """Train one action expert; the run is recorded in the database (running -> done | interrupted)."""
+    from ..policies.smolmamba.mixers import BROKEN
     from ..training.tracking import TrackingOptions
     from ..training.train import TrainOptions, train
+
+    for broken, reason in BROKEN.items():  # the one asked for is an error instead, from the trainer
+        if broken != mixer.strip().lower():
+            err_console.print(f"warning: mixer {broken!r} left out: {reason}", highlight=False)
 
     tracking = TrackingOptions(
         wandb=wandb,

@@ -19,7 +19,7 @@ import os
 from typing import Any
 
 from ..errors import UserError
-from ..policies.smolmamba.mixers import SPECS
+from ..policies.smolmamba.mixers import BROKEN, SPECS
 
 PAPER_VLM = "HuggingFaceTB/SmolVLM2-500M-Video-Instruct"
 PRESETS = ("paper", "paper-arch", "tiny")
@@ -49,6 +49,8 @@ LIBERO_FEATURES = {**LIBERO_INPUT_FEATURES, **LIBERO_OUTPUT_FEATURES}
 def mixer_name(mixer: str) -> str:
     """A registered mixer's name from its name or label ('B0' -> 'attention'); anything else is a UserError."""
     key = str(mixer).strip().lower()
+    if key in BROKEN:  # a package's mixer that did not load: say why, not that it is unknown
+        raise UserError(f"mixer {key!r} did not load: {BROKEN[key]}")
     if key not in _MIXER_ALIASES:
         choices = ", ".join(
             name if spec.label.lower() == name else f"{name}/{spec.label}" for name, spec in SPECS.items()

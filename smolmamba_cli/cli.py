@@ -19,6 +19,7 @@ from .commands import (
     probe,
     protocols,
     quickstart,
+    record,
     report,
     robot,
     suites,
@@ -37,6 +38,7 @@ app = typer.Typer(
 )
 app.command("quickstart")(quickstart.quickstart_cmd)
 app.command("train")(train.train_cmd)
+app.command("record")(record.record_cmd)
 app.command("runs")(train.runs_cmd)
 app.command("eval")(eval.eval_cmd)
 app.command("sweep")(eval.sweep_cmd)

@@ -14,8 +14,6 @@ other key layouts (`physical-intelligence`) are re-written from it without simul
 from __future__ import annotations
 
 import fcntl
-import shutil
-import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -133,36 +131,14 @@ def read_episodes(root: Path) -> Iterator[list[dict]]:
 
 def write_dataset(root: Path, episodes: Iterable[list[dict]], layout: str = "lerobot") -> Path:
     """Write episodes (frames under the policy's keys, cameras HWC uint8) as a LeRobot v3 video dataset at
-    `root`, whole or not at all."""
-    from lerobot.datasets import LeRobotDataset
+    `root` in the given layout's names, whole or not at all."""
+    from .writer import write_episodes
 
     if layout not in LAYOUTS:
         raise UserError(f"unknown dataset layout {layout!r} (choose from {', '.join(LAYOUTS)})")
-    root = Path(root).expanduser()
-    if root.exists():
-        raise UserError(f"{root} already exists")
-    root.parent.mkdir(parents=True, exist_ok=True)
     names = LAYOUTS[layout]
-    tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
-    try:
-        ds = None
-        for frames in episodes:
-            if ds is None:
-                size = tuple(frames[0][IMAGE].shape[:2])
-                ds = LeRobotDataset.create(
-                    f"local/{root.name}", fps=FPS, features=features(layout, size), root=tmp / "d", use_videos=True
-                )
-            for frame in frames:
-                ds.add_frame({**{names[k]: v for k, v in frame.items() if k != "task"}, "task": frame["task"]})
-            ds.save_episode()
-        if ds is None:
-            raise UserError("no episodes to write")
-        ds.finalize()  # writes the parquet footers: without it the files do not read back
-        shutil.rmtree(tmp / "d" / "images", ignore_errors=True)  # frames already encoded into the MP4s
-        (tmp / "d").rename(root)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return root
+    renamed = ([{names.get(k, k): v for k, v in frame.items()} for frame in frames] for frames in episodes)
+    return write_episodes(root, renamed, lambda frame: features(layout, tuple(frame[names[IMAGE]].shape[:2])), FPS)
 
 
 def build_tiny_dataset(root: str | Path | None = None, layout: str = "lerobot") -> Path:

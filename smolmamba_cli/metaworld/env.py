@@ -65,6 +65,11 @@ def _env_class():
     return TaskEnv
 
 
+def fps() -> int:
+    """The control rate lerobot's env declares (its render_fps): the rate of a dataset recorded from it."""
+    return _env_class().metadata["render_fps"]
+
+
 def make_env(task: Task, camera_size: tuple[int, int] | None = None):
     """A lazily built env for the task (the simulator starts on the first reset). `camera_size` is the
     policy's and is not used: lerobot renders RENDERED_SIZE, and SmolVLA resizes what it gets."""

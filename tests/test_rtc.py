@@ -233,7 +233,9 @@ def test_an_rtc_sweep_records_its_settings_and_guides_with_them(checkpoints, pol
         def close(self):
             pass
 
-    fake_sweep(monkeypatch, lambda label: policies["mamba"], Pool)
+    shared = policies["mamba"]  # a fresh ChunkPolicy of it: warmed up in this sweep, whatever ran before
+    fresh = ChunkPolicy(shared.policy, shared.preprocessor, shared.postprocessor)
+    fake_sweep(monkeypatch, lambda label: fresh, Pool)
     monkeypatch.setattr(rollout, "policy_inputs", lambda obs, language: _inputs(len(obs))[0])
     real, calls = rtc.rtc_chunks, []
 
@@ -249,5 +251,7 @@ def test_an_rtc_sweep_records_its_settings_and_guides_with_them(checkpoints, pol
         fields = store.protocol_fields()[record.protocol_id]
     assert fields["rtc"] == rtc_protocol(SETTINGS)
     # N = 3, d = 2: calls observe steps 0, 1 and 4; call k's left-over is the previous chunk from s_k - s_{k-1} on.
-    assert calls == [([None], 2, SETTINGS), ([50 - 1], 2, SETTINGS), ([50 - 3], 2, SETTINGS)]
+    # The first unguided and the first guided call are each preceded by their untimed warm-up (rollout.warm_up).
+    first, guided, later = ([None], 2, SETTINGS), ([50 - 1], 2, SETTINGS), ([50 - 3], 2, SETTINGS)
+    assert calls == [first, first, guided, guided, later]
     assert (record.steps, record.policy_calls, record.error) == (5, 3, None)

@@ -22,10 +22,33 @@ def train_cmd(
         "registers (entry point group smva.mixers).",
     ),
     seed: int = typer.Option(..., "--seed", help="Fixes initialization, data order and noise/time sampling."),
+    policy: str = typer.Option(
+        "smolvla",
+        "--policy",
+        help="VLA family: smolvla (SmolVLA, the study's), pi0 or pi05 (lerobot's pi0 / pi0.5: the mixer is a block "
+        "added before each expert layer, attention adds none).",
+    ),
+    action_mask: str = typer.Option(
+        None,
+        "--action-mask",
+        help="pi0/pi05: what the action tokens see of each other: full (lerobot's, the default), causal or none.",
+    ),
+    mixer_direction: str = typer.Option(
+        None,
+        "--mixer-direction",
+        help="pi0/pi05: causal (the default) or bidirectional (a second scan over the reversed actions).",
+    ),
+    expert_only: bool = typer.Option(
+        None,
+        "--expert-only/--whole-model",
+        help="Train the action expert (and projections, mixer) only, or the whole model with the VLM "
+        "(lerobot's train_expert_only; default the family's: SmolVLA expert only, pi0/pi05 whole model).",
+    ),
     name: str = typer.Option(
         None,
         "--name",
-        help="Model label stored with the run (default B0 / M1 / M2 / GDN / MLSTM; GRU, CONV, MLP, NONE).",
+        help="Model label stored with the run (default B0 / M1 / M2 / GDN / MLSTM; GRU, CONV, MLP, NONE; "
+        "pi: the family and cell, e.g. PI05, PI05-causal+M1bi).",
     ),
     dataset: str = typer.Option(
         None,
@@ -44,7 +67,8 @@ def train_cmd(
     preset: str = typer.Option(
         "paper",
         "--preset",
-        help="paper (SmolVLM2-500M, 512x512), paper-arch (same architecture, random backbone) or tiny (CPU, seconds).",
+        help="paper (SmolVLM2-500M, 512x512; pi: lerobot's sizes), paper-arch (same architecture, random backbone; "
+        "SmolVLA only) or tiny (CPU, seconds).",
     ),
     save_every: int = typer.Option(
         None, "--save-every", help="Checkpoint every K steps (default 5000; always at the end and on Ctrl-C)."
@@ -90,6 +114,12 @@ def train_cmd(
         help="Write TensorBoard events to DIR/LABEL_seedS (needs the tracking extra).",
         rich_help_panel="Tracking",
     ),
+    init: str = typer.Option(
+        None,
+        "--init",
+        help="pi0/pi05: start from pretrained weights (a local checkpoint or hub id, e.g. lerobot/pi05_base), "
+        "then convert to the cell; a key that does not load, other than the new mixer's, is an error.",
+    ),
     db: DbOption = None,
 ):
     """Train one action expert; the run is recorded in the database (running -> done | interrupted)."""
@@ -129,6 +159,11 @@ def train_cmd(
                 precision=precision,
                 db=db,
                 tracking=tracking,
+                policy=policy,
+                action_mask=action_mask,
+                mixer_direction=mixer_direction,
+                expert_only=expert_only,
+                init=init,
             ),
             on_start=display.start,
             on_step=display.step,

@@ -76,7 +76,7 @@ def make_config(mixer: str, preset: str = "paper", vlm: str | None = None, polic
     from .pi import PI_FAMILIES, make_pi_config
 
     if policy in PI_FAMILIES:
-        return make_pi_config(policy, mixer, preset, **overrides)
+        return make_pi_config(policy, mixer_name(mixer), preset, _features(), **overrides)
     if policy != "smolvla":
         raise UserError(f"unknown policy {policy!r} (choose smolvla, {', '.join(PI_FAMILIES)})")
 

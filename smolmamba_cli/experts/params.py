@@ -52,10 +52,13 @@ def param_counts(policy) -> dict:
     {"trainable", "total", "components": {name: {"trainable", "total", "layers"}}} with components
     vlm, self_attn, the mixer's layers under its name (mamba, gru, ...; none: the removed layers, 0
     parameters), cross_attn (expert decoder layers by kind), expert_norm, projections; their totals sum
-    to the overall total (shared tensors counted once).
+    to the overall total (shared tensors counted once). A pi policy's are experts.pi.pi_param_counts.
     """
     from ..policies.smolmamba.mixers import MixerLayer
+    from .pi import family_of, pi_param_counts
 
+    if family_of(policy.config) != "smolvla":
+        return pi_param_counts(policy)
     model = policy.model
     vwe = model.vlm_with_expert
     n = vwe.self_attn_every_n_layers

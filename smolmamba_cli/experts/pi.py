@@ -8,7 +8,6 @@ sizes: PaliGemma 2B + Gemma 300M expert, built with random weights unless `--ini
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 
 from ..errors import UserError
@@ -27,33 +26,30 @@ def family_of(config) -> str:
 
 def pi_label(config) -> str:
     """The default label of a pi model: its family, then its cell when it is not lerobot's own."""
-    from .factory import LABELS
+    from ..policies.smolmamba.mixers import SPECS
 
     label = "PI0" if config.type == "pi0mamba" else "PI05"
     if config.action_mask != "full":
         label += f"-{config.action_mask}"
     if config.adds_mixer:
-        label += f"+{LABELS[config.temporal_mixer]}" + ("bi" if config.mixer_direction == "bidirectional" else "")
+        mixer = SPECS[config.temporal_mixer].label
+        label += f"+{mixer}" + ("bi" if config.mixer_direction == "bidirectional" else "")
     return label
 
 
-def make_pi_config(family: str, mixer: str, preset: str = "paper", **overrides):
-    """A PI0MambaConfig / PI05MambaConfig for LIBERO's features at a preset, with field overrides (the axes
-    action_mask, mixer_direction and the mixer's widths among them)."""
+def make_pi_config(family: str, mixer: str, preset: str, features: tuple[dict, dict], **overrides):
+    """A PI0MambaConfig / PI05MambaConfig of a registered mixer's name at a preset, with (input, output)
+    `features` (experts.make_config gives LIBERO's, and resolves a mixer's label) and field overrides (the
+    axes action_mask, mixer_direction and the mixer's widths among them)."""
     from ..policies.pimamba import PI0MambaConfig, PI05MambaConfig
     from ..policies.pimamba.tiny import TINY_IMAGE
-    from .factory import LIBERO_INPUT_FEATURES, LIBERO_OUTPUT_FEATURES, mixer_name
 
     if family not in PI_FAMILIES:
         raise UserError(f"unknown policy family {family!r} (choose from {', '.join(FAMILIES)})")
     if preset not in PI_PRESETS:
         raise UserError(f"the {family} family has the presets {', '.join(PI_PRESETS)}, not {preset!r}")
     cls = PI0MambaConfig if family == "pi0" else PI05MambaConfig
-    kwargs = {
-        "temporal_mixer": mixer_name(mixer),
-        "input_features": copy.deepcopy(LIBERO_INPUT_FEATURES),
-        "output_features": copy.deepcopy(LIBERO_OUTPUT_FEATURES),
-    }
+    kwargs = {"temporal_mixer": mixer, "input_features": features[0], "output_features": features[1]}
     if preset == "tiny":
         kwargs |= {
             "size": "tiny",
@@ -99,16 +95,25 @@ def make_pi_processors(config, dataset_stats: dict | None = None):
     return make(config, dataset_stats, tokenizer_name=tokenizer)
 
 
+UNUSED_HEADS = "unused_heads"  # the component of pi_param_counts that no forward reads
+
+
 def pi_param_counts(policy) -> dict:
     """Trainable and total parameters of a pi policy, per component: vlm (PaliGemma: vision + language),
-    expert (the action Gemma), the mixer blocks under the mixer's name, projections; like `param_counts`."""
+    expert (the action Gemma), the mixer blocks under the mixer's name, projections; like `param_counts`.
+
+    Both Gemmas' vocabulary heads (PaliGemma's and the expert's: 526M + 263M at paper size) are built by
+    lerobot but read by no forward (the prefix is embedded, the expert's output goes to action_out_proj):
+    they are counted apart, as UNUSED_HEADS, so that the expert's count is the one the swap changes."""
     model = policy.model
     pwe = model.paligemma_with_expert
     mixer = policy.config.temporal_mixer if policy.config.adds_mixer else None
-    groups = {"vlm": [pwe.paligemma], "expert": [pwe.gemma_expert]}
+    heads = [pwe.paligemma.lm_head, pwe.gemma_expert.lm_head]
+    groups = {"vlm": [pwe.paligemma.model], "expert": [pwe.gemma_expert.model]}
     if mixer:
         groups[mixer] = [pwe.action_mixers]
     groups["projections"] = [m for _, m in model.named_children() if m is not pwe]
+    groups[UNUSED_HEADS] = heads
     comps = {}
     for key, modules in groups.items():
         params = [p for m in modules for p in m.parameters()]

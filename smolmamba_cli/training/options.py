@@ -39,6 +39,11 @@ class TrainOptions:
     precision: str = "lerobot"  # lerobot | fp32 | bf16-mixed (see training.precision)
     db: str | None = None
     tracking: TrackingOptions = dataclasses.field(default_factory=TrackingOptions)  # W&B / TensorBoard
+    policy: str = "smolvla"  # the VLA family: smolvla, pi0 or pi05 (experts.pi)
+    action_mask: str | None = None  # pi only: full | causal | none (default full, lerobot's)
+    mixer_direction: str | None = None  # pi only: causal | bidirectional (default causal)
+    expert_only: bool | None = None  # lerobot's train_expert_only; default the family's (SmolVLA yes, pi no)
+    init: str | None = None  # pi only: pretrained weights (a local checkpoint or hub id) loaded, then converted
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +53,8 @@ class TrainSettings:
     opts: TrainOptions
     mixer: str
     label: str
+    overrides: dict  # the policy config's fields the options set (config_overrides)
+    init: Path | None  # the weights file --init names (experts.init_weights)
     output: Path
     source: object  # datasets.DatasetSource
     resume_from: Path | None  # a checkpoint dir (…/checkpoints/NNNNNN)
@@ -71,14 +78,37 @@ def last_checkpoint(output: Path) -> Path | None:
     return last.resolve() if last.exists() else None
 
 
+def config_overrides(opts: TrainOptions) -> dict:
+    """The policy config fields the options set: the pi axes, and train_expert_only when asked. The axes are
+    pi's: SmolVLA's expert has a causal action block and its mixer replaces layers (nothing to direct)."""
+    from ..experts.pi import FAMILIES, PI_FAMILIES, PI_PRESETS
+
+    if opts.policy not in FAMILIES:
+        raise ParamError("policy", f"must be one of {', '.join(FAMILIES)} (got {opts.policy!r})")
+    axes = {"action_mask": opts.action_mask, "mixer_direction": opts.mixer_direction}
+    axes = {k: v for k, v in axes.items() if v is not None}
+    if opts.policy not in PI_FAMILIES:
+        if axes:
+            raise ParamError(next(iter(axes)), f"applies to {param('policy')} pi0 or pi05 only")
+        if opts.preset not in experts.PRESETS:
+            raise UserError(f"unknown preset {opts.preset!r} (choose from {', '.join(experts.PRESETS)})")
+    elif opts.preset not in PI_PRESETS:
+        raise UserError(f"the {opts.policy} family has the presets {', '.join(PI_PRESETS)}, not {opts.preset!r}")
+    elif opts.vlm is not None:  # pi's backbone is PaliGemma, built from the config (weights: --init)
+        raise ParamError("vlm", f"names a SmolVLM backbone: not for {param('policy')} {opts.policy}")
+    if opts.expert_only is not None:
+        axes["train_expert_only"] = opts.expert_only
+    return axes
+
+
 def validate(opts: TrainOptions) -> TrainSettings:
     """Check every option (and the dataset's features) before anything is written; UserError if bad."""
     from ..data.datasets import check_dataset, resolve_source
 
     mixer = experts.mixer_name(opts.mixer)
     precisions.check_precision(opts.precision)
-    if opts.preset not in experts.PRESETS:
-        raise UserError(f"unknown preset {opts.preset!r} (choose from {', '.join(experts.PRESETS)})")
+    overrides = config_overrides(opts)
+    pi = opts.policy != "smolvla"
     if opts.steps < 1:
         raise ParamError("steps", f"must be at least 1 (got {opts.steps})")
     if opts.batch_size < 1:
@@ -90,7 +120,12 @@ def validate(opts: TrainOptions) -> TrainSettings:
     if opts.num_workers is not None and opts.num_workers < 0:
         raise ParamError("num_workers", f"must be at least 0 (got {opts.num_workers})")
     check_tracking(opts.tracking)
-    label = opts.name or experts.LABELS[mixer]
+    # A pi model's default label names its cell (PI05-causal+M1bi), from its config (nothing is built).
+    if pi:
+        default_label = experts.label_of(experts.make_config(mixer, opts.preset, policy=opts.policy, **overrides))
+    else:
+        default_label = experts.LABELS[mixer]
+    label = opts.name or default_label
     if not label.strip() or len(label) > 64:
         raise ParamError("name", f"must be 1-64 characters (got {label!r})")
     # Absolute: the database outlives the working directory the run was started from.
@@ -103,7 +138,7 @@ def validate(opts: TrainOptions) -> TrainSettings:
 
     if opts.resume:
         _check_resumable(resume_from, mixer, label, opts)
-    elif opts.preset == "paper" and not experts.vlm_available(opts.vlm or experts.PAPER_VLM):
+    elif opts.preset == "paper" and not pi and not experts.vlm_available(opts.vlm or experts.PAPER_VLM):
         # (a resumed run needs no download: its checkpoint holds the backbone's weights)
         raise UserError(
             f"backbone {opts.vlm or experts.PAPER_VLM} is not available (not a local SmolVLM2 dir, "
@@ -126,7 +161,21 @@ def validate(opts: TrainOptions) -> TrainSettings:
         workers = 0
     else:  # the cores of this machine shared by its processes, one left to each main loop, at most 8
         workers = min(8, max(1, (os.cpu_count() or 2) // _world_size() - 1))
-    return TrainSettings(opts, mixer, label, output, source, resume_from if opts.resume else None, save_every, workers)
+    resumed = resume_from if opts.resume else None
+    return TrainSettings(opts, mixer, label, overrides, _init(opts), output, source, resumed, save_every, workers)
+
+
+def _init(opts: TrainOptions) -> Path | None:
+    """The weights file of --init, found before anything is written (a resumed run has its own weights)."""
+    from ..experts.init_weights import init_file
+
+    if opts.init is None:
+        return None
+    if opts.policy == "smolvla":
+        raise ParamError("init", f"applies to {param('policy')} pi0 or pi05 (SmolVLA's backbone: {param('vlm')})")
+    if opts.resume:
+        raise ParamError("init", f"starts a run: a resumed run ({param('resume')}) continues from its checkpoint")
+    return init_file(opts.init)
 
 
 def _check_resumable(ckpt: Path, mixer: str, label: str, opts: TrainOptions) -> None:
@@ -136,6 +185,7 @@ def _check_resumable(ckpt: Path, mixer: str, label: str, opts: TrainOptions) -> 
 
     info = experts.read_run_info(ckpt / PRETRAINED_MODEL_DIR)
     want = {
+        "family": opts.policy,
         "mixer": mixer,
         "label": label,
         "seed": opts.seed,

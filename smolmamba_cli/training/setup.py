@@ -102,8 +102,10 @@ def setup(settings: TrainSettings, accelerator) -> Session:
         settings.mixer,
         opts.preset,
         vlm=opts.vlm,
+        policy=opts.policy,
         device=device,
         **PRESET_OVERRIDES.get(opts.preset, {}),
+        **settings.overrides,
         **config_features(meta.features, settings.source.name),  # none for LIBERO: make_config's own
     )
     data = open_training_data(settings.source, config)
@@ -112,6 +114,10 @@ def setup(settings: TrainSettings, accelerator) -> Session:
         config = policy.config
     else:
         policy = experts.make_policy(config, device)
+        if settings.init is not None:
+            from ..experts.init_weights import load_init
+
+            load_init(policy, settings.init)
         pre, post = experts.make_processors(config, data.stats)
     precisions.apply(policy, opts.precision)  # before the optimizer: its state follows the weights' dtypes
     policy.train()
@@ -143,6 +149,7 @@ def setup(settings: TrainSettings, accelerator) -> Session:
 
     run_info = {
         "label": settings.label,
+        "family": opts.policy,
         "mixer": settings.mixer,
         "seed": opts.seed,
         "preset": opts.preset,
@@ -154,6 +161,8 @@ def setup(settings: TrainSettings, accelerator) -> Session:
         "precision": opts.precision,
         "param_dtypes": precisions.param_dtypes(policy),
     }
+    if opts.init is not None:
+        run_info["init"] = opts.init
     if settings.mixer == "mamba":  # which selective scan implementation trained it (mamba_ssm, triton or torch)
         from ..policies.smolmamba.selective_scan import scan_path
 
@@ -211,6 +220,7 @@ def config_record(config, settings: TrainSettings, world: int) -> dict:
 
     opt, sched = config.get_optimizer_preset(), config.get_scheduler_preset()
     return {
+        "family": settings.opts.policy,  # draccus writes no config type: the family says which policy it is
         "policy": draccus.encode(config),
         "train": {
             "steps": settings.opts.steps,

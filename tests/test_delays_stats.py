@@ -115,8 +115,13 @@ def test_tables_hold_every_cell_and_the_drop():
 
     cells, drops = delay_tables(analyse_delays(_grid(), SPEC, pair=("B0", "M1")), SPEC.level)
     text = [[plain(c) for c in row] for section in cells.sections for row in section]
-    assert text[1][:5] == ["naive", "2", "N=10", "62.5", "75.0"] and text[1][5].startswith("+12.5 [")
-    assert len(text) == 4  # naive d=0, 2, 4 and sync d=0
+    assert text[0][:5] == ["naive", "2", "N=10", "62.5", "75.0"] and text[0][5].startswith("+12.5 [")
+    # naive at d = 0 is sync: its row is sync's, shown once, and the note says so.
+    assert [row[:2] for row in text] == [["naive", "2"], ["naive", "4"], ["sync", "0"]]
+    assert any("naive at d = 0 is sync" in note for note in cells.notes)
+    # Without sync in the table, naive's d = 0 (taken from the sync rollouts) is its own row.
+    alone = delay_tables(analyse_delays(_grid(), SPEC, modes=("naive",)), SPEC.level)[0]
+    assert [plain(row[1]) for section in alone.sections for row in section] == ["0", "2", "4"]
     drop = [plain(c) for c in drops.sections[0][0]]
     assert drop[:5] == ["naive", "N=10", "0→4", "62.5", "12.5"] and drop[5].startswith("-50.0")
 

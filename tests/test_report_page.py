@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import dataclasses
 import io
 import json
 import os
@@ -10,9 +11,11 @@ import re
 import shlex
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers.figures import overlapping_tick_labels
 from helpers.records import make_records
 from rich.console import Console
 from typer.testing import CliRunner
@@ -205,6 +208,12 @@ window.addEventListener("load", () => {
   const imgs = [...document.images].map(i => ({alt: i.alt, complete: i.complete, width: i.naturalWidth}));
   document.body.setAttribute("data-images", JSON.stringify(imgs));
   document.body.setAttribute("data-errors", JSON.stringify(window.__errors));
+  // What sticks out to the right of the window: the page's width, and each element past the edge.
+  const wide = [...document.body.querySelectorAll("*")].filter(e => e.getBoundingClientRect().right > innerWidth + 0.5);
+  document.body.setAttribute("data-overflow", JSON.stringify({
+    window: innerWidth, page: document.documentElement.scrollWidth,
+    elements: wide.slice(0, 5).map(e => e.tagName + " " + Math.round(e.getBoundingClientRect().right)),
+  }));
 });
 </script>"""
 
@@ -235,13 +244,18 @@ def test_chromium_renders_every_image_without_errors(report_dir, tmp_path):
     assert CHROMIUM, "chromium missing: `make setup` installs it"
     probe = tmp_path / "probe.html"
     probe.write_text((report_dir / "report.html").read_text().replace("<head>", "<head>" + PROBE, 1))
-    r = chromium("--virtual-time-budget=10000", "--dump-dom", probe.as_uri(), profile=tmp_path / "p1")
+    r = chromium(
+        "--window-size=1280,2000", "--virtual-time-budget=10000", "--dump-dom", probe.as_uri(), profile=tmp_path / "p1"
+    )
     body = re.search(r"<body([^>]*)>", r.stdout)
     assert body, r.stderr[-2000:]
     attrs = {k: json.loads(v.replace("&quot;", '"')) for k, v in re.findall(r'data-(\w+)="([^"]*)"', body.group(1))}
     assert attrs["errors"] == []
     assert len(attrs["images"]) == 5
     assert all(i["complete"] and i["width"] > 100 for i in attrs["images"]), attrs["images"]
+    # At 1280 px nothing is wider than the window: no horizontal scrolling (wide tables scroll in their box).
+    overflow = attrs["overflow"]
+    assert overflow["window"] == 1280 and overflow["page"] <= 1280 and overflow["elements"] == [], overflow
 
     shot = tmp_path / "shot.png"
     r = chromium(
@@ -257,6 +271,35 @@ def test_chromium_renders_every_image_without_errors(report_dir, tmp_path):
     assert pixels.shape == (2400, 1200)
     assert (pixels < 128).mean() > 0.01 and (pixels > 200).mean() > 0.5  # text and figures on a white page
     shutil.copy(shot, report_dir / "screenshot.png")  # kept beside the report, for a look
+
+
+def test_no_report_figure_has_overlapping_tick_labels(db, tmp_path, monkeypatch):
+    """Every figure `smva report` draws, the frontier's log axis among them (a third model with FLOP counts
+    whose costs span less than a decade, where matplotlib labels every minor tick)."""
+    from matplotlib.figure import Figure
+
+    drawn = {}
+    save = Figure.savefig
+    monkeypatch.setattr(
+        Figure, "savefig", lambda fig, path, **kw: (drawn.setdefault(str(path), fig), save(fig, path, **kw))
+    )
+    copy = tmp_path / "r.db"
+    shutil.copy(db[0], copy)
+    measured = [
+        # 0.455 and 0.32 GFLOPs per step: the default labels 3, 3.2, ..., 4.8 x 10^-1 run into each other.
+        dataclasses.replace(
+            r, steps=100, policy_calls=-(-100 // r.horizon), flops_per_call=(3.5e9, 3.2e9)[r.horizon > 8]
+        )
+        for r in make_records(models=("M2",), suites=("libero_goal",), horizons=(8, 10))
+    ]
+    with Store(copy) as store:
+        store.add_records(measured)
+    result = CliRunner().invoke(app, ["report", "--db", str(copy), "--out", str(tmp_path / "out"), "--resamples", "50"])
+    assert result.exit_code == 0, result.output
+    # Each PNG of the page was drawn once, under the atomic writer's temporary name ".NAME.png.XXXX.png".
+    names = sorted(Path(p).name[1:].split(".png")[0] + ".png" for p in drawn)
+    assert names == sorted(p.name for p in (tmp_path / "out").glob("*.png")) and "frontier.png" in names
+    assert {n: overlapping_tick_labels(fig) for n, fig in drawn.items()} == {n: [] for n in drawn}
 
 
 def test_every_figure_is_what_its_command_draws(report_dir, tmp_path):

@@ -143,6 +143,7 @@ def frontier_figure(c: Compute):
         zorder=3,
     )
     ax.set_xscale("log")
+    _label_log_axis(ax.xaxis, ax.get_xlim())
     ax.set_xlabel("GFLOPs per control step (log)")
     ax.set_ylabel("success rate (%)")
     ax.set_title("Accuracy-complexity frontier")
@@ -150,6 +151,20 @@ def frontier_figure(c: Compute):
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def _label_log_axis(axis, limits: tuple[float, float]) -> None:
+    """Plain labels (0.3, 5, 60) at 1-2-5 steps of each decade and none on the minor ticks: matplotlib's
+    default labels every minor tick of a log axis that spans less than a decade, and they overlap. An axis
+    too narrow for two 1-2-5 ticks gets evenly spaced ones instead (MaxNLocator)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullFormatter
+
+    axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda value, _pos: f"{value:g}"))
+    axis.set_minor_formatter(NullFormatter())
+    lo, hi = limits
+    if sum(lo <= t <= hi for t in axis.get_majorticklocs()) < 2:
+        axis.set_major_locator(MaxNLocator(4))
 
 
 def plot_frontier(c: Compute, path: Path) -> Path:

@@ -16,6 +16,8 @@ def delay_tables(a: DelayAnalysis, level: float) -> list[Table]:
         for d, by_model in ds.items():
             horizons = sorted({h for hs in by_model.values() for h in hs})
             for h in horizons:
+                if mode == "naive" and d == 0 and _sync_shows(a, h):
+                    continue  # the same rollouts' rate as sync's row (naive at d = 0 is sync): shown once
                 diff = a.paired.get(mode, {}).get(d, {}).get(h)
                 section.append(
                     [
@@ -42,7 +44,8 @@ def delay_tables(a: DelayAnalysis, level: float) -> list[Table]:
         sections=rows,
         notes=[
             "d: the control steps between a call's observation and the first action of its chunk that runs.",
-            "sync waits for every chunk, so it runs at d = 0 only; naive at d = 0 is sync.",
+            "sync waits for every chunk, so it runs at d = 0 only; naive at d = 0 is sync, bit for bit: its rows "
+            "are sync's (naive's drop starts from them).",
         ],
     )
     if not a.drops:
@@ -77,6 +80,11 @@ def delay_tables(a: DelayAnalysis, level: float) -> list[Table]:
             name="delay_drops", title="Drop over delays (points)", columns=columns, sections=[drop_rows], notes=notes
         ),
     ]
+
+
+def _sync_shows(a: DelayAnalysis, h: int) -> bool:
+    """Whether the table has a sync row at horizon h (sync runs at d = 0 only)."""
+    return any(h in hs for hs in a.cells.get("sync", {}).get(0, {}).values())
 
 
 def _interaction_cells(dd) -> tuple:

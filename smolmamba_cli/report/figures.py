@@ -91,6 +91,24 @@ def figure_legend(fig: Figure) -> None:
         fig.legend(entries.values(), entries.keys(), loc="outside lower center", ncols=columns, frameon=False)
 
 
+def thin_x_tick_labels(fig: Figure) -> None:
+    """Hide each x tick label that, once drawn, would overlap the last one kept (N=8 beside N=10 on a 1..50
+    axis); its tick stays, so the horizon is still marked."""
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    for ax in fig.axes:
+        kept = None
+        for label in ax.get_xticklabels():  # in tick order, left to right
+            if not (label.get_visible() and label.get_text()):
+                continue
+            box = label.get_window_extent(renderer)
+            if kept is not None and box.x0 < kept.x1:
+                label.set_visible(False)
+            else:
+                kept = box
+
+
 def _gap_note(pair: tuple[str, str] | None) -> str:
     return f"; labels: {pair[1]}−{pair[0]} gap" if pair else ""
 
@@ -103,6 +121,7 @@ def overall_figure(summary: Summary, pair: tuple[str, str] | None = None) -> Fig
     ax.set_xlabel("execution horizon N (actions executed per chunk)")
     ax.set_ylabel("success rate (%)")
     figure_legend(fig)
+    thin_x_tick_labels(fig)
     return fig
 
 
@@ -126,6 +145,7 @@ def suites_figure(summary: Summary, pair: tuple[str, str] | None = None) -> Figu
         bottom.tick_params(labelbottom=True)  # sharex hid them if the panel below is an empty slot
     figure_legend(fig)
     fitted_suptitle(fig, f"LIBERO success rate vs execution horizon (bands: ±1\u00a0std over seeds{_gap_note(pair)})")
+    thin_x_tick_labels(fig)
     return fig
 
 

@@ -26,13 +26,24 @@ def params_cmd(
             "seconds per model at the paper size).",
         ),
     ] = True,
+    policy: Annotated[
+        str,
+        typer.Option(
+            "--policy",
+            help="smolvla (B0, M1 and every mixer), or pi0 / pi05: the grid action mask x mixer and the "
+            "parameter-matched control.",
+        ),
+    ] = "smolvla",
     json_out: JsonOption = False,
 ):
     """Count the parameters of B0 and M1 per component, and of every mixer's expert (built on the meta device:
-    no weights, no download), and the FLOPs of one policy call of each."""
+    no weights, no download), and the FLOPs of one policy call of each; with --policy pi0|pi05, the pi grid's."""
     from rich.table import Table
 
     from ..experts.params import expert_counts, expert_flops, reduction
+
+    if policy != "smolvla":
+        return pi_grid_cmd(policy, preset, flops, json_out)
 
     counts = expert_counts(preset)
     call_flops = expert_flops(preset) if flops else None
@@ -131,3 +142,42 @@ def flops_table(flops: dict, preset: str):
             f"{reduction(b0, f['expert']):+.1f}%",
         )
     return table
+
+
+def pi_grid_cmd(family: str, preset: str, flops: bool, json_out: bool) -> None:
+    """`smva params --policy pi0|pi05`: one row per cell of the grid and the matched control."""
+    from rich.table import Table
+
+    from ..errors import ParamError
+    from ..experts.params import reduction
+    from ..experts.pi import PI_FAMILIES
+    from ..experts.pi_grid import grid_rows
+
+    if family not in PI_FAMILIES:
+        raise ParamError("policy", f"must be one of smolvla, {', '.join(PI_FAMILIES)} (got {family!r})")
+    rows = grid_rows(family, preset, flops)
+    if json_out:
+        print(json.dumps(rows))
+        return
+    base = rows[0]  # lerobot's model: full mask, no mixer
+    table = Table(title=f"The {family} grid, {preset} preset: parameters (meta device) and GFLOPs of one call")
+    cols = ["model", "mask", "mixer", "expert + mixer", "vs no mixer", "trainable"]
+    cols += ["expert GFLOPs", "vs no mixer", "call GFLOPs"] if flops else []
+    for col in cols:
+        table.add_column(col, justify="left" if col in ("model", "mask", "mixer") else "right")
+    for r in rows:
+        mixer = r["mixer"] + (f" ({r['direction']})" if r["direction"] else "")
+        cells = [r["label"], r["action_mask"], mixer, f"{r['expert_params']:,}"]
+        cells += [f"{reduction(base['expert_params'], r['expert_params']):+.1f}%", f"{r['trainable']:,}"]
+        if flops:
+            f, b = r["flops"], base["flops"]
+            cells += [f"{f['expert'] / 1e9:,.2f}", f"{reduction(b['expert'], f['expert']):+.1f}%"]
+            cells += [f"{f['total'] / 1e9:,.2f}"]
+        table.add_row(*cells)
+    console.print(table)
+    console.print(
+        f"The last row is the control: the {rows[-1]['mixer']} mixer (position-wise, no temporal mixing) at the "
+        "width closest to the causal Mamba blocks' parameters. Not counted above: both Gemmas' vocabulary "
+        f"heads, {base['unused_heads']:,} parameters that no forward reads (in trainable and total).",
+        highlight=False,
+    )

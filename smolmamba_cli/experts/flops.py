@@ -117,19 +117,25 @@ def architecture_flops(config, instruction: str = INSTRUCTION) -> CallFlops:
     import torch
 
     from .factory import make_processors
+    from .pi import family_of, make_pi_processors
+    from .tiny_backbone import build_tiny_backbone
 
-    policy = _zero_policy(dataclasses.replace(config, num_steps=1))
-    stats = {
-        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
-        "action": {"mean": torch.zeros(7), "std": torch.ones(7)},
+    pi = family_of(config) != "smolvla"
+    steps = "num_inference_steps" if pi else "num_steps"  # the two families name their Euler steps apart
+    policy = (_zero_pi_policy if pi else _zero_policy)(dataclasses.replace(config, **{steps: 1}))
+    stats = {  # pi0.5 normalises by quantiles
+        key: {"mean": torch.zeros(n), "std": torch.ones(n), "q01": -torch.ones(n), "q99": torch.ones(n)}
+        for key, n in (("observation.state", 8), ("action", 7))
     }
-    pre, _post = make_processors(config, stats)
+    # pi pads every prompt to tokenizer_max_length, so its count does not depend on the tokenizer: the local
+    # tiny one stands in for PaliGemma's (gated).
+    pre, _post = make_pi_processors(config, stats, str(build_tiny_backbone())) if pi else make_processors(config, stats)
     batch = {key: torch.zeros(1, *feature.shape) for key, feature in config.input_features.items()}
     batch["task"] = [instruction]
     noise = torch.zeros(1, config.chunk_size, config.max_action_dim)
     with _ShapeOnly():
         one_step = count_call(policy, pre(batch), noise)
-    expert = one_step.expert * config.num_steps
+    expert = one_step.expert * getattr(config, steps)
     return CallFlops(prefix=one_step.prefix, expert=expert, total=one_step.prefix + expert)
 
 
@@ -149,6 +155,25 @@ def _zero_policy(config):
             if param.device.type == "meta":
                 zeros = torch.zeros(param.shape, dtype=param.dtype)
                 module._parameters[name] = torch.nn.Parameter(zeros, requires_grad=param.requires_grad)
+    return policy.eval()
+
+
+def _zero_pi_policy(config):
+    """A pi policy built on the meta device (lerobot's paper size is 4B parameters), then its parameters
+    made zeros that take no memory (one zero, broadcast) and its buffers real zeros."""
+    import torch
+
+    from .factory import make_policy
+
+    policy = make_policy(config, "meta")
+    for module in policy.modules():
+        for name, param in module.named_parameters(recurse=False):
+            if param.is_meta:
+                zero = torch.zeros((), dtype=param.dtype).expand(param.shape)
+                module._parameters[name] = torch.nn.Parameter(zero, requires_grad=False)
+        for name, buffer in module.named_buffers(recurse=False):
+            if buffer is not None and buffer.is_meta:
+                module._buffers[name] = torch.zeros(buffer.shape, dtype=buffer.dtype)
     return policy.eval()
 
 

@@ -85,12 +85,14 @@ def make_pi_policy(config, device: str | None = None):
         config.device = kept
 
 
-def make_pi_processors(config, dataset_stats: dict | None = None):
-    """lerobot's pi0 / pi0.5 processors; the tiny size reads prompts with the tiny backbone's tokenizer."""
+def make_pi_processors(config, dataset_stats: dict | None = None, tokenizer: str | None = None):
+    """lerobot's pi0 / pi0.5 processors, reading prompts with `tokenizer` (a local dir) if given, else with
+    the tiny backbone's tokenizer at the tiny size and PaliGemma's (lerobot's makers) at the paper size."""
     from ..policies.pimamba import make_pi0mamba_pre_post_processors, make_pi05mamba_pre_post_processors
     from .tiny_backbone import build_tiny_backbone
 
-    tokenizer = str(build_tiny_backbone()) if config.size == "tiny" else None
+    if tokenizer is None and config.size == "tiny":
+        tokenizer = str(build_tiny_backbone())
     make = make_pi0mamba_pre_post_processors if config.type == "pi0mamba" else make_pi05mamba_pre_post_processors
     return make(config, dataset_stats, tokenizer_name=tokenizer)
 

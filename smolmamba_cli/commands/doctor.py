@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from ..errors import UserError
 from ..specs import csv_list
 from .common import JsonOption, console, err_console, flag_errors
 
@@ -47,7 +48,21 @@ def doctor_cmd(
         str | None,
         typer.Option(
             "--checks",
-            help="Run only these checks, comma-separated: versions, rendering, orientation, physics (default: all).",
+            help="Run only these checks, comma-separated: versions, rendering, orientation, physics (default: all; "
+            "Meta-World: versions, rendering, experts).",
+        ),
+    ] = None,
+    benchmark: Annotated[
+        str,
+        typer.Option(
+            "--benchmark",
+            help="libero, or metaworld: its pins, rendering, and each task's scripted expert succeeding at seed 0.",
+        ),
+    ] = "libero",
+    tasks: Annotated[
+        str | None,
+        typer.Option(
+            "--tasks", help="Meta-World: the tasks whose experts to run, as `smva record --tasks` (default: all 50)."
         ),
     ] = None,
     json_out: JsonOption = False,
@@ -56,14 +71,29 @@ def doctor_cmd(
     receives, and the physics: settled LIBERO scenes against the reference poses shipped with smva.
     The physics compares the objects on free joints in the four base suites' scenes: drawers, doors and
     the robot are not compared, nor any LIBERO-PRO scene. Exit code 1 if a check fails (e.g. objects
-    drift), 0 otherwise."""
+    drift), 0 otherwise. With --benchmark metaworld: metaworld's, MuJoCo's and lerobot's versions against the
+    recorded ones, rendering, and the scripted expert of each task at seed 0 (a task whose expert fails is
+    named)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from ..evaluation import doctor, sim_check
 
-    scenes = sum(len(ks) for _, ks in sim_check.scenes_to_settle(not quick))
+    if benchmark not in ("libero", "metaworld"):
+        raise UserError(f"--benchmark {benchmark!r}: choose libero or metaworld")
+    if benchmark == "libero" and tasks is not None:
+        raise UserError("--tasks is for --benchmark metaworld (LIBERO's physics check has --quick)")
+    if benchmark == "metaworld":
+        from ..data.metaworld_demos import parse_tasks
+
+        if quick or any(v is not None for v in (tol_mm, tol_deg, reference)):
+            raise UserError("--quick, --tol-mm, --tol-deg and --reference are LIBERO's physics check's")
+
+        chosen = parse_tasks(tasks or "metaworld_mt50")
+        scenes = len(chosen)
+    else:
+        scenes = sum(len(ks) for _, ks in sim_check.scenes_to_settle(not quick))
     with Progress(
-        TextColumn("settling scenes"),
+        TextColumn("running experts" if benchmark == "metaworld" else "settling scenes"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeRemainingColumn(),
@@ -75,7 +105,13 @@ def doctor_cmd(
         opts = {k: v for k, v in (("tol_mm", tol_mm), ("tol_deg", tol_deg)) if v is not None}
         if checks is not None:
             opts["only"] = tuple(csv_list(checks))
-        report = doctor.run(full=not quick, reference=reference, progress=lambda *_: bar.advance(task), **opts)
+        advance = lambda *_: bar.advance(task)
+        if benchmark == "metaworld":
+            from ..evaluation import metaworld_doctor
+
+            report = metaworld_doctor.run(chosen, advance, **opts)
+        else:
+            report = doctor.run(full=not quick, reference=reference, progress=advance, **opts)
     if json_out:
         print(json.dumps(report, indent=2))
     else:

@@ -46,12 +46,12 @@ class Check:
     data: dict = dataclasses.field(default_factory=dict)
 
 
-def check_versions(found: dict[str, str | None] | None = None) -> Check:
+def check_versions(found: dict[str, str | None] | None = None, pinned: dict[str, str] = stack.PINNED) -> Check:
     found = found if found is not None else stack.versions()
-    bad = stack.mismatches(found)
-    data = {"installed": found, "pinned": stack.PINNED}
+    bad = stack.mismatches(found, pinned)
+    data = {"installed": found, "pinned": pinned}
     if not bad:
-        return Check("versions", "ok", ", ".join(f"{p} {v}" for p, v in stack.PINNED.items()), data)
+        return Check("versions", "ok", ", ".join(f"{p} {v}" for p, v in pinned.items()), data)
     parts = [f"{p} {have or 'not installed'} (pinned {want})" for p, (want, have) in bad.items()]
     return Check(
         "versions", "fail", "; ".join(parts) + ": install the pins with `pip install -c constraints.txt -e .`", data
@@ -212,21 +212,26 @@ def run(
         raise UserError(f"unknown check(s) {', '.join(unknown)} (choose from {', '.join(CHECKS)})")
     t0 = time.monotonic()
     ref = sim_check.load_reference(reference or sim_check.REFERENCE_PATH)[0]  # a bad table fails first
-    checks, timings = [], {}
     fns = {
         "versions": check_versions,
         "rendering": check_rendering,
         "orientation": check_orientation,
         "physics": lambda: check_physics(full, ref, tol_mm, tol_deg, progress),
     }
-    for name in (c for c in CHECKS if c in only):
-        fn = fns[name]
+    return report({name: fns[name] for name in CHECKS if name in only}, "full" if full else "quick", t0)
+
+
+def report(fns: dict, mode: str, t0: float) -> dict:
+    """Run the checks `fns` (name -> function giving a Check) in order: a JSON-ready report with ok = no check
+    failed, each check's seconds and the total since `t0`."""
+    checks, timings = [], {}
+    for name, fn in fns.items():
         t = time.monotonic()
         checks.append(fn())
         timings[name] = round(time.monotonic() - t, 1)
     return {
         "ok": all(c.status != "fail" for c in checks),
-        "mode": "full" if full else "quick",
+        "mode": mode,
         "fingerprint": stack.fingerprint(),
         "checks": [dataclasses.asdict(c) for c in checks],
         "seconds": {**timings, "total": round(time.monotonic() - t0, 1)},

@@ -16,6 +16,9 @@ PINNED = {
     "lerobot": "0.6.1",
     "torch": "2.11.0",
 }
+# Meta-World's stack: lerobot 0.6.1's `metaworld` extra pins metaworld 3.0.0, which runs on our MuJoCo; the
+# scripted experts were seen to succeed on these releases (`smva doctor --benchmark metaworld` re-checks it).
+METAWORLD_PINNED = {"metaworld": "3.0.0", "mujoco": PINNED["mujoco"], "lerobot": PINNED["lerobot"]}
 
 
 def versions() -> dict[str, str | None]:
@@ -29,9 +32,9 @@ def versions() -> dict[str, str | None]:
     }
 
 
-def mismatches(found: dict[str, str | None]) -> dict[str, tuple[str, str | None]]:
+def mismatches(found: dict[str, str | None], pinned: dict[str, str] = PINNED) -> dict[str, tuple[str, str | None]]:
     """Pinned packages whose installed version differs: name -> (pinned, installed or None)."""
-    return {p: (v, found.get(p)) for p, v in PINNED.items() if _release(found.get(p)) != v}
+    return {p: (v, found.get(p)) for p, v in pinned.items() if _release(found.get(p)) != v}
 
 
 def _release(version: str | None) -> str | None:

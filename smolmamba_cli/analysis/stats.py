@@ -10,6 +10,7 @@ McNemar's tests (analysis.inference).
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -18,6 +19,8 @@ import numpy as np
 
 from ..errors import ParamError, UserError
 from ..libero.suites import BASE_SUITES, Task
+from ..metaworld.suites import SUITES as METAWORLD_SUITES
+from ..metaworld.suites import as_reported
 from .inference import (
     BOOTSTRAP_NAMES,
     EXACT_MAX_TASKS,
@@ -378,8 +381,9 @@ def absent_horizons(asked: Iterable[int] | None, rates: Iterable[TaskRate]) -> l
 
 
 def suite_order(suites: Iterable[str]) -> list[str]:
-    """LIBERO's order (Spatial, Object, Goal, Long) first, anything else after."""
-    known = [s for s in BASE_SUITES if s in suites]
+    """LIBERO's order (Spatial, Object, Goal, Long) first, then Meta-World's (easy to very hard), anything
+    else after."""
+    known = [s for s in (*BASE_SUITES, *METAWORLD_SUITES) if s in suites]
     return known + sorted(set(suites) - set(known))
 
 
@@ -504,6 +508,11 @@ def compare(
     return out, warnings
 
 
+def _by_difficulty(record):
+    suite, task_id = as_reported(record.suite, record.task_id)
+    return record if suite == record.suite else dataclasses.replace(record, suite=suite, task_id=task_id)
+
+
 def summarize(
     records: list,
     spec: InferenceSpec = InferenceSpec(),
@@ -547,6 +556,8 @@ def summarize(
         UserError: no outcome, or a model of `pair` not in the records. ParamError: a bad `spec` field,
             or interaction_at/by_suite without a pair.
     """
+    # Meta-World MT50's rows are tabled by difficulty, as SmolVLA reports them (the overall row: all 50).
+    records = [_by_difficulty(r) for r in records]
     rates = task_rates(records)
     if not rates:
         raise UserError("no rollout outcomes to summarise" + (" (every row is an error)" if records else ""))

@@ -65,3 +65,13 @@ def difficulty(task_name: str) -> str:
     """The difficulty group of a task name (for per-difficulty tables of MT50 results)."""
     groups = lerobot_config()["DIFFICULTY_TO_TASKS"]
     return next(d for d in DIFFICULTIES if task_name in groups[d])
+
+
+def as_reported(suite: str, task_id: int) -> tuple[str, int]:
+    """Where SmolVLA's tables put a task: MT50's task under its difficulty suite (easy, medium, hard, very
+    hard; the average over all 50 is the overall row), any other suite's where it is."""
+    if suite != MT50:
+        return suite, task_id
+    name = task_names(MT50)[task_id]
+    group = PREFIX + difficulty(name)
+    return group, task_names(group).index(name)

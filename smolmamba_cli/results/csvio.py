@@ -10,8 +10,8 @@ import math
 from collections.abc import Iterable
 from pathlib import Path
 
+from .. import benchmarks  # LIBERO's suites and Meta-World's
 from ..errors import UserError
-from ..libero import suites
 from .protocols import canonical_json, with_later_fields
 from .records import EXECUTIONS, LAYOUTS, RECORD_FIELDS, RUN_KEY, TRIAL_KEY, RolloutRecord
 from .store import Store, StoreError
@@ -111,9 +111,9 @@ def _parse_row(row: dict[str, str]) -> tuple[RolloutRecord | None, list[str]]:
             )
             problems.append(f"{name} must be {expected.get(name, 'an integer')}, got {raw!r}")
     if "suite" in values:
-        if not suites.known_suite(values["suite"]):
+        if not benchmarks.known_suite(values["suite"]):
             problems.append(f"unknown suite {values['suite']!r} (`smva suites` lists the registered ones)")
-        elif "task_id" in values and values["task_id"] >= (n := suites.suite_info(values["suite"]).n_tasks):
+        elif "task_id" in values and values["task_id"] >= (n := benchmarks.suite_info(values["suite"]).n_tasks):
             problems.append(f"{values['suite']} has tasks 0-{n - 1}; no task {values['task_id']}")
     if values.get("horizon", 1) < 1:
         problems.append(f"horizon must be >= 1, got {values['horizon']}")

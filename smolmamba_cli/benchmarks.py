@@ -19,6 +19,25 @@ from .metaworld.suites import is_metaworld
 
 # What lerobot's Meta-World env does before the policy's first step: nothing (LIBERO settles 10 steps).
 METAWORLD_SETTLE_STEPS = 0
+# A real robot's rollouts (issue 34, `smva robot import`): one suite `robot:<task>` per task text, its only
+# task 0, so that two models' datasets pair on the task whatever order their own task indices have.
+ROBOT_PREFIX = "robot:"
+SUITE_WIDTH = 64  # results.schema.Rollout.suite
+
+
+def is_robot(suite: str) -> bool:
+    return suite.startswith(ROBOT_PREFIX)
+
+
+def robot_suite(task: str) -> str:
+    """The suite of a robot task: its text lower-cased, each run of other characters than letters and digits
+    one '-' (a comma would split a suite list), cut to the column's width."""
+    import re
+
+    slug = re.sub(r"[^a-z0-9]+", "-", task.lower()).strip("-")
+    if not slug:
+        raise UserError(f"robot task {task!r} has no letter or digit to name its suite")
+    return (ROBOT_PREFIX + slug)[:SUITE_WIDTH]
 
 
 def suite_tasks(suite: str, task_ids: list[int] | None = None) -> list[Task]:
@@ -66,6 +85,8 @@ def camera_renders(on: bool):
 
 
 def suite_info(suite: str) -> SuiteInfo:
+    if is_robot(suite):  # a robot task: one task, no init states or step limit of a simulator
+        return SuiteInfo(suite, None, None, None, 1, (), None, None)
     return metaworld_suites.suite_info(suite) if is_metaworld(suite) else libero_suites.suite_info(suite)
 
 
@@ -82,6 +103,8 @@ def parse_suites(spec: str | None, *, usable_only: bool = True) -> list[str]:
     """libero.suites.parse_suites, with Meta-World's suite names and its group `metaworld:all` (the four
     difficulties); a spec mixing the two benchmarks is refused (see the module docstring)."""
     items = [] if spec is None else [s.strip() for s in spec.split(",") if s.strip()]
+    if items and all(is_robot(i) for i in items):  # robot tasks are what the imported rollouts name
+        return list(dict.fromkeys(items))
     theirs = [i for i in items if is_metaworld(i) or i == "metaworld:all"]
     if not theirs:
         return libero_suites.parse_suites(spec, usable_only=usable_only)
@@ -94,7 +117,7 @@ def parse_suites(spec: str | None, *, usable_only: bool = True) -> list[str]:
 
 
 def known_suite(suite: str) -> bool:
-    return suite in metaworld_suites.SUITES or libero_suites.known_suite(suite)
+    return is_robot(suite) or suite in metaworld_suites.SUITES or libero_suites.known_suite(suite)
 
 
 def settle_steps(suites) -> int:

@@ -66,6 +66,7 @@ db_app.command("current")(db.current_cmd)
 app.add_typer(db_app, name="db")
 robot_app = typer.Typer(help=robot.ROBOT_HELP, no_args_is_help=True)
 robot_app.command("check", context_settings=robot.ROBOT_ARGS)(robot.check_cmd)
+robot_app.command("import")(robot.import_cmd)
 app.add_typer(robot_app, name="robot")
 
 

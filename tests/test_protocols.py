@@ -40,7 +40,7 @@ def test_fingerprint_is_canonical_and_fields_are_checked():
     a = protocol()
     b = dict(reversed(list(a.items()))) | {"versions": {"torch": "2.7.1", "mujoco": "3.3.2"}}
     assert fingerprint(a) == fingerprint(b) != fingerprint(protocol(noise_seed=1))
-    unset = {"batching", "rtc"}  # later fields this protocol leaves out (LATER_FIELDS)
+    unset = {"batching", "rtc", "robot"}  # later fields this protocol leaves out (LATER_FIELDS)
     assert len(fingerprint(a)) == 64 and set(json.loads(canonical_json(a))) == set(PROTOCOL_FIELDS) - unset
     with pytest.raises(ValueError, match="missing"):
         fingerprint({"versions": {}})

@@ -101,6 +101,19 @@ CASES: dict[str, Case] = {
     "smva robot check runs/M1-s0/checkpoints/last/pretrained_model --robot.type=smva_mock --inference rtc": Case(
         "error", message="error: checkpoint runs/M1-s0/checkpoints/last/pretrained_model does not exist"
     ),
+    "smva robot import DATASET --model LABEL [...]": Case("synopsis"),
+    "smva robot import rollout_b0 --model B0 --trial 0 --horizon 10 --labels b0.csv": Case(
+        "error", message="error: no LeRobotDataset at rollout_b0 (meta/info.json missing)"
+    ),
+    "smva robot import rollout_m1 --model M1 --trial 0 --horizon 10 --labels m1.csv": Case(
+        "error", message="error: no LeRobotDataset at rollout_m1 (meta/info.json missing)"
+    ),
+    "smva stats --sequential --baseline B0 --candidate M1 --suites robot:pick-up-the-cube": Case(
+        "parse", why="needs the robot rollouts imported above (tests/test_robot_import.py runs the A/B)"
+    ),
+    "smva stats --paired --baseline B0 --candidate M1 --suites robot:pick-up-the-cube": Case(
+        "parse", why="needs the robot rollouts imported above (tests/test_robot_import.py runs the A/B)"
+    ),
     "smva train --mixer A|B --seed S [...]": Case("synopsis"),
     "smva runs [...]": Case("synopsis", run=("runs", "--json")),
     "smva train --mixer attention --seed 0": Case("hub", message=PAPER_VLM_MISSING),

@@ -24,11 +24,12 @@ PROTOCOL_FIELDS = (
     "sim_check",
     "batching",
     "rtc",
+    "robot",
 )
-# Fields added after protocols were first recorded (device: migration 0006; batching, rtc: 0008): they enter the
-# canonical JSON only when set, so the fingerprints of protocols stored before them stay what they were. A
-# caller may leave them out: absent is unset.
-LATER_FIELDS = ("device", "batching", "rtc")
+# Fields added after protocols were first recorded (device: migration 0006; batching, rtc: 0008; robot: 0011):
+# they enter the canonical JSON only when set, so the fingerprints of protocols stored before them stay what they
+# were. A caller may leave them out: absent is unset.
+LATER_FIELDS = ("device", "batching", "rtc", "robot")
 # Fields that only the rollouts of one execution mode depend on (rtc: RTC's settings, recorded when a sweep runs
 # rtc cells). Unset on one side is no conflict: a sweep without rtc cells pools with one that had them, and adds
 # to its run; two different settings of the field conflict as any field does.

@@ -136,6 +136,7 @@ class ProtocolRecord:
     sim_check: str | None
     batching: str | None
     rtc: dict | None
+    robot: dict | None
     created_at: object
 
 

@@ -92,6 +92,7 @@ class Protocol(Base):
     sim_check: Mapped[str | None] = mapped_column(Text)  # the simulator check's verdict
     batching: Mapped[str | None] = mapped_column(String(16))  # the engine's batching ("exact", "fast")
     rtc: Mapped[dict | None] = mapped_column(JSON)  # real-time chunking's settings, when an rtc cell ran
+    robot: Mapped[dict | None] = mapped_column(JSON)  # a real robot's type, fps and inference (0011); NULL: a simulator
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -68,6 +68,7 @@ _DECODERS: dict[str, Callable] = {
     "param_dtypes": _json,
     "max_steps": _json,
     "rtc": _json,
+    "robot": _json,
     "call_ms": _json,
     "runs": _json,
     "suites": _json,

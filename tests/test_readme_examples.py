@@ -144,6 +144,17 @@ CASES: dict[str, Case] = {
     "smva sweep --checkpoints runs/B0-mw,runs/M1-mw --suites metaworld_easy --horizons 1,25,50 --trials 10": Case(
         "parse", why="needs B0/M1 trained on Meta-World"
     ),
+    "smva record --benchmark metaworld --tasks button-press,drawer-close --episodes 10 --image-size 64 "
+    "--out data/mw-demos": Case("parse", why="minutes in the simulator; tests/test_metaworld_record.py records 2"),
+    "smva train --mixer mamba --seed 0 --preset tiny --dataset data/mw-demos --output runs/M1-mw": Case(
+        "error", message="error: dataset directory data/mw-demos does not exist"
+    ),
+    "smva doctor --benchmark metaworld --tasks metaworld_easy": Case(
+        "parse", why="minutes in the simulator; tests/test_metaworld_doctor.py runs two tasks"
+    ),
+    "smva stats --suites metaworld_mt50": Case(
+        "parse", why="needs MT50 rollouts (the example database has LIBERO's); tests/test_metaworld_stats.py"
+    ),
     "smva sweep --checkpoints ... --horizons 1,25,50 --suites all --trials 10 --shard-index $SLURM_ARRAY_TASK_ID "
     "--shards 16 --db postgresql+psycopg://user@db/smva": Case(
         "parse", why="a job array on a cluster; every task id of its #SBATCH --array must name a distinct shard"

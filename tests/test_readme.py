@@ -67,8 +67,8 @@ def test_the_layout_names_every_module_where_it_lives():
         if path.name in ("__init__.py", "__main__.py") or rel.parts[0] in ("commands", "migrations"):
             continue
         folder = rel.parts[0] + "/" if len(rel.parts) > 1 else None
-        if rel.parts[:2] == ("policies", "smolmamba"):
-            folder = "policies/smolmamba/"
+        if rel.parts[0] == "policies":  # one entry per policy family's package
+            folder = f"policies/{rel.parts[1]}/"
         text = entries.get(folder, "") if folder else "\n".join(t for k, t in entries.items() if "/" not in k)
         if not re.search(rf"\b{re.escape(path.stem)}\b", text):
             unnamed.append(str(rel))

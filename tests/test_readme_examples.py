@@ -115,6 +115,16 @@ CASES: dict[str, Case] = {
         "parse", why="needs the robot rollouts imported above (tests/test_robot_import.py runs the A/B)"
     ),
     "smva train --mixer A|B --seed S [...]": Case("synopsis"),
+    "smva params --policy pi05 --preset paper": Case("run", extra=("--preset", "tiny", "--no-flops")),
+    "smva params --policy pi0 --preset paper --json": Case("run", extra=("--preset", "tiny", "--no-flops")),
+    "smva train --policy pi05 --preset tiny --mixer mamba --action-mask none --mixer-direction bidirectional "
+    "--seed 0 --steps 20 --batch-size 8": Case(
+        "tiny", extra=("--steps", "2"), files=("outputs/train/PI05-none+M1bi_seed0/checkpoints/last",)
+    ),
+    "smva train --policy pi05 --mixer mamba --action-mask causal --seed 0 --init lerobot/pi05_base "
+    "--dataset HuggingFaceVLA/libero": Case(
+        "parse", why="pi0.5's 4B pretrained weights and LIBERO from the hub; tests/test_pi_init.py loads a local one"
+    ),
     "smva runs [...]": Case("synopsis", run=("runs", "--json")),
     "smva train --mixer attention --seed 0": Case("hub", message=PAPER_VLM_MISSING),
     "smva train --mixer mamba --seed 0 --dataset /data/libero --vlm /models/SmolVLM2-500M-Video-Instruct": Case(

@@ -142,8 +142,8 @@ def selection(
     (libero.suites.parse_suites), None: the paper's four; `delays`/`executions` None: sync at d = 0, or with
     `every_slice` every delay and mode (--by-delay)."""
     from ..analysis.selection import DEFAULT_DELAYS, DEFAULT_EXECUTIONS, Selection
-    from ..errors import UserError
     from ..benchmarks import parse_suites
+    from ..errors import UserError
     from ..results.records import EXECUTIONS
 
     suite_list = None if suites is None else parse_suites(suites, usable_only=False)

@@ -22,9 +22,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..errors import ParamError, UserError, param
 from ..benchmarks import EnvPool, suite_tasks, trial_limit
 from ..benchmarks import max_steps as suite_max_steps
+from ..errors import ParamError, UserError, param
 from ..libero.suites import Task
 from ..results.protocols import describe_differences
 from ..results.records import RolloutRecord

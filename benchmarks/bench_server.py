@@ -65,7 +65,7 @@ def main() -> None:
     setup_q, request_q, reply_q, event_q = ctx.Queue(), ctx.Queue(), ctx.Queue(), ctx.Queue()
     server = ctx.Process(target=sweep._serve, args=(setup_q, request_q, [reply_q], event_q), daemon=True)
     server.start()
-    setup_q.put((spec, runs, 1))
+    setup_q.put((spec, runs))
     sides = {
         "today's path": sweep.load_policy(spec, runs, 0),
         "policy server": sweep._remote_loader(runs, "exact", 0, request_q, reply_q)(0),

@@ -40,6 +40,18 @@ def robot_suite(task: str) -> str:
     return (ROBOT_PREFIX + slug)[:SUITE_WIDTH]
 
 
+# Seconds between two control steps: LIBERO's simulator steps at 20 Hz, lerobot's MetaworldEnv at 80 (its
+# render_fps, the rate its datasets are recorded at). A call's latency in control steps is taken at it.
+CONTROL_DT = {"libero": 1 / 20, "metaworld": 1 / 80}
+
+
+def control_dt(suite: str) -> float | None:
+    """The control period of a suite's env; None for a robot's (its fps is in the rollouts' protocol)."""
+    if is_robot(suite):
+        return None
+    return CONTROL_DT["metaworld" if is_metaworld(suite) else "libero"]
+
+
 def suite_tasks(suite: str, task_ids: list[int] | None = None) -> list[Task]:
     room = metaworld_suites if is_metaworld(suite) else libero_env
     return room.suite_tasks(suite, task_ids)

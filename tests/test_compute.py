@@ -109,6 +109,34 @@ def test_the_delay_is_taken_at_the_p90_of_every_call_not_at_a_median_of_medians(
     assert lat.realtime is False
 
 
+def test_the_delay_is_counted_in_each_benchmarks_control_steps():
+    """A 30 ms call is one of LIBERO's 50 ms steps but three of Meta-World's 12.5 ms ones; a robot's rollouts
+    (their fps is in their protocol) and a cell mixing two periods have none: unknown, never 'yes'."""
+
+    def cell(suites):
+        rows = [
+            dataclasses.replace(r, call_ms=[30.0] * r.policy_calls)
+            for r in _measured(make_records(suites=suites, horizons=(10,)), COST)
+        ]
+        return compute_cells(rows, chunk_sizes={"B0": 50}).cells["B0"][10].latency["in-process, 1 thread"]
+
+    libero, metaworld = cell(("libero_goal",)), cell(("metaworld_easy",))
+    assert (libero.control_dt_s, libero.min_delay_steps, libero.realtime) == (0.05, 1, True)
+    assert (metaworld.control_dt_s, metaworld.min_delay_steps, metaworld.realtime) == (1 / 80, 3, True)
+    for suites in (("robot:pick-up-the-cube",), ("libero_goal", "metaworld_easy")):
+        unknown = cell(suites)
+        assert (unknown.control_dt_s, unknown.min_delay_steps, unknown.realtime) == (None, None, None)
+
+
+def test_the_control_periods_are_the_envs_own():
+    """LIBERO's simulator steps at 20 Hz; lerobot's MetaworldEnv declares 80 (its render_fps)."""
+    from smolmamba_cli import benchmarks
+    from smolmamba_cli.metaworld import env as metaworld_env
+
+    assert benchmarks.control_dt("libero_10") == 1 / 20
+    assert benchmarks.control_dt("metaworld_mt50") == 1 / metaworld_env.fps()
+
+
 def test_latencies_are_split_by_layout_never_pooled():
     """The review's case: one grid, one protocol, B0 at N=1 through three layouts."""
     rows = []
@@ -284,6 +312,7 @@ def test_cli_compute_json_latex_and_frontier(db_of, tmp_path):
                 "p50_ms": 110.5,
                 "p90_ms": 111.0,
                 "p99_ms": 111.0,
+                "control_dt_s": 0.05,
                 "min_delay_steps": 3,
                 "realtime": None,  # db_of's runs record no chunk size
             }

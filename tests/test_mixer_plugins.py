@@ -108,3 +108,17 @@ def test_params_and_the_causality_check_take_the_example(plugin_env):
         timeout=600,
     )
     assert checked.returncode == 0 and "1 passed" in checked.stdout, checked.stdout[-3000:]
+
+
+def test_a_plugin_that_clashes_with_a_built_in_never_replaces_or_breaks_it(tmp_path):
+    """An entry point named like a built-in mixer is refused and noted, and the built-in still resolves."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "smva_clash.py").write_text(BAD_SHAPE.replace('MixerSpec("bad-shape", "BAD"', 'MixerSpec("mamba", "M9"'))
+    _dist_info(site, "smva-clash", {"mamba": "smva_clash:SPEC"})
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+    probe = "from smolmamba_cli.policies.smolmamba.mixers import BROKEN, get\n"
+    probe += "print(BROKEN['mamba'], get('mamba').label)"
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "registered already" in done.stdout and done.stdout.rstrip().endswith(" M1")

@@ -313,30 +313,37 @@ ROUNDS = textwrap.dedent(
     if __name__ == "__main__":
         spec = SweepSpec(checkpoints=(), suites=["libero_goal"], horizons=[1], trials=1, device="cpu")
         workers = sweep._Processes(2, policy_server=False)
-        started = [proc.pid for proc in workers.procs]
+        (Path(os.environ["MARKS"]) / "started").write_text(" ".join(str(proc.pid) for proc in workers.procs))
         workers.setup(spec, sweep._Runs(sys.argv[1], (), (), ()), 2)
-        for batch in range(3):  # a sequential sweep's rounds
+        for batch in range(int(sys.argv[2])):  # a sequential sweep's rounds (0: a resume with nothing to run)
             workers.run(sweep.plan(1, [Task("libero_goal", 2 * batch + t) for t in range(2)], [1], 1), print)
-        assert [proc.pid for proc in workers.procs] == started
+        t0 = time.perf_counter()
         workers.close()
-        assert all(proc.exitcode == 0 for proc in workers.procs)  # ended on their control, not terminated
+        assert time.perf_counter() - t0 < sweep.SERVER_END_SECONDS / 2, "close() waited for the workers"
+        if workers.batches:  # they ended on their control, not terminated
+            assert all(proc.exitcode == 0 for proc in workers.procs)
     """
 )
 
 
 @pytest.mark.timeout(180)
-def test_workers_are_started_once_and_kept_from_one_batch_to_the_next(tmp_path):
-    """A sequential sweep's rounds run on the same two processes, which end on their own once the sweep is done."""
+@pytest.mark.parametrize("batches", [3, 0])
+def test_workers_are_started_once_and_kept_from_one_batch_to_the_next(tmp_path, batches):
+    """A sequential sweep's rounds run on the two processes started first, which end on their own, at once, once
+    the sweep is done; also when it ran no batch (a resume whose cells are all decided)."""
     db, marks = tmp_path / "r.db", tmp_path / "marks"
     Store(db).close()
     marks.mkdir()
     (tmp_path / "parent.py").write_text(ROUNDS)
     subprocess.run(
-        [sys.executable, str(tmp_path / "parent.py"), str(db)], env={**os.environ, "MARKS": str(marks)}, check=True
+        [sys.executable, str(tmp_path / "parent.py"), str(db), str(batches)],
+        env={**os.environ, "MARKS": str(marks)},
+        check=True,
     )
-    ran = [tuple(map(int, p.name.split("-"))) for p in marks.iterdir()]
-    assert sorted(task for task, _pid in ran) == list(range(6))  # every job of the three batches, once
-    assert len({pid for _task, pid in ran}) <= 2
+    started = {int(pid) for pid in (marks / "started").read_text().split()}
+    ran = [tuple(map(int, p.name.split("-"))) for p in marks.iterdir() if p.name != "started"]
+    assert sorted(task for task, _pid in ran) == list(range(2 * batches))  # every job of every batch, once
+    assert {pid for _task, pid in ran} <= started and len(started) == 2
 
 
 LATE_WORKER = textwrap.dedent(

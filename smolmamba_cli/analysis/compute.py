@@ -10,14 +10,15 @@ their batches, none of which changes an outcome: so outcomes and FLOPs pool over
 allows, and latencies are given per layout, never pooled across them. They are quantiles over every warm call
 of the cell's rollouts in that layout (each rollout's `call_ms`; the policy's untimed first call of a kind is
 `cold_ms`, apart). A call's latency sets the smallest inference delay this device imposes: the robot acts every
-CONTROL_DT seconds, so a chunk observed at step s is ready min_delay_steps = ceil(latency / CONTROL_DT) steps
-later. That delay is taken at the DELAY_QUANTILE of the calls, not at their median: real time means that
-nearly every chunk is in time, not half of them. At horizon N the next chunk is wanted N steps after its
-observation at the latest (the lockstep timing of issue 21: d <= N), and its actions d..d+N-1 must exist
-(d + N <= the chunk size), so a layout keeps up in real time when min_delay_steps <= N and min_delay_steps + N
-<= the chunk size; "unknown" (None) when the run records no chunk size. Like every other table, crashed
-rollouts (error set) are not outcomes and are left out, and the rate is the mean over seeds of each seed's
-mean task rate, in %.
+control period dt (its benchmark's, benchmarks.control_dt: LIBERO 1/20 s, Meta-World 1/80 s), so a chunk
+observed at step s is ready min_delay_steps = ceil(latency / dt) steps later (unknown for rows without a period,
+a robot's, or with several). That delay is taken at the DELAY_QUANTILE of the calls, not at their median: real
+time means that nearly every chunk is in time, not half of them. At horizon N the next chunk is wanted N steps
+after its observation at the latest (the lockstep timing of issue 21: d <= N), and its actions d..d+N-1 must
+exist (d + N <= the chunk size), so a layout keeps up in real time when min_delay_steps <= N and
+min_delay_steps + N <= the chunk size; "unknown" (None) when the run records no chunk size. Like every other
+table, crashed rollouts (error set) are not outcomes and are left out, and the rate is the mean over seeds of
+each seed's mean task rate, in %.
 """
 
 from __future__ import annotations
@@ -29,10 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..benchmarks import CONTROL_DT as CONTROL_PERIODS
+from ..benchmarks import control_dt
 from ..results.records import RolloutRecord
 from .stats import seed_cells, task_rates
 
-CONTROL_DT = 1 / 20  # seconds: LIBERO's control period (its simulator steps at 20 Hz)
+CONTROL_DT = CONTROL_PERIODS["libero"]  # seconds: LIBERO's control period, min_delay_steps' default
 DELAY_QUANTILE = 90  # percentile of a layout's warm calls that min_delay_steps is taken at
 # The per-rollout columns this analysis reads; rows stored before they were measured have none of them
 # (0008: FLOPs and policy time; 0010: the calls' latencies and the layout that computed them).
@@ -51,7 +54,8 @@ class LatencyCell:
     p50_ms: float | None
     p90_ms: float | None
     p99_ms: float | None
-    min_delay_steps: int | None  # ceil(the DELAY_QUANTILE call / CONTROL_DT)
+    control_dt_s: float | None  # the rollouts' control period (benchmarks.control_dt); None: unknown or several
+    min_delay_steps: int | None  # ceil(the DELAY_QUANTILE call / control_dt_s)
     realtime: bool | None  # None: unknown (no latency, or no chunk size recorded)
 
 
@@ -177,7 +181,9 @@ def _latency(rows: list[RolloutRecord], horizon: int, chunk_size: int | None) ->
     calls = np.array([ms for r in rows for ms in (r.call_ms or [])], dtype=float)
     q = (lambda p: float(np.percentile(calls, p))) if calls.size else (lambda p: None)
     at = q(DELAY_QUANTILE)
-    steps = None if at is None else min_delay_steps(at)
+    periods = {control_dt(r.suite) for r in rows}
+    dt = periods.pop() if len(periods) == 1 else None
+    steps = None if at is None or dt is None else min_delay_steps(at, dt)
     colds = _have(rows, "cold_ms")
     return LatencyCell(
         rollouts=len(rows),
@@ -187,6 +193,7 @@ def _latency(rows: list[RolloutRecord], horizon: int, chunk_size: int | None) ->
         p50_ms=q(50),
         p90_ms=q(90),
         p99_ms=q(99),
+        control_dt_s=dt,
         min_delay_steps=steps,
         realtime=None if steps is None else realtime(steps, horizon, chunk_size),
     )
@@ -209,6 +216,7 @@ LATENCY_FIELDS = (
     "p50_ms",
     "p90_ms",
     "p99_ms",
+    "control_dt_s",
     "min_delay_steps",
     "realtime",
 )
@@ -217,7 +225,7 @@ LATENCY_FIELDS = (
 def compute_json(c: Compute) -> dict:
     """{"compute": {model: {"N": {rate, n, calls_per_episode, gflops_per_call, gflops_per_step,
     gflops_per_episode, policy_s_per_episode, "latency": {layout: {rollouts, calls, rows_per_call, cold_ms,
-    p50_ms, p90_ms, p99_ms, min_delay_steps, realtime (null: unknown)}}}}}, "control_dt_s", "delay_quantile",
+    p50_ms, p90_ms, p99_ms, control_dt_s, min_delay_steps, realtime (null: unknown)}}}}}, "delay_quantile",
     "warnings"}."""
 
     def cell(cell: ComputeCell) -> dict:
@@ -226,7 +234,6 @@ def compute_json(c: Compute) -> dict:
 
     return {
         "compute": {m: {str(h): cell(v) for h, v in hs.items()} for m, hs in c.cells.items()},
-        "control_dt_s": CONTROL_DT,
         "delay_quantile": DELAY_QUANTILE,
         "warnings": c.warnings,
     }

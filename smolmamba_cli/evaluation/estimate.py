@@ -26,7 +26,7 @@ from ..benchmarks import max_steps as suite_max_steps
 from ..libero.suites import Task
 from .noise import chunk_noise, scene_seed
 from .spec import SweepSpec
-from .sweep import Job, check_stored, left_to_run, prepare, resolved
+from .sweep import Job, check_stored, left_to_run, policy_threads, prepare, resolved
 
 STEPS = 5  # env steps timed per checkpoint's cameras
 CALLS = 3  # policy calls timed per kind of call, after one warm-up call
@@ -175,8 +175,9 @@ def estimate(
     total = sum(job.size for job in jobs)
     limits = {suite: spec.max_steps or suite_max_steps(suite) for suite in spec.suites}
     pool = env_pool or EnvPool()
-    try:
-        costs = _measure(spec, ckpts, todo, device, batching, pool, steps=steps, calls=calls, resets=resets)
+    try:  # at the torch threads the sweep's processes compute calls with: the latency they will have
+        with policy_threads(spec):
+            costs = _measure(spec, ckpts, todo, device, batching, pool, steps=steps, calls=calls, resets=resets)
     finally:
         if env_pool is None:
             pool.close()

@@ -205,7 +205,6 @@ def run_trials(
             compute = lambda b, n, lo: (guided or partial(rtc_chunks, policy))(b, n, lo, delay, rtc)
             args = (batch, noise, left_over)
         else:
-            left_over = None
             compute = lambda b, n: (policy(b, n), [None] * len(n))
             args = (batch, noise)
         t1 = time.perf_counter()
@@ -231,7 +230,7 @@ def run_trials(
             ep.policy_seconds += compute_s / len(eps)
             ep.latencies.append(latency)
             ep.batch_rows.append(rows)
-            ep.cold = cold if ep.cold is None else ep.cold  # its policy's first warm-up (RTC's guided one follows)
+            ep.cold = cold if ep.cold is None else ep.cold  # its policy's first warm-up (not RTC's later guided one)
             ep.threads = threads
             ep.instruction = task.language
             ep.next, ep.raw, ep.observed_at = chunk[row], raws[row], step

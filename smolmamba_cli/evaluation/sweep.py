@@ -35,7 +35,7 @@ from .spec import BATCHINGS, ENGINES, EXECUTIONS, SweepSpec, timing_problem
 if TYPE_CHECKING:  # the experts import lerobot: seconds, not needed to check a spec or list its jobs
     from ..experts.checkpoints import Checkpoint
 
-SERVER_END_SECONDS = 30.0  # how long the policy server process has to end on its own once every worker has
+SERVER_END_SECONDS = 30.0  # how long an idle worker, then the policy server, has to end on its own when told
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,8 +300,8 @@ def _run_sweep(store, spec: SweepSpec, procs, env_pool, on_start, on_rollout) ->
     pool = (env_pool or EnvPool()) if in_process else None
     runner = _Runner(spec, runs, store, report, pool)  # also the Ray engine's writer (store_record)
     engine = None  # the Ray engine's actors, started by the first batch and kept for the next rounds
-    if procs is not None and todo and not in_process:
-        procs.setup(spec, runs, workers)  # the extra processes end; the others wait for the first batch
+    if procs is not None:  # the extra processes end now; the others wait for their first batch
+        procs.setup(spec, runs, 0 if in_process or not todo else workers)
 
     def execute(batch: list[Job]) -> None:
         nonlocal engine
@@ -542,14 +542,15 @@ class _Processes:
 
     They are started before the sweep plans, so that their imports (torch, lerobot, the simulator: seconds each)
     overlap its checks; `setup` then hands them the sweep. They are kept from one `run` to the next (a sequential
-    sweep's rounds), each worker with its last policy and envs, until `close`."""
+    sweep's rounds), each worker with its envs and every policy it has loaded, until `close`. Between batches a
+    worker waits on its own control queue, so it takes exactly one of a batch's end markers."""
 
     def __init__(self, workers: int, policy_server: bool):
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")  # a fresh interpreter each: no inherited EGL contexts or torch threads
         self.job_q, self.event_q = ctx.Queue(), ctx.Queue()
-        self.controls = [ctx.Queue() for _ in range(workers)]  # each worker's: its sweep, then go (True) or end (None)
+        self.controls = [ctx.Queue() for _ in range(workers)]  # each worker's: its sweep, then per batch True, None
         self.server_setup = ctx.Queue() if policy_server else None  # the server's sweep (or None)
         self.server_q = ctx.Queue() if policy_server else None  # the workers' requests
         self.reply_qs = [ctx.Queue() for _ in range(workers)] if policy_server else []
@@ -574,15 +575,14 @@ class _Processes:
         """Hand the first `workers` workers (and the server) the sweep; the others end."""
         self.active = min(workers, len(self.controls))
         if self.server_setup is not None:
-            self.server_setup.put((spec, runs, self.active))
+            self.server_setup.put((spec, runs) if self.active else None)
         for i, control in enumerate(self.controls):
             control.put((spec, runs) if i < self.active else None)
 
     def run(self, jobs: list[Job], report) -> None:
         """Run the jobs on the workers set up; `report(record, stored)` per rollout, in this process."""
-        if self.batches:
-            for control in self.controls[: self.active]:
-                control.put(True)  # the next batch
+        for control in self.controls[: self.active]:
+            control.put(True)  # a batch
         self.batches, self.idle = self.batches + 1, False
         for job in jobs:
             self.job_q.put(job)
@@ -609,8 +609,10 @@ class _Processes:
 
     def close(self) -> None:
         """End the workers, then the server (on its end marker), when they are idle; whatever still runs (after an
-        error or an interrupt, mid-batch: its rollouts in flight are lost, as a resume expects) is terminated."""
-        if self.active and self.idle:
+        error or an interrupt, mid-batch: its rollouts in flight are lost, as a resume expects) is terminated, and so
+        is every process when no batch ran (nothing to store; they may still be importing). A second call finds
+        nothing to end."""
+        if self.active and self.idle and self.batches:
             for control in self.controls[: self.active]:
                 control.put(None)
             for proc in self.procs:
@@ -619,6 +621,7 @@ class _Processes:
             if self.server_q is not None:
                 self.server_q.put(None)  # the server ends once the workers have
                 self.procs[0].join(SERVER_END_SECONDS)
+        self.active = 0
         for proc in (proc for proc in self.procs if proc.pid is not None):  # those started
             if proc.is_alive():
                 proc.terminate()
@@ -673,16 +676,14 @@ def _worker(control, job_q, event_q, channel=None) -> None:
         emit = lambda record, stored: event_q.put(("rollout", (record, stored)))
         runner = _Runner(spec, runs, store, emit, pool, load)
         try:
-            while True:
+            while control.get() is not None:  # True: a batch, until its end marker; None: the sweep is over
+                if tell:  # the server's batches wait for this worker's requests too
+                    tell(+1)
                 for job in iter(job_q.get, None):
                     runner.run(job)
-                if tell:  # the server's batches stop waiting for this worker's requests
+                if tell:  # and no longer
                     tell(-1)
                 event_q.put(("idle", None))
-                if control.get() is None:
-                    break
-                if tell:
-                    tell(+1)
         except UserError as exc:
             event_q.put(("user_error", str(exc)))
         except Exception:  # noqa: BLE001 - handed to the parent, which stops the sweep with it
@@ -710,8 +711,8 @@ def _remote_loader(runs: _Runs, batching: str, client: int, request_q, reply_q) 
 
 
 def _serve(setup_q, request_q, reply_qs, event_q) -> None:
-    """The policy server process (_Processes): its sweep, (spec, runs, clients), from `setup_q` (None: it ends
-    unused), then the env workers' policy calls from `request_q`, batched (new_policy_server), until None."""
+    """The policy server process (_Processes): its sweep, (spec, runs), from `setup_q` (None: it ends unused), then
+    the env workers' policy calls from `request_q`, batched (new_policy_server), until None."""
     import pickle
 
     _die_with_parent()
@@ -719,8 +720,8 @@ def _serve(setup_q, request_q, reply_qs, event_q) -> None:
     setup = setup_q.get()
     if setup is None:
         return
-    spec, runs, clients = setup
-    server = new_policy_server(spec, runs, clients)
+    spec, runs = setup
+    server = new_policy_server(spec, runs, 0)  # each worker says when it starts and ends asking (Clients)
 
     def get(timeout):
         item = request_q.get(timeout=timeout)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..analysis.compute import CONTROL_DT, DELAY_QUANTILE, Compute, compute_json, pareto
+from ..analysis.compute import DELAY_QUANTILE, Compute, compute_json, pareto
 from .tables import Column, Count, Horizon, Mean, Table, Text
 
 FRONTIER_FILE = "frontier.png"
@@ -22,7 +22,7 @@ def compute_table(c: Compute) -> Table:
     def verdict(ok: bool | None):
         return Text("unknown" if ok is None else "yes" if ok else "no")
 
-    def rows(h: int, cell) -> list:
+    def rows(model: str, h: int, cell) -> list:
         pooled = [
             Mean(cell.rate),
             Count(cell.n),
@@ -51,9 +51,8 @@ def compute_table(c: Compute) -> Table:
 
     sections = []
     for model, hs in c.cells.items():
-        section = [row for h, cell in hs.items() for row in rows(h, cell)]
+        section = [row for h, cell in hs.items() for row in rows(model, h, cell)]
         if section:
-            section[0][0] = Text(model)
             sections.append(section)
     labels = (
         "SR %",
@@ -80,9 +79,9 @@ def compute_table(c: Compute) -> Table:
             "pooled across layouts (outcomes and FLOPs are). rows/call: the mean rows of the calls' batches.",
             "p50/p90/p99: over every warm call of the layout's rollouts; cold: the median untimed first call of a "
             "policy, apart.",
-            f"min d = ceil(p{DELAY_QUANTILE} / {CONTROL_DT * 1000:g} ms), LIBERO's control period: the delay this "
-            "device imposes on nearly every chunk; real-time when min d <= N and min d + N <= the chunk size, "
-            "unknown where the run records no chunk size.",
+            f"min d = ceil(p{DELAY_QUANTILE} / the control period: 50 ms on LIBERO, 12.5 ms on Meta-World): the "
+            "delay this device imposes on nearly every chunk; real-time when min d <= N and min d + N <= the chunk "
+            "size, unknown where the run records no chunk size.",
         ],
     )
 

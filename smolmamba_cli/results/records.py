@@ -56,9 +56,9 @@ class RolloutRecord:
     # gathered in (a policy server's batches, else the live episodes of each call); None: not recorded.
     policy_batch: float | None = None
     # Since migration 0010 (issue 31): how its latency was measured. call_ms: each warm policy call's latency in
-    # ms, in call order (a call's first row's latency); cold_ms: the untimed first call its policy made for this
-    # kind of input, on the rollouts of that call's batch (None on the rest); torch_threads and engine
-    # (LAYOUTS): the process layout that computed the calls.
+    # ms, in call order (a row's: its own forward under exact, the whole call under fast); cold_ms: the untimed
+    # first call its policy made for this kind of input, on the rollouts of that call's batch (None on the rest);
+    # torch_threads and engine (LAYOUTS): the process layout that computed the calls.
     call_ms: list | None = None
     cold_ms: float | None = None
     torch_threads: int | None = None

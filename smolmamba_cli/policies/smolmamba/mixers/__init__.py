@@ -24,12 +24,13 @@ MIXERS = tuple(SPECS)
 
 
 def get(name: str) -> MixerSpec:
-    """The spec of a registered mixer; ValueError naming the registered ones otherwise."""
+    """The spec of a registered mixer; ValueError naming the registered ones otherwise. A registered one wins
+    over a plugin that failed under its name (a plugin that clashed with it never replaces it)."""
+    if name in SPECS:
+        return SPECS[name]
     if name in BROKEN:
         raise ValueError(f"mixer {name!r} did not load: {BROKEN[name]}")
-    if name not in SPECS:
-        raise ValueError(f"temporal_mixer must be one of {', '.join(MIXERS)}, got {name!r}")
-    return SPECS[name]
+    raise ValueError(f"temporal_mixer must be one of {', '.join(MIXERS)}, got {name!r}")
 
 
 __all__ = ["BROKEN", "MIXERS", "SPECS", "MixerLayer", "MixerSpec", "ResidualMixerLayer", "get"]

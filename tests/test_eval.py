@@ -122,7 +122,8 @@ def test_eval_stores_rollouts_and_honours_n(checkpoint, pool, tmp_path, monkeypa
         )
         summary = run_sweep(store, spec, env_pool=pool)
         assert (summary.ran, summary.stored, summary.errors) == (2, 2, 0)
-        assert calls == [2] * math.ceil(5 / horizon)  # measured: one batched call per N steps
+        # The new policy's untimed one-row warm-up (rollout.warm_up), then one batched call per N steps.
+        assert calls == [1] + [2] * math.ceil(5 / horizon)
         envs = pool.get(TASK, (256, 256), 2)
         # measured: each env really stepped `steps` times after its settle steps
         assert [e._env.env.timestep - libero_env.SETTLE_STEPS for e in envs] == [5, 5]

@@ -312,6 +312,7 @@ def test_save_load_round_trip(policies, configs, mixer, tmp_path):
         "mixer": mixer,
         "label": E.label_of(mixer),
         "vlm_model_name": configs[mixer].vlm_model_name,
+        "family": "smolvla",  # the policy family (issue 33): SmolVLA's, as against pi0/pi0.5
     }
     noise = torch.randn(B, CHUNK, 32, generator=torch.Generator().manual_seed(5))
     raw = _raw_batch(seed=9, with_action=False)

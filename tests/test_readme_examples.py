@@ -157,7 +157,10 @@ CASES: dict[str, Case] = {
     "smva record --benchmark metaworld --tasks button-press,drawer-close --episodes 10 --image-size 64 "
     "--out data/mw-demos": Case("parse", why="minutes in the simulator; tests/test_metaworld_record.py records 2"),
     "smva train --mixer mamba --seed 0 --preset tiny --dataset data/mw-demos --output runs/M1-mw": Case(
-        "error", message="error: dataset directory data/mw-demos does not exist"
+        # OWNER/NAME reads as a hub id (data/datasets.py), which is not cached here: the line needs the recording.
+        "error",
+        message="error: cannot open dataset data/mw-demos (revision default): not in the local cache, and "
+        "HF_HUB_OFFLINE is set: pass a local dataset directory",
     ),
     "smva doctor --benchmark metaworld --tasks metaworld_easy": Case(
         "parse", why="minutes in the simulator; tests/test_metaworld_doctor.py runs two tasks"

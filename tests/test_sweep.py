@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from helpers.checkpoints import build_tiny_checkpoint
+from helpers.processes import alive
 from sqlalchemy import text
 
 from smolmamba_cli.errors import ParamError, UserError
@@ -253,10 +254,10 @@ def test_sigkilled_sweep_completes_on_rerun_exactly_once(checkpoints, tmp_path):
     before = _rows(db)
     assert 1 <= len(before) < 4, "the sweep should have been killed mid-way"
     for _ in range(40):  # the workers die with their parent instead of storing more rows
-        if not any(Path(f"/proc/{w}").exists() for w in workers):
+        if not any(map(alive, workers)):
             break
         time.sleep(0.25)
-    assert workers and not any(Path(f"/proc/{w}").exists() for w in workers)
+    assert workers and not any(map(alive, workers))  # a zombie has exited: the dead parent cannot reap it
 
     rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
     assert rerun.returncode == 0, rerun.stderr

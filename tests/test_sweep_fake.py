@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers.fake_env import FakeEnv, fake_sweep
+from helpers.processes import alive
 
 from smolmamba_cli.evaluation import sim_gate, sweep
 from smolmamba_cli.evaluation.noise import scene_seed
@@ -257,13 +258,6 @@ PARENT = textwrap.dedent(
 )
 
 
-def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 @pytest.mark.timeout(120)
 def test_a_killed_parent_leaves_no_worker_behind(tmp_path):
     db, marks = tmp_path / "r.db", tmp_path / "marks"
@@ -285,9 +279,9 @@ def test_a_killed_parent_leaves_no_worker_behind(tmp_path):
         proc.kill()
         proc.wait()
     deadline = time.time() + 10
-    while any(map(_alive, workers)) and time.time() < deadline:
+    while any(map(alive, workers)) and time.time() < deadline:
         time.sleep(0.1)
-    left = [w for w in workers if _alive(w)]
+    left = [w for w in workers if alive(w)]
     for w in left:  # do not leave them to the next test either
         os.kill(w, signal.SIGKILL)
     assert left == []
@@ -389,10 +383,10 @@ def test_a_worker_whose_parent_died_while_it_started_exits(tmp_path):
         proc.wait()
     (marks / "go").touch()
     deadline = time.time() + 10
-    while _alive(worker) and not (marks / "survived").exists() and time.time() < deadline:
+    while alive(worker) and not (marks / "survived").exists() and time.time() < deadline:
         time.sleep(0.05)
-    survived = (marks / "survived").exists() or _alive(worker)
-    if _alive(worker):
+    survived = (marks / "survived").exists() or alive(worker)
+    if alive(worker):
         os.kill(worker, signal.SIGKILL)
     assert not survived
 

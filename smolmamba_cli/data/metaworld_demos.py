@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError, param
+from ..errors import ParamError, UserError, param
 from ..libero.suites import did_you_mean
 from .datasets import ACTION, STATE
 
@@ -58,7 +58,7 @@ def parse_tasks(spec: str):
         suite = suites.PREFIX + suites.difficulty(name)
         out += suites.suite_tasks(suite, [suites.task_names(suite).index(name)])
     if not out:
-        raise UserError("--tasks names no Meta-World task")
+        raise ParamError("tasks", "names no Meta-World task")
     return list({t.name: t for t in out}.values())
 
 

@@ -141,14 +141,14 @@ def run_trials(
     """
     import torch
 
+    if renders not in RENDERS:
+        raise ValueError(f"renders must be one of {', '.join(RENDERS)}, got {renders!r}")
     if len(envs) < len(trials):
         raise ValueError(f"{len(trials)} trials need as many envs, got {len(envs)}")
     # The sampler draws (chunk size, action dim) noise, so the noise shape says the chunk size.
     problem = timing_problem(execution, delay, horizon, policy.noise_shape[0])
     if problem:
         raise ValueError(problem)
-    if renders not in RENDERS:
-        raise ValueError(f"renders must be one of {', '.join(RENDERS)}, got {renders!r}")
     if execution == "rtc":
         from .rtc import rtc_chunks  # lerobot's RTC machinery, which only RTC cells need
 

@@ -48,13 +48,13 @@ def policy_features(config) -> dict[str, tuple]:
 
 
 def fit(policy: dict[str, tuple], robot: dict[str, tuple], robot_type: str) -> Fit:
-    """The comparison, or a UserError naming the first mismatch no --rename_map can map."""
+    """The comparison, or a UserError naming the first mismatch no rename map (lerobot's rename_map) can map."""
     for key, what in ((STATE, "state values"), (ACTION, "action values")):
         want, have = policy.get(key), robot.get(key)
         if want is not None and want != have:
             raise UserError(
                 f"the checkpoint takes {want[0]} {what} ({key}), robot {robot_type} has "
-                f"{'none' if have is None else have[0]}: no --rename_map maps that (train on this robot's data)"
+                f"{'none' if have is None else have[0]}: no rename map can map that (train on this robot's data)"
             )
     wanted = sorted(k for k in policy if k.startswith(CAMERA_PREFIX))
     given = sorted(k for k in robot if k.startswith(CAMERA_PREFIX))

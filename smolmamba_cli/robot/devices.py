@@ -23,9 +23,10 @@ def robot_from_args(args: list[str]):
     register_third_party_plugins()
     stray = [a for a in args if not a.startswith(PREFIX)]
     if stray:
-        raise UserError(f"unexpected argument(s) {' '.join(stray)}: pass the robot as --robot.type=... --robot.KEY=...")
+        shown = " ".join(stray)
+        raise UserError(f"unexpected argument(s) {shown}: pass the robot as robot.type=... and robot.KEY=... options")
     if not any(a.startswith(PREFIX + "type=") for a in args):
-        raise UserError("no robot: pass --robot.type=TYPE (e.g. smva_mock, so101_follower)")
+        raise UserError("no robot: pass its robot.type=TYPE option (e.g. smva_mock, so101_follower)")
     # As lerobot-rollout parses it: a `robot` field of a config dataclass.
     holder = dataclasses.make_dataclass("RobotArgs", [("robot", RobotConfig)])
     said = io.StringIO()

@@ -14,7 +14,7 @@ import dataclasses
 from pathlib import Path
 
 from ..benchmarks import robot_suite
-from ..errors import UserError
+from ..errors import ParamError, UserError, param
 from ..results.records import RolloutRecord
 
 
@@ -45,9 +45,9 @@ class Deployment:
 
     def __post_init__(self):  # checked before an operator is asked for any label
         if self.inference not in INFERENCES:
-            raise UserError(f"--inference must be sync or rtc, got {self.inference!r}")
+            raise ParamError("inference", f"must be sync or rtc, got {self.inference!r}")
         if self.horizon < 1:
-            raise UserError(f"--horizon must be >= 1, got {self.horizon}")
+            raise ParamError("horizon", f"must be >= 1, got {self.horizon}")
 
 
 INFERENCES = ("sync", "rtc")
@@ -106,12 +106,12 @@ def _span(indices) -> str:
 def trial_numbers(dataset: RobotDataset, first: int | None, trials: list[int] | None) -> dict[int, int]:
     """Episode -> trial: from `first` on, in episode order, or the given trials, one per episode."""
     if (first is None) == (trials is None):
-        raise UserError("give --trial K (the first episode's trial) or --trials, one per episode")
+        raise UserError(f"give {param('trial', 'K')} (the first episode's trial) or {param('trials')}, one per episode")
     n = len(dataset.episodes)
     if trials is None:
         trials = list(range(first, first + n))
     if len(trials) != n or len(set(trials)) != n or min(trials) < 0:
-        raise UserError(f"--trials needs {n} distinct trial numbers >= 0 (one per episode), got {len(trials)}")
+        raise ParamError("trials", f"needs {n} distinct trial numbers >= 0 (one per episode), got {len(trials)}")
     return {e.index: t for e, t in zip(dataset.episodes, trials)}
 
 
